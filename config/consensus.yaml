@@ -1,0 +1,64 @@
+# Three robots (two ground vehicles and a drone) under a consensus protocol: the paper's
+# "complex task" (Section V-B). Every value is the paper's; t_c (not given there) is each
+# eventually-subtask's deadline (NOTES 11).
+name: consensus
+description: >-
+  Two ground robots reach goals within 7 s keeping 1 +/- 0.1 m apart and 1.2 m from an
+  obstacle; the drone stays within 0.1 m of their midpoint from 3 s on. Minimise input energy.
+dt: 0.01
+horizon: 10.0
+robots: [robot1, robot2, robot3]
+initial_state: [[3.0, 0.8], [2.0, 0.8], [1.2, 0.7]]
+dynamics: {coupling: 0.1, graph: complete}
+input_bound: 1.0
+process_noise: {std: 0.0}
+rho_min: 0.02
+task:
+  - name: phi1
+    temporal: "F[0,7] G[0,inf]"
+    psi: [{type: point, robot: 1, op: within, center: [2.0, 4.2], radius: 0.1}]
+    funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: rho_min, t_c: 7.0}
+    transform: {beta: 2.0, B: 6.0, xi_c: 0.5}
+  - name: phi2
+    temporal: "F[0,7] G[0,inf]"
+    psi: [{type: point, robot: 2, op: within, center: [3.0, 4.2], radius: 0.1}]
+    funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: rho_min, t_c: 7.0}
+    transform: {beta: 2.0, B: 6.0, xi_c: 0.5}
+  - name: phi3
+    temporal: "G[0,inf]"
+    psi: [{type: pair, robots: [1, 2], op: at_most, distance: 1.1}]
+    funnel: {rho_max: 0.1, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
+    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+  - name: phi4
+    temporal: "G[0,inf]"
+    psi: [{type: pair, robots: [1, 2], op: at_least, distance: 0.9}]
+    funnel: {rho_max: 0.1, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
+    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+  - name: phi5
+    temporal: "G[0,inf]"
+    psi: [{type: point, robot: 1, op: outside, center: [2.5, 2.5], radius: 1.2}]
+    funnel: {rho_max: 1.0, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
+    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+  - name: phi6
+    temporal: "G[0,inf]"
+    psi: [{type: point, robot: 2, op: outside, center: [2.5, 2.5], radius: 1.2}]
+    funnel: {rho_max: 1.0, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
+    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+  - name: phi7
+    temporal: "F[0,3] G[0,inf]"
+    psi: [{type: centroid, robot: 3, others: [1, 2], op: within, radius: 0.1}]
+    funnel: {rho_max: 0.1, gamma_0: -2.0, gamma_inf: rho_min, t_c: 3.0}
+    transform: {beta: 1.0, B: 6.0, xi_c: 0.8}
+cost: {name: energy}
+base_law: {type: ppc, gain: 1.0}
+pi2:
+  iterations: 50
+  samples: 100
+  elite: 80.0
+  h: 10.0
+  cov_init: 2.0e-4
+  cov_min: 2.0e-7
+  lam: {schedule: log, start: 2.0, end: 10000.0}
+  nesterov: true
+  cov_center: new
+recording: {every: 10}

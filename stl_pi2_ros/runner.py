@@ -1,0 +1,246 @@
+"""The training loop, shared by ``stl-pi2 train`` and the ROS learner node.
+
+``Trainer`` is the protocol both use: ``ask()`` returns the next ``Batch`` (the parameter
+samples of an iteration plus the current mean policy, or the final mean alone), whoever
+simulates it hands the states and inputs back with ``tell(batch, x, u)``. ``train`` runs that
+loop with the one-process compiled rollout; the learner node runs it through the node graph.
+
+Batch layout: iteration ``k = 1..K`` simulates ``B = N + 1`` rollouts, rows ``0..N-1`` the
+samples drawn around ``theta_hat^(k-1)`` (with process noise) and row ``N`` the mean
+``theta^(k-1)`` without noise, which gives the history entry of iteration ``k - 1`` for free.
+Batch ``K + 1`` is the final mean alone.
+
+Randomness: parameter samples come from ``SeedSequence(seed, spawn_key=(0,))``; the noise of
+batch ``k`` from ``SeedSequence(seed, spawn_key=(1, k))``, so any process that knows the seed and
+the batch index draws the same noise (the simulator node does).
+
+History entry ``k`` (``k = 0..K``) describes ``theta^(k)``: its noise-free ``cost``,
+``robustness`` and ``subtask_robustness``, the ``lam`` of the iteration that produced it (0 for
+the initial policy), statistics of that iteration's sample objectives ``J`` and costs ``C``,
+and the wall time since the start.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from . import __version__
+from .pi2 import PI2, penalty
+from .scenario import Scenario
+
+
+def noise_rng(seed: int, batch_index: int) -> np.random.Generator:
+    """Generator of the process noise of batch ``batch_index`` of a run seeded with ``seed``."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index)))
+
+
+@dataclass(eq=False)
+class Batch:
+    """One batch of rollouts to simulate.
+
+    Attributes
+    ----------
+    index : int
+        1..K for training iterations, K + 1 for the final evaluation.
+    theta : (B, T, m) array
+    kff : (B, T, m) array, ``cumsum(theta)`` along time
+    n_samples : int
+        Rows ``0..n_samples-1`` are samples (noisy); the last row is the mean (noise-free).
+    lam : float
+        Penalty weight of this iteration.
+    """
+
+    index: int
+    theta: np.ndarray
+    kff: np.ndarray
+    n_samples: int
+    lam: float
+
+    @property
+    def size(self) -> int:
+        return self.theta.shape[0]
+
+
+def batch_noise(scenario: Scenario, seed: int, batch: Batch) -> np.ndarray | None:
+    """The process noise of a batch, ``(B, T, n)``, zero on the mean row; None without noise."""
+    if not scenario.has_noise or batch.n_samples == 0:
+        return None
+    w = scenario.noise(batch.n_samples, noise_rng(seed, batch.index))
+    return np.concatenate([w, np.zeros((batch.size - batch.n_samples,) + w.shape[1:])])
+
+
+@dataclass
+class TrainResult:
+    """Outcome of ``train``: the learned ``theta`` ``(T, m)``, the history and the final rollout."""
+
+    scenario: Scenario
+    base_law: str
+    seed: int
+    theta: np.ndarray
+    history: list[dict]
+    trajectory: tuple[np.ndarray, np.ndarray]
+    final: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """The JSON-serialisable ``summary.json`` content."""
+        s = self.scenario
+        return {
+            "scenario": s.name, "scenario_file": s.source, "stl": s.stl,
+            "base_law": self.base_law, "seed": self.seed, "rho_min": s.rho_min,
+            "cost_name": s.cost_name, "package_version": __version__,
+            "pi2": {k: v for k, v in vars(self.pi2_config).items()},
+            "final": self.final, "history": self.history,
+        }
+
+    pi2_config: object = None
+
+
+class Trainer:
+    """Ask/tell driver of a whole training run (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    base_law : str or None
+        'ppc', 'lin' or 'none'; None uses the scenario's.
+    seed : int
+    **pi2_overrides
+        Replace fields of the scenario's ``PI2Config`` (e.g. ``iterations``, ``samples``).
+    """
+
+    def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0, **pi2_overrides):
+        self.scenario = scenario
+        self.law = scenario.law(base_law)
+        self.seed = int(seed)
+        self.config = scenario.pi2.with_overrides(**pi2_overrides)
+        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(0,)))
+        self.pi2 = PI2(np.zeros((scenario.T, scenario.m)), self.config, rng)
+        self.history: list[dict] = []
+        self.next_index = 1
+        self._t0 = time.perf_counter()
+        self._pending: dict | None = None       # sample statistics awaiting the mean's rollout
+        self.last_samples: tuple[np.ndarray, np.ndarray] | None = None
+        self.trajectory: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def K(self) -> int:
+        return self.config.iterations
+
+    @property
+    def done(self) -> bool:
+        return self.next_index > self.K + 1
+
+    def ask(self) -> Batch:
+        """The next batch to simulate."""
+        if self.done:
+            raise RuntimeError("training is finished; no batch left to ask for")
+        k = self.next_index
+        mean = self.pi2.theta[None]
+        if k <= self.K:
+            lam = self.pi2.lam
+            samples = self.pi2.ask()
+            theta = np.concatenate([samples, mean])
+            n = samples.shape[0]
+        else:
+            lam, theta, n = 0.0, mean.copy(), 0
+        return Batch(index=k, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=n, lam=lam)
+
+    def tell(self, batch: Batch, x: np.ndarray, u: np.ndarray) -> dict:
+        """Take the simulated ``x (B, T+1, n)`` and ``u (B, T, m)`` of ``batch``.
+
+        Returns the history entry completed by this batch (that of ``theta^(k-1)``).
+        """
+        if batch.index != self.next_index:
+            raise ValueError(f"told batch {batch.index}, expected batch {self.next_index}")
+        if x.shape != (batch.size, self.scenario.T + 1, self.scenario.n) or u.shape != batch.kff.shape:
+            raise ValueError(f"batch {batch.index}: got x {x.shape} and u {u.shape}")
+        s = self.scenario
+        rho_psi = s.task.psi_robustness(x)
+        sub = s.task.subtask_robustness(rho_psi=rho_psi)
+        rho = sub.min(axis=-1)
+        C = s.cost(x, u, rho_psi=rho_psi)
+
+        k = batch.index
+        entry = {"iteration": k - 1, "cost": float(C[-1]), "robustness": float(rho[-1]),
+                 "subtask_robustness": sub[-1].tolist()}
+        entry.update(self._pending or {"lam": 0.0})
+        entry["wall_s"] = time.perf_counter() - self._t0
+        self.history.append(entry)
+        self.trajectory = (x[-1].copy(), u[-1].copy())
+        self._pending = None
+
+        if batch.n_samples:
+            N = batch.n_samples
+            J = C[:N] + penalty(rho[:N], s.rho_min, batch.lam)
+            w = self.pi2.tell(batch.theta[:N], J)
+            self.last_samples = (x[:N], u[:N])
+            self._pending = {
+                "lam": float(batch.lam),
+                "J_mean": float(np.mean(J)), "J_min": float(np.min(J)), "J_max": float(np.max(J)),
+                "C_mean": float(np.mean(C[:N])), "C_std": float(np.std(C[:N])),
+                "rho_mean": float(np.mean(rho[:N])), "rho_std": float(np.std(rho[:N])),
+                "satisfied_frac": float(np.mean(rho[:N] >= s.rho_min)),
+                "w_max": float(np.max(w)), "ess": float(1.0 / np.sum(w * w)),
+            }
+        self.next_index += 1
+        return entry
+
+    def result(self) -> TrainResult:
+        """The result once ``done``."""
+        if not self.done:
+            raise RuntimeError("training has not finished")
+        last = self.history[-1]
+        final = {"cost": last["cost"], "robustness": last["robustness"],
+                 "subtask_robustness": last["subtask_robustness"]}
+        return TrainResult(self.scenario, self.law.kind, self.seed, self.pi2.theta.copy(),
+                           self.history, self.trajectory, final, pi2_config=self.config)
+
+
+def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
+          **pi2_overrides) -> TrainResult:
+    """Learn the feedforward ``theta`` of a scenario with PPC- (or LIN-) guided PI^2.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    base_law : {'ppc', 'lin', 'none'} or None
+        None uses the scenario's.
+    seed : int
+    callback : callable, optional
+        ``callback(trainer, batch, x, u, entry)`` after each batch (progress, recording).
+    **pi2_overrides
+        E.g. ``iterations=2, samples=8``; the names of ``PI2Config`` fields and CLI flags.
+
+    Returns
+    -------
+    TrainResult
+    """
+    trainer = Trainer(scenario, base_law=base_law, seed=seed, **pi2_overrides)
+    model = scenario.model
+    while not trainer.done:
+        batch = trainer.ask()
+        x, u = model.rollout(batch.kff, batch_noise(scenario, trainer.seed, batch),
+                             trainer.law.code, trainer.law.gain)
+        entry = trainer.tell(batch, x, u)
+        if callback is not None:
+            callback(trainer, batch, x, u, entry)
+    return trainer.result()
+
+
+def evaluate(scenario: Scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,
+             seed: int = 0) -> dict:
+    """Run a learned policy ``runs`` times with the scenario's noise; mean and std of C and rho."""
+    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
+    x, u = scenario.rollout(np.broadcast_to(theta, (runs,) + theta.shape), base_law=base_law,
+                            rng=rng)
+    rho_psi = scenario.task.psi_robustness(x)
+    rho = scenario.task.robustness(rho_psi=rho_psi)
+    C = scenario.cost(x, u, rho_psi=rho_psi)
+    return {"runs": runs, "seed": seed, "noise": scenario.has_noise,
+            "cost_mean": float(C.mean()), "cost_std": float(C.std()),
+            "robustness_mean": float(rho.mean()), "robustness_std": float(rho.std()),
+            "satisfied_frac": float(np.mean(rho >= scenario.rho_min)),
+            "cost": C.tolist(), "robustness": rho.tolist()}

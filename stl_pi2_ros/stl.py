@@ -1,0 +1,448 @@
+"""Signal temporal logic: the PPC fragment, its exact robustness and its smooth gradient.
+
+The fragment (paper Eq. elementarySTL) is
+
+.. math::
+
+    \\psi := \\mu \\mid \\psi_1 \\wedge \\psi_2, \\qquad
+    \\phi := G_{[a,b]}\\psi \\mid F_{[a,b]}\\psi \\mid F_{[a,b]} G_{[c,d]}\\psi, \\qquad
+    \\varphi := \\phi_1 \\wedge \\dots \\wedge \\phi_M .
+
+Symbols
+-------
+===============  =====================  ==================================================
+paper            code                   meaning
+===============  =====================  ==================================================
+``h^mu(x)``      ``Predicate.h``        predicate function, true where ``h >= 0``
+``psi``          ``Conjunction``        non-temporal formula (conjunction of predicates)
+``phi_i``        ``Temporal``           temporal formula, one subtask
+``varphi``       ``Task``               the whole task, conjunction of the ``phi_i``
+``rho^psi(t)``   ``rho_psi``            per-time robustness of ``psi``, shape (..., T+1, M)
+``rho^varphi``   ``robustness``         robustness at time 0, shape (...)
+``T``            ``T``                  number of steps; a trace has ``T + 1`` samples
+``dt``           ``dt``                 seconds per step
+===============  =====================  ==================================================
+
+States stack the robots in order, ``x = [p_1; p_2; ...]``: robot ``i`` (1-based in files and
+STL strings, 0-based in code) owns columns ``2i, 2i+1``.
+
+Every predicate is affine in one 2-vector built from the robots' positions,
+``v(x) = sum_j w_j p_j - c``:
+
+* ``norm_le``: ``h = r - |v|`` (a robot within a disc, two robots at most ``r`` apart, a robot
+  near the centroid of others);
+* ``norm_ge``: ``h = |v| - r`` (outside a disc, at least ``r`` apart, away from a centroid);
+* ``linear``: ``h = a . v - r`` with ``c = 0`` (a half-plane; with a unit ``a`` it is the signed
+  distance to the boundary line).
+
+Decisions (see NOTES.md)
+------------------------
+* Evaluation uses the exact min/max robustness. The smooth conjunction
+  ``-ln sum_j exp(-rho_j)`` is used only by the PPC base law (``Conjunction.smooth``), both for
+  the value inside ``xi`` and its gradient, so the law acts on one differentiable function.
+  For a single predicate the two coincide.
+* The gradient of ``|v|`` at ``v = 0`` is taken as zero.
+* Time bounds are seconds. ``[a, b]`` covers the samples ``k`` with ``a <= k dt <= b`` (with a
+  1e-9 relative tolerance for rounding); ``inf`` and any bound past the horizon end at ``T``
+  (finite-trace semantics: windows are clipped to the trace). A window that starts after the
+  horizon is rejected when the task is bound to a horizon.
+* ``F[a,b] G[c,d] psi`` is ``max_{t1 in [a,b]} min_{t2 in [t1+c, t1+d]} rho^psi(t2)``, computed in
+  O(T) with suffix minima (``d = inf``) or the van Herk / Gil-Werman sliding minimum.
+"""
+
+from __future__ import annotations
+
+import math
+import re
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import ConfigError, ShapeError
+
+#: predicate kinds, as integer codes used by the compiled kernels
+NORM_LE, NORM_GE, LINEAR = 0, 1, 2
+_KIND_CODE = {"norm_le": NORM_LE, "norm_ge": NORM_GE, "linear": LINEAR}
+
+
+def _num(v: float) -> str:
+    """Format a number for STL strings: ``2.0``, ``4.2``, ``0.1``, ``inf``."""
+    v = float(v)
+    if math.isinf(v):
+        return "inf" if v > 0 else "-inf"
+    return repr(v)
+
+
+def _time(v: float) -> str:
+    """Format a time bound: ``0``, ``7``, ``2.5``, ``inf``."""
+    v = float(v)
+    if math.isinf(v):
+        return "inf"
+    return f"{v:g}"
+
+
+@dataclass(frozen=True)
+class Predicate:
+    """An affine-in-``v`` predicate ``h(x) >= 0``; see the module docstring.
+
+    Parameters
+    ----------
+    kind : {'norm_le', 'norm_ge', 'linear'}
+    weights : tuple of float, length R
+        ``w_j`` of ``v = sum_j w_j p_j - c``.
+    center : (float, float)
+        ``c`` (metres).
+    radius : float
+        ``r`` (metres); for ``linear`` the offset.
+    normal : (float, float)
+        ``a``, only for ``linear``.
+    text : str
+        The STL string of the predicate, e.g. ``|p1 - (2.0, 4.2)| <= 0.1``.
+    """
+
+    kind: str
+    weights: tuple[float, ...]
+    center: tuple[float, float]
+    radius: float
+    text: str
+    normal: tuple[float, float] = (0.0, 0.0)
+
+    def __post_init__(self):
+        if self.kind not in _KIND_CODE:
+            raise ConfigError(f"predicate kind {self.kind!r} is not one of {sorted(_KIND_CODE)}")
+        if not all(math.isfinite(w) for w in self.weights):
+            raise ConfigError(f"predicate {self.text!r}: weights must be finite")
+
+    @property
+    def code(self) -> int:
+        return _KIND_CODE[self.kind]
+
+    @property
+    def n_robots(self) -> int:
+        return len(self.weights)
+
+    # ----- constructors, one per shape of the vocabulary -----------------------------------
+    @staticmethod
+    def _w(n_robots: int, coeffs: dict[int, float]) -> tuple[float, ...]:
+        w = [0.0] * n_robots
+        for i, c in coeffs.items():
+            w[i] += c
+        return tuple(w)
+
+    @classmethod
+    def near_point(cls, robot: int, center, radius: float, n_robots: int, *, within=True):
+        """``|p_robot - c| <= r`` (``within``) or ``>= r``; ``robot`` is 0-based."""
+        c = (float(center[0]), float(center[1]))
+        op = "<=" if within else ">="
+        text = f"|p{robot + 1} - ({_num(c[0])}, {_num(c[1])})| {op} {_num(radius)}"
+        return cls("norm_le" if within else "norm_ge", cls._w(n_robots, {robot: 1.0}), c,
+                   float(radius), text)
+
+    @classmethod
+    def pair_distance(cls, i: int, j: int, distance: float, n_robots: int, *, at_most=True):
+        """``|p_i - p_j| <= d`` (``at_most``) or ``>= d``; 0-based robots."""
+        if i == j:
+            raise ConfigError(f"a pair distance needs two different robots, got {i + 1} twice")
+        op = "<=" if at_most else ">="
+        text = f"|p{i + 1} - p{j + 1}| {op} {_num(distance)}"
+        return cls("norm_le" if at_most else "norm_ge", cls._w(n_robots, {i: 1.0, j: -1.0}),
+                   (0.0, 0.0), float(distance), text)
+
+    @classmethod
+    def near_centroid(cls, robot: int, others, radius: float, n_robots: int, *, within=True):
+        """``|p_robot - mean(p_others)| <= r`` (``within``) or ``>= r``; 0-based robots."""
+        others = [int(o) for o in others]
+        if not others or robot in others or len(set(others)) != len(others):
+            raise ConfigError(
+                f"centroid predicate: 'others' must be distinct robots other than {robot + 1}, "
+                f"got {[o + 1 for o in others]}")
+        coeffs = {robot: 1.0}
+        for o in others:
+            coeffs[o] = -1.0 / len(others)
+        op = "<=" if within else ">="
+        names = " + ".join(f"p{o + 1}" for o in others)
+        cen = f"({names})/{len(others)}" if len(others) > 1 else names
+        text = f"|p{robot + 1} - {cen}| {op} {_num(radius)}"
+        return cls("norm_le" if within else "norm_ge", cls._w(n_robots, coeffs), (0.0, 0.0),
+                   float(radius), text)
+
+    @classmethod
+    def halfplane(cls, robot: int, normal, offset: float, n_robots: int):
+        """``a . p_robot >= offset``; 0-based robot."""
+        a = (float(normal[0]), float(normal[1]))
+        if a == (0.0, 0.0):
+            raise ConfigError("half-plane normal must not be (0, 0)")
+        text = f"{_num(a[0])}*p{robot + 1}.x + {_num(a[1])}*p{robot + 1}.y >= {_num(offset)}"
+        return cls("linear", cls._w(n_robots, {robot: 1.0}), (0.0, 0.0), float(offset), text,
+                   normal=a)
+
+    # ----- evaluation ----------------------------------------------------------------------
+    def _v(self, x: np.ndarray) -> np.ndarray:
+        p = x.reshape(x.shape[:-1] + (self.n_robots, 2))
+        return np.einsum("...jk,j->...k", p, np.asarray(self.weights)) - np.asarray(self.center)
+
+    def h(self, x: np.ndarray) -> np.ndarray:
+        """Predicate value for states ``x`` of shape ``(..., n)``; returns ``(...)``."""
+        x = np.asarray(x, dtype=float)
+        if x.shape[-1] != 2 * self.n_robots:
+            raise ShapeError(f"expected states with {2 * self.n_robots} columns, got {x.shape}")
+        v = self._v(x)
+        if self.kind == "linear":
+            return v @ np.asarray(self.normal) - self.radius
+        d = np.sqrt(np.sum(v * v, axis=-1))
+        return self.radius - d if self.kind == "norm_le" else d - self.radius
+
+    def grad(self, x: np.ndarray) -> np.ndarray:
+        """Analytic gradient ``dh/dx`` of shape ``(..., n)``."""
+        x = np.asarray(x, dtype=float)
+        v = self._v(x)
+        if self.kind == "linear":
+            dv = np.broadcast_to(np.asarray(self.normal), v.shape)
+        else:
+            d = np.sqrt(np.sum(v * v, axis=-1, keepdims=True))
+            unit = np.divide(v, d, out=np.zeros_like(v), where=d > 0)
+            dv = -unit if self.kind == "norm_le" else unit
+        g = np.asarray(self.weights)[:, None] * dv[..., None, :]
+        return g.reshape(x.shape)
+
+
+@dataclass(frozen=True)
+class Conjunction:
+    """A non-temporal formula ``psi = mu_1 and ... and mu_P``."""
+
+    predicates: tuple[Predicate, ...]
+
+    def __post_init__(self):
+        if not self.predicates:
+            raise ConfigError("a non-temporal formula needs at least one predicate")
+        if len({p.n_robots for p in self.predicates}) != 1:
+            raise ConfigError("all predicates of a formula must refer to the same robot count")
+
+    @property
+    def text(self) -> str:
+        return " & ".join(f"({p.text})" for p in self.predicates)
+
+    def robustness(self, x: np.ndarray) -> np.ndarray:
+        """Exact robustness ``min_j h_j(x)``, shape ``x.shape[:-1]``."""
+        return np.min(np.stack([p.h(x) for p in self.predicates]), axis=0)
+
+    def smooth(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Smooth under-approximation and its gradient.
+
+        .. math:: \\tilde\\rho = -\\ln \\sum_j e^{-h_j(x)}, \\qquad
+                  \\nabla\\tilde\\rho = \\sum_j \\mathrm{softmax}(-h)_j \\nabla h_j
+
+        Returns ``(rho, grad)`` with shapes ``(...)`` and ``(..., n)``. A single predicate
+        returns ``h`` itself.
+        """
+        h = np.stack([p.h(x) for p in self.predicates])          # (P, ...)
+        g = np.stack([p.grad(x) for p in self.predicates])       # (P, ..., n)
+        if len(self.predicates) == 1:
+            return h[0], g[0]
+        return smooth_min(h, g)
+
+
+def smooth_min(h: np.ndarray, g: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``-ln sum_j exp(-h_j)`` over axis 0 and its gradient from the parts' gradients ``g``.
+
+    Computed stably as ``m - ln sum_j exp(-(h_j - m))`` with ``m = min_j h_j``.
+    """
+    m = np.min(h, axis=0)
+    e = np.exp(-(h - m))
+    s = np.sum(e, axis=0)
+    rho = m - np.log(s)
+    wts = e / s
+    return rho, np.sum(wts[..., None] * g, axis=0)
+
+
+_TEMPORAL_RE = re.compile(
+    r"^\s*(?P<op1>[FG])\s*\[\s*(?P<a>[^,\]]+)\s*,\s*(?P<b>[^\]]+)\]"
+    r"(?:\s*(?P<op2>G)\s*\[\s*(?P<c>[^,\]]+)\s*,\s*(?P<d>[^\]]+)\])?\s*$")
+
+
+def _parse_time(s: str, what: str) -> float:
+    s = s.strip().lower()
+    if s in ("inf", "infinity", "+inf", "oo"):
+        return math.inf
+    try:
+        v = float(s)
+    except ValueError:
+        raise ConfigError(f"temporal bound {what}={s!r} is not a number or 'inf'") from None
+    return v
+
+
+@dataclass(frozen=True)
+class Temporal:
+    """A temporal formula: ``G[a,b] psi``, ``F[a,b] psi`` or ``F[a,b] G[c,d] psi``.
+
+    Parameters
+    ----------
+    op : {'G', 'F', 'FG'}
+    a, b : float
+        Outer bounds in seconds; ``b`` may be ``inf``.
+    psi : Conjunction
+    c, d : float
+        Inner ``G`` bounds of ``FG`` in seconds; ``d`` may be ``inf``.
+    """
+
+    op: str
+    a: float
+    b: float
+    psi: Conjunction
+    c: float = 0.0
+    d: float = 0.0
+
+    def __post_init__(self):
+        if self.op not in ("G", "F", "FG"):
+            raise ConfigError(f"temporal operator {self.op!r} is not one of 'G', 'F', 'FG'")
+        for name, lo, hi in (("[a,b]", self.a, self.b), ("[c,d]", self.c, self.d)):
+            if not (math.isfinite(lo) and lo >= 0 and hi >= lo):
+                raise ConfigError(f"time bounds {name} = [{lo}, {hi}] must satisfy 0 <= lo <= hi")
+
+    @classmethod
+    def parse(cls, spec: str, psi: Conjunction) -> "Temporal":
+        """Build from a string such as ``'F[0,7] G[0,inf]'`` or ``'G[0, 10]'``."""
+        m = _TEMPORAL_RE.match(spec)
+        if not m:
+            raise ConfigError(
+                f"temporal operator {spec!r} is not of the form 'G[a,b]', 'F[a,b]' or "
+                f"'F[a,b] G[c,d]'")
+        a, b = _parse_time(m["a"], "a"), _parse_time(m["b"], "b")
+        if m["op2"]:
+            if m["op1"] != "F":
+                raise ConfigError(f"nested operator {spec!r}: only F[a,b] G[c,d] is supported")
+            return cls("FG", a, b, psi, _parse_time(m["c"], "c"), _parse_time(m["d"], "d"))
+        return cls(m["op1"], a, b, psi)
+
+    @property
+    def prefix(self) -> str:
+        s = f"{self.op[0]}[{_time(self.a)},{_time(self.b)}]"
+        if self.op == "FG":
+            s += f" G[{_time(self.c)},{_time(self.d)}]"
+        return s
+
+    @property
+    def text(self) -> str:
+        return f"{self.prefix} {self.psi.text}"
+
+    @property
+    def is_eventually(self) -> bool:
+        return self.op in ("F", "FG")
+
+    def window(self, dt: float, T: int) -> tuple[int, int, int, int]:
+        """Sample-index bounds ``(lo, hi, clo, chi)`` of the outer and inner windows.
+
+        ``chi`` is an offset; ``-1`` stands for ``inf`` (to the end of the trace).
+        """
+        lo, hi = _index_range(self.a, self.b, dt, T, self.text)
+        if self.op != "FG":
+            return lo, hi, 0, 0
+        clo = _index_lo(self.c, dt)
+        chi = -1 if math.isinf(self.d) else _index_hi(self.d, dt)
+        if lo + clo > T:
+            raise ConfigError(f"{self.text}: the inner window starts after the horizon")
+        return lo, hi, clo, chi
+
+    def robustness_from_psi(self, r: np.ndarray, dt: float) -> np.ndarray:
+        """Robustness at time 0 from the per-time robustness ``r`` of ``psi``, ``(..., T+1)``."""
+        T = r.shape[-1] - 1
+        lo, hi, clo, chi = self.window(dt, T)
+        if self.op == "G":
+            return np.min(r[..., lo:hi + 1], axis=-1)
+        if self.op == "F":
+            return np.max(r[..., lo:hi + 1], axis=-1)
+        # inner[s] = min r[s+clo : s+chi+1] (clipped to the trace), for s = lo..hi
+        if chi < 0:
+            suffix = np.minimum.accumulate(r[..., ::-1], axis=-1)[..., ::-1]
+            inner = suffix[..., lo + clo:]
+        else:
+            inner = sliding_min(r[..., lo + clo:], chi - clo + 1)
+        n = hi - lo + 1
+        return np.max(inner[..., :n], axis=-1)
+
+
+def _index_lo(a: float, dt: float) -> int:
+    return int(math.ceil(a / dt - 1e-9))
+
+
+def _index_hi(b: float, dt: float) -> int:
+    return int(math.floor(b / dt + 1e-9))
+
+
+def _index_range(a: float, b: float, dt: float, T: int, what: str) -> tuple[int, int]:
+    lo = _index_lo(a, dt)
+    hi = T if math.isinf(b) else min(_index_hi(b, dt), T)
+    if lo > T:
+        raise ConfigError(f"{what}: window [{a}, {b}] s starts after the horizon {T * dt} s")
+    if hi < lo:
+        raise ConfigError(f"{what}: window [{a}, {b}] s holds no sample at dt = {dt} s")
+    return lo, hi
+
+
+def sliding_min(r: np.ndarray, w: int) -> np.ndarray:
+    """``out[..., s] = min(r[..., s:s+w])`` along the last axis, windows clipped at the end.
+
+    Van Herk / Gil-Werman: block-wise prefix and suffix minima, O(len) for any ``w``.
+    """
+    if w < 1:
+        raise ValueError(f"window width must be >= 1, got {w}")
+    L = r.shape[-1]
+    if w == 1 or L == 0:
+        return r.copy()
+    nb = -(-L // w)
+    pad = nb * w - L + w                      # one extra block of +inf for the clipped end
+    rp = np.concatenate([r, np.full(r.shape[:-1] + (pad,), np.inf)], axis=-1)
+    blocks = rp.reshape(r.shape[:-1] + (nb + 1, w))
+    g = np.minimum.accumulate(blocks, axis=-1).reshape(rp.shape)          # prefix within block
+    hs = np.minimum.accumulate(blocks[..., ::-1], axis=-1)[..., ::-1].reshape(rp.shape)
+    return np.minimum(hs[..., :L], g[..., w - 1:w - 1 + L])
+
+
+@dataclass(frozen=True)
+class Task:
+    """The conjunction of temporal formulas, ``varphi = phi_1 and ... and phi_M``.
+
+    ``dt`` binds time bounds (seconds) to sample indices.
+    """
+
+    subtasks: tuple[Temporal, ...]
+    dt: float
+    T: int
+    n_robots: int = field(default=0)
+
+    def __post_init__(self):
+        if not self.subtasks:
+            raise ConfigError("a task needs at least one temporal formula")
+        for s in self.subtasks:
+            s.window(self.dt, self.T)          # rejects windows outside the horizon
+
+    @property
+    def M(self) -> int:
+        return len(self.subtasks)
+
+    @property
+    def text(self) -> str:
+        return " & ".join(f"({s.text})" if len(self.subtasks) > 1 else s.text
+                          for s in self.subtasks)
+
+    def _check(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.ndim < 2 or x.shape[-2] != self.T + 1:
+            raise ShapeError(f"expected states of shape (..., {self.T + 1}, n), got {x.shape}")
+        return x
+
+    def psi_robustness(self, x) -> np.ndarray:
+        """Per-time exact robustness of each subtask's ``psi``: ``(..., T+1, n) -> (..., T+1, M)``."""
+        x = self._check(x)
+        return np.stack([s.psi.robustness(x) for s in self.subtasks], axis=-1)
+
+    def subtask_robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
+        """Robustness of each ``phi_i`` at time 0, shape ``(..., M)``."""
+        if rho_psi is None:
+            rho_psi = self.psi_robustness(x)
+        return np.stack([s.robustness_from_psi(rho_psi[..., i], self.dt)
+                         for i, s in enumerate(self.subtasks)], axis=-1)
+
+    def robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
+        """Robustness of the task at time 0, ``min_i rho^{phi_i}``, shape ``(...)``."""
+        return np.min(self.subtask_robustness(x, rho_psi=rho_psi), axis=-1)
