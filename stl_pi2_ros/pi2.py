@@ -179,9 +179,10 @@ def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_mi
     theta : (T, m) array
     cov : (T, m, m) array
     """
-    theta = np.einsum("n,ntm->tm", w, samples)
+    theta = np.tensordot(w, samples, axes=1)
     d = samples - (theta if center is None else center)
-    cov = cov_min + np.einsum("n,nti,ntj->tij", w, d, d)
+    dw = (np.sqrt(w)[:, None, None] * d).transpose(1, 0, 2)          # (T, N, m)
+    cov = cov_min + np.matmul(dw.transpose(0, 2, 1), dw)
     return theta, cov
 
 
@@ -238,7 +239,7 @@ class PI2:
         T, m = self.theta.shape
         L = _sqrt_cov(self.cov)
         z = self.rng.standard_normal((N, T, m))
-        return self.theta_hat + np.einsum("tij,ntj->nti", L, z)
+        return self.theta_hat + np.matmul(L, z.transpose(1, 2, 0)).transpose(2, 0, 1)
 
     def tell(self, samples: np.ndarray, J: np.ndarray) -> np.ndarray:
         """Update from the samples of ``ask`` and their objectives; return the weights."""

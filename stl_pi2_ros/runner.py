@@ -123,6 +123,8 @@ class Trainer:
         self._t0 = time.perf_counter()
         self._pending: dict | None = None       # sample statistics awaiting the mean's rollout
         self.last_samples: tuple[np.ndarray, np.ndarray] | None = None
+        #: the samples (x, u) of the iteration that produced the latest history entry
+        self.entry_samples: tuple[np.ndarray, np.ndarray] | None = None
         self.trajectory: tuple[np.ndarray, np.ndarray] | None = None
 
     @property
@@ -171,6 +173,8 @@ class Trainer:
         self.history.append(entry)
         self.trajectory = (x[-1].copy(), u[-1].copy())
         self._pending = None
+        self.entry_samples = self.last_samples
+        self.last_samples = None
 
         if batch.n_samples:
             N = batch.n_samples

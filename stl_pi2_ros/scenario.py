@@ -222,19 +222,13 @@ class Scenario:
     def model(self) -> Model:
         """The flat arrays the compiled kernels use (built once)."""
         if not self._model:
-            preds = [p for s in self.subtasks for p in s.formula.psi.predicates]
-            starts = np.cumsum([0] + [len(s.formula.psi.predicates) for s in self.subtasks])
+            f = self.task.flat
             t = np.arange(self.T + 1) * self.dt
             F = drift_matrix(self.R, self.coupling, self.graph)
             self._model.append(Model(
                 x0=self.x0.copy(), dt=self.dt, T=self.T, F=F, has_drift=bool(np.any(F != 0)),
                 umax=self.input_bound.astype(float),
-                kind=np.array([p.code for p in preds], dtype=np.int64),
-                W=np.array([p.weights for p in preds], dtype=float),
-                C=np.array([p.center for p in preds], dtype=float),
-                Rr=np.array([p.radius for p in preds], dtype=float),
-                A=np.array([p.normal for p in preds], dtype=float),
-                sub_start=starts.astype(np.int64),
+                kind=f.kind, W=f.W, C=f.C, Rr=f.Rr, A=f.A, sub_start=f.sub_start,
                 gamma=np.ascontiguousarray(
                     np.stack([s.funnel.gamma(t) for s in self.subtasks], axis=-1)),
                 rho_max=np.array([s.funnel.rho_max for s in self.subtasks]),

@@ -57,6 +57,7 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit, prange
 
 from .errors import ConfigError, ShapeError
 
@@ -415,6 +416,7 @@ class Task:
             raise ConfigError("a task needs at least one temporal formula")
         for s in self.subtasks:
             s.window(self.dt, self.T)          # rejects windows outside the horizon
+        object.__setattr__(self, "flat", FlatPredicates.of(self))
 
     @property
     def M(self) -> int:
@@ -432,9 +434,18 @@ class Task:
         return x
 
     def psi_robustness(self, x) -> np.ndarray:
-        """Per-time exact robustness of each subtask's ``psi``: ``(..., T+1, n) -> (..., T+1, M)``."""
+        """Per-time exact robustness of each subtask's ``psi``: ``(..., T+1, n) -> (..., T+1, M)``.
+
+        Compiled (``_psi_kernel``); ``Conjunction.robustness`` is the readable numpy version.
+        """
         x = self._check(x)
-        return np.stack([s.psi.robustness(x) for s in self.subtasks], axis=-1)
+        f = self.flat
+        if x.shape[-1] != f.W.shape[1] * 2:
+            raise ShapeError(f"expected {f.W.shape[1] * 2} state columns, got {x.shape}")
+        xb = np.ascontiguousarray(x.reshape((-1,) + x.shape[-2:]))
+        out = np.empty(xb.shape[:2] + (self.M,))
+        _psi_kernel(xb, f.kind, f.W, f.C, f.Rr, f.A, f.sub_start, out)
+        return out.reshape(x.shape[:-1] + (self.M,))
 
     def subtask_robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
         """Robustness of each ``phi_i`` at time 0, shape ``(..., M)``."""
@@ -446,3 +457,68 @@ class Task:
     def robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
         """Robustness of the task at time 0, ``min_i rho^{phi_i}``, shape ``(...)``."""
         return np.min(self.subtask_robustness(x, rho_psi=rho_psi), axis=-1)
+
+
+@dataclass(frozen=True, eq=False)
+class FlatPredicates:
+    """All predicates of a task as flat arrays, ordered by subtask (for compiled kernels).
+
+    ``kind (P,)``, ``W (P, R)``, ``C (P, 2)``, ``Rr (P,)`` (radius or offset), ``A (P, 2)``
+    (half-plane normal) and ``sub_start (M+1,)``: subtask ``i`` owns rows
+    ``sub_start[i]:sub_start[i+1]``.
+    """
+
+    kind: np.ndarray
+    W: np.ndarray
+    C: np.ndarray
+    Rr: np.ndarray
+    A: np.ndarray
+    sub_start: np.ndarray
+
+    @classmethod
+    def of(cls, task: "Task") -> "FlatPredicates":
+        preds = [p for s in task.subtasks for p in s.psi.predicates]
+        R = preds[0].n_robots
+        if any(p.n_robots != R for p in preds):
+            raise ConfigError("all predicates of a task must refer to the same robot count")
+        starts = np.cumsum([0] + [len(s.psi.predicates) for s in task.subtasks])
+        return cls(kind=np.array([p.code for p in preds], dtype=np.int64),
+                   W=np.array([p.weights for p in preds], dtype=float),
+                   C=np.array([p.center for p in preds], dtype=float),
+                   Rr=np.array([p.radius for p in preds], dtype=float),
+                   A=np.array([p.normal for p in preds], dtype=float),
+                   sub_start=starts.astype(np.int64))
+
+
+@njit(cache=True)
+def predicate_value(x, j, kind, W, C, Rr, A):
+    """``h_j(x)`` of one state ``x (n,)``, the same arithmetic as the PPC kernel."""
+    vx = -C[j, 0]
+    vy = -C[j, 1]
+    for r in range(W.shape[1]):
+        w = W[j, r]
+        if w != 0.0:
+            vx += w * x[2 * r]
+            vy += w * x[2 * r + 1]
+    k = kind[j]
+    if k == LINEAR:
+        return A[j, 0] * vx + A[j, 1] * vy - Rr[j]
+    d = np.sqrt(vx * vx + vy * vy)
+    if k == NORM_LE:
+        return Rr[j] - d
+    return d - Rr[j]
+
+
+@njit(cache=True, parallel=True)
+def _psi_kernel(x, kind, W, C, Rr, A, sub_start, out):
+    B, S, _ = x.shape
+    M = sub_start.shape[0] - 1
+    for b in prange(B):
+        for t in range(S):
+            for i in range(M):
+                r = np.inf
+                for j in range(sub_start[i], sub_start[i + 1]):
+                    h = predicate_value(x[b, t], j, kind, W, C, Rr, A)
+                    if h < r:
+                        r = h
+                out[b, t, i] = r

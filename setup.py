@@ -1,0 +1,49 @@
+"""ament_python package stl_pi2_ros; also a plain pip-installable Python package."""
+
+from glob import glob
+
+from setuptools import find_packages, setup
+
+package_name = "stl_pi2_ros"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*", "benchmarks"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config", glob("config/*.yaml") + glob("config/*.json")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+    ],
+    python_requires=">=3.10",
+    install_requires=[
+        "setuptools",
+        "numpy>=1.24",
+        "scipy>=1.10",
+        "numba>=0.58",
+        "PyYAML>=6.0",
+        "mcap>=1.1",
+        "mcap-ros2-support>=0.5",
+        "rosbags>=0.10.4",
+        "zstandard>=0.21",
+        "matplotlib>=3.6",
+        "tqdm>=4.60",
+    ],
+    extras_require={"test": ["pytest>=7", "hypothesis>=6.80"]},
+    zip_safe=True,
+    maintainer="Peter Hansen",
+    maintainer_email="peter.hansen@stl-pi2-ros.org",
+    description="PPC-guided PI^2 policy improvement for signal temporal logic tasks, "
+                "as ROS 2 Jazzy nodes and a one-process CLI",
+    license="Apache-2.0",
+    tests_require=["pytest"],
+    entry_points={
+        "console_scripts": [
+            "stl-pi2 = stl_pi2_ros.cli:main",
+            "simulator = stl_pi2_ros.nodes.simulator:main",
+            "controller = stl_pi2_ros.nodes.controller:main",
+            "learner = stl_pi2_ros.nodes.learner:main",
+        ],
+    },
+)

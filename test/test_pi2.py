@@ -1,0 +1,150 @@
+"""PI^2: weights, the update by hand, Nesterov, covariance adaptation, determinism."""
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from stl_pi2_ros.errors import ConfigError
+from stl_pi2_ros.pi2 import PI2, PI2Config, nesterov_alpha, penalty, update, weights
+
+
+def test_update_by_hand_on_three_rollouts():
+    J = np.array([1.0, 2.0, 3.0])
+    # elite 50 %: J_eps = median = 2, so Jbar = 10 (J - 1) / (2 - 1) = [0, 10, 20]
+    w = weights(J, h=10.0, elite=50.0)
+    e = np.array([1.0, math.exp(-10), math.exp(-20)])
+    np.testing.assert_allclose(w, e / e.sum(), rtol=1e-14)
+    samples = np.array([0.0, 1.0, 2.0]).reshape(3, 1, 1)       # N = 3, T = 1, m = 1
+    theta, cov = update(samples, w, None, np.array([[0.5]]))
+    mean = (0 * e[0] + 1 * e[1] + 2 * e[2]) / e.sum()
+    assert theta[0, 0] == pytest.approx(mean, rel=1e-14)
+    var = sum(wi * (s - mean) ** 2 for wi, s in zip(e / e.sum(), [0.0, 1.0, 2.0]))
+    assert cov[0, 0, 0] == pytest.approx(0.5 + var, rel=1e-12)
+    # centred on the old mean 1.0 instead
+    _, cov_old = update(samples, w, np.array([[1.0]]), np.array([[0.5]]))
+    var_old = sum(wi * (s - 1.0) ** 2 for wi, s in zip(e / e.sum(), [0.0, 1.0, 2.0]))
+    assert cov_old[0, 0, 0] == pytest.approx(0.5 + var_old, rel=1e-12)
+
+
+def test_best_sample_gets_the_largest_weight():
+    J = np.array([5.0, 1.0, 3.0, 9.0])
+    w = weights(J)
+    assert np.argmax(w) == 1 and np.argmin(w) == 3
+    assert w.sum() == pytest.approx(1.0)
+
+
+# costs on a grid of 1/8 so that a shift is exact in floating point
+costs = arrays(np.float64, st.integers(2, 30), elements=st.integers(-8000, 8000).map(lambda k: k / 8))
+
+
+@settings(max_examples=200, deadline=None)
+@given(costs, st.integers(-10000, 10000).map(float), st.sampled_from([0.25, 0.5, 2.0, 64.0]),
+       st.floats(1.0, 100.0))
+def test_weights_invariant_to_shift_and_scale(J, c, a, elite):
+    w = weights(J, elite=elite)
+    np.testing.assert_allclose(weights(J + c, elite=elite), w, atol=1e-9)
+    np.testing.assert_allclose(weights(a * J, elite=elite), w, atol=1e-9)
+    assert np.all(w >= 0) and w.sum() == pytest.approx(1.0)
+
+
+def test_ties_at_the_minimum_and_all_equal():
+    # 80 % of the samples tie at the minimum: J_eps == J_min, fall back to J_max - J_min
+    J = np.array([1.0] * 8 + [2.0, 3.0])
+    w = weights(J, h=10.0, elite=50.0)
+    e = np.exp(-10 * (J - 1.0) / 2.0)
+    np.testing.assert_allclose(w, e / e.sum())
+    np.testing.assert_allclose(weights(np.full(5, 4.2)), np.full(5, 0.2))
+
+
+def test_nan_policy():
+    J = np.array([1.0, np.nan, 3.0, np.inf])
+    with pytest.warns(RuntimeWarning, match=r"\[1, 3\]"):
+        w = weights(J)
+    assert w[1] == 0 and w[3] == 0 and w.sum() == pytest.approx(1.0)
+    with pytest.raises(ValueError, match="NaN"):
+        weights(np.array([np.nan, np.nan]))
+
+
+def test_penalty():
+    assert penalty(0.06, 0.05, 100.0) == 0.0
+    assert penalty(0.05, 0.05, 100.0) == 0.0
+    assert penalty(-0.95, 0.05, 2.0) == pytest.approx(2.0)        # 2 * 1^3
+    assert penalty(-0.15, 0.05, 10.0) == pytest.approx(10.0 * 0.2 ** 3)
+    np.testing.assert_allclose(penalty(np.array([0.0, 1.0]), 0.5, 8.0), [1.0, 0.0])
+
+
+def test_lam_schedules():
+    c = PI2Config(iterations=5, lam_start=2.0, lam_end=2000.0)
+    np.testing.assert_allclose(c.lam_values(), 2.0 * 10.0 ** (np.arange(5) * 3 / 4))
+    c = PI2Config(iterations=3, lam_schedule="linear", lam_start=2.0, lam_end=50000.0)
+    np.testing.assert_allclose(c.lam_values(), [2.0, 25001.0, 50000.0])
+
+
+def test_nesterov_sequence_and_point():
+    assert nesterov_alpha(1.0) == pytest.approx((1 + math.sqrt(5)) / 2)
+    cfg = PI2Config(iterations=3, samples=2, cov_init=1e-2, cov_min=0.0, nesterov=True)
+    opt = PI2(np.zeros((1, 1)), cfg, np.random.default_rng(0))
+    s1 = np.array([1.0, 3.0]).reshape(2, 1, 1)
+    opt.tell(s1, np.array([0.0, 0.0]))                   # equal costs: mean 2, alpha 1 -> no momentum
+    assert opt.theta[0, 0] == pytest.approx(2.0) and opt.theta_hat[0, 0] == pytest.approx(2.0)
+    a1 = opt.alpha
+    s2 = np.array([4.0, 6.0]).reshape(2, 1, 1)
+    opt.tell(s2, np.array([0.0, 0.0]))                   # mean 5
+    a2 = nesterov_alpha(a1)
+    assert opt.theta_hat[0, 0] == pytest.approx(5.0 + (a1 - 1) * (5.0 - 2.0) / a2)
+    off = PI2(np.zeros((1, 1)), PI2Config(iterations=3, samples=2, nesterov=False),
+              np.random.default_rng(0))
+    off.tell(s1, np.zeros(2))
+    off.tell(s2, np.zeros(2))
+    assert off.theta_hat[0, 0] == off.theta[0, 0] == pytest.approx(5.0)
+
+
+def test_samples_use_the_current_covariance():
+    cfg = PI2Config(iterations=2, samples=20000, cov_init=1.0, cov_min=0.0, nesterov=False)
+    opt = PI2(np.zeros((1, 2)), cfg, np.random.default_rng(1))
+    opt.cov = np.array([[[0.04, 0.01], [0.01, 0.09]]])
+    s = opt.ask()
+    np.testing.assert_allclose(np.cov(s[:, 0].T), opt.cov[0], atol=4e-3)
+    assert s.shape == (20000, 1, 2)
+
+
+def test_pi2_is_deterministic_for_a_seed():
+    cfg = PI2Config(iterations=3, samples=10)
+    def run(seed):
+        opt = PI2(np.zeros((4, 2)), cfg, np.random.default_rng(seed))
+        out = []
+        while not opt.done:
+            s = opt.ask()
+            opt.tell(s, np.sum(s ** 2, axis=(1, 2)))
+            out.append(opt.theta.copy())
+        return np.array(out)
+    np.testing.assert_array_equal(run(3), run(3))
+    assert not np.array_equal(run(3), run(4))
+
+
+def test_pi2_minimises_a_quadratic():
+    cfg = PI2Config(iterations=40, samples=30, cov_init=1.0, cov_min=1e-6, elite=50.0,
+                    nesterov=False)
+    opt = PI2(np.zeros((1, 2)), cfg, np.random.default_rng(2))
+    target = np.array([1.5, -0.5])
+    while not opt.done:
+        s = opt.ask()
+        opt.tell(s, np.sum((s[:, 0] - target) ** 2, axis=1))
+    np.testing.assert_allclose(opt.theta[0], target, atol=0.05)
+
+
+@pytest.mark.parametrize("kw, key", [
+    (dict(iterations=0), "iterations"), (dict(samples=1), "samples"), (dict(elite=0.0), "elite"),
+    (dict(cov_init=-1.0), "cov_init"), (dict(lam_schedule="exp"), "lam_schedule"),
+    (dict(cov_center="mid"), "cov_center"), (dict(nesterov="yes"), "nesterov"),
+])
+def test_config_validation(kw, key):
+    with pytest.raises(ConfigError, match=f"pi2.{key}"):
+        PI2Config(**kw)
+    with pytest.raises(ConfigError, match="unknown PI2 setting"):
+        PI2Config().with_overrides(itterations=3)

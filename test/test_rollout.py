@@ -1,0 +1,94 @@
+"""The compiled rollout against loop-based reference code, and its bit-level consistency."""
+
+import numpy as np
+import pytest
+
+import reference
+from stl_pi2_ros.control_laws import LAW_LIN, LAW_NONE, LAW_PPC
+from stl_pi2_ros.runner import noise_rng
+
+
+@pytest.mark.parametrize("law", ["ppc", "lin", "none"])
+def test_fused_rollout_matches_loop_reference(consensus, law):
+    rng = np.random.default_rng(5)
+    theta = rng.normal(scale=0.01, size=(consensus.T, consensus.m))
+    noise = rng.normal(scale=0.2, size=(consensus.T, consensus.n))
+    steps = 60
+    code = {"ppc": LAW_PPC, "lin": LAW_LIN, "none": LAW_NONE}[law]
+    x, u = consensus.model.rollout(np.cumsum(theta, 0)[None], noise[None], code)
+    xr, ur = reference.rollout(consensus, theta, law, noise, steps=steps)
+    np.testing.assert_allclose(x[0, :steps + 1], xr, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(u[0, :steps], ur, rtol=0, atol=1e-12)
+
+
+@pytest.mark.slow
+def test_full_horizon_matches_reference_within_closed_loop_tolerance(consensus):
+    # NOTES 14: summation order differences grow to ~1e-3 over 1000 steps
+    x, u = consensus.rollout()
+    xr, ur = reference.rollout(consensus, np.zeros((consensus.T, consensus.m)))
+    np.testing.assert_allclose(x[0], xr, atol=2e-2)
+    assert abs(float(consensus.task.robustness(x[0]) - consensus.task.robustness(xr))) < 1e-2
+
+
+def test_stepwise_entry_points_reproduce_the_fused_rollout_bitwise(consensus):
+    """The node graph (per-robot commands, then integrate) gives the runner's exact bits."""
+    rng = np.random.default_rng(6)
+    B = 5
+    kff = np.cumsum(rng.normal(scale=0.01, size=(B, consensus.T, consensus.m)), axis=1)
+    noise = rng.normal(scale=0.2, size=(B, consensus.T, consensus.n))
+    x_fused, u_fused = consensus.model.rollout(kff, noise, LAW_PPC)
+    m = consensus.model
+    x = np.empty_like(x_fused)
+    x[:, 0] = consensus.x0
+    for t in range(consensus.T):
+        u = np.concatenate([m.commands(x[:, t], t, kff[:, t], LAW_PPC, robots=(r, r + 1))
+                            for r in range(consensus.R)], axis=1)
+        np.testing.assert_array_equal(u, u_fused[:, t])
+        x[:, t + 1] = m.integrate(x[:, t], u, noise[:, t])
+    np.testing.assert_array_equal(x, x_fused)
+
+
+def test_batch_rows_are_independent(consensus):
+    rng = np.random.default_rng(7)
+    kff = np.cumsum(rng.normal(scale=0.01, size=(4, consensus.T, consensus.m)), axis=1)
+    xb, ub = consensus.model.rollout(kff, None, LAW_PPC)
+    for b in range(4):
+        x1, u1 = consensus.model.rollout(kff[b:b + 1], None, LAW_PPC)
+        np.testing.assert_array_equal(x1[0], xb[b])
+
+
+def test_input_bound_holds_everywhere(consensus):
+    rng = np.random.default_rng(8)
+    theta = rng.normal(scale=0.2, size=(3, consensus.T, consensus.m))
+    x, u = consensus.rollout(theta)
+    speed = np.hypot(u[..., 0::2], u[..., 1::2])
+    assert speed.max() <= 1.0 + 1e-12
+    assert x.shape == (3, consensus.T + 1, consensus.n) and u.shape == (3, consensus.T, consensus.m)
+
+
+def test_base_law_alone_calibration_point(consensus):
+    """NOTES 12: the choices of this package give rho = -2.376, C = 4.951 (paper: -2.39, 4.87)."""
+    x, u = consensus.rollout()
+    assert float(consensus.task.robustness(x)[0]) == pytest.approx(-2.376, abs=1e-3)
+    assert float(consensus.cost(x, u)[0]) == pytest.approx(4.951, abs=1e-3)
+
+
+def test_rollout_rng_and_shapes(navigation_noisy):
+    s = navigation_noisy
+    x1, _ = s.rollout(batch=3, rng=np.random.default_rng(1))
+    x2, _ = s.rollout(batch=3, rng=np.random.default_rng(1))
+    x3, _ = s.rollout(batch=3)
+    np.testing.assert_array_equal(x1, x2)
+    assert not np.allclose(x1, x3)
+    assert np.allclose(x3[0], x3[1])       # no rng: no noise
+    # per-step spread of the noise: dt * std per step (velocity noise)
+    w = s.noise(2000, noise_rng(0, 1))
+    assert w.std() == pytest.approx(0.2, rel=0.02)
+
+
+def test_rollout_shape_errors(consensus):
+    from stl_pi2_ros.errors import ShapeError
+    with pytest.raises(ShapeError):
+        consensus.rollout(np.zeros((5, 6)))
+    with pytest.raises(ShapeError):
+        consensus.model.rollout(np.zeros((2, consensus.T, 4)), None, LAW_PPC)

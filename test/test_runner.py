@@ -1,0 +1,67 @@
+"""The training loop: batch layout, history, determinism, evaluation."""
+
+import numpy as np
+import pytest
+
+from stl_pi2_ros import Trainer, evaluate, train
+from stl_pi2_ros.runner import batch_noise, noise_rng
+
+
+def test_short_training_shapes_and_history(consensus):
+    r = train(consensus, seed=0, iterations=2, samples=8)
+    assert r.theta.shape == (consensus.T, consensus.m)
+    assert [h["iteration"] for h in r.history] == [0, 1, 2]
+    assert r.history[0]["lam"] == 0.0
+    lam = consensus.pi2.with_overrides(iterations=2).lam_values()
+    assert [h["lam"] for h in r.history[1:]] == pytest.approx(list(lam))
+    for h in r.history:
+        assert {"cost", "robustness", "subtask_robustness", "wall_s"} <= set(h)
+        assert len(h["subtask_robustness"]) == 7
+    for h in r.history[1:]:
+        assert {"J_mean", "J_min", "C_mean", "rho_mean", "ess", "satisfied_frac"} <= set(h)
+    # iteration 0 is the base law alone
+    x, u = consensus.rollout()
+    assert r.history[0]["robustness"] == pytest.approx(float(consensus.task.robustness(x)[0]), abs=0)
+    # the final trajectory is the rollout of the final theta
+    xf, uf = consensus.rollout(r.theta)
+    np.testing.assert_array_equal(r.trajectory[0], xf[0])
+    assert r.final["cost"] == pytest.approx(float(consensus.cost(xf, uf)[0]), abs=0)
+    assert r.final["robustness"] == r.history[-1]["robustness"]
+
+
+def test_seeded_determinism(navigation_noisy):
+    a = train(navigation_noisy, seed=3, iterations=3, samples=10)
+    b = train(navigation_noisy, seed=3, iterations=3, samples=10)
+    c = train(navigation_noisy, seed=4, iterations=3, samples=10)
+    np.testing.assert_array_equal(a.theta, b.theta)
+    strip = lambda hist: [{k: v for k, v in h.items() if k != "wall_s"} for h in hist]
+    assert strip(a.history) == strip(b.history)
+    assert not np.array_equal(a.theta, c.theta)
+
+
+def test_batch_layout_and_noise(navigation_noisy):
+    tr = Trainer(navigation_noisy, seed=1, iterations=2, samples=6)
+    b = tr.ask()
+    assert b.index == 1 and b.size == 7 and b.n_samples == 6
+    np.testing.assert_array_equal(b.theta[-1], 0.0)             # the mean row is theta^(0)
+    np.testing.assert_array_equal(b.kff, np.cumsum(b.theta, axis=1))
+    w = batch_noise(navigation_noisy, 1, b)
+    assert w.shape == (7, navigation_noisy.T, 2)
+    np.testing.assert_array_equal(w[-1], 0.0)                   # the mean row is noise-free
+    np.testing.assert_array_equal(w[:6], navigation_noisy.noise(6, noise_rng(1, 1)))
+    with pytest.raises(ValueError, match="expected batch 1"):
+        tr.tell(type(b)(2, b.theta, b.kff, 6, b.lam), *navigation_noisy.rollout(b.theta))
+
+
+def test_lin_and_none_base_laws_train(navigation):
+    for law in ("lin", "none"):
+        r = train(navigation, base_law=law, seed=0, iterations=2, samples=8)
+        assert r.base_law == law
+        assert np.isfinite(r.final["cost"])
+
+
+def test_evaluate_reports_spread(navigation_noisy):
+    res = evaluate(navigation_noisy, np.zeros((navigation_noisy.T, 2)), runs=12, seed=0)
+    assert res["runs"] == 12 and len(res["cost"]) == 12
+    assert res["robustness_std"] > 0
+    assert res["robustness_mean"] == pytest.approx(np.mean(res["robustness"]))

@@ -1,0 +1,154 @@
+"""Scenario files: the shipped ones match the paper; bad input is named precisely."""
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import yaml
+
+from stl_pi2_ros import ConfigError, Scenario, load_scenario
+
+
+def test_consensus_matches_the_paper(consensus):
+    s = consensus
+    assert (s.dt, s.T, s.R, s.rho_min) == (0.01, 1000, 3, 0.02)
+    np.testing.assert_array_equal(s.x0, [3.0, 0.8, 2.0, 0.8, 1.2, 0.7])
+    assert s.coupling == 0.1 and s.graph == "complete"
+    assert [f.funnel.rho_max for f in s.subtasks] == [0.1, 0.1, 0.1, 0.1, 1.0, 1.0, 0.1]
+    assert [f.funnel.gamma_0 for f in s.subtasks] == [-4.0, -4.0, 0.02, 0.02, 0.02, 0.02, -2.0]
+    assert all(f.funnel.gamma_inf == 0.02 for f in s.subtasks)
+    assert [f.transform.beta for f in s.subtasks] == [2, 2, 0.2, 0.2, 0.2, 0.2, 1]
+    assert all(f.transform.B == 6 for f in s.subtasks)
+    assert [f.transform.xi_c for f in s.subtasks] == [0.5, 0.5, 0.8, 0.8, 0.8, 0.8, 0.8]
+    assert [f.funnel.t_c for f in s.subtasks][:2] == [7.0, 7.0] and s.subtasks[6].funnel.t_c == 3.0
+    assert all(f.weight == pytest.approx(1 / 7) for f in s.subtasks)
+    p = s.pi2
+    assert (p.iterations, p.samples, p.elite, p.h, p.cov_init, p.cov_min) == (50, 100, 80, 10, 2e-4, 2e-7)
+    assert (p.lam_schedule, p.lam_start, p.lam_end) == ("log", 2.0, 1e4)
+    assert s.cost_name == "energy"
+    assert s.subtasks[0].formula.text == "F[0,7] G[0,inf] (|p1 - (2.0, 4.2)| <= 0.1)"
+    assert s.subtasks[6].formula.text == "F[0,3] G[0,inf] (|p3 - (p1 + p2)/2| <= 0.1)"
+    assert s.subtasks[3].formula.text == "G[0,inf] (|p1 - p2| >= 0.9)"
+
+
+def test_navigation_files_match_the_paper(navigation, navigation_noisy):
+    for s in (navigation, navigation_noisy):
+        assert (s.dt, s.T, s.rho_min) == (0.05, 200, 0.05)
+        np.testing.assert_array_equal(s.x0, [3.0, 0.3])
+        assert [f.funnel.rho_max for f in s.subtasks] == [0.2, 1.0]
+        assert [f.funnel.gamma_0 for f in s.subtasks] == [-4.0, 0.05]
+        assert [f.transform.beta for f in s.subtasks] == [0.8, 0.1]
+        assert [f.transform.xi_c for f in s.subtasks] == [0.5, 0.8]
+        assert s.cost_name == "time_to_reach" and s.cost_params == {"subtask": 1}
+        assert s.pi2.cov_init == 2e-3 and s.pi2.cov_min == 2e-4
+    p = navigation.pi2
+    assert (p.iterations, p.elite, p.lam_schedule, p.lam_end, p.nesterov) == (25, 25, "log", 2000, True)
+    p = navigation_noisy.pi2
+    assert (p.iterations, p.elite, p.lam_schedule, p.lam_end, p.nesterov) == (50, 50, "linear", 5e4, False)
+    assert navigation.has_noise is False and navigation_noisy.has_noise is True
+    np.testing.assert_array_equal(navigation_noisy.noise_std, [0.2])
+
+
+def base(config_dir):
+    return yaml.safe_load((config_dir / "consensus.yaml").read_text())
+
+
+def edit(d, path, value):
+    d = copy.deepcopy(d)
+    cur = d
+    for k in path[:-1]:
+        cur = cur[k]
+    if value is KeyError:
+        del cur[path[-1]]
+    else:
+        cur[path[-1]] = value
+    return d
+
+
+@pytest.mark.parametrize("path, value, pattern", [
+    (("colour",), "red", r"unknown key\(s\) \['colour'\]"),
+    (("dt",), -0.01, r"dt = -0.01: expected a number > 0"),
+    (("dt",), "fast", r"dt = 'fast': expected a finite number"),
+    (("horizon",), 10.005, r"horizon = 10.005 must be a whole number of steps"),
+    (("rho_min",), KeyError, r"missing key\(s\) \['rho_min'\]"),
+    (("initial_state",), [[0, 0]], r"initial_state = .*expected 3 positions"),
+    (("robots",), ["a", "a", "b"], r"robots = .*distinct names"),
+    (("input_bound",), [1.0, 1.0], r"input_bound = .*expected one number or 3 numbers"),
+    (("task", 0, "psi", 0, "robot"), 4, r"task\[0\]\.psi\[0\]\.robot = 4: expected a robot number in 1..3"),
+    (("task", 0, "psi", 0, "op"), "inside", r"task\[0\]\.psi\[0\]\.op = 'inside': expected one of \['within', 'outside'\]"),
+    (("task", 0, "psi", 0, "type"), "ellipse", r"task\[0\]\.psi\[0\]\.type = 'ellipse'"),
+    (("task", 0, "temporal"), "F[0,7] F[0,1]", r"task\[0\]\.temporal: .*not of the form"),
+    (("task", 0, "transform", "B"), 3.0, r"task\[0\]\.transform\.B = 3.0 must exceed beta / xi_c = 4"),
+    (("task", 0, "funnel", "rho_max"), -5.0, r"task\[0\]\.funnel: rho_max = -5.0 must lie above"),
+    (("task", 0, "funnel", "wide"), 1.0, r"task\[0\]\.funnel: unknown key\(s\) \['wide'\]"),
+    (("cost", "name"), "fuel", r"cost.name = 'fuel': expected one of \['energy', 'time_to_reach'\]"),
+    (("base_law", "type"), "mpc", r"base_law.type = 'mpc'"),
+    (("pi2", "samples"), 0, r"pi2.samples = 0: expected an integer >= 1"),
+    (("pi2", "lam", "schedule"), "cubic", r"pi2.lam_schedule = 'cubic'"),
+    (("pi2", "elite"), 150.0, r"pi2.elite = 150.0: expected a percentage"),
+    (("dynamics", "graph"), [[1, 5]], r"dynamics.graph edge \[1, 5\]"),
+    (("task", 0, "weight"), 0.5, r"give a weight for every subtask or for none"),
+])
+def test_config_errors_name_key_value_and_expectation(config_dir, tmp_path, path, value, pattern):
+    d = edit(base(config_dir), path, value)
+    f = tmp_path / "bad.yaml"
+    f.write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError, match=pattern):
+        load_scenario(f)
+
+
+def test_not_yaml_and_missing_file(tmp_path):
+    f = tmp_path / "x.yaml"
+    f.write_text("a: [1, 2\n")
+    with pytest.raises(ConfigError, match="not valid YAML"):
+        load_scenario(f)
+    with pytest.raises(FileNotFoundError):
+        load_scenario(tmp_path / "nope.yaml")
+
+
+NEW_TASK = """
+name: corridor
+dt: 0.02
+horizon: 6.0
+robots: [a, b]
+initial_state: [[0.0, 0.0], [0.0, 1.0]]
+input_bound: [1.0, 0.5]
+process_noise: {std: [0.0, 0.1]}
+rho_min: 0.01
+task:
+  - temporal: "F[0,5]"
+    psi:
+      - {type: halfplane, robot: 1, normal: [1.0, 0.0], offset: 2.0}
+      - {type: centroid, robot: 2, others: [1], op: outside, radius: 0.3}
+    funnel: {rho_max: 1.0, gamma_0: -3.0, gamma_inf: rho_min}
+    transform: {beta: 0.5, B: 2.0, xi_c: 0.5}
+  - temporal: "G[0,inf]"
+    psi: {type: pair, robots: [1, 2], op: at_most, distance: 2.0}
+    funnel: {rho_max: 2.0, gamma_0: rho_min, gamma_inf: rho_min}
+    transform: {beta: 0.2, B: 2.0, xi_c: 0.8}
+cost: {name: time_to_reach, subtask: 1}
+pi2: {iterations: 2, samples: 4}
+"""
+
+
+def test_a_new_task_needs_only_a_yaml_file(tmp_path):
+    f = tmp_path / "corridor.yaml"
+    f.write_text(NEW_TASK)
+    s = load_scenario(f)
+    assert s.stl == ("(F[0,5] (1.0*p1.x + 0.0*p1.y >= 2.0) & (|p2 - p1| >= 0.3)) & "
+                     "(G[0,inf] (|p1 - p2| <= 2.0))")
+    assert s.subtasks[0].funnel.t_c == 5.0          # default: the eventually deadline
+    assert s.subtasks[1].funnel.t_c == 6.0          # default: the horizon
+    np.testing.assert_array_equal(s.noise_std, [0.0, 0.1])
+    x, u = s.rollout(batch=2, rng=np.random.default_rng(0))
+    assert x.shape == (2, 301, 4)
+    assert np.hypot(u[..., 2], u[..., 3]).max() <= 0.5 + 1e-12
+    from stl_pi2_ros import train
+    r = train(s, seed=1)
+    assert len(r.history) == 3 and math.isfinite(r.final["cost"])
+
+
+def test_scenario_is_frozen(consensus):
+    with pytest.raises(Exception):
+        consensus.dt = 0.1

@@ -1,0 +1,276 @@
+"""STL robustness: hand-computed traces, properties and slow reference code."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+from stl_pi2_ros.errors import ConfigError
+from stl_pi2_ros.stl import Conjunction, Predicate, Task, Temporal, sliding_min, smooth_min
+
+R1 = 1
+
+
+def xtrace(values, y=0.0):
+    """A one-robot trace whose x coordinate is ``values``: with the half-plane x >= 0 the
+    predicate's robustness trace is exactly ``values``."""
+    v = np.asarray(values, dtype=float)
+    return np.stack([v, np.full_like(v, y)], axis=-1)
+
+
+HALF_X = Conjunction((Predicate.halfplane(0, (1.0, 0.0), 0.0, R1),))
+TRACE = [-1.0, 2.0, 0.5, 3.0, 1.0, -2.0]          # dt = 1, T = 5
+
+
+def rob(spec, values, dt=1.0):
+    T = len(values) - 1
+    task = Task((Temporal.parse(spec, HALF_X),), dt, T)
+    return float(task.robustness(xtrace(values)))
+
+
+@pytest.mark.parametrize("spec, expected", [
+    ("G[0,inf]", -2.0),
+    ("G[1,3]", 0.5),
+    ("G[0,2]", -1.0),
+    ("F[0,2]", 2.0),
+    ("F[2,5]", 3.0),
+    ("F[4,inf]", 1.0),
+    ("F[0,2] G[0,inf]", -2.0),
+    ("F[0,2] G[0,1]", 0.5),          # t1=0: min(-1,2); t1=1: min(2,.5); t1=2: min(.5,3)
+    ("F[1,4] G[1,2]", 1.0),          # t1=1: .5, t1=2: min(3,1)=1, t1=3: -2, t1=4: -2 (clipped)
+    ("F[0,1] G[2,3]", 1.0),          # t1=0: min(r2,r3)=.5; t1=1: min(r3,r4)=1
+])
+def test_hand_computed_traces(spec, expected):
+    assert rob(spec, TRACE) == pytest.approx(expected, abs=0)
+
+
+def test_time_bounds_are_seconds():
+    # dt = 0.5: F[0,1] covers samples 0, 1, 2; G[1, 1.5] covers samples 2, 3
+    values = [-1.0, -1.0, 4.0, 1.0, -3.0]
+    assert rob("F[0,1]", values, dt=0.5) == 4.0
+    assert rob("F[0,0.9]", values, dt=0.5) == -1.0
+    assert rob("G[1,1.5]", values, dt=0.5) == 1.0
+    # a bound that is a multiple of dt up to rounding (0.3 / 0.1 = 2.9999999999999996)
+    values = [0.0, 0.0, 0.0, 5.0, 0.0]
+    assert rob("F[0.3,0.3]", values, dt=0.1) == 5.0
+
+
+def test_window_after_horizon_rejected():
+    with pytest.raises(ConfigError, match="after the horizon"):
+        Task((Temporal.parse("F[20,30]", HALF_X),), 1.0, 5)
+
+
+@pytest.mark.parametrize("bad", ["X[0,1]", "F[1,0]", "G[0,1] G[0,1]", "F[0,a]", "F[-1,2]"])
+def test_bad_temporal_strings(bad):
+    with pytest.raises(ConfigError):
+        Temporal.parse(bad, HALF_X)
+
+
+def test_predicate_values_by_hand():
+    x = np.array([3.0, 4.0])
+    assert Predicate.near_point(0, (0, 0), 6.0, 1).h(x) == pytest.approx(1.0)
+    assert Predicate.near_point(0, (0, 0), 6.0, 1, within=False).h(x) == pytest.approx(-1.0)
+    x2 = np.array([0.0, 0.0, 3.0, 4.0])
+    assert Predicate.pair_distance(0, 1, 4.0, 2).h(x2) == pytest.approx(-1.0)
+    assert Predicate.pair_distance(0, 1, 4.0, 2, at_most=False).h(x2) == pytest.approx(1.0)
+    x3 = np.array([0.0, 0.0, 2.0, 0.0, 1.0, 1.0])   # centroid of p1, p2 is (1, 0); p3 = (1, 1)
+    assert Predicate.near_centroid(2, [0, 1], 0.5, 3).h(x3) == pytest.approx(-0.5)
+    assert Predicate.near_centroid(2, [0, 1], 0.5, 3, within=False).h(x3) == pytest.approx(0.5)
+    assert Predicate.halfplane(0, (0.0, 1.0), 2.0, 1).h(np.array([5.0, 3.0])) == pytest.approx(1.0)
+
+
+def test_stl_strings():
+    p = Predicate.near_point(0, (2.0, 4.2), 0.1, 3)
+    f = Temporal.parse("F[0,7] G[0,inf]", Conjunction((p,)))
+    assert f.text == "F[0,7] G[0,inf] (|p1 - (2.0, 4.2)| <= 0.1)"
+    assert Predicate.pair_distance(0, 1, 1.1, 3).text == "|p1 - p2| <= 1.1"
+    assert Predicate.near_centroid(2, [0, 1], 0.1, 3).text == "|p3 - (p1 + p2)/2| <= 0.1"
+    assert Predicate.near_point(1, (2.5, 2.5), 1.2, 3, within=False).text == "|p2 - (2.5, 2.5)| >= 1.2"
+
+
+ALL_PREDICATES = [
+    Predicate.near_point(0, (0.5, -0.3), 0.7, 3),
+    Predicate.near_point(1, (0.5, -0.3), 0.7, 3, within=False),
+    Predicate.pair_distance(0, 2, 1.0, 3),
+    Predicate.pair_distance(1, 2, 1.0, 3, at_most=False),
+    Predicate.near_centroid(2, [0, 1], 0.2, 3),
+    Predicate.near_centroid(0, [1, 2], 0.2, 3, within=False),
+    Predicate.halfplane(1, (0.6, -0.8), 0.3, 3),
+]
+
+
+@pytest.mark.parametrize("pred", ALL_PREDICATES, ids=lambda p: p.text)
+def test_gradient_finite_difference(pred):
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=(20, 6))
+    g = pred.grad(x)
+    eps = 1e-6
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = eps
+        fd = (pred.h(x + e) - pred.h(x - e)) / (2 * eps)
+        np.testing.assert_allclose(g[:, k], fd, rtol=1e-6, atol=1e-7)
+
+
+def test_smooth_conjunction():
+    rng = np.random.default_rng(2)
+    psi = Conjunction(tuple(ALL_PREDICATES[:4]))
+    x = rng.normal(size=(50, 6))
+    rho_s, g = psi.smooth(x)
+    rho = psi.robustness(x)
+    # -ln sum exp(-h) lies in [min h - ln P, min h]
+    assert np.all(rho_s <= rho + 1e-12)
+    assert np.all(rho_s >= rho - math.log(4) - 1e-12)
+    h = np.stack([p.h(x) for p in psi.predicates])
+    np.testing.assert_allclose(rho_s, -np.log(np.sum(np.exp(-h), axis=0)), rtol=1e-12)
+    eps = 1e-6
+    for k in range(6):
+        e = np.zeros(6)
+        e[k] = eps
+        fd = (psi.smooth(x + e)[0] - psi.smooth(x - e)[0]) / (2 * eps)
+        np.testing.assert_allclose(g[:, k], fd, rtol=1e-5, atol=1e-7)
+    # a single predicate: the smooth value is the predicate itself
+    one = Conjunction((ALL_PREDICATES[0],))
+    np.testing.assert_array_equal(one.smooth(x)[0], ALL_PREDICATES[0].h(x))
+    # stable for large values
+    r, _ = smooth_min(np.array([[1000.0], [1001.0]]), np.zeros((2, 1, 2)))
+    assert np.isfinite(r).all()
+
+
+# ----- slow, obvious reference semantics ---------------------------------------------------
+def ref_indices(a, b, dt, T):
+    return [k for k in range(T + 1) if a - 1e-9 <= k * dt <= b + 1e-9]
+
+
+def ref_robustness(op, a, b, c, d, r, dt):
+    """O(T^2) loops over the samples whose times lie in the windows."""
+    T = len(r) - 1
+    outer = ref_indices(a, b, dt, T)
+    if op == "G":
+        return min(r[k] for k in outer)
+    if op == "F":
+        return max(r[k] for k in outer)
+    best = -np.inf
+    for t1 in outer:
+        inner = [k for k in range(T + 1) if t1 * dt + c - 1e-9 <= k * dt <= t1 * dt + d + 1e-9]
+        if inner:
+            best = max(best, min(r[k] for k in inner))
+    return best
+
+
+def ref_boolean(op, a, b, c, d, r, dt):
+    """Boolean satisfaction by the paper's semantics (sample-wise)."""
+    T = len(r) - 1
+    outer = ref_indices(a, b, dt, T)
+    if op == "G":
+        return all(r[k] >= 0 for k in outer)
+    if op == "F":
+        return any(r[k] >= 0 for k in outer)
+    for t1 in outer:
+        inner = [k for k in range(T + 1) if t1 * dt + c - 1e-9 <= k * dt <= t1 * dt + d + 1e-9]
+        if inner and all(r[k] >= 0 for k in inner):
+            return True
+    return False
+
+
+@st.composite
+def formulas(draw):
+    op = draw(st.sampled_from(["G", "F", "FG"]))
+    T = draw(st.integers(4, 25))
+    dt = draw(st.sampled_from([1.0, 0.5, 0.1]))
+    a = draw(st.integers(0, T)) * dt
+    b = draw(st.one_of(st.just(math.inf), st.integers(int(round(a / dt)), T + 5).map(lambda k: k * dt)))
+    c = draw(st.integers(0, 3)) * dt
+    d = draw(st.one_of(st.just(math.inf), st.integers(int(round(c / dt)), int(round(c / dt)) + 6).map(lambda k: k * dt)))
+    if op == "FG" and a + c > T * dt:
+        c = 0.0
+    r = draw(arrays(np.float64, (3, T + 1), elements=st.floats(-5, 5, allow_nan=False)))
+    return op, a, b, c, d, T, dt, r
+
+
+def fmt(v):
+    return "inf" if math.isinf(v) else repr(v)
+
+
+def make(op, a, b, c, d):
+    spec = f"F[{fmt(a)},{fmt(b)}] G[{fmt(c)},{fmt(d)}]" if op == "FG" else f"{op}[{fmt(a)},{fmt(b)}]"
+    return Temporal.parse(spec, HALF_X)
+
+
+@settings(max_examples=300, deadline=None)
+@given(formulas())
+def test_robustness_matches_reference_and_batching(f):
+    op, a, b, c, d, T, dt, r = f
+    phi = make(op, a, b, c, d)
+    task = Task((phi,), dt, T)
+    x = np.stack([r, np.zeros_like(r)], axis=-1)            # (3, T+1, 2)
+    batched = task.robustness(x)
+    assert batched.shape == (3,)
+    for i in range(3):
+        one = task.robustness(x[i])
+        assert np.shape(one) == ()
+        assert one == batched[i]                                  # batched == per trace
+        assert batched[i] == ref_robustness(op, a, b, c, d, r[i], dt)
+
+
+@settings(max_examples=300, deadline=None)
+@given(formulas())
+def test_sign_agrees_with_boolean_satisfaction(f):
+    op, a, b, c, d, T, dt, r = f
+    task = Task((make(op, a, b, c, d),), dt, T)
+    for i in range(3):
+        rho = float(task.robustness(xtrace(r[i])))
+        sat = ref_boolean(op, a, b, c, d, r[i], dt)
+        if rho > 0:
+            assert sat
+        if rho < 0:
+            assert not sat
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float64, (2, 4, 9, 6), elements=st.floats(-3, 3, allow_nan=False)))
+def test_conjunction_is_min_of_parts(x):
+    psi = Conjunction(tuple(ALL_PREDICATES))
+    parts = np.stack([Conjunction((p,)).robustness(x) for p in ALL_PREDICATES])
+    np.testing.assert_array_equal(psi.robustness(x), parts.min(axis=0))
+    # a task is the min of its subtasks
+    subs = tuple(Temporal.parse(s, Conjunction((p,))) for s, p in
+                 zip(["G[0,inf]", "F[0,4]", "F[1,3] G[0,2]"], ALL_PREDICATES[:3]))
+    task = Task(subs, 1.0, 8)
+    sub = task.subtask_robustness(x)
+    assert sub.shape == (2, 4, 3)
+    np.testing.assert_array_equal(task.robustness(x), sub.min(axis=-1))
+    for i, s in enumerate(subs):
+        np.testing.assert_array_equal(sub[..., i], Task((s,), 1.0, 8).robustness(x))
+
+
+@settings(max_examples=100, deadline=None)
+@given(arrays(np.float64, (7, 6), elements=st.floats(-3, 3, allow_nan=False)))
+def test_compiled_psi_robustness_equals_numpy(xs):
+    subs = tuple(Temporal.parse("G[0,inf]", Conjunction((p,))) for p in ALL_PREDICATES)
+    subs += (Temporal.parse("F[0,inf]", Conjunction(tuple(ALL_PREDICATES[:3]))),)
+    task = Task(subs, 1.0, 6)
+    fast = task.psi_robustness(xs)
+    slow = np.stack([s.psi.robustness(xs) for s in subs], axis=-1)
+    np.testing.assert_allclose(fast, slow, rtol=0, atol=1e-12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, st.integers(1, 40), elements=st.floats(-9, 9, allow_nan=False)),
+       st.integers(1, 12))
+def test_sliding_min_matches_naive(r, w):
+    out = sliding_min(r, w)
+    ref = np.array([r[s:s + w].min() for s in range(len(r))])
+    np.testing.assert_array_equal(out, ref)
+
+
+def test_task_shapes_and_errors():
+    task = Task((Temporal.parse("G[0,inf]", HALF_X),), 1.0, 5)
+    assert task.robustness(np.zeros((6, 2))).shape == ()
+    assert task.robustness(np.zeros((2, 3, 6, 2))).shape == (2, 3)
+    assert task.psi_robustness(np.zeros((4, 6, 2))).shape == (4, 6, 1)
+    with pytest.raises(ValueError, match="T\\+1|6"):
+        task.robustness(np.zeros((5, 2)))
