@@ -33,20 +33,22 @@ publish_time`` is the *sim* time of the sample, ``t_k = round(k dt 1e9)`` ns
 in the ``offered_qos_profiles`` metadata (rosbag2 Jazzy, version-9 YAML) and
 the RIHS01 type hash under ``topic_type_hash``.
 
-=========================  ==============================  ==========================  ======================
-topic                      type                            published                   QoS
-=========================  ==============================  ==========================  ======================
-``/<robot>/pose``          geometry_msgs/msg/PoseStamped   every step ``k = 0..T``     RELIABLE, VOLATILE, KEEP_LAST 10
-``/<robot>/path``          nav_msgs/msg/Path               every ``path_stride`` steps RELIABLE, VOLATILE, KEEP_LAST 10
-                                                           and at the last step
-``/<robot>/cmd_vel``       geometry_msgs/msg/TwistStamped  every step ``k = 0..T-1``   RELIABLE, VOLATILE, KEEP_LAST 10
-``/stl/robustness``        std_msgs/msg/Float64MultiArray  every step ``k = 0..T``     RELIABLE, VOLATILE, KEEP_LAST 10
-``/stl/phi<i>/funnel``     geometry_msgs/msg/Vector3Stamped every step ``k = 0..T``    RELIABLE, VOLATILE, KEEP_LAST 10
-``/samples/<robot>``       nav_msgs/msg/Path               ``N`` messages at ``t = 0`` RELIABLE, VOLATILE, KEEP_LAST 10
-``/scene``                 visualization_msgs/msg/         once at ``t = 0``           RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1
-                           MarkerArray
-``/episode/info``          std_msgs/msg/String (JSON)      once at ``t = 0``           RELIABLE, TRANSIENT_LOCAL, KEEP_LAST 1
-=========================  ==============================  ==========================  ======================
+=====================  ==================================  ========================  =======
+topic                  type                                published at              QoS
+=====================  ==================================  ========================  =======
+/episode/info          std_msgs/msg/String (JSON)          t = 0, once               latched
+/scene                 visualization_msgs/msg/MarkerArray  t = 0, once               latched
+/<robot>/pose          geometry_msgs/msg/PoseStamped       k = 0..T                  stream
+/<robot>/cmd_vel       geometry_msgs/msg/TwistStamped      k = 0..T-1                stream
+/<robot>/path          nav_msgs/msg/Path                   k % path_stride == 0, T   stream
+/stl/robustness        std_msgs/msg/Float64MultiArray      k = 0..T                  stream
+/stl/phi<i>/funnel     geometry_msgs/msg/Vector3Stamped    k = 0..T  (i = 1..M)      stream
+/samples/<robot>       nav_msgs/msg/Path                   t = 0, N messages         stream
+=====================  ==================================  ========================  =======
+
+QoS *stream*: RELIABLE, VOLATILE, KEEP_LAST depth 10; *latched*: RELIABLE,
+TRANSIENT_LOCAL, KEEP_LAST depth 1; both with liveliness AUTOMATIC and
+infinite deadline, lifespan and liveliness lease duration.
 
 * ``/<robot>/pose``: position ``(x, y, 0)``; orientation is the yaw of the
   robot's command ``u_k`` (heading along the commanded velocity), held from
@@ -71,7 +73,10 @@ topic                      type                            published            
   links between the robots' *start* positions (omitted if no step was
   recorded).
 * ``/episode/info``: JSON ``{"format", "dt", "metadata", "scene"}``; the same
-  content is also written as the MCAP metadata record ``'episode'``.
+  content is also written as the MCAP metadata record ``'episode'`` (string
+  values: ``format``, ``dt``, and ``metadata`` / ``scene`` as JSON).
+* ``/scene`` is written when the first step arrives (it needs the start
+  positions), or at close if no step was written; log time 0 either way.
 
 Robustness to interruption: :class:`EpisodeWriter` finishes the file (last
 chunk, summary, index) in ``__exit__``/``close`` for any exception including
@@ -92,7 +97,7 @@ import signal
 import threading
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
-from typing import Any, Iterator, Mapping, Sequence
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
@@ -329,7 +334,8 @@ class Episode:
 
 
 def _is_ros_token(name: str) -> bool:
-    return bool(name) and not name[0].isdigit() and all(c.isalnum() or c == "_" for c in name) and name.isascii()
+    return (bool(name) and name.isascii() and not name[0].isdigit()
+            and all(c.isalnum() or c == "_" for c in name))
 
 
 # --------------------------------------------------------------------------
@@ -935,7 +941,9 @@ class EpisodeWriter:
         self._check_open()
         k = _as_int(k, "k")
         if k != self._next_k:
-            raise ValueError(f"steps must be written consecutively from 0: expected k={self._next_k}, got {k}")
+            raise ValueError(
+                f"steps must be written consecutively from 0: expected k={self._next_k}, got {k}"
+            )
         n, mm = 2 * self.scene.n_robots, self.scene.n_subtasks
         x_k = _vec(x_k, (n,), "x_k")
         u_k = None if u_k is None else _vec(u_k, (n,), "u_k")
@@ -1131,7 +1139,7 @@ def _read_info(reader) -> dict | None:
     return None
 
 
-def read_episode(path: str | os.PathLike) -> tuple[Scene, Episode]:
+def read_episode(path: str | os.PathLike, *, samples: bool = True) -> tuple[Scene, Episode]:
     """Read an episode written by :class:`EpisodeWriter`.
 
     Uses the ``mcap`` reader with the ``mcap_ros2`` decoder.  For a file
@@ -1142,13 +1150,15 @@ def read_episode(path: str | os.PathLike) -> tuple[Scene, Episode]:
     Parameters
     ----------
     path : path-like
+    samples : bool, optional
+        Decode the sample cloud (default True; it dominates the read time).
 
     Returns
     -------
     scene : Scene
     episode : Episode
         ``samples_x`` (or None) is on the time grid of the recorded sample
-        paths (:func:`sample_indices`).
+        paths (:func:`sample_indices`); None if ``samples`` is False.
 
     Raises
     ------
@@ -1158,8 +1168,16 @@ def read_episode(path: str | os.PathLike) -> tuple[Scene, Episode]:
     with open(path, "rb") as f:
         reader = _open_reader(f)
         info = _read_info(reader)
+        summary = reader.get_summary()
+        # the paths and the scene are derived data: not decoded (they dominate decoding time)
+        skip = {"/scene"} | ({c.topic for c in summary.channels.values()
+                              if c.topic.endswith("/path") or (not samples and c.topic.startswith("/samples/"))}
+                             if summary is not None else set())
+        topics = None if summary is None else sorted(
+            {c.topic for c in summary.channels.values()} - skip)
         msgs = []
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for schema, channel, message, decoded in reader.iter_decoded_messages(
+                topics=topics, log_time_order=False):
             if info is None and channel.topic == "/episode/info":
                 info = json.loads(decoded.data)
             msgs.append((channel.topic, message.log_time, message.sequence, decoded))
@@ -1184,7 +1202,7 @@ def read_episode(path: str | os.PathLike) -> tuple[Scene, Episode]:
         return k
 
     pose, cmd, rob, fun = {}, {}, {}, {}
-    samples: dict[int, list[tuple[int, Any]]] = {i: [] for i in range(R)}
+    cloud: dict[int, list[tuple[int, Any]]] = {i: [] for i in range(R)}
     for topic, t_ns, seq, d in msgs:
         kind, i = idx_robot.get(topic, (None, None))
         if kind == "pose":
@@ -1195,8 +1213,8 @@ def read_episode(path: str | os.PathLike) -> tuple[Scene, Episode]:
             rob[k_of(t_ns)] = np.asarray(d.data, dtype=np.float64)
         elif kind == "funnel":
             fun[(k_of(t_ns), i)] = (d.vector.x, d.vector.y, d.vector.z)
-        elif kind == "samples":
-            samples[i].append((seq, d))
+        elif kind == "samples" and samples:
+            cloud[i].append((seq, d))
 
     K = 1 + max([k for k, _ in pose] + [k for k in rob] + [k for k, _ in fun], default=-1)
     Ku = 1 + max([k for k, _ in cmd], default=-1)
@@ -1218,13 +1236,13 @@ def read_episode(path: str | os.PathLike) -> tuple[Scene, Episode]:
             rho_max[i] = gz
 
     samples_x = None
-    counts = {len(v) for v in samples.values()}
+    counts = {len(v) for v in cloud.values()}
     if max(counts, default=0) > 0:
         N = min(counts)
-        lengths = {len(d.poses) for v in samples.values() for _, d in v}
+        lengths = {len(d.poses) for v in cloud.values() for _, d in v}
         Ts = min(lengths)
         samples_x = np.full((N, Ts, 2 * R), np.nan)
-        for i, v in samples.items():
+        for i, v in cloud.items():
             v = sorted(v, key=lambda e: e[0])
             for j, (_, d) in enumerate(v[:N]):
                 for k, p in enumerate(d.poses[:Ts]):
@@ -1252,83 +1270,112 @@ def _qos_summary(yaml_text: str) -> str:
     return f"{rel}/{dur}/{hist}({depth})"
 
 
+def _scan(f) -> tuple:
+    """Linear scan of an MCAP without a usable summary, stopping at a damaged tail.
+
+    Returns channels, schemas, message counts, metadata records and the
+    number of chunks.
+    """
+    from mcap.records import Channel, Chunk, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader, breakup_chunk
+
+    channels, schemas, counts, records = {}, {}, {}, []
+    times = []
+    n_chunks = 0
+    f.seek(0)
+    try:
+        for record in StreamReader(f, skip_magic=False, record_size_limit=1 << 30).records:
+            inner = [record]
+            if isinstance(record, Chunk):
+                n_chunks += 1
+                inner = list(breakup_chunk(record))
+            for r in inner:
+                if isinstance(r, Channel):
+                    channels[r.id] = r
+                elif isinstance(r, Schema):
+                    schemas[r.id] = r
+                elif isinstance(r, Message):
+                    counts[r.channel_id] = counts.get(r.channel_id, 0) + 1
+                    times.append(r.log_time)
+                elif isinstance(r, Metadata):
+                    records.append(r)
+    except Exception:  # truncated or damaged tail: keep what was read
+        pass
+    t = (min(times), max(times)) if times else (0, 0)
+    return channels, schemas, counts, records, n_chunks, t
+
+
 def inspect(path: str | os.PathLike) -> dict:
     """Summarise an MCAP file (any ROS 2 MCAP; episode metadata if present).
+
+    A finished file is summarised from its summary section; a file without
+    one (e.g. a writer killed with SIGKILL) is scanned linearly up to its
+    damaged tail and reported with ``complete = False``.
 
     Returns
     -------
     dict
-        Keys ``path``, ``file_size_bytes``, ``profile``, ``library``,
-        ``message_count``, ``start_s``, ``end_s``, ``duration_s``,
-        ``chunk_count``, ``topics`` (list of dicts with ``topic``, ``type``,
-        ``count``, ``encoding``, ``schema_encoding``, ``qos``, ``type_hash``),
-        ``metadata_records`` (names), ``episode`` (the episode metadata dict
-        or None) and ``dt``.
+        Keys ``path``, ``file_size_bytes``, ``complete``, ``profile``,
+        ``library``, ``message_count``, ``start_s``, ``end_s``,
+        ``duration_s``, ``chunk_count``, ``topics`` (list of dicts with
+        ``topic``, ``type``, ``count``, ``encoding``, ``schema_encoding``,
+        ``qos``, ``type_hash``), ``metadata_records`` (names), ``episode``
+        (the episode metadata dict or None) and ``dt`` (s, or None).
     """
+    from mcap.reader import make_reader
+
     path = FsPath(path)
     with open(path, "rb") as f:
-        from mcap.reader import make_reader
-
         reader = make_reader(f)
         header = reader.get_header()
         try:
             summary = reader.get_summary()
-        except Exception:  # unfinished file: no footer
+        except Exception:  # no footer: unfinished file
             summary = None
-        topics: dict[int, dict] = {}
         if summary is not None and summary.statistics is not None:
             st = summary.statistics
             counts = dict(st.channel_message_counts)
-            n_msgs, t0, t1 = st.message_count, st.message_start_time, st.message_end_time
+            t0, t1 = st.message_start_time, st.message_end_time
             chunks = st.chunk_count
             channels, schemas = summary.channels, summary.schemas
+            meta = list(reader.iter_metadata())
+            complete = True
         else:
-            counts, channels, schemas = {}, {}, {}
-            n_msgs, t0, t1, chunks = 0, None, None, None
-            for schema, channel, message in reader.iter_messages(log_time_order=False):
-                channels.setdefault(channel.id, channel)
-                if schema is not None:
-                    schemas.setdefault(schema.id, schema)
-                counts[channel.id] = counts.get(channel.id, 0) + 1
-                n_msgs += 1
-                t0 = message.log_time if t0 is None else min(t0, message.log_time)
-                t1 = message.log_time if t1 is None else max(t1, message.log_time)
-            t0 = t0 or 0
-            t1 = t1 or 0
-        for cid, ch in sorted(channels.items()):
-            sc = schemas.get(ch.schema_id)
-            topics[cid] = {
-                "topic": ch.topic,
-                "type": sc.name if sc is not None else "",
-                "count": int(counts.get(cid, 0)),
-                "encoding": ch.message_encoding,
-                "schema_encoding": sc.encoding if sc is not None else "",
-                "qos": _qos_summary(ch.metadata.get("offered_qos_profiles", "")),
-                "type_hash": ch.metadata.get("topic_type_hash", ""),
-            }
-        records = []
-        episode = None
-        dt = None
-        for rec in reader.iter_metadata():
-            records.append(rec.name)
-            if rec.name == "episode":
-                try:
-                    episode = json.loads(rec.metadata.get("metadata", "null"))
-                    dt = float(rec.metadata["dt"]) if "dt" in rec.metadata else None
-                except (ValueError, KeyError):
-                    episode = None
+            channels, schemas, counts, meta, chunks, (t0, t1) = _scan(f)
+            complete = False
+    topics = []
+    for cid, ch in sorted(channels.items()):
+        sc = schemas.get(ch.schema_id)
+        topics.append({
+            "topic": ch.topic,
+            "type": sc.name if sc is not None else "",
+            "count": int(counts.get(cid, 0)),
+            "encoding": ch.message_encoding,
+            "schema_encoding": sc.encoding if sc is not None else "",
+            "qos": _qos_summary(ch.metadata.get("offered_qos_profiles", "")),
+            "type_hash": ch.metadata.get("topic_type_hash", ""),
+        })
+    episode, dt = None, None
+    for rec in meta:
+        if rec.name == "episode":
+            try:
+                episode = json.loads(rec.metadata.get("metadata", "null"))
+                dt = float(rec.metadata["dt"]) if "dt" in rec.metadata else None
+            except (ValueError, KeyError):
+                episode = None
     return {
         "path": str(path),
         "file_size_bytes": path.stat().st_size,
+        "complete": complete,
         "profile": header.profile,
         "library": header.library,
-        "message_count": int(n_msgs),
+        "message_count": int(sum(counts.values())),
         "start_s": t0 / 1e9,
         "end_s": t1 / 1e9,
         "duration_s": (t1 - t0) / 1e9,
         "chunk_count": chunks,
-        "topics": sorted(topics.values(), key=lambda d: d["topic"]),
-        "metadata_records": records,
+        "topics": sorted(topics, key=lambda d: d["topic"]),
+        "metadata_records": [r.name for r in meta],
         "episode": episode,
         "dt": dt,
     }
@@ -1339,7 +1386,9 @@ def format_inspection(info: Mapping[str, Any]) -> str:
     lines = [
         f"file:      {info['path']}  ({info['file_size_bytes'] / 1024:.1f} KiB)",
         f"profile:   {info['profile']}   library: {info['library']}",
-        f"messages:  {info['message_count']}   chunks: {info.get('chunk_count')}",
+        f"messages:  {info['message_count']}   chunks: {info.get('chunk_count')}"
+        + ("" if info.get("complete", True)
+           else "   INCOMPLETE (no summary; scanned up to the damaged tail)"),
         f"time:      {info['start_s']:.3f} s .. {info['end_s']:.3f} s  (duration {info['duration_s']:.3f} s)",
     ]
     if info.get("dt") is not None:

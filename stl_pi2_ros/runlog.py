@@ -1,0 +1,145 @@
+"""A run directory: ``summary.json``, ``theta.npz``, ``scenario.yaml`` and ``episodes/*.mcap``.
+
+Shared by ``stl-pi2 train`` and the learner node, so both leave the same files::
+
+    RUN_DIR/
+      scenario.yaml        copy of the scenario file (``stl-pi2 evaluate`` reads it)
+      summary.json         rewritten atomically after every iteration; "status" is
+                           "running", "finished" or "interrupted"
+      theta.npz            theta (T, m), written at every recorded iteration and at the end
+      episodes/iter_KKK.mcap   recorded iterations (see ``recording.should_record``)
+
+Episode ``k`` holds the noise-free rollout of ``theta^(k)`` and the sample cloud of the
+iteration that produced it (none for ``k = 0``).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+from pathlib import Path
+
+import numpy as np
+
+from . import __version__
+from .recording import Disc, Episode, Scene, episode_path, should_record, write_episode
+from .scenario import Scenario
+
+
+def scene_of(scenario: Scenario) -> Scene:
+    """Discs (goals, obstacles), formation links and labels drawn for a scenario."""
+    discs: dict[tuple, list[str]] = {}
+    links = []
+    for i, s in enumerate(scenario.subtasks):
+        for p in s.formula.psi.predicates:
+            nz = [r for r, w in enumerate(p.weights) if w != 0.0]
+            if p.kind == "linear":
+                continue
+            if len(nz) == 1:
+                kind = "goal" if p.kind == "norm_le" else "obstacle"
+                discs.setdefault((p.center, p.radius, kind), []).append(f"phi{i + 1}")
+            elif len(nz) == 2 and p.center == (0.0, 0.0):
+                link = (min(nz), max(nz))
+                if link not in links:
+                    links.append(link)
+    # one disc per place: the consensus obstacle serves phi5 and phi6
+    shapes = tuple(Disc(center=c, radius=r, kind=k, label=", ".join(names))
+                   for (c, r, k), names in discs.items())
+    return Scene(robot_names=tuple(scenario.robots), discs=shapes, links=tuple(links),
+                 subtask_labels=tuple(s.formula.text for s in scenario.subtasks),
+                 task_label=scenario.stl)
+
+
+def _atomic_json(path: Path, data: dict) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(data, indent=1))
+    os.replace(tmp, path)
+
+
+class RunRecorder:
+    """Writes a run directory while a ``Trainer`` runs; pass ``on_entry`` as the callback.
+
+    Parameters
+    ----------
+    run_dir : path
+    trainer : runner.Trainer
+    record_every : int or None
+        Record iteration 0, 1, every ``record_every``-th and the last; None uses the
+        scenario's ``recording.every``; ``-1`` records nothing.
+    """
+
+    def __init__(self, run_dir, trainer, *, record_every: int | None = None):
+        self.run_dir = Path(run_dir)
+        self.trainer = trainer
+        s = trainer.scenario
+        self.scene = scene_of(s)
+        self.every = s.record_every if record_every is None else record_every
+        self.episodes: list[Path] = []
+        self.run_dir.mkdir(parents=True, exist_ok=True)
+        if s.source and Path(s.source).is_file():
+            shutil.copyfile(s.source, self.run_dir / "scenario.yaml")
+        self._write_summary("running")
+
+    def wants(self, iteration: int) -> bool:
+        if self.every < 0:
+            return False
+        K = self.trainer.K
+        return iteration == 1 or should_record(iteration, K, self.every)
+
+    def on_entry(self, trainer, batch, x, u, entry) -> None:
+        """Callback of ``train``: record the entry's episode if wanted; rewrite the summary."""
+        k = entry["iteration"]
+        if self.wants(k):
+            self.write_episode(entry, x[-1], u[-1], trainer.entry_samples)
+            self._write_theta()
+        self._write_summary("running")
+
+    def write_episode(self, entry: dict, x: np.ndarray, u: np.ndarray, samples) -> Path:
+        s = self.trainer.scenario
+        rho_psi = s.task.psi_robustness(x)
+        t = np.arange(s.T + 1) * s.dt
+        meta = {"scenario": s.name, "stl": s.stl, "seed": self.trainer.seed,
+                "iteration": entry["iteration"], "cost": entry["cost"],
+                "robustness": entry["robustness"], "lam": entry["lam"],
+                "base_law": self.trainer.law.kind, "rho_min": s.rho_min,
+                "package_version": __version__, "cost_name": s.cost_name,
+                "subtask_robustness": entry["subtask_robustness"]}
+        ep = Episode(dt=s.dt, x=x, u=u, rho_psi=rho_psi,
+                     gamma=np.stack([st.funnel.gamma(t) for st in s.subtasks], axis=-1),
+                     rho_max=np.array([st.funnel.rho_max for st in s.subtasks]),
+                     samples_x=None if samples is None else samples[0], metadata=meta)
+        # about 100 time samples per sample path keeps an episode near 1 MiB (5 MiB at stride 1)
+        stride = max(1, s.T // 100)
+        path = write_episode(episode_path(self.run_dir, entry["iteration"]), self.scene, ep,
+                             sample_stride=stride)
+        self.episodes.append(Path(path))
+        return Path(path)
+
+    def _write_theta(self) -> None:
+        tmp = self.run_dir / "theta.tmp.npz"
+        np.savez(tmp, theta=self.trainer.pi2.theta, cov=self.trainer.pi2.cov,
+                 iteration=self.trainer.pi2.k)
+        os.replace(tmp, self.run_dir / "theta.npz")
+
+    def summary(self, status: str) -> dict:
+        tr = self.trainer
+        s = tr.scenario
+        last = tr.history[-1] if tr.history else None
+        final = None if last is None else {
+            "iteration": last["iteration"], "cost": last["cost"],
+            "robustness": last["robustness"], "subtask_robustness": last["subtask_robustness"]}
+        return {"status": status, "scenario": s.name, "scenario_file": s.source, "stl": s.stl,
+                "subtasks": [st.formula.text for st in s.subtasks],
+                "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
+                "cost_name": s.cost_name, "package_version": __version__,
+                "pi2": dict(vars(tr.config)), "final": final, "history": tr.history,
+                "episodes": [p.name for p in self.episodes]}
+
+    def _write_summary(self, status: str) -> None:
+        _atomic_json(self.run_dir / "summary.json", self.summary(status))
+
+    def close(self, status: str = "finished") -> None:
+        """Write the final ``theta.npz`` and ``summary.json``."""
+        self._write_theta()
+        self._write_summary(status)

@@ -1,0 +1,98 @@
+"""The stl-pi2 command line: train, evaluate, inspect, plot, check; interruption."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from stl_pi2_ros import load_scenario, train
+from stl_pi2_ros.cli import main
+from stl_pi2_ros.recording import read_episode
+
+
+def test_train_writes_summary_theta_and_episodes(config_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    rc = main(["train", str(config_dir / "consensus.yaml"), "--iterations", "3", "--samples", "8",
+               "--seed", "2", "--out", str(out), "--record-every", "2", "--quiet"])
+    assert rc == 0
+    printed = json.loads(capsys.readouterr().out)
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "finished"
+    assert {"scenario", "base_law", "seed", "final", "history", "stl"} <= set(summary)
+    assert summary["scenario"] == "consensus" and summary["base_law"] == "ppc" and summary["seed"] == 2
+    assert {"cost", "robustness", "subtask_robustness"} <= set(summary["final"])
+    assert [h["iteration"] for h in summary["history"]] == [0, 1, 2, 3]
+    for h in summary["history"]:
+        assert {"iteration", "cost", "robustness", "lam", "wall_s"} <= set(h)
+    assert printed["cost"] == summary["final"]["cost"]
+    # the same numbers as the library call
+    ref = train(load_scenario(config_dir / "consensus.yaml"), seed=2, iterations=3, samples=8)
+    np.testing.assert_array_equal(np.load(out / "theta.npz")["theta"], ref.theta)
+    assert summary["final"]["cost"] == ref.final["cost"]
+    # episodes 0, 1, 2 and the last (3) by the policy 0, 1, every 2nd, last
+    names = sorted(p.name for p in (out / "episodes").glob("*.mcap"))
+    assert names == ["iter_000.mcap", "iter_001.mcap", "iter_002.mcap", "iter_003.mcap"]
+    scene, ep = read_episode(out / "episodes" / "iter_003.mcap")
+    np.testing.assert_array_equal(ep.x, ref.trajectory[0])
+    assert ep.metadata["iteration"] == 3 and ep.metadata["seed"] == 2
+    assert (out / "scenario.yaml").is_file()
+
+    # evaluate: R noise-free runs of a deterministic scenario have zero spread
+    assert main(["evaluate", str(out), "--runs", "3"]) == 0
+    text = capsys.readouterr().out
+    assert "3 runs without noise" in text
+    ev = json.loads((out / "evaluation.json").read_text())
+    assert ev["cost_std"] == 0.0 and ev["cost_mean"] == pytest.approx(ref.final["cost"])
+
+    assert main(["inspect", str(out / "episodes" / "iter_001.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert "/robot1/pose" in text and "geometry_msgs/msg/PoseStamped" in text
+
+    assert main(["plot", str(out)]) == 0
+    pngs = capsys.readouterr().out.split()
+    assert len(pngs) >= 4 and all(os.path.getsize(p) > 5000 for p in pngs)
+
+
+def test_check_and_errors(config_dir, tmp_path, capsys):
+    assert main(["check", str(config_dir / "consensus.yaml")]) == 0
+    out = capsys.readouterr().out
+    assert "rho = -2.3760, C = 4.9512" in out and "F[0,3] G[0,inf]" in out
+    bad = tmp_path / "bad.yaml"
+    bad.write_text((config_dir / "navigation.yaml").read_text().replace("dt: 0.05", "dt: -1"))
+    assert main(["train", str(bad), "--quiet"]) == 2
+    assert "dt = -1: expected a number > 0" in capsys.readouterr().err
+    assert main(["train", str(tmp_path / "missing.yaml"), "--quiet"]) == 2
+    assert main(["evaluate", str(tmp_path)]) == 2
+    assert "no summary.json" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--base-law", "pid"])
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_interrupted_training_keeps_what_was_recorded(config_dir, tmp_path, sig):
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "stl_pi2_ros.cli", "train", str(config_dir / "consensus.yaml"),
+         "--iterations", "400", "--samples", "20", "--record-every", "1", "--out", str(out),
+         "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and len(list((out / "episodes").glob("*.mcap"))) < 3:
+        time.sleep(0.2)
+    proc.send_signal(sig)
+    proc.communicate(timeout=60)
+    assert proc.returncode != 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "interrupted"
+    assert len(summary["history"]) >= 3
+    assert np.load(out / "theta.npz")["theta"].shape == (1000, 6)
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+    for f in sorted((out / "episodes").glob("*.mcap")):
+        read_episode(f)                                     # mcap reader
+        with AnyReader([f], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
+            assert sum(1 for _ in r.messages()) > 0
