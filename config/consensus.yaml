@@ -59,6 +59,9 @@ pi2:
   cov_init: 2.0e-4
   cov_min: 2.0e-7
   lam: {schedule: log, start: 2.0, end: 10000.0}
+  # Algorithm 1's Nesterov momentum, with adaptive restart: as written (restart off) the
+  # momentum accumulates sampling noise and the cost climbs to 11-13 (README, fidelity table).
   nesterov: true
+  nesterov_restart: true
   cov_center: new
 recording: {every: 10}

@@ -35,6 +35,10 @@ Decisions (see NOTES.md)
 * Nesterov: ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) / alpha^(k)``
   with ``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``. With ``nesterov=False``,
   ``theta_hat = theta``.
+* Adaptive restart (``nesterov_restart``, off in the paper): when the mean policy's objective
+  rose from ``theta^(k-2)`` to ``theta^(k-1)`` (both scored with this iteration's ``lam``), the
+  momentum is reset before the update (O'Donoghue & Candes, "Adaptive restart for accelerated
+  gradient schemes", 2015). The trainer decides; ``PI2.tell(..., restart=True)`` applies it.
 * Penalty: ``P^lam(rho) = lam (rho_min - rho)^3`` for ``rho < rho_min``, else 0.
 * ``theta`` has one row per applied input, ``T`` rows: ``k_t = sum_{t' <= t} theta_t'``
   for ``t = 0..T-1`` (a ``theta_T`` would act on no input). ``theta^(0) = 0``.
@@ -65,6 +69,7 @@ class PI2Config:
     lam_start: float = 2.0
     lam_end: float = 1e4
     nesterov: bool = True
+    nesterov_restart: bool = False
     cov_center: str = "new"
 
     def __post_init__(self):
@@ -90,6 +95,8 @@ class PI2Config:
             bad("lam_schedule", "'log' or 'linear'")
         if not isinstance(self.nesterov, bool):
             bad("nesterov", "true or false")
+        if not isinstance(self.nesterov_restart, bool):
+            bad("nesterov_restart", "true or false")
         if self.cov_center not in ("new", "old"):
             bad("cov_center", "'new' or 'old'")
 
@@ -221,6 +228,7 @@ class PI2:
         self.cov = np.broadcast_to(config.cov_init * np.eye(m), (T, m, m)).copy()
         self.cov_min = config.cov_min * np.eye(m)
         self.alpha = 1.0
+        self.restarts = 0
         self.k = 0                                   # iterations told so far
         self._lam = config.lam_values()
 
@@ -241,8 +249,12 @@ class PI2:
         z = self.rng.standard_normal((N, T, m))
         return self.theta_hat + np.matmul(L, z.transpose(1, 2, 0)).transpose(2, 0, 1)
 
-    def tell(self, samples: np.ndarray, J: np.ndarray) -> np.ndarray:
-        """Update from the samples of ``ask`` and their objectives; return the weights."""
+    def tell(self, samples: np.ndarray, J: np.ndarray, *, restart: bool = False) -> np.ndarray:
+        """Update from the samples of ``ask`` and their objectives; return the weights.
+
+        ``restart=True`` resets the Nesterov sequence (``alpha = 1``) before the update, so no
+        momentum is added this iteration (adaptive restart, O'Donoghue & Candes 2015).
+        """
         N = self.config.samples
         if samples.shape != (N,) + self.theta.shape or np.shape(J) != (N,):
             raise ValueError(f"tell expects samples {(N,) + self.theta.shape} and J ({N},), got "
@@ -250,6 +262,9 @@ class PI2:
         w = weights(J, self.config.h, self.config.elite)
         center = None if self.config.cov_center == "new" else self.theta_hat
         theta_new, self.cov = update(samples, w, center, self.cov_min)
+        if restart:
+            self.alpha = 1.0
+            self.restarts += 1
         if self.config.nesterov:
             alpha_new = nesterov_alpha(self.alpha)
             self.theta_hat = theta_new + (self.alpha - 1.0) * (theta_new - self.theta) / alpha_new

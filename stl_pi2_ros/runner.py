@@ -179,7 +179,12 @@ class Trainer:
         if batch.n_samples:
             N = batch.n_samples
             J = C[:N] + penalty(rho[:N], s.rho_min, batch.lam)
-            w = self.pi2.tell(batch.theta[:N], J)
+            restart = False
+            if self.config.nesterov and self.config.nesterov_restart and len(self.history) > 1:
+                prev, cur = self.history[-2], self.history[-1]
+                j = lambda h: h["cost"] + float(penalty(h["robustness"], s.rho_min, batch.lam))
+                restart = j(cur) > j(prev)
+            w = self.pi2.tell(batch.theta[:N], J, restart=restart)
             self.last_samples = (x[:N], u[:N])
             self._pending = {
                 "lam": float(batch.lam),
@@ -188,6 +193,7 @@ class Trainer:
                 "rho_mean": float(np.mean(rho[:N])), "rho_std": float(np.std(rho[:N])),
                 "satisfied_frac": float(np.mean(rho[:N] >= s.rho_min)),
                 "w_max": float(np.max(w)), "ess": float(1.0 / np.sum(w * w)),
+                "restart": bool(restart),
             }
         self.next_index += 1
         return entry

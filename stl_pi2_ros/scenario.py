@@ -24,7 +24,7 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
     base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
-          nesterov: true, cov_center: new}
+          nesterov: true, nesterov_restart: false, cov_center: new}
     recording: {every: 10}              # which iterations the CLI and learner record
 
 Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside``,
@@ -401,7 +401,7 @@ class Scenario:
 
 def _pi2_config(p: dict) -> PI2Config:
     _keys(p, "pi2", {"iterations", "samples", "elite", "h", "cov_init", "cov_min", "lam",
-                     "nesterov", "cov_center"})
+                     "nesterov", "nesterov_restart", "cov_center"})
     kw = {k: v for k, v in p.items() if k != "lam"}
     lam = p.get("lam", {}) or {}
     _keys(lam, "pi2.lam", {"schedule", "start", "end"})

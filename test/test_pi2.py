@@ -148,3 +148,15 @@ def test_config_validation(kw, key):
         PI2Config(**kw)
     with pytest.raises(ConfigError, match="unknown PI2 setting"):
         PI2Config().with_overrides(itterations=3)
+
+
+def test_restart_resets_the_momentum():
+    cfg = PI2Config(iterations=4, samples=2, nesterov=True)
+    opt = PI2(np.zeros((1, 1)), cfg, np.random.default_rng(0))
+    opt.tell(np.array([1.0, 3.0]).reshape(2, 1, 1), np.zeros(2))
+    opt.tell(np.array([4.0, 6.0]).reshape(2, 1, 1), np.zeros(2))
+    assert opt.theta_hat[0, 0] != opt.theta[0, 0]
+    opt.tell(np.array([7.0, 9.0]).reshape(2, 1, 1), np.zeros(2), restart=True)
+    assert opt.alpha == pytest.approx(nesterov_alpha(1.0))
+    assert opt.theta_hat[0, 0] == opt.theta[0, 0] == pytest.approx(8.0)   # no momentum added
+    assert opt.restarts == 1

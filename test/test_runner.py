@@ -65,3 +65,20 @@ def test_evaluate_reports_spread(navigation_noisy):
     assert res["runs"] == 12 and len(res["cost"]) == 12
     assert res["robustness_std"] > 0
     assert res["robustness_mean"] == pytest.approx(np.mean(res["robustness"]))
+
+
+def test_nesterov_restart_rule(consensus):
+    from stl_pi2_ros.pi2 import penalty
+    r = train(consensus, seed=0, iterations=8, samples=10, nesterov=True, nesterov_restart=True)
+    H = r.history
+    J = lambda h, lam: h["cost"] + float(penalty(h["robustness"], consensus.rho_min, lam))
+    assert H[1]["restart"] is False
+    flags = []
+    for k in range(2, len(H)):
+        expected = J(H[k - 1], H[k]["lam"]) > J(H[k - 2], H[k]["lam"])
+        assert H[k]["restart"] == expected
+        flags.append(expected)
+    off = train(consensus, seed=0, iterations=8, samples=10, nesterov=True, nesterov_restart=False)
+    assert not any(h.get("restart") for h in off.history)
+    if any(flags):                      # a restart changes the path from the first one on
+        assert not np.array_equal(off.theta, r.theta)

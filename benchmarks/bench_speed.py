@@ -1,0 +1,88 @@
+"""Speed of the hot path: training run, rollout throughput, robustness evaluation.
+
+    python benchmarks/bench_speed.py [--repeat 3]
+
+Prints figures (no pass/fail). The paper's settings on the three robots: K=50, N=100,
+T=1000 steps, so one training run simulates 51 batches of 101 rollouts.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+
+from stl_pi2_ros import load_scenario, train
+from stl_pi2_ros.control_laws import LAW_PPC
+from stl_pi2_ros.dynamics import drift_matrix
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def numpy_per_step_rollout(s, kff):
+    """The plain alternative: vectorised over samples, one round of numpy calls per step."""
+    B = kff.shape[0]
+    F = drift_matrix(s.R, s.coupling, s.graph)
+    x = np.empty((B, s.T + 1, s.n))
+    u = np.empty((B, s.T, s.n))
+    x[:, 0] = s.x0
+    t_s = np.arange(s.T + 1) * s.dt
+    gammas = [st.funnel.gamma(t_s) for st in s.subtasks]
+    for t in range(s.T):
+        uh = np.zeros((B, s.n))
+        for st, g in zip(s.subtasks, gammas):
+            rho, grad = st.formula.psi.smooth(x[:, t])
+            xi = (st.funnel.rho_max - rho) / (st.funnel.rho_max - g[t])
+            uh += st.weight * st.transform(xi)[:, None] * grad
+        v = (uh + kff[:, t]).reshape(B, s.R, 2)
+        nrm = np.linalg.norm(v, axis=-1, keepdims=True)
+        v = np.where(nrm > 1.0, v / np.maximum(nrm, 1e-300), v)
+        u[:, t] = v.reshape(B, s.n)
+        x[:, t + 1] = x[:, t] + s.dt * (x[:, t] @ F.T + u[:, t])
+    return x, u
+
+
+def best(f, repeat):
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t0)
+    return min(ts)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeat", type=int, default=3)
+    args = ap.parse_args()
+    s = load_scenario(ROOT / "config" / "consensus.yaml")
+    t0 = time.perf_counter()
+    train(s, iterations=1, samples=2)                     # JIT compile (or load the cache)
+    t_compile = time.perf_counter() - t0
+
+    t_train = best(lambda: train(s, seed=0), args.repeat)
+    rng = np.random.default_rng(0)
+    kff = np.cumsum(rng.normal(scale=0.01, size=(101, s.T, s.m)), axis=1)
+    t_roll = best(lambda: s.model.rollout(kff, None, LAW_PPC), max(args.repeat, 5))
+    x, u = s.model.rollout(kff[:100], None, LAW_PPC)
+    t_rob = best(lambda: s.task.robustness(x), max(args.repeat, 5))
+    t_rob_cost = best(lambda: s.cost(x, u), max(args.repeat, 5))
+    t_np = best(lambda: numpy_per_step_rollout(s, kff), 1)
+    xn, _ = numpy_per_step_rollout(s, kff)
+    xf, _ = s.model.rollout(kff, None, LAW_PPC)
+
+    print("# three robots, paper settings (K=50, N=100, T=1000 steps, 7 subtasks)")
+    print(f"first call (JIT compile or cache load):      {t_compile:8.2f} s")
+    print(f"training run, K=50 x (N+1)=101 rollouts:     {t_train:8.2f} s   (best of {args.repeat})")
+    print(f"one batch of 101 rollouts x 1000 steps:      {1e3 * t_roll:8.1f} ms")
+    print(f"rollout throughput:                          {101 * s.T / t_roll / 1e6:8.2f} M rollout-steps/s")
+    print(f"robustness of 100 traces x 1001 samples:     {1e3 * t_rob:8.2f} ms"
+          f"  ({100 / t_rob:,.0f} traces/s)")
+    print(f"robustness + cost of the same 100 traces:    {1e3 * t_rob_cost:8.2f} ms")
+    print(f"plain per-step numpy rollout, one batch:     {t_np:8.2f} s  "
+          f"(x{t_np / t_roll:.0f} slower; x51 batches = {51 * t_np:.0f} s per training run)")
+    print(f"max |x_numpy - x_compiled| after 1000 steps: {np.abs(xn - xf).max():.1e} m")
+
+
+if __name__ == "__main__":
+    main()
