@@ -38,6 +38,7 @@ topic                  type                                published at         
 =====================  ==================================  ========================  =======
 /episode/info          std_msgs/msg/String (JSON)          t = 0, once               latched
 /scene                 visualization_msgs/msg/MarkerArray  t = 0, once               latched
+/scene/samples         visualization_msgs/msg/MarkerArray  t = 0, once (samples)     latched
 /<robot>/pose          geometry_msgs/msg/PoseStamped       k = 0..T                  stream
 /<robot>/cmd_vel       geometry_msgs/msg/TwistStamped      k = 0..T-1                stream
 /<robot>/path          nav_msgs/msg/Path                   k % path_stride == 0, T   stream
@@ -864,6 +865,7 @@ class EpisodeWriter:
             for i in range(self.scene.n_subtasks)
         ]
         self._ch_samples = [channel(f"/samples/{r}", T_PATH, QOS_STREAM) for r in names]
+        self._channel = channel
 
     def _add(self, cid: int, t_ns: int, msg: Any, typename: str) -> None:
         data = self._m.ts.serialize_cdr(msg, typename)
@@ -1023,6 +1025,18 @@ class EpisodeWriter:
                         for tk, k in zip(stamps, idx)
                     ]
                     self._add(self._ch_samples[i], 0, m.Path(header=m.header(0), poses=poses), T_PATH)
+            # the whole cloud in one latched message: a 3D panel shows only the latest message
+            # of a topic, so the per-rollout Paths above would show one rollout at a time
+            strips = []
+            for i in range(self.scene.n_robots):
+                for j in range(s.shape[0]):
+                    pts = [m.Point(x=float(s[j, k, 2 * i]), y=float(s[j, k, 2 * i + 1]), z=0.0)
+                           for k in idx]
+                    strips.append(m.marker(f"samples/{self.scene.robot_names[i]}", j, 4,
+                                           scale=(0.01, 0.0, 0.0), rgba=(0.5, 0.5, 0.5, 0.35),
+                                           points=pts))
+            ch = self._channel("/scene/samples", T_MARKERS, QOS_LATCHED)
+            self._add(ch, 0, m.MarkerArray(markers=strips), T_MARKERS)
             self._samples_written = True
 
     def close(self) -> None:

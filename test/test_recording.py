@@ -89,7 +89,7 @@ def written(tmp_path_factory):
 
 def expected_counts() -> dict[str, int]:
     n_path = len(range(0, T + 1, 10)) + (0 if T % 10 == 0 else 1)
-    counts = {"/episode/info": 1, "/scene": 1, "/stl/robustness": T + 1}
+    counts = {"/episode/info": 1, "/scene": 1, "/scene/samples": 1, "/stl/robustness": T + 1}
     for r in ROBOTS:
         counts |= {f"/{r}/pose": T + 1, f"/{r}/cmd_vel": T, f"/{r}/path": n_path, f"/samples/{r}": N}
     for i in range(M):
@@ -222,7 +222,7 @@ def test_qos_metadata(written):
     with open(path, "rb") as f:
         summary = make_reader(f).get_summary()
     qos = {ch.topic: ch.metadata["offered_qos_profiles"] for ch in summary.channels.values()}
-    for topic in ("/scene", "/episode/info"):
+    for topic in ("/scene", "/scene/samples", "/episode/info"):
         assert "durability: transient_local" in qos[topic]
         assert "reliability: reliable" in qos[topic]
     for topic in ("/robot1/pose", "/robot2/path", "/stl/robustness", "/stl/phi3/funnel", "/samples/robot1"):
@@ -247,7 +247,7 @@ def test_rosbags_anyreader_roundtrip(written, typestore):
     with AnyReader([path], default_typestore=typestore) as reader:
         for conn in reader.connections:
             (q,) = conn.ext.offered_qos_profiles
-            if conn.topic in ("/scene", "/episode/info"):
+            if conn.topic in ("/scene", "/scene/samples", "/episode/info"):
                 assert q.durability.name == "TRANSIENT_LOCAL"
             else:
                 assert q.durability.name == "VOLATILE"
@@ -554,8 +554,8 @@ def test_foxglove_layout_matches_recorded_topics(tmp_path):
     three_d = [c for pid, c in cfg.items() if pid.startswith("3D!")]
     assert len(three_d) == 1 and three_d[0]["followTf"] == "world"
     shown = set(three_d[0]["topics"])
-    assert shown == {"/scene"} | {f"/{r}/{s}" for r in ROBOTS for s in ("pose", "path")}
-    assert shown <= set(recorded)
+    assert shown == {"/scene", "/scene/samples"} | {f"/{r}/{s}" for r in ROBOTS for s in ("pose", "path")}
+    assert shown - {"/scene/samples"} <= set(recorded)     # this episode has no samples
     plot_paths = [p["value"] for pid, c in cfg.items() if pid.startswith("Plot!") for p in c["paths"]]
     funnel = {p for p in plot_paths if "/funnel." in p}
     assert funnel == {f"/stl/phi{i}/funnel.vector.{a}" for i in range(1, 8) for a in "xyz"}
