@@ -29,6 +29,7 @@ setup(
         "zstandard>=0.21",
         "matplotlib>=3.6",
         "tqdm>=4.60",
+        "threadpoolctl>=3.1",
     ],
     extras_require={"test": ["pytest>=7", "hypothesis>=6.80"]},
     zip_safe=True,

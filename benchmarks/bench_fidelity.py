@@ -44,9 +44,9 @@ def main():
     x, u = cons.rollout()
     rows.append(("three robots, PPC, theta = 0 (base law alone)", "rho = -2.39, C = 4.87",
                  f"rho = {float(cons.task.robustness(x)[0]):.3f}, C = {float(cons.cost(x, u)[0]):.3f}"))
-    for label, kw in [("as configured (Nesterov + restart)", {}),
-                      ("Nesterov as Algorithm 1 writes it", dict(nesterov_restart=False)),
-                      ("Nesterov off", dict(nesterov=False))]:
+    for label, kw in [("as configured (Nesterov off)", {}),
+                      ("Nesterov as Algorithm 1 writes it", dict(nesterov=True)),
+                      ("Nesterov with adaptive restart", dict(nesterov=True, nesterov_restart=True))]:
         C, rho, _ = runs(cons, seeds, **kw)
         rows.append((f"three robots, PPC, final, {label}, seeds 0-{a.seeds - 1}",
                      "rho = 0.020, C = 8.01", f"rho = {fmt(rho, 4)}; C = {fmt(C)}"))

@@ -59,9 +59,10 @@ pi2:
   cov_init: 2.0e-4
   cov_min: 2.0e-7
   lam: {schedule: log, start: 2.0, end: 10000.0}
-  # Algorithm 1's Nesterov momentum, with adaptive restart: as written (restart off) the
-  # momentum accumulates sampling noise and the cost climbs to 11-13 (README, fidelity table).
-  nesterov: true
-  nesterov_restart: true
+  # Algorithm 1's Nesterov momentum is off: its coefficient tends to 1 and accumulates the
+  # sampling noise of every theta_t, so the cost climbs to 11-13 (README, fidelity table).
+  # nesterov: true with nesterov_restart: true recovers (C = 8.24) but does not beat off (8.18).
+  nesterov: false
+  nesterov_restart: false
   cov_center: new
 recording: {every: 10}

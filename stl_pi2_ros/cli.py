@@ -50,7 +50,7 @@ def _progress(total: int, quiet: bool):
 def cmd_train(args) -> int:
     from .recording import install_sigterm_handler
     from .runlog import RunRecorder
-    from .runner import Trainer, batch_noise
+    from .runner import Trainer, batch_noise, single_threaded_blas
 
     scenario = load_scenario(args.config)
     overrides = _parse_set(args.set)
@@ -66,6 +66,8 @@ def cmd_train(args) -> int:
         print(f"base law {trainer.law.kind}, seed {trainer.seed}, K={trainer.K}, "
               f"N={trainer.config.samples}, T={scenario.T}; writing {out}", file=sys.stderr)
     status = "interrupted"
+    blas = single_threaded_blas()
+    blas.__enter__()
     try:
         while not trainer.done:
             batch = trainer.ask()
@@ -81,6 +83,7 @@ def cmd_train(args) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted: keeping what was recorded", file=sys.stderr)
     finally:
+        blas.__exit__(None, None, None)
         if bar is not None:
             bar.close()
         recorder.close(status)

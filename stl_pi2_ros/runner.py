@@ -23,13 +23,33 @@ and the wall time since the start.
 from __future__ import annotations
 
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
 
+try:                                 # optional: rosdep has no key for it, pip installs it
+    from threadpoolctl import threadpool_limits
+except ImportError:                  # pragma: no cover
+    threadpool_limits = None
+
 from . import __version__
 from .pi2 import PI2, penalty
 from .scenario import Scenario
+
+
+@contextmanager
+def single_threaded_blas():
+    """Run BLAS single-threaded while the numba kernels use the cores.
+
+    OpenBLAS threads keep spinning after a call and steal the cores from the parallel rollout
+    that follows; limiting them made a training run 30 % faster on 2 cores.
+    """
+    if threadpool_limits is None:
+        yield
+        return
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
 
 
 def noise_rng(seed: int, batch_index: int) -> np.random.Generator:
@@ -230,13 +250,14 @@ def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
     """
     trainer = Trainer(scenario, base_law=base_law, seed=seed, **pi2_overrides)
     model = scenario.model
-    while not trainer.done:
-        batch = trainer.ask()
-        x, u = model.rollout(batch.kff, batch_noise(scenario, trainer.seed, batch),
-                             trainer.law.code, trainer.law.gain)
-        entry = trainer.tell(batch, x, u)
-        if callback is not None:
-            callback(trainer, batch, x, u, entry)
+    with single_threaded_blas():
+        while not trainer.done:
+            batch = trainer.ask()
+            x, u = model.rollout(batch.kff, batch_noise(scenario, trainer.seed, batch),
+                                 trainer.law.code, trainer.law.gain)
+            entry = trainer.tell(batch, x, u)
+            if callback is not None:
+                callback(trainer, batch, x, u, entry)
     return trainer.result()
 
 
