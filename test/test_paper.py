@@ -1,0 +1,43 @@
+"""The paper's reported numbers as slow regression checks: ``pytest -m slow``.
+
+The figures beside the paper's are in the README (benchmarks/bench_fidelity.py).
+"""
+
+import numpy as np
+import pytest
+
+from stl_pi2_ros import evaluate, train
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_three_robots_ppc_final(consensus, seed):
+    """Paper: rho = 0.020, C = 8.01. Here: rho >= rho_min = 0.02 and C close to 8."""
+    r = train(consensus, seed=seed)
+    assert r.final["robustness"] >= 0.02
+    assert r.final["cost"] <= 8.5
+
+
+def test_three_robots_ppc_beats_lin_under_the_same_budget(consensus):
+    ppc = train(consensus, seed=0)
+    lin = train(consensus, seed=0, base_law="lin")
+    assert lin.final["robustness"] < 0.02 <= ppc.final["robustness"]
+    assert ppc.final["cost"] < lin.final["cost"]
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_simple_navigation(navigation, seed):
+    """Paper: C = 4.50 s with rho = 0.046 (rho_min = 0.05)."""
+    r = train(navigation, seed=seed)
+    assert r.final["cost"] <= 4.5
+    assert r.final["robustness"] >= 0.04
+
+
+def test_noisy_navigation_ppc_spread(navigation_noisy):
+    """Paper, 30 noisy runs: PPC C = 4.553 +/- 0.256, rho = 0.054 +/- 0.018."""
+    r = train(navigation_noisy, seed=0)
+    ev = evaluate(navigation_noisy, r.theta, runs=30, seed=0)
+    assert ev["cost_mean"] <= 4.6
+    assert 0.03 <= ev["robustness_mean"] <= 0.09
+    assert ev["robustness_std"] <= 0.03
