@@ -44,12 +44,17 @@ def main():
     x, u = cons.rollout()
     rows.append(("three robots, PPC, theta = 0 (base law alone)", "rho = -2.39, C = 4.87",
                  f"rho = {float(cons.task.robustness(x)[0]):.3f}, C = {float(cons.cost(x, u)[0]):.3f}"))
+    notes = []
     for label, kw in [("as configured (Nesterov off)", {}),
                       ("Nesterov as Algorithm 1 writes it", dict(nesterov=True)),
-                      ("Nesterov with adaptive restart", dict(nesterov=True, nesterov_restart=True))]:
-        C, rho, _ = runs(cons, seeds, **kw)
+                      ("Nesterov with adaptive restart", dict(nesterov=True, nesterov_restart=True)),
+                      ("Nesterov off, covariance centred on the old mean", dict(cov_center="old"))]:
+        C, rho, res = runs(cons, seeds, **kw)
         rows.append((f"three robots, PPC, final, {label}, seeds 0-{a.seeds - 1}",
                      "rho = 0.020, C = 8.01", f"rho = {fmt(rho, 4)}; C = {fmt(C)}"))
+        rms = np.mean([np.sqrt(np.mean(r.theta ** 2)) for r in res])
+        ess = np.mean([h["ess"] for r in res for h in r.history[1:]])
+        notes.append(f"{label}: rms(theta) = {rms:.4f}, mean ESS of the weights = {ess:.1f}")
     C, rho, _ = runs(cons, seeds, base_law="lin")
     rows.append((f"three robots, LIN, same budget (K=50, C_0 = 2e-4), seeds 0-{a.seeds - 1}",
                  "(not reported)", f"rho = {fmt(rho, 4)}; C = {fmt(C)}"))
@@ -77,6 +82,9 @@ def main():
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")
     print(f"\n(mean ± std [min, max] over seeds; {time.perf_counter() - t0:.0f} s in all)")
+    print("\nthree robots, final theta of seeds 0-%d:" % (a.seeds - 1))
+    for n in notes:
+        print("  " + n)
 
 
 if __name__ == "__main__":
