@@ -33,7 +33,6 @@ try:                                 # optional: rosdep has no key for it, pip i
 except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
-from . import __version__
 from .pi2 import PI2, penalty
 from .scenario import Scenario
 
@@ -103,18 +102,6 @@ class TrainResult:
     history: list[dict]
     trajectory: tuple[np.ndarray, np.ndarray]
     final: dict = field(default_factory=dict)
-
-    def summary(self) -> dict:
-        """The JSON-serialisable ``summary.json`` content."""
-        s = self.scenario
-        return {
-            "scenario": s.name, "scenario_file": s.source, "stl": s.stl,
-            "base_law": self.base_law, "seed": self.seed, "rho_min": s.rho_min,
-            "cost_name": s.cost_name, "package_version": __version__,
-            "pi2": {k: v for k, v in vars(self.pi2_config).items()},
-            "final": self.final, "history": self.history,
-        }
-
     pi2_config: object = None
 
 

@@ -38,7 +38,8 @@ Funnel values may be the string ``rho_min``. If ``t_c`` is left out it is the ou
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -186,7 +187,6 @@ class Scenario:
     pi2: PI2Config
     record_every: int = 10
     source: str | None = None
-    _model: list = field(default_factory=list, repr=False)
 
     # ----- dimensions ----------------------------------------------------------------------
     @property
@@ -218,23 +218,21 @@ class Scenario:
             raise ConfigError(f"robot {name!r} is not one of {list(self.robots)}") from None
 
     # ----- the compiled model ----------------------------------------------------------------
-    @property
+    @cached_property
     def model(self) -> Model:
         """The flat arrays the compiled kernels use (built once)."""
-        if not self._model:
-            f = self.task.flat
-            t = np.arange(self.T + 1) * self.dt
-            F = drift_matrix(self.R, self.coupling, self.graph)
-            self._model.append(Model(
-                x0=self.x0.copy(), dt=self.dt, T=self.T, F=F, has_drift=bool(np.any(F != 0)),
-                umax=self.input_bound.astype(float),
-                kind=f.kind, W=f.W, C=f.C, Rr=f.Rr, A=f.A, sub_start=f.sub_start,
-                gamma=np.ascontiguousarray(
-                    np.stack([s.funnel.gamma(t) for s in self.subtasks], axis=-1)),
-                rho_max=np.array([s.funnel.rho_max for s in self.subtasks]),
-                tparams=np.array([s.transform.params for s in self.subtasks]),
-                mix=np.array([s.weight for s in self.subtasks])))
-        return self._model[0]
+        f = self.task.flat
+        t = np.arange(self.T + 1) * self.dt
+        F = drift_matrix(self.R, self.coupling, self.graph)
+        return Model(
+            x0=self.x0.copy(), dt=self.dt, T=self.T, F=F, has_drift=bool(np.any(F != 0)),
+            umax=self.input_bound.astype(float),
+            kind=f.kind, W=f.W, C=f.C, Rr=f.Rr, A=f.A, sub_start=f.sub_start,
+            gamma=np.ascontiguousarray(
+                np.stack([s.funnel.gamma(t) for s in self.subtasks], axis=-1)),
+            rho_max=np.array([s.funnel.rho_max for s in self.subtasks]),
+            tparams=np.array([s.transform.params for s in self.subtasks]),
+            mix=np.array([s.weight for s in self.subtasks]))
 
     def law(self, base_law: str | BaseLaw | None = None) -> BaseLaw:
         """Resolve a base-law name (or None for the scenario's own) to a ``BaseLaw``."""
