@@ -42,7 +42,7 @@ import numpy as np
 from numba import njit
 
 from .errors import ConfigError
-from .stl import LINEAR, NORM_LE
+from .stl import LINEAR, NORM_LE, predicate_v
 
 LAW_NONE, LAW_PPC, LAW_LIN = 0, 1, 2
 LAW_CODES = {"none": LAW_NONE, "ppc": LAW_PPC, "lin": LAW_LIN}
@@ -92,7 +92,6 @@ def ppc_row(x, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
     scratch arrays.
     """
     M = rho_max.shape[0]
-    nR = W.shape[1]
     for r in range(r_lo, r_hi):
         out[2 * r] = 0.0
         out[2 * r + 1] = 0.0
@@ -101,13 +100,7 @@ def ppc_row(x, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
         j1 = sub_start[i + 1]
         hmin = np.inf
         for j in range(j0, j1):
-            vx = -C[j, 0]
-            vy = -C[j, 1]
-            for r in range(nR):
-                w = W[j, r]
-                if w != 0.0:
-                    vx += w * x[2 * r]
-                    vy += w * x[2 * r + 1]
+            vx, vy = predicate_v(x, j, W, C)
             k = kind[j]
             if k == LINEAR:
                 h[j] = A[j, 0] * vx + A[j, 1] * vy - Rr[j]

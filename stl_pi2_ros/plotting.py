@@ -462,7 +462,7 @@ def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None = Non
     first = _first_readable(files)
     last = _first_readable(reversed(files)) if first is not None else None
     if first is not None:
-        (p0, scene0, ep0), (pN, sceneN, epN) = first, last
+        (p0, _, ep0), (pN, sceneN, epN) = first, last
         it0, itN = _iteration_of(p0, ep0), _iteration_of(pN, epN)
         final = epN if pN != p0 else None
         figs.append(("trajectories.png", plot_trajectories(

@@ -491,8 +491,11 @@ class FlatPredicates:
 
 
 @njit(cache=True)
-def predicate_value(x, j, kind, W, C, Rr, A):
-    """``h_j(x)`` of one state ``x (n,)``, the same arithmetic as the PPC kernel."""
+def predicate_v(x, j, W, C):
+    """``v_j(x) = sum_r W[j, r] p_r - C[j]`` of one state ``x (n,)`` as ``(v_x, v_y)``.
+
+    Shared by the robustness and the PPC kernels, so both see the same bits.
+    """
     vx = -C[j, 0]
     vy = -C[j, 1]
     for r in range(W.shape[1]):
@@ -500,6 +503,13 @@ def predicate_value(x, j, kind, W, C, Rr, A):
         if w != 0.0:
             vx += w * x[2 * r]
             vy += w * x[2 * r + 1]
+    return vx, vy
+
+
+@njit(cache=True)
+def predicate_value(x, j, kind, W, C, Rr, A):
+    """``h_j(x)`` of one state ``x (n,)``, the same arithmetic as the PPC kernel."""
+    vx, vy = predicate_v(x, j, W, C)
     k = kind[j]
     if k == LINEAR:
         return A[j, 0] * vx + A[j, 1] * vy - Rr[j]

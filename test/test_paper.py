@@ -3,7 +3,6 @@
 The figures beside the paper's are in the README (benchmarks/bench_fidelity.py).
 """
 
-import numpy as np
 import pytest
 
 from stl_pi2_ros import evaluate, train

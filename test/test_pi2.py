@@ -1,7 +1,6 @@
 """PI^2: weights, the update by hand, Nesterov, covariance adaptation, determinism."""
 
 import math
-import warnings
 
 import numpy as np
 import pytest

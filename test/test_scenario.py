@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 import yaml
 
-from stl_pi2_ros import ConfigError, Scenario, load_scenario
+from stl_pi2_ros import ConfigError, load_scenario
 
 
 def test_consensus_matches_the_paper(consensus):
