@@ -1,0 +1,37 @@
+# Parameters of the node graph for the navigation scenario (config/navigation.yaml).
+#
+#   ros2 run stl_pi2_ros simulator  --ros-args --params-file navigation_params.yaml
+#   ros2 run stl_pi2_ros controller --ros-args --params-file navigation_params.yaml -r __ns:=/robot1
+#   ros2 run stl_pi2_ros learner    --ros-args --params-file navigation_params.yaml
+#
+# Use scenario: navigation_noisy.yaml for the noisy variant. Doubles are written as 1.0.
+simulator:
+  ros__parameters:
+    scenario: navigation.yaml
+    step_timeout: 5.0
+    clock_every: 1             # dt = 0.05 s: /clock every step
+    display_every: 1
+    path_every: 20
+
+/**/controller:
+  ros__parameters:
+    scenario: navigation.yaml
+    use_sim_time: true
+    display_every: 1
+
+learner:
+  ros__parameters:
+    scenario: navigation.yaml
+    use_sim_time: true
+    seed: 0
+    iterations: 25
+    samples: 100
+    base_law: ppc
+    out_dir: ""                # empty: runs/navigation-ppc-s0
+    record_every: 5
+    run_id: 0
+    startup_timeout: 30.0
+    batch_timeout: 60.0
+    max_retries: 2
+    deploy: false
+    deploy_pause: 1.0

@@ -1,0 +1,111 @@
+"""The node graph of a scenario: one simulator, one controller per robot, and the learner.
+
+    ros2 launch stl_pi2_ros consensus.launch.py [seed:=1] [iterations:=50] [samples:=100]
+        [base_law:=ppc|lin|none] [out_dir:=runs/mine] [deploy:=true]
+        [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml]
+
+The robots are read from the scenario file when the launch runs, so a scenario with other
+robots needs no other launch file. Controllers and the learner run on sim time (the
+simulator's /clock). Arguments left empty keep the value of the params file. When the
+learner exits (training finished or failed) the whole launch shuts down, unless it deploys.
+``navigation.launch.py`` is this file with the navigation defaults.
+"""
+
+import os
+
+import yaml
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
+
+PACKAGE = "stl_pi2_ros"
+
+#: Launch arguments that override the learner's parameters when not empty.
+LEARNER_ARGS = {
+    "seed": (int, "seed of the samples and the noise"),
+    "iterations": (int, "PI^2 iterations K"),
+    "samples": (int, "samples N per iteration"),
+    "base_law": (str, "base law: ppc, lin or none"),
+    "out_dir": (str, "run directory (default runs/<scenario>-<law>-s<seed>)"),
+    "deploy": (bool, "true: keep running the final policy after training"),
+}
+
+
+def share_dir() -> str:
+    try:
+        from ament_index_python.packages import get_package_share_directory
+        return get_package_share_directory(PACKAGE)
+    except (ImportError, LookupError):
+        return os.path.dirname(os.path.dirname(os.path.realpath(__file__)))
+
+
+def resolve(value: str, share: str) -> str:
+    """A file argument: a path, or a file name in the package's config/."""
+    if os.path.isfile(value):
+        return os.path.abspath(value)
+    candidate = os.path.join(share, "config", value)
+    if os.path.isfile(candidate):
+        return candidate
+    raise RuntimeError(f"{value!r}: no such file, nor in {os.path.join(share, 'config')}")
+
+
+def robots_of(scenario: str) -> list:
+    with open(scenario) as f:
+        data = yaml.safe_load(f)
+    robots = data.get("robots") if isinstance(data, dict) else None
+    if not robots or not all(isinstance(r, str) for r in robots):
+        raise RuntimeError(f"{scenario}: expected a list of robot names under 'robots'")
+    return robots
+
+
+def _convert(kind, text: str):
+    if kind is bool:
+        if text.lower() not in ("true", "false"):
+            raise RuntimeError(f"expected true or false, got {text!r}")
+        return text.lower() == "true"
+    if kind is int:
+        return int(text)
+    return ParameterValue(text, value_type=str)
+
+
+def _graph(context):
+    share = share_dir()
+    scenario = resolve(LaunchConfiguration("scenario").perform(context), share)
+    params_file = resolve(LaunchConfiguration("params_file").perform(context), share)
+    common = {"scenario": scenario}
+    learner = {"scenario": scenario, "use_sim_time": True}
+    for name, (kind, _) in LEARNER_ARGS.items():
+        text = LaunchConfiguration(name).perform(context)
+        if text != "":
+            learner[name] = _convert(kind, text)
+    nodes = [Node(package=PACKAGE, executable="simulator", name="simulator", output="screen",
+                  parameters=[params_file, common])]
+    for robot in robots_of(scenario):
+        nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
+                          namespace=robot, output="screen",
+                          parameters=[params_file, {**common, "robot": robot,
+                                                    "use_sim_time": True}]))
+    nodes.append(Node(package=PACKAGE, executable="learner", name="learner", output="screen",
+                      parameters=[params_file, learner],
+                      on_exit=Shutdown(reason="the learner has exited")))
+    return nodes
+
+
+def graph_launch_description(scenario: str, params_file: str) -> LaunchDescription:
+    """The launch description with these default scenario and params files."""
+    args = [
+        DeclareLaunchArgument("scenario", default_value=scenario,
+                              description="scenario YAML: a path or a file in config/"),
+        DeclareLaunchArgument("params_file", default_value=params_file,
+                              description="node parameters: a path or a file in config/"),
+    ]
+    args += [DeclareLaunchArgument(name, default_value="", description=f"{text} "
+                                   "(empty: from the params file)")
+             for name, (_, text) in LEARNER_ARGS.items()]
+    return LaunchDescription(args + [OpaqueFunction(function=_graph)])
+
+
+def generate_launch_description():
+    return graph_launch_description("consensus.yaml", "consensus_params.yaml")

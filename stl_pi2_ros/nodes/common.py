@@ -1,0 +1,311 @@
+"""What the three nodes share: QoS profiles, message conversion, checked parameters.
+
+The protocol itself (preamble, payloads, barrier, bookkeeping) is ``stl_pi2_ros.protocol``
+and has no rclpy in it; this module only converts its plain arrays to and from
+``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy plumbing.
+"""
+
+from __future__ import annotations
+
+import array
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+from builtin_interfaces.msg import Time as TimeMsg
+from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rclpy.clock import Clock
+from rclpy.clock_type import ClockType
+from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from .. import load_scenario
+from ..errors import ConfigError
+from ..protocol import PREAMBLE, Header, ProtocolError, unpack
+
+PACKAGE = "stl_pi2_ros"
+
+# ----- QoS -----------------------------------------------------------------------------------
+#: Lockstep data (states, commands): reliable, volatile, enough depth for a burst.
+LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+#: Batch specs and feedforwards: the latest one, also for a late-joining subscriber.
+LATCHED_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                         reliability=ReliabilityPolicy.RELIABLE,
+                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Whole trajectories (large): reliable, volatile, two in flight at most.
+TRAJECTORY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=2,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.VOLATILE)
+#: /clock: reliable depth 1, which matches rclpy's best-effort TimeSource subscriber too.
+CLOCK_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.VOLATILE)
+#: Status events, progress, display topics.
+EVENTS_QOS = LOCKSTEP_QOS
+
+
+def quiet_publisher(node, msg_type, topic: str, qos):
+    """``create_publisher`` without rclpy's default QoS-event handlers.
+
+    By default every publisher and subscription adds two event handlers (incompatible QoS,
+    incompatible type) to the executor's wait set, and the executor rebuilds that set at every
+    spin, which is most of the per-message cost of a lockstep node. A peer with incompatible
+    QoS still gets the warning from its own handlers (``ros2 topic echo`` does).
+    """
+    return node.create_publisher(
+        msg_type, topic, qos,
+        event_callbacks=PublisherEventCallbacks(use_default_callbacks=False))
+
+
+def quiet_subscription(node, msg_type, topic: str, callback, qos):
+    """``create_subscription`` without the default QoS-event handlers (see above)."""
+    return node.create_subscription(
+        msg_type, topic, callback, qos,
+        event_callbacks=SubscriptionEventCallbacks(use_default_callbacks=False))
+
+
+def steady_clock() -> Clock:
+    """A wall clock for timeouts; it runs even when sim time stands still."""
+    return Clock(clock_type=ClockType.STEADY_TIME)
+
+
+def stamp(ns: int) -> TimeMsg:
+    """``builtin_interfaces/Time`` of integer nanoseconds (>= 0)."""
+    return TimeMsg(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+
+
+def sim_ns(seconds: float) -> int:
+    """Nanoseconds of a sim time in seconds, rounded like ``recording.stamp_ns``."""
+    return int(round(seconds * 1e9))
+
+
+# ----- Float64MultiArray ---------------------------------------------------------------------
+_DIMS_CACHE: dict[tuple, list] = {}
+
+
+def _dim_list(dims: tuple) -> list:
+    got = _DIMS_CACHE.get(dims)
+    if got is None:
+        got = [MultiArrayDimension(label=lab, size=size, stride=stride)
+               for lab, size, stride in dims]
+        if len(_DIMS_CACHE) < 256:
+            _DIMS_CACHE[dims] = got
+    return got
+
+
+def to_msg(dims: tuple, flat: np.ndarray, msg: Float64MultiArray | None = None):
+    """A ``Float64MultiArray`` of ``protocol.pack``'s output (reusing ``msg`` if given).
+
+    ``data`` is set from an ``array.array('d')`` filled from the array's buffer (one memcpy,
+    like ``array.array('d', flat.tobytes())`` without the intermediate bytes); assigning a
+    numpy array would convert element by element.
+    """
+    if msg is None:
+        msg = Float64MultiArray()
+    msg.layout.dim = _dim_list(dims)
+    msg.layout.data_offset = PREAMBLE
+    data = array.array("d")
+    data.frombytes(np.ascontiguousarray(flat, dtype=np.float64).data.cast("B"))
+    msg.data = data
+    return msg
+
+
+def from_msg(msg: Float64MultiArray) -> tuple[Header, np.ndarray]:
+    """``(Header, payload view)`` of a received message; the view shares ``msg.data``.
+
+    Raises ``protocol.ProtocolError`` for a message that does not follow the protocol.
+    """
+    flat = np.frombuffer(msg.data, dtype=np.float64)
+    dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
+    return unpack(flat, msg.layout.data_offset, dims)
+
+
+# ----- scenarios -----------------------------------------------------------------------------
+def config_dir() -> Path:
+    """The package's ``config/``: the installed share directory, else the source tree's."""
+    try:
+        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
+        try:
+            return Path(get_package_share_directory(PACKAGE, print_warning=False)) / "config"
+        except PackageNotFoundError:
+            pass
+    except ImportError:
+        pass
+    return Path(__file__).resolve().parents[2] / "config"
+
+
+def default_scenario() -> str:
+    """``share/stl_pi2_ros/config/consensus.yaml`` (or the source tree's)."""
+    return str(config_dir() / "consensus.yaml")
+
+
+def resolve_scenario(value: str) -> Path:
+    """A scenario parameter to a file: a path, or a file name in the package's ``config/``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the value and the scenarios that exist.
+    """
+    if not isinstance(value, str) or not value:
+        raise ConfigError("expected the path of a scenario YAML file")
+    p = Path(value).expanduser()
+    if p.is_file():
+        return p
+    cfg = config_dir()
+    for cand in (cfg / value, cfg / f"{value}.yaml"):
+        if not p.is_absolute() and cand.is_file():
+            return cand
+    names = sorted(f.name for f in cfg.glob("*.yaml") if not f.name.endswith("_params.yaml"))
+    raise ConfigError(f"no such scenario file (nor a scenario in {cfg}: {names})")
+
+
+class ScenarioCache:
+    """Loads scenario files once (the parameter check and the node use the same object)."""
+
+    def __init__(self):
+        self._loaded: dict[str, Any] = {}
+
+    def check(self, value) -> str | None:
+        try:
+            self.get(value)
+        except (ConfigError, OSError) as e:
+            return str(e)
+        return None
+
+    def get(self, value):
+        got = self._loaded.get(value)
+        if got is None:
+            got = load_scenario(resolve_scenario(value))
+            self._loaded[value] = got
+        return got
+
+
+def declare_scenario(params: "CheckedParameters"):
+    """Declare the read-only ``scenario`` parameter every node has; return ``(path, Scenario)``."""
+    scenarios = ScenarioCache()
+    path = params.declare(
+        "scenario", default_scenario(),
+        "Scenario YAML: a path, or a file name in the package's config/ (the same file for "
+        "the simulator, the controllers and the learner)", check=scenarios.check)
+    return path, scenarios.get(path)
+
+
+# ----- parameters ----------------------------------------------------------------------------
+Check = Callable[[Any], "str | None"]
+
+
+class CheckedParameters:
+    """Declares parameters whose values are checked, at startup and whenever they are set.
+
+    The on-set callback is registered *before* anything is declared, because rclpy runs it at
+    declaration too: a bad value from a params file or ``parameter_overrides`` then makes
+    ``declare`` raise ``InvalidParameterValueException`` with the reason, and a bad value set
+    later is refused with ``SetParametersResult(successful=False, reason=...)``.
+
+    Parameters
+    ----------
+    node : rclpy.node.Node
+    """
+
+    def __init__(self, node):
+        self.node = node
+        self._checks: dict[str, Check | None] = {}
+        self._apply: dict[str, Callable[[Any], None]] = {}
+        node.add_on_set_parameters_callback(self._on_set)
+        node.add_post_set_parameters_callback(self._post_set)
+
+    def declare(self, name: str, default, description: str, *, read_only: bool = True,
+                check: Check | None = None, apply: Callable[[Any], None] | None = None):
+        """Declare ``name`` (typed by ``default``) and return its value.
+
+        ``check(value)`` returns None if the value is fine, else the reason; ``apply(value)``
+        is called after every successful set (a dynamic parameter's effect).
+        """
+        self._checks[name] = check
+        if apply is not None:
+            self._apply[name] = apply
+        constraints = "read-only" if read_only else "may be changed at run time"
+        p = self.node.declare_parameter(
+            name, default, ParameterDescriptor(description=description, read_only=read_only,
+                                               additional_constraints=constraints))
+        return p.value
+
+    def _on_set(self, params) -> SetParametersResult:
+        for p in params:
+            check = self._checks.get(p.name)
+            if check is None:
+                continue
+            reason = check(p.value)
+            if reason:
+                return SetParametersResult(successful=False,
+                                           reason=f"{p.name} = {p.value!r}: {reason}")
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params) -> None:
+        for p in params:
+            apply = self._apply.get(p.name)
+            if apply is not None:
+                apply(p.value)
+
+
+def positive(value) -> str | None:
+    return None if value > 0 else "expected a number > 0 (seconds)"
+
+
+def at_least(lo: int) -> Check:
+    def check(value):
+        return None if value >= lo else f"expected an integer >= {lo}"
+    return check
+
+
+def report_refusal(name: str, exc: Exception) -> None:
+    """How ``main()`` reports a node that refused its parameters at startup."""
+    import rclpy.logging
+    from rclpy.exceptions import InvalidParameterTypeException
+    hint = (" (write doubles with a decimal point, e.g. 5.0)"
+            if isinstance(exc, InvalidParameterTypeException) else "")
+    rclpy.logging.get_logger(name).fatal(f"refusing to start: {exc}{hint}")
+
+
+def spin_node(name: str, factory, args=None) -> int:
+    """``main()`` of a node that spins until shut down, as in the Jazzy demos.
+
+    Returns 0, or 2 when the node refused its parameters at startup.
+    """
+    import rclpy
+    from rclpy.exceptions import ParameterException
+    from rclpy.executors import ExternalShutdownException
+    rclpy.init(args=args)
+    try:
+        node = factory()
+    except (ParameterException, ValueError) as e:
+        report_refusal(name, e)
+        rclpy.try_shutdown()
+        return 2
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def decode(msg) -> tuple[Header, np.ndarray] | None:
+    """``from_msg`` that returns None for a message that does not follow the protocol."""
+    try:
+        return from_msg(msg)
+    except ProtocolError:
+        return None
+
+
+__all__ = ["spin_node", "declare_scenario", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
+           "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
+           "to_msg", "from_msg", "decode", "config_dir", "default_scenario",
+           "resolve_scenario", "ScenarioCache", "CheckedParameters", "positive", "at_least",
+           "report_refusal", "Float64MultiArray"]

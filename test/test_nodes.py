@@ -1,0 +1,310 @@
+"""The ROS 2 node graph, all nodes in one process: one private Context, one executor.
+
+A training through the graph must give the bits of ``stl_pi2_ros.train``; stray commands and
+states must be dropped; a missing controller must stop the run cleanly with an error that
+names it; bad parameters must be refused with a reason.
+"""
+
+import json
+import os
+import time
+
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+
+import numpy as np  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.parameter import Parameter  # noqa: E402
+
+nodes_common = pytest.importorskip("stl_pi2_ros.nodes.common")
+
+from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
+from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: E402
+                              InvalidParameterValueException)
+from rosgraph_msgs.msg import Clock  # noqa: E402
+from std_msgs.msg import Float64MultiArray, String  # noqa: E402
+
+import stl_pi2_ros  # noqa: E402
+from stl_pi2_ros.nodes.common import LOCKSTEP_QOS, decode, to_msg  # noqa: E402
+from stl_pi2_ros.nodes.controller import ControllerNode  # noqa: E402
+from stl_pi2_ros.nodes.learner import LearnerNode  # noqa: E402
+from stl_pi2_ros.nodes.simulator import SimulatorNode  # noqa: E402
+from stl_pi2_ros.protocol import (LABELS_COMMAND, LABELS_STATE, TOPIC_STATE,  # noqa: E402
+                                  TOPIC_STATUS, pack)
+from stl_pi2_ros.recording import read_episode  # noqa: E402
+
+SEED = 3
+
+
+def _domain_id() -> int:
+    """A DDS domain of this test process, so that parallel runs do not see each other."""
+    return int(os.environ.get("STL_PI2_TEST_DOMAIN", 100 + os.getpid() % 100))
+
+
+@pytest.fixture
+def context():
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=_domain_id())
+    try:
+        yield ctx
+    finally:
+        ctx.try_shutdown()
+
+
+def P(name, value):
+    return Parameter(name, value=value)
+
+
+class Graph:
+    """Simulator, one controller per robot and the learner in one executor."""
+
+    def __init__(self, context, config_dir, out_dir, *, scenario="consensus.yaml",
+                 robots=None, learner=(), simulator=()):
+        path = str(config_dir / scenario)
+        self.context = context
+        self.scenario = stl_pi2_ros.load_scenario(path)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.nodes = []
+        self.sim = self.add(SimulatorNode(context=context, parameter_overrides=[
+            P("scenario", path), *simulator]))
+        self.controllers = {}
+        for robot in self.scenario.robots if robots is None else robots:
+            self.controllers[robot] = self.add(ControllerNode(
+                context=context, namespace=robot,
+                parameter_overrides=[P("scenario", path), P("use_sim_time", True)]))
+        self.learner = self.add(LearnerNode(context=context, parameter_overrides=[
+            P("scenario", path), P("seed", SEED), P("out_dir", str(out_dir)),
+            P("use_sim_time", True), P("batch_timeout", 60.0), P("startup_timeout", 10.0),
+            *learner]))
+
+    def add(self, node):
+        self.nodes.append(node)
+        assert self.executor.add_node(node)
+        return node
+
+    def remove(self, node):
+        self.executor.remove_node(node)
+        self.nodes.remove(node)
+        node.destroy_node()
+
+    def spin_until(self, condition, timeout):
+        deadline = time.monotonic() + timeout
+        while not condition():
+            if time.monotonic() > deadline:
+                raise AssertionError(f"not reached within {timeout} s; learner status "
+                                     f"{self.learner.status}, error {self.learner.error}")
+            self.executor.spin_once(timeout_sec=0.05)
+
+    def close(self):
+        for node in list(self.nodes):
+            self.remove(node)
+        self.executor.shutdown()
+
+
+@pytest.fixture
+def make_graph(context, config_dir, tmp_path):
+    graphs = []
+
+    def make(**kwargs):
+        g = Graph(context, config_dir, tmp_path / "run", **kwargs)
+        graphs.append(g)
+        return g
+
+    yield make
+    for g in graphs:
+        g.close()
+
+
+def assert_same_training(result, reference):
+    np.testing.assert_allclose(result.theta, reference.theta, rtol=0, atol=1e-9)
+    assert len(result.history) == len(reference.history)
+    for got, want in zip(result.history, reference.history):
+        assert set(got) == set(want)
+        for key in want:
+            if key != "wall_s":
+                np.testing.assert_allclose(got[key], want[key], rtol=0, atol=1e-9,
+                                           err_msg=key)
+
+
+class Listener:
+    """A test node that records what it hears."""
+
+    def __init__(self, graph):
+        self.node = graph.add(rclpy.create_node("listener", context=graph.context))
+        self.clock, self.cmd_vel, self.pose, self.status = [], [], [], []
+        self.node.create_subscription(Clock, "/clock", self.clock.append, 10)
+        self.node.create_subscription(TwistStamped, "/robot1/cmd_vel", self.cmd_vel.append,
+                                      LOCKSTEP_QOS)
+        self.node.create_subscription(PoseStamped, "/robot1/pose", self.pose.append,
+                                      LOCKSTEP_QOS)
+        self.node.create_subscription(String, TOPIC_STATUS,
+                                      lambda m: self.status.append(json.loads(m.data)),
+                                      LOCKSTEP_QOS)
+
+
+# ----- (1) the graph reproduces stl-pi2 train -------------------------------------------------
+def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_path):
+    g = make_graph(learner=[P("iterations", 2), P("samples", 8)])
+    ears = Listener(g)
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    reference = stl_pi2_ros.train(g.scenario, seed=SEED, iterations=2, samples=8)
+    assert_same_training(g.learner.trainer.result(), reference)
+
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "finished" and len(summary["history"]) == 3
+    for name in summary["episodes"]:
+        scene, episode = read_episode(tmp_path / "run" / "episodes" / name)
+        assert episode.x.shape == (g.scenario.T + 1, g.scenario.n)
+    assert sum(g.sim.dropped.values()) == 0
+    # sim time never goes backwards; cmd_vel is stamped with it, in the world frame
+    def finished():
+        return [e["batch"] for e in ears.status if e["event"] == "batch_finished"]
+
+    g.spin_until(lambda: ears.cmd_vel and ears.clock and len(finished()) == 3, timeout=5)
+    ns = [c.clock.sec * 10 ** 9 + c.clock.nanosec for c in ears.clock]
+    assert ns == sorted(ns) and ns[-1] > 0
+    assert ears.cmd_vel[0].header.frame_id == "world"
+    stamps = [v.header.stamp.sec * 10 ** 9 + v.header.stamp.nanosec for v in ears.cmd_vel]
+    assert stamps == sorted(stamps)
+    assert finished() == [1, 2, 3]
+    # the display rollout is the batch's mean row: its last pose is the final x_T of robot1
+    g.spin_until(lambda: ears.pose and ears.pose[-1].header.stamp == ears.clock[-1].clock,
+                 timeout=5)
+    last = ears.pose[-1]
+    x_T = g.learner.trainer.trajectory[0][-1]
+    assert (last.pose.position.x, last.pose.position.y) == (x_T[0], x_T[1])
+    q = last.pose.orientation
+    assert last.header.frame_id == "world" and abs(q.z ** 2 + q.w ** 2 - 1.0) < 1e-12
+
+
+# ----- (2) stray messages are dropped ---------------------------------------------------------
+def test_stale_duplicate_and_foreign_messages_are_dropped(make_graph):
+    g = make_graph(learner=[P("iterations", 1), P("samples", 8)])
+    node = g.add(rclpy.create_node("intruder", context=g.context))
+    pub = node.create_publisher(Float64MultiArray, "/robot1/command", LOCKSTEP_QOS)
+    state_pub = node.create_publisher(Float64MultiArray, TOPIC_STATE, LOCKSTEP_QOS)
+    sent = {"commands": 0, "states": 0}
+
+    def garbage(h, B):
+        return np.full((B, 2), 1e3)
+
+    def on_state(msg):
+        h, x = decode(msg)
+        if h.batch == 1 and h.step == 5 and not sent["commands"]:
+            B = x.shape[0]
+            for header in (h._replace(run=h.run + 1), h._replace(step=4)):   # foreign, stale
+                dims, flat = pack(header.run, header.batch, header.step, garbage(h, B),
+                                  LABELS_COMMAND, aux=(0, h.aux1))
+                pub.publish(to_msg(dims, flat))
+                sent["commands"] += 1
+            dims, flat = pack(h.run, h.batch, 2, x * 0 + 1e3, LABELS_STATE,  # a stale state
+                              aux=(h.aux0, h.aux1))
+            state_pub.publish(to_msg(dims, flat))
+            sent["states"] += 1
+
+    def on_command(msg):
+        h, u = decode(msg)
+        if h.batch == 1 and h.step == 5 and u[0, 0] != 1e3 and sent["commands"] == 2:
+            dims, flat = pack(h.run, h.batch, h.step, garbage(h, u.shape[0]), LABELS_COMMAND,
+                              aux=(h.aux0, h.aux1))
+            pub.publish(to_msg(dims, flat))       # a second answer of robot1 (duplicate/stale)
+            sent["commands"] += 1
+
+    node.create_subscription(Float64MultiArray, TOPIC_STATE, on_state, LOCKSTEP_QOS)
+    node.create_subscription(Float64MultiArray, "/robot1/command", on_command, LOCKSTEP_QOS)
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    assert sent == {"commands": 3, "states": 1}
+    d = g.sim.dropped
+    assert d["foreign"] == 1 and d["stale"] + d["duplicate"] == 2 and d["unexpected"] == 0
+    for c in g.controllers.values():
+        assert c.state.counts["stale"] == 1
+    reference = stl_pi2_ros.train(g.scenario, seed=SEED, iterations=1, samples=8)
+    assert_same_training(g.learner.trainer.result(), reference)
+
+
+# ----- (3) a missing controller ---------------------------------------------------------------
+def test_a_controller_lost_mid_run_stops_the_run_cleanly(make_graph, tmp_path):
+    g = make_graph(learner=[P("iterations", 3), P("samples", 8), P("max_retries", 1)],
+                   simulator=[P("step_timeout", 0.5)])
+    ears = Listener(g)
+    g.spin_until(lambda: len(g.learner.trainer.history) >= 1, timeout=120)
+    g.remove(g.controllers.pop("robot3"))
+    g.spin_until(lambda: g.learner.done, timeout=60)
+    learner = g.learner
+    assert learner.status == "failed"
+    assert "robot3" in learner.error and "robot1" not in learner.error
+    assert "giving up" in learner.error and "try 2" in learner.error
+    def timeouts():
+        return [e for e in ears.status if e["event"] == "timeout"]
+
+    g.spin_until(lambda: len(timeouts()) == 2, timeout=5)
+    assert all(e["missing"] == ["robot3"] for e in timeouts())
+    assert [e["attempt"] for e in timeouts()] == [0, 1]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "failed"
+    assert len(summary["history"]) == len(learner.trainer.history) >= 1
+    assert summary["episodes"]
+    for name in summary["episodes"]:
+        read_episode(tmp_path / "run" / "episodes" / name)       # complete and readable
+    assert (tmp_path / "run" / "theta.npz").is_file()
+
+
+def test_a_controller_missing_at_startup_is_named(make_graph, tmp_path):
+    g = make_graph(robots=["robot1", "robot2"], learner=[P("startup_timeout", 1.0)])
+    g.spin_until(lambda: g.learner.done, timeout=20)
+    assert g.learner.status == "failed"
+    assert "startup timeout" in g.learner.error and "robot3" in g.learner.error
+    assert "robot1" not in g.learner.error
+    assert json.loads((tmp_path / "run" / "summary.json").read_text())["status"] == "failed"
+    assert g.learner.finished.done() and g.learner.finished.result() == "failed"
+
+
+# ----- (4) parameters -------------------------------------------------------------------------
+@pytest.mark.parametrize("cls, overrides, words", [
+    (ControllerNode, [P("robot", "robot9")], ["robot9", "robot1"]),
+    (ControllerNode, [P("scenario", "/no/such/file.yaml")], ["scenario", "no such"]),
+    (SimulatorNode, [P("step_timeout", -1.0)], ["step_timeout", "> 0"]),
+    (SimulatorNode, [P("clock_every", 0)], ["clock_every", ">= 1"]),
+    (LearnerNode, [P("base_law", "pid")], ["base_law", "ppc"]),
+    (LearnerNode, [P("iterations", 0)], ["iterations", ">= 1"]),
+    (LearnerNode, [P("batch_timeout", 0.0)], ["batch_timeout", "> 0"]),
+])
+def test_invalid_parameters_are_refused_at_startup(context, tmp_path, cls, overrides, words):
+    with pytest.raises(InvalidParameterValueException) as info:
+        cls(context=context, parameter_overrides=[P("out_dir", str(tmp_path)), *overrides]
+            if cls is LearnerNode else overrides)
+    for word in words:
+        assert word in str(info.value)
+
+
+def test_an_int_for_a_double_parameter_is_refused(context):
+    with pytest.raises(InvalidParameterTypeException):
+        SimulatorNode(context=context, parameter_overrides=[P("step_timeout", 5)])
+
+
+def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_path):
+    sim = SimulatorNode(context=context)
+    learner = LearnerNode(context=context, parameter_overrides=[P("out_dir", str(tmp_path))])
+    ctrl = ControllerNode(context=context, namespace="robot2")
+    try:
+        assert ctrl.robot == "robot2" and ctrl.index == 1           # from the namespace
+        bad, good = sim.set_parameters([P("step_timeout", -2.0)])[0], \
+            sim.set_parameters([P("step_timeout", 0.75)])[0]
+        assert not bad.successful and "step_timeout" in bad.reason and "> 0" in bad.reason
+        assert good.successful and sim.watchdog.timeout == 0.75
+        ro = sim.set_parameters([P("scenario", str(config_dir / "navigation.yaml"))])[0]
+        assert not ro.successful and ro.reason                      # read-only
+        r = learner.set_parameters([P("max_retries", -1)])[0]
+        assert not r.successful and "max_retries" in r.reason
+        assert learner.set_parameters([P("max_retries", 5)])[0].successful
+        assert learner.book.max_retries == 5
+        r = ctrl.set_parameters([P("display_every", -3)])[0]
+        assert not r.successful and "display_every" in r.reason
+        assert sim.get_parameter("step_timeout").value == 0.75
+        assert learner.get_parameter("iterations").value == 50        # the scenario's K
+    finally:
+        for n in (sim, learner, ctrl):
+            n.destroy_node()
