@@ -48,7 +48,9 @@ def main():
     for label, kw in [("as configured (Nesterov off)", {}),
                       ("Nesterov as Algorithm 1 writes it", dict(nesterov=True)),
                       ("Nesterov with adaptive restart", dict(nesterov=True, nesterov_restart=True)),
-                      ("Nesterov off, covariance centred on the old mean", dict(cov_center="old"))]:
+                      ("Nesterov off, covariance centred on the old mean", dict(cov_center="old")),
+                      ("Nesterov off, sampling with C_t^(0) as Algorithm 1 writes",
+                       dict(sample_cov="initial"))]:
         C, rho, res = runs(cons, seeds, **kw)
         rows.append((f"three robots, PPC, final, {label}, seeds 0-{a.seeds - 1}",
                      "rho = 0.020, C = 8.01", f"rho = {fmt(rho, 4)}; C = {fmt(C)}"))

@@ -10,7 +10,8 @@ Commands::
     stl-pi2 check CONFIG
 
 ``--set`` overrides any PI^2 setting (``elite``, ``h``, ``cov_init``, ``cov_min``,
-``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``, ``cov_center``).
+``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``, ``nesterov_restart``,
+``cov_center``, ``sample_cov``).
 """
 
 from __future__ import annotations

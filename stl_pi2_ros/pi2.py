@@ -29,7 +29,8 @@ Decisions (see NOTES.md)
 * NaN policy: a sample whose objective is NaN or infinite gets weight 0 and a ``RuntimeWarning``
   names its indices; if no sample is finite, ``ValueError`` is raised.
 * Sampling (NOTES 3): samples are drawn around ``theta_hat`` with the *current* covariance
-  ``C_t^(k-1)`` (Algorithm 1's ``C^(0)`` would make the adaptation dead code).
+  ``C_t^(k-1)`` (``sample_cov='current'``). ``'initial'`` samples with ``C_t^(0)`` as
+  Algorithm 1 literally writes, which makes the adaptation dead code (and ends worse).
 * Covariance centre: ``cov_center='new'`` (default) centres the update on the new mean
   ``theta^(k)``; ``'old'`` on the point the samples were drawn around (``theta_hat^(k-1)``).
 * Nesterov: ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) / alpha^(k)``
@@ -71,6 +72,7 @@ class PI2Config:
     nesterov: bool = True
     nesterov_restart: bool = False
     cov_center: str = "new"
+    sample_cov: str = "current"
 
     def __post_init__(self):
         def bad(key, expected):
@@ -99,6 +101,8 @@ class PI2Config:
             bad("nesterov_restart", "true or false")
         if self.cov_center not in ("new", "old"):
             bad("cov_center", "'new' or 'old'")
+        if self.sample_cov not in ("current", "initial"):
+            bad("sample_cov", "'current' or 'initial'")
 
     def with_overrides(self, **overrides) -> "PI2Config":
         """A copy with some fields replaced; unknown names raise ``ConfigError``."""
@@ -226,6 +230,7 @@ class PI2:
         T, m = self.theta.shape
         self.theta_hat = self.theta.copy()
         self.cov = np.broadcast_to(config.cov_init * np.eye(m), (T, m, m)).copy()
+        self._L0 = np.sqrt(config.cov_init) * np.broadcast_to(np.eye(m), (T, m, m))
         self.cov_min = config.cov_min * np.eye(m)
         self.alpha = 1.0
         self.restarts = 0
@@ -245,7 +250,7 @@ class PI2:
         """Sample ``N`` parameter sets around ``theta_hat`` with the current covariance."""
         N = self.config.samples
         T, m = self.theta.shape
-        L = _sqrt_cov(self.cov)
+        L = self._L0 if self.config.sample_cov == "initial" else _sqrt_cov(self.cov)
         z = self.rng.standard_normal((N, T, m))
         return self.theta_hat + np.matmul(L, z.transpose(1, 2, 0)).transpose(2, 0, 1)
 

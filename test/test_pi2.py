@@ -159,3 +159,12 @@ def test_restart_resets_the_momentum():
     assert opt.alpha == pytest.approx(nesterov_alpha(1.0))
     assert opt.theta_hat[0, 0] == opt.theta[0, 0] == pytest.approx(8.0)   # no momentum added
     assert opt.restarts == 1
+
+
+def test_sampling_with_the_initial_covariance_ignores_the_adaptation():
+    cfg = PI2Config(iterations=2, samples=20000, cov_init=0.04, cov_min=0.0, nesterov=False,
+                    sample_cov="initial")
+    opt = PI2(np.zeros((1, 2)), cfg, np.random.default_rng(1))
+    opt.cov = np.array([[[1.0, 0.5], [0.5, 2.0]]])           # adapted, but not used
+    s = opt.ask()
+    np.testing.assert_allclose(np.cov(s[:, 0].T), 0.04 * np.eye(2), atol=3e-3)
