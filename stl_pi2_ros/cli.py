@@ -31,12 +31,13 @@ DEFAULT_CONFIG = "config/consensus.yaml"
 
 
 def _parse_set(items):
+    import yaml
+
     out = {}
     for it in items or []:
         if "=" not in it:
             raise ConfigError(f"--set {it!r}: expected KEY=VALUE")
         k, v = it.split("=", 1)
-        import yaml
         out[k.strip()] = yaml.safe_load(v)
     return out
 
@@ -51,7 +52,7 @@ def _progress(total: int, quiet: bool):
 def cmd_train(args) -> int:
     from .recording import install_sigterm_handler
     from .runlog import RunRecorder
-    from .runner import Trainer, batch_noise, single_threaded_blas
+    from .runner import Trainer, run
 
     scenario = load_scenario(args.config)
     overrides = _parse_set(args.set)
@@ -60,31 +61,26 @@ def cmd_train(args) -> int:
     out = Path(args.out or f"runs/{scenario.name}-{trainer.law.kind}-s{trainer.seed}")
     recorder = RunRecorder(out, trainer, record_every=args.record_every)
     install_sigterm_handler()
-    model = scenario.model
-    bar = _progress(trainer.K + 1, args.quiet)
     if not args.quiet:
         print(f"scenario {scenario.name}: {scenario.stl}", file=sys.stderr)
         print(f"base law {trainer.law.kind}, seed {trainer.seed}, K={trainer.K}, "
               f"N={trainer.config.samples}, T={scenario.T}; writing {out}", file=sys.stderr)
+    bar = _progress(trainer.K + 1, args.quiet)
+
+    def on_batch(trainer, batch, x, u, entry):
+        recorder.on_entry(trainer, batch, x, u, entry)
+        if bar is not None:
+            bar.set_postfix(cost=f"{entry['cost']:.3f}", rho=f"{entry['robustness']:.4f}",
+                            lam=f"{entry['lam']:.3g}")
+            bar.update(1)
+
     status = "interrupted"
-    blas = single_threaded_blas()
-    blas.__enter__()
     try:
-        while not trainer.done:
-            batch = trainer.ask()
-            x, u = model.rollout(batch.kff, batch_noise(scenario, trainer.seed, batch),
-                                 trainer.law.code, trainer.law.gain)
-            entry = trainer.tell(batch, x, u)
-            recorder.on_entry(trainer, batch, x, u, entry)
-            if bar is not None:
-                bar.set_postfix(cost=f"{entry['cost']:.3f}", rho=f"{entry['robustness']:.4f}",
-                                lam=f"{entry['lam']:.3g}")
-                bar.update(1)
+        run(trainer, on_batch)
         status = "finished"
     except KeyboardInterrupt:
         print("\ninterrupted: keeping what was recorded", file=sys.stderr)
     finally:
-        blas.__exit__(None, None, None)
         if bar is not None:
             bar.close()
         recorder.close(status)

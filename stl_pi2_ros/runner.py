@@ -216,6 +216,23 @@ class Trainer:
                            self.history, self.trajectory, final, pi2_config=self.config)
 
 
+def run(trainer: Trainer, callback=None) -> TrainResult:
+    """Drive a ``Trainer`` to the end with the one-process compiled rollout.
+
+    ``callback(trainer, batch, x, u, entry)`` runs after each batch (progress, recording).
+    """
+    s = trainer.scenario
+    with single_threaded_blas():
+        while not trainer.done:
+            batch = trainer.ask()
+            x, u = s.model.rollout(batch.kff, batch_noise(s, trainer.seed, batch),
+                                   trainer.law.code, trainer.law.gain)
+            entry = trainer.tell(batch, x, u)
+            if callback is not None:
+                callback(trainer, batch, x, u, entry)
+    return trainer.result()
+
+
 def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
           **pi2_overrides) -> TrainResult:
     """Learn the feedforward ``theta`` of a scenario with PPC- (or LIN-) guided PI^2.
@@ -235,17 +252,7 @@ def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
     -------
     TrainResult
     """
-    trainer = Trainer(scenario, base_law=base_law, seed=seed, **pi2_overrides)
-    model = scenario.model
-    with single_threaded_blas():
-        while not trainer.done:
-            batch = trainer.ask()
-            x, u = model.rollout(batch.kff, batch_noise(scenario, trainer.seed, batch),
-                                 trainer.law.code, trainer.law.gain)
-            entry = trainer.tell(batch, x, u)
-            if callback is not None:
-                callback(trainer, batch, x, u, entry)
-    return trainer.result()
+    return run(Trainer(scenario, base_law=base_law, seed=seed, **pi2_overrides), callback)
 
 
 def evaluate(scenario: Scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,

@@ -490,7 +490,7 @@ class FlatPredicates:
                    sub_start=starts.astype(np.int64))
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def predicate_v(x, j, W, C):
     """``v_j(x) = sum_r W[j, r] p_r - C[j]`` of one state ``x (n,)`` as ``(v_x, v_y)``.
 
