@@ -401,12 +401,18 @@ class ControllerState:
 
         ``feedforward`` is kept as given (the node decides its layout); ``header.aux0`` is the
         law code and ``header.aux1`` the gain. Returns the pending state that can be answered
-        now (marked answered), or None. An older batch of the same run is ignored (stale).
+        now (marked answered), or None. An older batch of the same run is ignored (stale),
+        except batch 1: a learner restarted with the same fixed ``run_id`` begins again there,
+        so batch 1 starts the run afresh (the learner publishes its batches in order).
         """
         if (self.ff_key is not None and header.run == self.ff_key[0]
                 and header.batch < self.ff_key[1]):
-            self._drop("stale")
-            return None
+            if header.batch != 1:
+                self._drop("stale")
+                return None
+            self.answered = None               # the run starts again
+            if self.pending is not None and self.pending.header.batch != 1:
+                self._discard_pending(header.run)
         self.ff_key = (header.run, header.batch)
         self.ff_size = int(size)
         self.law = int(header.aux0)

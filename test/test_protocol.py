@@ -228,6 +228,32 @@ def test_controller_ignores_an_older_feedforward_and_replaces_older_pending_stat
     assert got.header.aux1 == 2.0 and c.counts["stale"] == 3
 
 
+def test_controller_follows_a_learner_restarted_with_the_same_run_id():
+    c = ControllerState(T=10)
+    c.set_feedforward(*ff(run=7, batch=30), size=3)
+    assert c.offer_state(*state(run=7, batch=30, step=9, epoch=40)) == "ready"
+    # the learner restarts with the fixed run id 7: batch 1 again, the simulator kept its epoch
+    hs, x = state(run=7, batch=1, step=0, epoch=41)
+    # a state that overtakes the new feedforward looks like a late one of batch 1 and is
+    # dropped (the simulator times out and the learner retries the batch) ...
+    assert c.offer_state(hs, x) == "stale"
+    # ... but the feedforward of batch 1 starts the run again
+    assert c.set_feedforward(*ff(run=7, batch=1), size=3) is None
+    assert c.ff_key == (7, 1)
+    assert c.offer_state(hs, x) == "ready"
+    assert c.offer_state(hs, x) == "duplicate"
+    # and also when the simulator restarted too (epoch 1 again)
+    c2 = ControllerState(T=10)
+    c2.set_feedforward(*ff(run=7, batch=30), size=3)
+    assert c2.offer_state(*state(run=7, batch=30, step=0, epoch=5)) == "ready"
+    c2.set_feedforward(*ff(run=7, batch=1), size=3)
+    assert c2.offer_state(*state(run=7, batch=1, step=0, epoch=1)) == "ready"
+    # a batch older than the held one, other than 1, is still stale
+    assert c2.set_feedforward(*ff(run=7, batch=1), size=3) is None
+    c2.set_feedforward(*ff(run=7, batch=3), size=3)
+    assert c2.set_feedforward(*ff(run=7, batch=2), size=3) is None and c2.ff_key == (7, 3)
+
+
 def test_controller_drops_a_pending_state_that_its_feedforward_shows_foreign():
     c = ControllerState(T=10)
     assert c.offer_state(*state(run=5)) == "pending"
