@@ -75,7 +75,9 @@ class BaseLaw:
 
 @njit(cache=True)
 def transform_S(xi, beta, xi_c, m, alpha, kappa):
-    """Scalar ``S(xi)`` held at ``S(1) = B`` for ``xi > 1`` (see ``funnel``)."""
+    """Scalar ``S(xi)`` held at ``S(1) = B`` for ``xi > 1`` (see ``funnel``); NaN stays NaN."""
+    if xi != xi:
+        return xi
     if xi <= xi_c:
         v = beta / xi_c * xi
         return v if v > 0.0 else 0.0

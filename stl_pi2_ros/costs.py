@@ -42,7 +42,9 @@ def time_to_reach(x, u, *, rho_psi, dt, rho_min, subtask: int = 1):
     r = np.asarray(rho_psi)[..., subtask - 1]
     level = np.minimum(rho_min, np.max(r, axis=-1, keepdims=True))
     reached = r >= level
-    return dt * np.argmax(reached, axis=-1).astype(float)
+    t = dt * np.argmax(reached, axis=-1).astype(float)
+    # a trace with NaN robustness reaches nothing: NaN, not the best time 0
+    return np.where(np.isnan(level[..., 0]), np.nan, t)
 
 
 #: name -> (function, allowed parameter names with their defaults)

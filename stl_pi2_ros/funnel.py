@@ -121,10 +121,17 @@ class Transform:
         def f(k):
             return math.expm1(k * L) / k - target
 
-        hi = 1.0
+        lo, hi = 1e-12, 1.0
+        if not f(lo) < 0:
+            raise ConfigError(
+                f"transform: B = {B!r} is too close to beta / xi_c = {beta / xi_c:.17g} for an "
+                f"exponential part to be solved (it would be a straight line)")
         while f(hi) < 0:
             hi *= 2.0
-        kappa = brentq(f, 1e-12, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
+            if hi * L > 700.0:
+                raise ConfigError(f"transform: B = {B!r} is too large for beta = {beta!r}, "
+                                  f"xi_c = {xi_c!r} (exp(kappa (1 - xi_c)) overflows)")
+        kappa = brentq(f, lo, hi, xtol=1e-15, rtol=4 * np.finfo(float).eps, maxiter=500)
         alpha = beta / (xi_c * kappa * math.exp(kappa * xi_c))
         m = beta - alpha * math.expm1(kappa * xi_c)
         object.__setattr__(self, "kappa", kappa)

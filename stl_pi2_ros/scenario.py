@@ -376,6 +376,11 @@ class Scenario:
             weight = (_number(t["weight"], f"{w}.weight", positive=True) if given_weights[i]
                       else 1.0 / len(tasks))
             subtasks.append(Subtask(formula, funnel, transform, weight))
+        if any(given_weights):
+            total = sum(s.weight for s in subtasks)
+            if abs(total - 1.0) > 1e-9:
+                raise ConfigError(f"task[*].weight: the subtask weights beta_i sum to {total!r}; "
+                                  f"they must sum to 1")
         task = Task(tuple(s.formula for s in subtasks), dt, T, R)
 
         cost_name, cost_params = make_cost(d["cost"], len(subtasks))

@@ -342,6 +342,9 @@ class Temporal:
         chi = -1 if math.isinf(self.d) else _index_hi(self.d, dt)
         if lo + clo > T:
             raise ConfigError(f"{self.text}: the inner window starts after the horizon")
+        if 0 <= chi < clo:
+            raise ConfigError(f"{self.text}: inner window [{self.c}, {self.d}] s holds no "
+                              f"sample at dt = {dt} s")
         return lo, hi, clo, chi
 
     def robustness_from_psi(self, r: np.ndarray, dt: float) -> np.ndarray:
@@ -529,6 +532,6 @@ def _psi_kernel(x, kind, W, C, Rr, A, sub_start, out):
                 r = np.inf
                 for j in range(sub_start[i], sub_start[i + 1]):
                     h = predicate_value(x[b, t], j, kind, W, C, Rr, A)
-                    if h < r:
+                    if not h >= r:             # also takes NaN, so a NaN state stays NaN
                         r = h
                 out[b, t, i] = r

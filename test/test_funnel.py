@@ -72,3 +72,11 @@ def test_infeasible_transform_rejected(beta, B, xi_c):
 def test_transform_rejects_out_of_range(kw):
     with pytest.raises(ConfigError):
         Transform(**kw)
+
+
+def test_transform_edge_cases_are_config_errors():
+    with pytest.raises(ConfigError, match="too close"):
+        Transform(beta=1.0, B=2.0 * (1 + 1e-15), xi_c=0.5)
+    with pytest.raises(ConfigError, match="too large"):
+        Transform(beta=1.0, B=1e300, xi_c=0.5)
+    assert np.isnan(Transform(beta=0.2, B=2.0, xi_c=0.6)(np.nan))

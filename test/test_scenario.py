@@ -152,3 +152,17 @@ def test_a_new_task_needs_only_a_yaml_file(tmp_path):
 def test_scenario_is_frozen(consensus):
     with pytest.raises(Exception):
         consensus.dt = 0.1
+
+
+def test_subtask_weights_must_sum_to_one(config_dir, tmp_path):
+    d = base(config_dir)
+    for t in d["task"]:
+        t["weight"] = 0.2
+    f = tmp_path / "w.yaml"
+    f.write_text(yaml.safe_dump(d))
+    with pytest.raises(ConfigError, match="sum to 1.4"):
+        load_scenario(f)
+    for t, w in zip(d["task"], [0.4, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]):
+        t["weight"] = w
+    f.write_text(yaml.safe_dump(d))
+    assert [s.weight for s in load_scenario(f).subtasks][0] == 0.4

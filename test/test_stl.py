@@ -274,3 +274,22 @@ def test_task_shapes_and_errors():
     assert task.psi_robustness(np.zeros((4, 6, 2))).shape == (4, 6, 1)
     with pytest.raises(ValueError, match="T\\+1|6"):
         task.robustness(np.zeros((5, 2)))
+
+
+def test_nan_states_give_nan_robustness_not_satisfaction():
+    task = Task((Temporal.parse("F[0,2]", HALF_X), Temporal.parse("G[0,inf]", HALF_X)), 1.0, 5)
+    x = xtrace([1.0, 2.0, 3.0, 4.0, 5.0, 6.0])
+    x[1, 0] = np.nan
+    rp = task.psi_robustness(x)
+    assert np.isnan(rp[1]).all() and np.isfinite(np.delete(rp, 1, axis=0)).all()
+    np.testing.assert_array_equal(rp[..., 0], HALF_X.robustness(x))      # numpy agrees
+    assert np.isnan(task.subtask_robustness(x)).all() and np.isnan(task.robustness(x))
+
+
+def test_inner_window_without_samples_is_rejected():
+    with pytest.raises(ConfigError, match="inner window .* holds no sample"):
+        Task((Temporal.parse("F[0,1] G[0.05,0.08]", HALF_X),), 0.1, 20)
+    # a bound that dt does not divide but whose window holds a sample is fine
+    t = Task((Temporal.parse("F[0,0.35] G[0.05,0.15]", HALF_X),), 0.1, 20)
+    r = np.arange(21.0) - 10.0                 # rising: the best t1 is the last, 0.3 s
+    assert float(t.robustness(xtrace(r))) == r[3 + 1]
