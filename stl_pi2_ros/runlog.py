@@ -6,7 +6,8 @@ Shared by ``stl-pi2 train`` and the learner node, so both leave the same files::
       scenario.yaml        copy of the scenario file (``stl-pi2 evaluate`` reads it)
       summary.json         rewritten atomically after every iteration; "status" is
                            "running", "finished" or "interrupted"
-      theta.npz            theta (T, m), written at every recorded iteration and at the end
+      theta.npz            theta (T, m) of the latest history entry and its iteration, written
+                           at every recorded iteration and at the end
       episodes/iter_KKK.mcap   recorded iterations (see ``recording.should_record``)
 
 Episode ``k`` holds the noise-free rollout of ``theta^(k)`` and the sample cloud of the
@@ -117,9 +118,14 @@ class RunRecorder:
         return Path(path)
 
     def _write_theta(self) -> None:
+        """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
+        and the PI^2 state after it: ``theta_next`` (the newest mean, not yet rolled out) and
+        ``cov``."""
+        tr = self.trainer
         tmp = self.run_dir / "theta.tmp.npz"
-        np.savez(tmp, theta=self.trainer.pi2.theta, cov=self.trainer.pi2.cov,
-                 iteration=self.trainer.pi2.k)
+        np.savez(tmp, theta=tr.entry_theta,
+                 iteration=tr.history[-1]["iteration"] if tr.history else 0,
+                 theta_next=tr.pi2.theta, cov=tr.pi2.cov, updates=tr.pi2.k)
         os.replace(tmp, self.run_dir / "theta.npz")
 
     def summary(self, status: str) -> dict:

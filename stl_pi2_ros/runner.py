@@ -133,6 +133,7 @@ class Trainer:
         #: the samples (x, u) of the iteration that produced the latest history entry
         self.entry_samples: tuple[np.ndarray, np.ndarray] | None = None
         self.trajectory: tuple[np.ndarray, np.ndarray] | None = None
+        self.entry_theta: np.ndarray = self.pi2.theta.copy()
 
     @property
     def K(self) -> int:
@@ -179,6 +180,8 @@ class Trainer:
         entry["wall_s"] = time.perf_counter() - self._t0
         self.history.append(entry)
         self.trajectory = (x[-1].copy(), u[-1].copy())
+        #: theta of the latest history entry (the mean row of this batch)
+        self.entry_theta = batch.theta[-1].copy()
         self._pending = None
         self.entry_samples = self.last_samples
         self.last_samples = None

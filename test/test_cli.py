@@ -96,3 +96,28 @@ def test_interrupted_training_keeps_what_was_recorded(config_dir, tmp_path, sig)
         read_episode(f)                                     # mcap reader
         with AnyReader([f], default_typestore=get_typestore(Stores.ROS2_JAZZY)) as r:
             assert sum(1 for _ in r.messages()) > 0
+
+
+def test_theta_file_matches_the_summary_after_an_interrupt(config_dir, tmp_path):
+    from stl_pi2_ros import Trainer
+    from stl_pi2_ros.runlog import RunRecorder
+    from stl_pi2_ros.runner import run
+
+    s = load_scenario(config_dir / "consensus.yaml")
+    tr = Trainer(s, seed=1, iterations=5, samples=6)
+    rec = RunRecorder(tmp_path / "run", tr, record_every=-1)
+
+    def stop_after_three(trainer, batch, x, u, entry):
+        rec.on_entry(trainer, batch, x, u, entry)
+        if len(trainer.history) == 3:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        run(tr, stop_after_three)
+    rec.close("interrupted")
+    saved = np.load(tmp_path / "run" / "theta.npz")
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert int(saved["iteration"]) == summary["final"]["iteration"] == 2
+    x, u = s.rollout(saved["theta"])
+    assert float(s.cost(x, u)[0]) == summary["final"]["cost"]
+    assert not np.array_equal(saved["theta_next"], saved["theta"])

@@ -117,14 +117,14 @@ def make_graph(context, config_dir, tmp_path):
 
 
 def assert_same_training(result, reference):
-    np.testing.assert_allclose(result.theta, reference.theta, rtol=0, atol=1e-9)
+    """The graph applies the runner's kernels in the same order: equal to the last bit."""
+    np.testing.assert_array_equal(result.theta, reference.theta)
     assert len(result.history) == len(reference.history)
     for got, want in zip(result.history, reference.history):
         assert set(got) == set(want)
         for key in want:
             if key != "wall_s":
-                np.testing.assert_allclose(got[key], want[key], rtol=0, atol=1e-9,
-                                           err_msg=key)
+                np.testing.assert_array_equal(got[key], want[key], err_msg=key)
 
 
 class Listener:

@@ -78,7 +78,14 @@ def test_nesterov_restart_rule(consensus):
         expected = J(H[k - 1], H[k]["lam"]) > J(H[k - 2], H[k]["lam"])
         assert H[k]["restart"] == expected
         flags.append(expected)
+    assert any(flags)                   # seed 0 restarts (iterations 5 and 6)
     off = train(consensus, seed=0, iterations=8, samples=10, nesterov=True, nesterov_restart=False)
     assert not any(h.get("restart") for h in off.history)
-    if any(flags):                      # a restart changes the path from the first one on
-        assert not np.array_equal(off.theta, r.theta)
+    assert not np.array_equal(off.theta, r.theta)       # a restart changes the path
+
+
+def test_time_to_reach_of_a_nan_trace_is_nan():
+    from stl_pi2_ros.costs import time_to_reach
+    rho = np.array([[[-1.0], [0.1], [0.2]], [[-1.0], [np.nan], [0.2]]])
+    c = time_to_reach(None, None, rho_psi=rho, dt=0.5, rho_min=0.05)
+    assert c[0] == 0.5 and np.isnan(c[1])
