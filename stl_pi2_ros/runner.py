@@ -148,6 +148,8 @@ class Trainer:
         if self.done:
             raise RuntimeError("training is finished; no batch left to ask for")
         k = self.next_index
+        if k == 1:
+            self._t0 = time.perf_counter()      # wall_s counts from the first batch
         mean = self.pi2.theta[None]
         if k <= self.K:
             lam = self.pi2.lam

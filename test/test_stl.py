@@ -178,17 +178,40 @@ def ref_boolean(op, a, b, c, d, r, dt):
 
 @st.composite
 def formulas(draw):
+    """Random formulas; bounds are multiples of dt or fall between samples (offset 0.3 dt,
+    0.7 dt), so windows may hold fewer samples than their length suggests."""
     op = draw(st.sampled_from(["G", "F", "FG"]))
     T = draw(st.integers(4, 25))
     dt = draw(st.sampled_from([1.0, 0.5, 0.1]))
-    a = draw(st.integers(0, T)) * dt
-    b = draw(st.one_of(st.just(math.inf), st.integers(int(round(a / dt)), T + 5).map(lambda k: k * dt)))
-    c = draw(st.integers(0, 3)) * dt
-    d = draw(st.one_of(st.just(math.inf), st.integers(int(round(c / dt)), int(round(c / dt)) + 6).map(lambda k: k * dt)))
+    off = st.sampled_from([0.0, 0.0, 0.3, 0.7])
+
+    def bound(lo_k, hi_k):
+        return draw(st.integers(lo_k, hi_k)) * dt + draw(off) * dt
+
+    a = bound(0, T - 1)
+    b = draw(st.one_of(st.just(math.inf), st.just(None)))
+    if b is None:
+        b = a + bound(1, T + 5)
+    c = bound(0, 3)
+    d = draw(st.one_of(st.just(math.inf), st.just(None)))
+    if d is None:
+        d = c + bound(0, 6)
     if op == "FG" and a + c > T * dt:
         c = 0.0
     r = draw(arrays(np.float64, (3, T + 1), elements=st.floats(-5, 5, allow_nan=False)))
     return op, a, b, c, d, T, dt, r
+
+
+def build(op, a, b, c, d, T, dt):
+    """The task, or None where a window holds no sample (then the reference agrees)."""
+    try:
+        return Task((make(op, a, b, c, d),), dt, T)
+    except ConfigError:
+        outer = ref_indices(a, b, dt, T)
+        inner = [[k for k in range(T + 1) if t1 * dt + c - 1e-9 <= k * dt <= t1 * dt + d + 1e-9]
+                 for t1 in outer]
+        assert not outer or (op == "FG" and not any(inner))
+        return None
 
 
 def fmt(v):
@@ -204,8 +227,9 @@ def make(op, a, b, c, d):
 @given(formulas())
 def test_robustness_matches_reference_and_batching(f):
     op, a, b, c, d, T, dt, r = f
-    phi = make(op, a, b, c, d)
-    task = Task((phi,), dt, T)
+    task = build(op, a, b, c, d, T, dt)
+    if task is None:
+        return
     x = np.stack([r, np.zeros_like(r)], axis=-1)            # (3, T+1, 2)
     batched = task.robustness(x)
     assert batched.shape == (3,)
@@ -220,7 +244,9 @@ def test_robustness_matches_reference_and_batching(f):
 @given(formulas())
 def test_sign_agrees_with_boolean_satisfaction(f):
     op, a, b, c, d, T, dt, r = f
-    task = Task((make(op, a, b, c, d),), dt, T)
+    task = build(op, a, b, c, d, T, dt)
+    if task is None:
+        return
     for i in range(3):
         rho = float(task.robustness(xtrace(r[i])))
         sat = ref_boolean(op, a, b, c, d, r[i], dt)
