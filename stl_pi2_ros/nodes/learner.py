@@ -62,7 +62,7 @@ from ..protocol import (
     split_trajectory,
 )
 from ..runlog import RunRecorder
-from ..runner import Batch, Trainer
+from ..runner import Batch, Trainer, single_threaded_blas
 from .common import (
     EVENTS_QOS,
     LATCHED_QOS,
@@ -247,7 +247,8 @@ class LearnerNode(Node):
             self._next_deployment()
 
     def _next_batch(self) -> None:
-        batch = self.trainer.ask()
+        with single_threaded_blas():
+            batch = self.trainer.ask()
         self._begin(batch)
 
     def _begin(self, batch: Batch) -> None:
@@ -352,8 +353,9 @@ class LearnerNode(Node):
             return
         batch = self._batch
         try:
-            entry = self.trainer.tell(batch, x, u)
-            self.recorder.on_entry(self.trainer, batch, x, u, entry)
+            with single_threaded_blas():     # no spinning BLAS threads beside the lockstep
+                entry = self.trainer.tell(batch, x, u)
+                self.recorder.on_entry(self.trainer, batch, x, u, entry)
         except Exception as e:  # noqa: BLE001 - stop the run cleanly, whatever went wrong
             self._fail(f"batch {batch.index}: {type(e).__name__}: {e}")
             return
