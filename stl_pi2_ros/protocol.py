@@ -244,8 +244,8 @@ def scenario_fingerprint(scenario) -> int:
     """
     m = scenario.model
     crc = zlib.crc32(np.array([m.dt, m.T, m.n], dtype=np.float64).tobytes())
-    for a in (m.x0, m.F, m.umax, np.asarray(scenario.noise_std, dtype=np.float64), m.kind,
-              m.W, m.C, m.Rr, m.A, m.sub_start, m.gamma, m.rho_max, m.tparams, m.mix):
+    for a in (m.x0, m.F, m.umax, np.asarray(scenario.noise_std, dtype=np.float64),
+              *m.pred.arrays, m.gamma, m.rho_max, m.tparams, m.mix):
         crc = zlib.crc32(np.ascontiguousarray(a).tobytes(), crc)
     return crc
 

@@ -26,6 +26,7 @@ from numba import njit, prange
 from .control_laws import LAW_LIN, LAW_PPC, lin_row, ppc_row, saturate_add_row
 from .dynamics import euler_row
 from .errors import ShapeError
+from .stl import FlatPredicates
 
 
 @njit(cache=True)
@@ -95,8 +96,8 @@ def _integrate_kernel(x, u, noise, dt, F, has_drift, out):
 class Model:
     """A scenario compiled to the flat arrays the kernels use (built by ``Scenario``).
 
-    Attributes mirror ``_rollout_kernel``'s arguments; ``T`` is the step count, ``n`` the state
-    and input dimension, ``R`` the robot count.
+    Attributes mirror ``_rollout_kernel``'s arguments (``pred`` holds the task's predicates);
+    ``T`` is the step count, ``n`` the state and input dimension, ``R`` the robot count.
     """
 
     x0: np.ndarray
@@ -105,12 +106,7 @@ class Model:
     F: np.ndarray
     has_drift: bool
     umax: np.ndarray
-    kind: np.ndarray
-    W: np.ndarray
-    C: np.ndarray
-    Rr: np.ndarray
-    A: np.ndarray
-    sub_start: np.ndarray
+    pred: FlatPredicates
     gamma: np.ndarray
     rho_max: np.ndarray
     tparams: np.ndarray
@@ -122,12 +118,12 @@ class Model:
 
     @property
     def R(self) -> int:
-        return self.W.shape[1]
+        return self.pred.W.shape[1]
 
     def _law_args(self, law: int, gain: float):
         K = gain * np.eye(self.n)
-        return (law, K, self.kind, self.W, self.C, self.Rr, self.A, self.sub_start, self.gamma,
-                self.rho_max, self.tparams, self.mix, self.umax)
+        return (law, K, *self.pred.arrays, self.gamma, self.rho_max, self.tparams, self.mix,
+                self.umax)
 
     def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0):
         """Simulate ``B`` rollouts.

@@ -221,13 +221,12 @@ class Scenario:
     @cached_property
     def model(self) -> Model:
         """The flat arrays the compiled kernels use (built once)."""
-        f = self.task.flat
         t = np.arange(self.T + 1) * self.dt
         F = drift_matrix(self.R, self.coupling, self.graph)
         return Model(
             x0=self.x0.copy(), dt=self.dt, T=self.T, F=F, has_drift=bool(np.any(F != 0)),
             umax=self.input_bound.astype(float),
-            kind=f.kind, W=f.W, C=f.C, Rr=f.Rr, A=f.A, sub_start=f.sub_start,
+            pred=self.task.flat,
             gamma=np.ascontiguousarray(
                 np.stack([s.funnel.gamma(t) for s in self.subtasks], axis=-1)),
             rho_max=np.array([s.funnel.rho_max for s in self.subtasks]),

@@ -447,7 +447,7 @@ class Task:
             raise ShapeError(f"expected {f.W.shape[1] * 2} state columns, got {x.shape}")
         xb = np.ascontiguousarray(x.reshape((-1,) + x.shape[-2:]))
         out = np.empty(xb.shape[:2] + (self.M,))
-        _psi_kernel(xb, f.kind, f.W, f.C, f.Rr, f.A, f.sub_start, out)
+        _psi_kernel(xb, *f.arrays, out)
         return out.reshape(x.shape[:-1] + (self.M,))
 
     def subtask_robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
@@ -477,6 +477,11 @@ class FlatPredicates:
     Rr: np.ndarray
     A: np.ndarray
     sub_start: np.ndarray
+
+    @property
+    def arrays(self) -> tuple:
+        """``(kind, W, C, Rr, A, sub_start)``, the order the kernels take them in."""
+        return (self.kind, self.W, self.C, self.Rr, self.A, self.sub_start)
 
     @classmethod
     def of(cls, task: "Task") -> "FlatPredicates":

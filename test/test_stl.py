@@ -145,6 +145,11 @@ def ref_indices(a, b, dt, T):
     return [k for k in range(T + 1) if a - 1e-9 <= k * dt <= b + 1e-9]
 
 
+def ref_inner(t1, c, d, dt, T):
+    """Samples of the inner window [t1 dt + c, t1 dt + d], clipped to the trace."""
+    return ref_indices(t1 * dt + c, t1 * dt + d, dt, T)
+
+
 def ref_robustness(op, a, b, c, d, r, dt):
     """O(T^2) loops over the samples whose times lie in the windows."""
     T = len(r) - 1
@@ -155,7 +160,7 @@ def ref_robustness(op, a, b, c, d, r, dt):
         return max(r[k] for k in outer)
     best = -np.inf
     for t1 in outer:
-        inner = [k for k in range(T + 1) if t1 * dt + c - 1e-9 <= k * dt <= t1 * dt + d + 1e-9]
+        inner = ref_inner(t1, c, d, dt, T)
         if inner:
             best = max(best, min(r[k] for k in inner))
     return best
@@ -170,7 +175,7 @@ def ref_boolean(op, a, b, c, d, r, dt):
     if op == "F":
         return any(r[k] >= 0 for k in outer)
     for t1 in outer:
-        inner = [k for k in range(T + 1) if t1 * dt + c - 1e-9 <= k * dt <= t1 * dt + d + 1e-9]
+        inner = ref_inner(t1, c, d, dt, T)
         if inner and all(r[k] >= 0 for k in inner):
             return True
     return False
@@ -208,8 +213,7 @@ def build(op, a, b, c, d, T, dt):
         return Task((make(op, a, b, c, d),), dt, T)
     except ConfigError:
         outer = ref_indices(a, b, dt, T)
-        inner = [[k for k in range(T + 1) if t1 * dt + c - 1e-9 <= k * dt <= t1 * dt + d + 1e-9]
-                 for t1 in outer]
+        inner = [ref_inner(t1, c, d, dt, T) for t1 in outer]
         assert not outer or (op == "FG" and not any(inner))
         return None
 
