@@ -8,7 +8,8 @@ paper                  code            meaning
 ``theta_t^(k)``        ``theta``       mean parameters after iteration ``k``, ``(T, m)``
 ``hat theta_t^(k)``    ``theta_hat``   Nesterov point the next samples are drawn around
 ``tilde theta_t,i``    ``samples``     sampled parameters, ``(N, T, m)``
-``C_t^(k)``            ``cov``         per-step sampling covariance, ``(T, m, m)``
+``C_t^(k)``            ``cov``         per-step sampling covariance, ``(T, m, m)`` (block
+                                       diagonal, ``(T, 2, 2)`` per robot, with ``per_robot``)
 ``C_t,min``            ``cov_min``     covariance floor added at every update
 ``N``, ``K``           ``samples``, ``iterations``
 ``J_i``                ``J``           objective ``C(tau_i) + P^lam(rho_i)``, ``(N,)``
@@ -40,6 +41,11 @@ Decisions (see NOTES.md)
   rose from ``theta^(k-2)`` to ``theta^(k-1)`` (both scored with this iteration's ``lam``), the
   momentum is reset before the update (O'Donoghue & Candes, "Adaptive restart for accelerated
   gradient schemes", 2015). The trainer decides; ``PI2.tell(..., restart=True)`` applies it.
+* Covariance structure: ``cov_structure='full'`` (the paper) adapts one ``(m, m)`` covariance
+  per step; ``'per_robot'`` keeps one ``(2, 2)`` block per robot (``Exploration``), each sampled
+  from its own stream, which is what lets every robot learn its own ``theta_i`` given only the
+  ``N`` weights (the decentralised graph). The mean update is the same either way; only the
+  cross-robot covariance entries are dropped.
 * Penalty: ``P^lam(rho) = lam (rho_min - rho)^3`` for ``rho < rho_min``, else 0.
 * ``theta`` has one row per applied input, ``T`` rows: ``k_t = sum_{t' <= t} theta_t'``
   for ``t = 0..T-1`` (a ``theta_T`` would act on no input). ``theta^(0) = 0``.
@@ -73,6 +79,7 @@ class PI2Config:
     nesterov_restart: bool = False
     cov_center: str = "new"
     sample_cov: str = "current"
+    cov_structure: str = "full"
 
     def __post_init__(self):
         def bad(key, expected):
@@ -103,6 +110,8 @@ class PI2Config:
             bad("cov_center", "'new' or 'old'")
         if self.sample_cov not in ("current", "initial"):
             bad("sample_cov", "'current' or 'initial'")
+        if self.cov_structure not in ("full", "per_robot"):
+            bad("cov_structure", "'full' or 'per_robot'")
 
     def with_overrides(self, **overrides) -> "PI2Config":
         """A copy with some fields replaced; unknown names raise ``ConfigError``."""
@@ -211,6 +220,60 @@ def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
         return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :]
 
 
+class Exploration:
+    """Mean, covariance, Nesterov point and sampler of one block of ``theta``'s columns.
+
+    With ``cov_structure: full`` there is one block holding all ``m`` input columns; with
+    ``per_robot`` one block per robot (its two columns), each with its own random stream, so
+    that a robot's controller can own its block: given the sample weights ``w`` (computed from
+    the whole batch), ``apply`` is all a block needs to update itself. The update is separable
+    over blocks because the weighted mean and the weighted scatter of Eq. (PI2paramUpdate) act
+    on each column block independently; only the off-block covariance entries are dropped.
+
+    Parameters
+    ----------
+    theta0 : (T, d) array
+    config : PI2Config
+    rng : numpy.random.Generator
+        Source of this block's parameter samples.
+    """
+
+    def __init__(self, theta0: np.ndarray, config: PI2Config, rng: np.random.Generator):
+        self.config = config
+        self.rng = rng
+        self.theta = np.array(theta0, dtype=float)
+        T, d = self.theta.shape
+        self.theta_hat = self.theta.copy()
+        self.cov = np.broadcast_to(config.cov_init * np.eye(d), (T, d, d)).copy()
+        self._L0 = np.sqrt(config.cov_init) * np.broadcast_to(np.eye(d), (T, d, d))
+        self.cov_min = config.cov_min * np.eye(d)
+        self.alpha = 1.0
+
+    def ask(self, N: int) -> np.ndarray:
+        """``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance."""
+        T, d = self.theta.shape
+        L = self._L0 if self.config.sample_cov == "initial" else _sqrt_cov(self.cov)
+        z = self.rng.standard_normal((N, T, d))
+        return self.theta_hat + np.matmul(L, z.transpose(1, 2, 0)).transpose(2, 0, 1)
+
+    def apply(self, samples: np.ndarray, w: np.ndarray, *, restart: bool = False) -> None:
+        """Update mean, covariance and Nesterov point from this block's samples and weights."""
+        # one memory layout whoever calls: the summation order of the update, and so its last
+        # bits, depends on it (a robot's own samples and a slice of the batch must agree)
+        samples = np.ascontiguousarray(samples)
+        center = None if self.config.cov_center == "new" else self.theta_hat
+        theta_new, self.cov = update(samples, w, center, self.cov_min)
+        if restart:
+            self.alpha = 1.0
+        if self.config.nesterov:
+            alpha_new = nesterov_alpha(self.alpha)
+            self.theta_hat = theta_new + (self.alpha - 1.0) * (theta_new - self.theta) / alpha_new
+            self.alpha = alpha_new
+        else:
+            self.theta_hat = theta_new
+        self.theta = theta_new
+
+
 class PI2:
     """The stateful loop around ``weights`` and ``update``: ask for samples, tell costs.
 
@@ -219,23 +282,72 @@ class PI2:
     theta0 : (T, m) array
         Initial mean (zeros in the paper).
     config : PI2Config
-    rng : numpy.random.Generator
+    rng : numpy.random.Generator, or a sequence of them (one per group)
         Source of the parameter samples.
+    groups : sequence of column-index sequences, optional
+        The exploration blocks (``cov_structure: per_robot``: each robot's input columns).
+        None: one block of all ``m`` columns (``full``), with the single ``rng``.
     """
 
-    def __init__(self, theta0: np.ndarray, config: PI2Config, rng: np.random.Generator):
+    def __init__(self, theta0: np.ndarray, config: PI2Config, rng, *, groups=None):
         self.config = config
-        self.rng = rng
-        self.theta = np.array(theta0, dtype=float)
-        T, m = self.theta.shape
-        self.theta_hat = self.theta.copy()
-        self.cov = np.broadcast_to(config.cov_init * np.eye(m), (T, m, m)).copy()
-        self._L0 = np.sqrt(config.cov_init) * np.broadcast_to(np.eye(m), (T, m, m))
-        self.cov_min = config.cov_min * np.eye(m)
-        self.alpha = 1.0
+        theta0 = np.array(theta0, dtype=float)
+        self.shape = theta0.shape
+        T, m = self.shape
+        if groups is None:
+            groups, rngs = [np.arange(m)], [rng]
+        else:
+            groups = [np.asarray(g, dtype=np.intp) for g in groups]
+            rngs = list(rng)
+            if len(rngs) != len(groups):
+                raise ValueError(f"{len(groups)} groups need as many generators, got {len(rngs)}")
+            if sorted(np.concatenate(groups).tolist()) != list(range(m)):
+                raise ValueError(f"groups {[g.tolist() for g in groups]} must partition the "
+                                 f"{m} columns of theta")
+        self.groups = groups
+        self.blocks = [Exploration(theta0[:, g], config, r) for g, r in zip(groups, rngs)]
         self.restarts = 0
         self.k = 0                                   # iterations told so far
         self._lam = config.lam_values()
+
+    def _gather(self, name: str) -> np.ndarray:
+        if len(self.blocks) == 1:
+            return getattr(self.blocks[0], name)
+        out = np.empty(self.shape)
+        for g, b in zip(self.groups, self.blocks):
+            out[:, g] = getattr(b, name)
+        return out
+
+    @property
+    def theta(self) -> np.ndarray:
+        """Mean ``theta^(k)``, ``(T, m)``."""
+        return self._gather("theta")
+
+    @property
+    def theta_hat(self) -> np.ndarray:
+        """Point the next samples are drawn around, ``(T, m)``."""
+        return self._gather("theta_hat")
+
+    @property
+    def alpha(self) -> float:
+        return self.blocks[0].alpha
+
+    @property
+    def cov(self) -> np.ndarray:
+        """Per-step covariance ``(T, m, m)``; block diagonal with ``per_robot`` groups."""
+        if len(self.blocks) == 1:
+            return self.blocks[0].cov
+        T, m = self.shape
+        out = np.zeros((T, m, m))
+        for g, b in zip(self.groups, self.blocks):
+            out[:, g[:, None], g[None, :]] = b.cov
+        return out
+
+    @cov.setter
+    def cov(self, value: np.ndarray) -> None:
+        value = np.asarray(value, dtype=float)
+        for g, b in zip(self.groups, self.blocks):
+            b.cov = value[:, g[:, None], g[None, :]].copy()
 
     @property
     def done(self) -> bool:
@@ -247,12 +359,18 @@ class PI2:
         return float(self._lam[min(self.k, len(self._lam) - 1)])
 
     def ask(self) -> np.ndarray:
-        """Sample ``N`` parameter sets around ``theta_hat`` with the current covariance."""
+        """Sample ``N`` parameter sets ``(N, T, m)`` around ``theta_hat``, block by block."""
         N = self.config.samples
-        T, m = self.theta.shape
-        L = self._L0 if self.config.sample_cov == "initial" else _sqrt_cov(self.cov)
-        z = self.rng.standard_normal((N, T, m))
-        return self.theta_hat + np.matmul(L, z.transpose(1, 2, 0)).transpose(2, 0, 1)
+        if len(self.blocks) == 1:
+            return self.blocks[0].ask(N)
+        out = np.empty((N,) + self.shape)
+        for g, b in zip(self.groups, self.blocks):
+            out[:, :, g] = b.ask(N)
+        return out
+
+    def weigh(self, J: np.ndarray) -> np.ndarray:
+        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples."""
+        return weights(J, self.config.h, self.config.elite)
 
     def tell(self, samples: np.ndarray, J: np.ndarray, *, restart: bool = False) -> np.ndarray:
         """Update from the samples of ``ask`` and their objectives; return the weights.
@@ -261,21 +379,20 @@ class PI2:
         momentum is added this iteration (adaptive restart, O'Donoghue & Candes 2015).
         """
         N = self.config.samples
-        if samples.shape != (N,) + self.theta.shape or np.shape(J) != (N,):
-            raise ValueError(f"tell expects samples {(N,) + self.theta.shape} and J ({N},), got "
+        if samples.shape != (N,) + self.shape or np.shape(J) != (N,):
+            raise ValueError(f"tell expects samples {(N,) + self.shape} and J ({N},), got "
                              f"{samples.shape} and {np.shape(J)}")
-        w = weights(J, self.config.h, self.config.elite)
-        center = None if self.config.cov_center == "new" else self.theta_hat
-        theta_new, self.cov = update(samples, w, center, self.cov_min)
-        if restart:
-            self.alpha = 1.0
-            self.restarts += 1
-        if self.config.nesterov:
-            alpha_new = nesterov_alpha(self.alpha)
-            self.theta_hat = theta_new + (self.alpha - 1.0) * (theta_new - self.theta) / alpha_new
-            self.alpha = alpha_new
-        else:
-            self.theta_hat = theta_new
-        self.theta = theta_new
-        self.k += 1
+        w = self.weigh(J)
+        self.tell_weights(samples, w, restart=restart)
         return w
+
+    def tell_weights(self, samples: np.ndarray, w: np.ndarray, *, restart: bool = False) -> None:
+        """Update every block from already computed weights (what a robot does with its block)."""
+        if restart:
+            self.restarts += 1
+        if len(self.blocks) == 1:
+            self.blocks[0].apply(samples, w, restart=restart)
+        else:
+            for g, b in zip(self.groups, self.blocks):
+                b.apply(samples[:, :, g], w, restart=restart)
+        self.k += 1

@@ -10,9 +10,11 @@ samples drawn around ``theta_hat^(k-1)`` (with process noise) and row ``N`` the 
 ``theta^(k-1)`` without noise, which gives the history entry of iteration ``k - 1`` for free.
 Batch ``K + 1`` is the final mean alone.
 
-Randomness: parameter samples come from ``SeedSequence(seed, spawn_key=(0,))``; the noise of
-batch ``k`` from ``SeedSequence(seed, spawn_key=(1, k))``, so any process that knows the seed and
-the batch index draws the same noise (the simulator node does).
+Randomness: parameter samples come from ``SeedSequence(seed, spawn_key=(0,))`` with
+``cov_structure: full``, and robot ``r``'s (0-based) from ``SeedSequence(seed, spawn_key=(3, r))``
+with ``per_robot``; the noise of batch ``k`` from ``SeedSequence(seed, spawn_key=(1, k))``, so any
+process that knows the seed and the batch index draws the same noise (the simulator node does)
+and any process that knows the seed and its robot draws the same samples (a robot's controller).
 
 History entry ``k`` (``k = 0..K``) describes ``theta^(k)``: its noise-free ``cost``,
 ``robustness`` and ``subtask_robustness``, the ``lam`` of the iteration that produced it (0 for
@@ -49,6 +51,27 @@ def single_threaded_blas():
         return
     with threadpool_limits(limits=1, user_api="blas"):
         yield
+
+
+def sampler_rng(seed: int, robot: int | None = None) -> np.random.Generator:
+    """Generator of the parameter samples: of all columns (``robot=None``) or of one robot's."""
+    key = (0,) if robot is None else (3, int(robot))
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+
+
+def robot_columns(scenario: Scenario) -> list[list[int]]:
+    """The input columns of each robot, ``[[0, 1], [2, 3], ...]`` (inputs stack the robots)."""
+    d = scenario.m // scenario.R
+    return [list(range(d * r, d * (r + 1))) for r in range(scenario.R)]
+
+
+def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
+    """The ``PI2`` of a run: one exploration block, or one per robot (``cov_structure``)."""
+    theta0 = np.zeros((scenario.T, scenario.m))
+    if config.cov_structure == "per_robot":
+        return PI2(theta0, config, [sampler_rng(seed, r) for r in range(scenario.R)],
+                   groups=robot_columns(scenario))
+    return PI2(theta0, config, sampler_rng(seed))
 
 
 def noise_rng(seed: int, batch_index: int) -> np.random.Generator:
@@ -123,8 +146,7 @@ class Trainer:
         self.law = scenario.law(base_law)
         self.seed = int(seed)
         self.config = scenario.pi2.with_overrides(**pi2_overrides)
-        rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(0,)))
-        self.pi2 = PI2(np.zeros((scenario.T, scenario.m)), self.config, rng)
+        self.pi2 = make_pi2(scenario, self.config, self.seed)
         self.history: list[dict] = []
         self.next_index = 1
         self._t0 = time.perf_counter()

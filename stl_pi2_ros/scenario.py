@@ -403,7 +403,7 @@ class Scenario:
 
 def _pi2_config(p: dict) -> PI2Config:
     _keys(p, "pi2", {"iterations", "samples", "elite", "h", "cov_init", "cov_min", "lam",
-                     "nesterov", "nesterov_restart", "cov_center", "sample_cov"})
+                     "nesterov", "nesterov_restart", "cov_center", "sample_cov", "cov_structure"})
     kw = {k: v for k, v in p.items() if k != "lam"}
     lam = p.get("lam", {}) or {}
     _keys(lam, "pi2.lam", {"schedule", "start", "end"})

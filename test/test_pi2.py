@@ -1,6 +1,7 @@
 """PI^2: weights, the update by hand, Nesterov, covariance adaptation, determinism."""
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -168,3 +169,78 @@ def test_sampling_with_the_initial_covariance_ignores_the_adaptation():
     opt.cov = np.array([[[1.0, 0.5], [0.5, 2.0]]])           # adapted, but not used
     s = opt.ask()
     np.testing.assert_allclose(np.cov(s[:, 0].T), 0.04 * np.eye(2), atol=3e-3)
+
+
+# --- cov_structure: per_robot (one exploration block per robot) --------------------------------
+
+def _robot_blocks(T=5, R=3, seed=0, **kw):
+    from stl_pi2_ros.runner import sampler_rng
+    cfg = PI2Config(iterations=4, samples=12, cov_init=1e-2, cov_min=1e-4,
+                    cov_structure="per_robot", **kw)
+    groups = [[2 * r, 2 * r + 1] for r in range(R)]
+    return cfg, groups, PI2(np.zeros((T, 2 * R)), cfg, [sampler_rng(seed, r) for r in range(R)],
+                            groups=groups)
+
+
+@pytest.mark.parametrize("nesterov", [False, True])
+def test_per_robot_mean_update_equals_the_full_one_given_the_same_samples(nesterov):
+    """The decentralised update: same samples and costs give the same theta as the full PI2,
+    and each robot's covariance block is the corresponding diagonal block of the full one."""
+    cfg, groups, blocks = _robot_blocks(nesterov=nesterov)
+    full = PI2(np.zeros(blocks.shape), replace(cfg, cov_structure="full"),
+               np.random.default_rng(9))
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        s = blocks.ask()
+        J = np.sum((s - 0.3) ** 2, axis=(1, 2)) + rng.uniform(0, 0.1, s.shape[0])
+        w_b = blocks.tell(s, J)
+        w_f = full.tell(s, J)
+        np.testing.assert_array_equal(w_b, w_f)
+        np.testing.assert_allclose(blocks.theta, full.theta, rtol=0, atol=1e-15)
+        np.testing.assert_allclose(blocks.theta_hat, full.theta_hat, rtol=0, atol=1e-15)
+        for g in groups:
+            np.testing.assert_allclose(blocks.cov[:, g][:, :, g], full.cov[:, g][:, :, g],
+                                       rtol=0, atol=1e-15)
+        off = np.ones(blocks.cov.shape[1:], bool)
+        for g in groups:
+            off[np.ix_(g, g)] = False
+        assert np.all(blocks.cov[:, off] == 0.0) and np.any(full.cov[:, off] != 0.0)
+
+
+def test_a_robot_owning_its_block_follows_the_central_per_robot_pi2():
+    """What a controller does: its own Exploration, its own stream, only the weights."""
+    from stl_pi2_ros.pi2 import Exploration
+    from stl_pi2_ros.runner import sampler_rng
+    cfg, groups, central = _robot_blocks(nesterov=True)
+    robot = [Exploration(np.zeros((5, 2)), cfg, sampler_rng(0, r)) for r in range(3)]
+    for k in range(3):
+        s = central.ask()
+        own = [b.ask(cfg.samples) for b in robot]
+        np.testing.assert_array_equal(np.concatenate(own, axis=2), s)
+        w = central.tell(s, np.sum(s ** 2, axis=(1, 2)), restart=(k == 2))
+        for b, piece in zip(robot, own):
+            b.apply(piece, w, restart=(k == 2))
+        np.testing.assert_array_equal(np.concatenate([b.theta for b in robot], axis=1),
+                                      central.theta)
+        np.testing.assert_array_equal(np.concatenate([b.theta_hat for b in robot], axis=1),
+                                      central.theta_hat)
+    assert central.restarts == 1
+
+
+def test_per_robot_samples_come_from_each_robots_stream():
+    from stl_pi2_ros.runner import sampler_rng
+    cfg, groups, pi2 = _robot_blocks(T=4, R=2, seed=7)
+    s = pi2.ask()
+    for r, g in enumerate(groups):
+        z = sampler_rng(7, r).standard_normal((cfg.samples, 4, 2))
+        np.testing.assert_allclose(s[:, :, g], np.sqrt(cfg.cov_init) * z, rtol=1e-15)
+
+
+def test_groups_must_partition_the_columns():
+    cfg = PI2Config(samples=2)
+    with pytest.raises(ValueError, match="partition"):
+        PI2(np.zeros((2, 4)), cfg, [np.random.default_rng(0)] * 2, groups=[[0, 1], [1, 2]])
+    with pytest.raises(ValueError, match="generators"):
+        PI2(np.zeros((2, 4)), cfg, [np.random.default_rng(0)], groups=[[0, 1], [2, 3]])
+    with pytest.raises(ConfigError, match="pi2.cov_structure"):
+        PI2Config(cov_structure="diag")

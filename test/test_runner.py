@@ -89,3 +89,20 @@ def test_time_to_reach_of_a_nan_trace_is_nan():
     rho = np.array([[[-1.0], [0.1], [0.2]], [[-1.0], [np.nan], [0.2]]])
     c = time_to_reach(None, None, rho_psi=rho, dt=0.5, rho_min=0.05)
     assert c[0] == 0.5 and np.isnan(c[1])
+
+
+def test_per_robot_covariance_trains_from_each_robots_stream(consensus):
+    """cov_structure: per_robot gives a block-diagonal covariance and the robots' own samples."""
+    from stl_pi2_ros.runner import robot_columns, run, sampler_rng
+    s = consensus
+    tr = Trainer(s, seed=3, iterations=2, samples=4, cov_structure="per_robot")
+    batch = tr.ask()
+    assert robot_columns(s) == [[0, 1], [2, 3], [4, 5]]
+    z = sampler_rng(3, 1).standard_normal((4, s.T, 2))
+    np.testing.assert_allclose(batch.theta[:4, :, 2:4], np.sqrt(tr.config.cov_init) * z,
+                               rtol=1e-15)
+    r = run(tr)
+    cov = tr.pi2.cov
+    assert cov.shape == (s.T, 6, 6) and np.all(cov[:, 0, 2:] == 0) and np.all(cov[:, 2:4, 4:] == 0)
+    full = train(s, seed=3, iterations=2, samples=4)
+    assert not np.array_equal(r.theta, full.theta)
