@@ -8,6 +8,7 @@ Commands::
     stl-pi2 inspect FILE.mcap
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
+    stl-pi2 experiment NAME [SCENARIO ...] [--seeds 0-9] [--jobs J] [--out DIR] [--quick] ...
 
 ``--set`` overrides any PI^2 setting (``elite``, ``h``, ``cov_init``, ``cov_min``,
 ``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``, ``nesterov_restart``,
@@ -191,6 +192,9 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a scenario and show the base law alone")
     c.add_argument("config")
     c.set_defaults(func=cmd_check)
+
+    from .experiments import add_parser as add_experiment_parser
+    add_experiment_parser(sub)
     return p
 
 

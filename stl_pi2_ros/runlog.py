@@ -52,6 +52,19 @@ def scene_of(scenario: Scenario) -> Scene:
                  task_label=scenario.stl)
 
 
+def episode_of(scenario: Scenario, x: np.ndarray, u: np.ndarray, samples_x=None,
+               metadata: dict | None = None) -> Episode:
+    """One rollout ``x (T+1, n)``, ``u (T, m)`` as an ``Episode``, with its funnels.
+
+    ``samples_x (N, T+1, n)`` is the sample cloud drawn beside it (``plotting.plot_samples``).
+    """
+    t = np.arange(scenario.T + 1) * scenario.dt
+    return Episode(dt=scenario.dt, x=x, u=u, rho_psi=scenario.task.psi_robustness(x),
+                   gamma=np.stack([st.funnel.gamma(t) for st in scenario.subtasks], axis=-1),
+                   rho_max=np.array([st.funnel.rho_max for st in scenario.subtasks]),
+                   samples_x=samples_x, metadata=dict(metadata or {}))
+
+
 def _atomic_json(path: Path, data: dict) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(json.dumps(data, indent=1))
@@ -98,18 +111,13 @@ class RunRecorder:
 
     def write_episode(self, entry: dict, x: np.ndarray, u: np.ndarray, samples) -> Path:
         s = self.trainer.scenario
-        rho_psi = s.task.psi_robustness(x)
-        t = np.arange(s.T + 1) * s.dt
         meta = {"scenario": s.name, "stl": s.stl, "seed": self.trainer.seed,
                 "iteration": entry["iteration"], "cost": entry["cost"],
                 "robustness": entry["robustness"], "lam": entry["lam"],
                 "base_law": self.trainer.law.kind, "rho_min": s.rho_min,
                 "package_version": __version__, "cost_name": s.cost_name,
                 "subtask_robustness": entry["subtask_robustness"]}
-        ep = Episode(dt=s.dt, x=x, u=u, rho_psi=rho_psi,
-                     gamma=np.stack([st.funnel.gamma(t) for st in s.subtasks], axis=-1),
-                     rho_max=np.array([st.funnel.rho_max for st in s.subtasks]),
-                     samples_x=None if samples is None else samples[0], metadata=meta)
+        ep = episode_of(s, x, u, None if samples is None else samples[0], meta)
         # about 100 time samples per sample path keeps an episode near 1 MiB (5 MiB at stride 1)
         stride = max(1, s.T // 100)
         path = write_episode(episode_path(self.run_dir, entry["iteration"]), self.scene, ep,

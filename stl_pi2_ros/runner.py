@@ -283,8 +283,11 @@ def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
 
 
 def evaluate(scenario: Scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,
-             seed: int = 0) -> dict:
-    """Run a learned policy ``runs`` times with the scenario's noise; mean and std of C and rho."""
+             seed: int = 0, trajectories: bool = False) -> dict:
+    """Run a learned policy ``runs`` times with the scenario's noise; mean and std of C and rho.
+
+    With ``trajectories=True`` the result also holds the states ``"x"``, ``(runs, T+1, n)``.
+    """
     rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
     x, u = scenario.rollout(np.broadcast_to(theta, (runs,) + theta.shape), base_law=base_law,
                             rng=rng)
@@ -295,4 +298,4 @@ def evaluate(scenario: Scenario, theta: np.ndarray, *, base_law=None, runs: int 
             "cost_mean": float(C.mean()), "cost_std": float(C.std()),
             "robustness_mean": float(rho.mean()), "robustness_std": float(rho.std()),
             "satisfied_frac": float(np.mean(rho >= scenario.rho_min)),
-            "cost": C.tolist(), "robustness": rho.tolist()}
+            "cost": C.tolist(), "robustness": rho.tolist(), **({"x": x} if trajectories else {})}

@@ -1,0 +1,284 @@
+"""What a sweep runs: seed ranges, variants, and one ``RunSpec`` per (scenario, variant, seed).
+
+A **variant** is a name plus ``--set``-style overrides: any key that ``stl-pi2 train --set``
+accepts (the PI^2 settings, and whatever later settings the trainer learns), and ``base_law``
+(``ppc``, ``lin`` or ``none``). Overrides reach ``runner.Trainer(scenario, base_law=...,
+seed=..., **overrides)`` unchanged, exactly as ``train --set`` passes them, so a setting is
+valid in a variant precisely when it is valid for ``train --set``.
+
+Syntax (``docs/results.md``, *Variants*)::
+
+    --variant NAME:KEY=VALUE,KEY=VALUE     overrides; values are YAML (true, 2e-5, [1, 2])
+    --variant NAME:                        the scenario as written, called NAME
+    --variant NAME                         a preset: default, ppc, lin, none
+    --variants FILE                        YAML or JSON mapping NAME -> {KEY: VALUE, ...}
+
+The **run key** names a result file: ``<scenario>-<law>-s<seed>-<hash>``, where the hash
+(12 hex digits of SHA-256) covers the scenario's content (the parsed YAML, so comments and
+layout do not count), the base law, the overrides that differ from the scenario's own values,
+the seed and the evaluation; a changed scenario or override gets a new key, and two variants
+that configure the same run (``default`` and ``ppc`` on a PPC scenario) share one file.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import yaml
+
+from ..errors import ConfigError
+
+#: Variants usable by name alone.
+PRESETS = {"default": {}, "ppc": {"base_law": "ppc"}, "lin": {"base_law": "lin"},
+           "none": {"base_law": "none"}}
+
+_NAME = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.+=-]*$")
+
+
+def parse_seeds(text: str) -> list[int]:
+    """``'0-9'``, ``'3'``, ``'0,2,5'`` or ``'0-4,10-12'`` to a sorted list of distinct seeds."""
+    seeds: set[int] = set()
+    for part in str(text).split(","):
+        m = re.fullmatch(r"\s*(\d+)\s*(?:-\s*(\d+)\s*)?", part)
+        if not m:
+            raise ConfigError(f"--seeds {text!r}: expected seeds like 0-9, 3 or 0,2,5")
+        lo = int(m.group(1))
+        hi = int(m.group(2)) if m.group(2) is not None else lo
+        if hi < lo:
+            raise ConfigError(f"--seeds {text!r}: the range {lo}-{hi} is empty; write {hi}-{lo}")
+        seeds.update(range(lo, hi + 1))
+    return sorted(seeds)
+
+
+def parse_jobs(text) -> int | None:
+    """``--jobs``: a number of parallel runs >= 1; None (all cores) when not given."""
+    if text is None:
+        return None
+    try:
+        jobs = int(text)
+    except (TypeError, ValueError):
+        raise ConfigError(f"--jobs {text!r}: expected a number of parallel runs >= 1") from None
+    if jobs < 1:
+        raise ConfigError(f"--jobs {text!r}: expected a number of parallel runs >= 1")
+    return jobs
+
+
+def parse_assignments(text: str, where: str) -> dict:
+    """``'a=1,b=[1, 2],c=true'`` to ``{'a': 1, 'b': [1, 2], 'c': True}`` (values are YAML)."""
+    out: dict = {}
+    for item in _split_top_level(text):
+        if not item.strip():
+            continue
+        if "=" not in item:
+            raise ConfigError(f"{where}: {item.strip()!r} is not KEY=VALUE")
+        key, value = item.split("=", 1)
+        key = key.strip()
+        if not key:
+            raise ConfigError(f"{where}: {item.strip()!r} has no key")
+        out[key] = parse_value(value, f"{where}: {key}")
+    return out
+
+
+def parse_value(text: str, where: str):
+    """A YAML value, except that ``2e-5`` is the number YAML 1.1 would leave a string."""
+    try:
+        v = yaml.safe_load(text) if text.strip() else None
+    except yaml.YAMLError:
+        raise ConfigError(f"{where} = {text!r} is not a YAML value") from None
+    if v is None:
+        raise ConfigError(f"{where} has no value")
+    if isinstance(v, str):
+        try:
+            return float(v)
+        except ValueError:
+            pass
+    return v
+
+
+def _split_top_level(text: str) -> list[str]:
+    """Split at commas outside brackets, so that ``a=[1, 2],b=3`` gives two items."""
+    parts, depth, cur = [], 0, ""
+    for ch in text:
+        depth += ch in "[{" 
+        depth -= ch in "]}"
+        if ch == "," and depth == 0:
+            parts.append(cur)
+            cur = ""
+        else:
+            cur += ch
+    parts.append(cur)
+    return parts
+
+
+@dataclass(frozen=True)
+class Variant:
+    """A named set of overrides (``base_law`` among them, if given)."""
+
+    name: str
+    overrides: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if not isinstance(self.name, str) or not _NAME.match(self.name):
+            raise ConfigError(f"variant name {self.name!r}: expected letters, digits and "
+                              f"_ . + = - (it names files)")
+        if not isinstance(self.overrides, dict) or not all(isinstance(k, str)
+                                                           for k in self.overrides):
+            raise ConfigError(f"variant {self.name!r}: overrides {self.overrides!r}: expected a "
+                              f"mapping of setting names to values")
+
+    @property
+    def base_law(self):
+        return self.overrides.get("base_law")
+
+    @property
+    def settings(self) -> dict:
+        """The overrides other than ``base_law``: what ``Trainer`` receives as keywords."""
+        return {k: v for k, v in self.overrides.items() if k != "base_law"}
+
+
+def parse_variant(text: str) -> Variant:
+    """One ``--variant`` argument (see the module docstring)."""
+    if ":" not in text:
+        name = text.strip()
+        if name not in PRESETS:
+            raise ConfigError(f"--variant {text!r}: unknown variant {name!r}; presets are "
+                              f"{sorted(PRESETS)}, or write NAME:KEY=VALUE,...")
+        return Variant(name, dict(PRESETS[name]))
+    name, rest = text.split(":", 1)
+    name = name.strip()
+    return Variant(name, parse_assignments(rest, f"--variant {name!r}"))
+
+
+def load_variants_file(path) -> list[Variant]:
+    """A YAML or JSON file mapping variant names to overrides (``{}`` or null: as written)."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())     # JSON is YAML
+    except yaml.YAMLError as e:
+        raise ConfigError(f"--variants {path}: not valid YAML or JSON: {e}".splitlines()[0]) from None
+    if not isinstance(data, dict) or not data:
+        raise ConfigError(f"--variants {path}: expected a mapping of variant names to settings, "
+                          f"e.g. 'lin: {{base_law: lin}}'")
+    out = []
+    for name, overrides in data.items():
+        overrides = {} if overrides is None else overrides
+        if not isinstance(overrides, dict):
+            raise ConfigError(f"--variants {path}: variant {name!r} = {overrides!r}: expected "
+                              f"a mapping of settings")
+        out.append(Variant(str(name), dict(overrides)))
+    return out
+
+
+def unique_variants(variants: list[Variant]) -> list[Variant]:
+    """Refuse two variants of the same name."""
+    seen = set()
+    for v in variants:
+        if v.name in seen:
+            raise ConfigError(f"variant {v.name!r} is given twice")
+        seen.add(v.name)
+    return variants
+
+
+def canonical_scenario(text: str, path) -> dict:
+    """The parsed scenario mapping (what the hash covers)."""
+    try:
+        return yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        raise ConfigError(f"{path}: not valid YAML: {e}".splitlines()[0]) from None
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One training run: everything a worker needs, without shared files.
+
+    Attributes
+    ----------
+    scenario_file : str
+        Where the scenario came from (for the record).
+    scenario_text : str
+        The YAML the worker builds the scenario from.
+    variant : str
+    base_law : str
+        Resolved: ``ppc``, ``lin`` or ``none``.
+    settings : dict
+        Keyword overrides of ``Trainer`` (PI^2 settings and later ones).
+    seed : int
+    eval_runs : int
+        Noisy runs of the learned policy after training (0: none).
+    key : str
+        File name stem in ``DIR/runs/``.
+    """
+
+    scenario_file: str
+    scenario_name: str
+    scenario_text: str
+    variant: str
+    base_law: str
+    settings: dict
+    seed: int
+    eval_runs: int
+    key: str
+
+
+def run_key(scenario_name: str, scenario_dict: dict, base_law: str, settings: dict, seed: int,
+            eval_runs: int) -> str:
+    """``<scenario>-<law>-s<seed>-<sha256[:12]>`` (see the module docstring)."""
+    payload = json.dumps({"scenario": scenario_dict, "base_law": base_law, "settings": settings,
+                          "seed": int(seed), "eval_runs": int(eval_runs)},
+                         sort_keys=True, default=str)
+    digest = hashlib.sha256(payload.encode()).hexdigest()[:12]
+    return f"{scenario_name}-{base_law}-s{seed}-{digest}"
+
+
+#: ``--quick``: a few iterations of a few samples, a few evaluation runs.
+QUICK_ITERATIONS, QUICK_SAMPLES_DIVISOR, QUICK_MIN_SAMPLES, QUICK_EVAL_RUNS = 3, 10, 4, 5
+
+
+def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
+                common: dict | None = None, eval_runs: int = 0,
+                quick: bool = False) -> list[RunSpec]:
+    """One ``RunSpec`` per variant and seed of one scenario file, every variant validated.
+
+    ``common`` overrides apply to every variant (a variant's own value wins). A variant whose
+    overrides ``Trainer`` refuses raises ``ConfigError`` naming the variant, before any run.
+    """
+    from ..runner import Trainer
+    from ..scenario import Scenario
+
+    path = Path(scenario_file)
+    text = path.read_text()
+    scenario_dict = canonical_scenario(text, path)
+    try:
+        scenario = Scenario.from_dict(scenario_dict, source=str(path))
+    except ConfigError as e:
+        raise ConfigError(f"{path}: {e}") from None
+    own = dict(vars(scenario.pi2))
+    specs = []
+    for v in variants:
+        overrides = {**(common or {}), **v.overrides}
+        law = overrides.pop("base_law", None)
+        if law is not None and law not in ("ppc", "lin", "none"):
+            raise ConfigError(f"variant {v.name!r}: base_law = {law!r}: expected 'ppc', 'lin' "
+                              f"or 'none'")
+        try:
+            trainer = Trainer(scenario, base_law=law, seed=0, **overrides)
+        except (ConfigError, TypeError) as e:
+            raise ConfigError(f"variant {v.name!r}: {e}") from None
+        if quick:
+            overrides["iterations"] = min(trainer.config.iterations, QUICK_ITERATIONS)
+            overrides["samples"] = max(QUICK_MIN_SAMPLES,
+                                       trainer.config.samples // QUICK_SAMPLES_DIVISOR)
+        # a value equal to the scenario's own does not make another run
+        settings = {k: val for k, val in sorted(overrides.items())
+                    if not (k in own and own[k] == val and type(own[k]) is type(val))}
+        runs = min(eval_runs, QUICK_EVAL_RUNS) if quick else eval_runs
+        for seed in seeds:
+            key = run_key(scenario.name, scenario_dict, trainer.law.kind, settings, seed, runs)
+            specs.append(RunSpec(scenario_file=str(path), scenario_name=scenario.name,
+                                 scenario_text=text, variant=v.name, base_law=trainer.law.kind,
+                                 settings=settings, seed=int(seed), eval_runs=runs, key=key))
+    return specs
