@@ -30,6 +30,7 @@ setup(
         "matplotlib>=3.6",
         "tqdm>=4.60",
         "threadpoolctl>=3.1",
+        "joblib>=1.3",
     ],
     extras_require={"test": ["pytest>=7", "hypothesis>=6.80"]},
     zip_safe=True,

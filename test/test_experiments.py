@@ -196,6 +196,18 @@ def test_process_pool_gives_the_same_records(config_dir, tmp_path):
     assert len(list((tmp_path / "pool").glob("*.json"))) == 2
 
 
+def test_the_active_joblib_backend_runs_the_sweep(config_dir, tmp_path, counted):
+    """No backend is named in the sweep, so joblib.parallel_config chooses it (Dask and Ray
+    plug in the same way); here the threading backend, which runs in this process, so the
+    calls are counted (a loky worker's would not be)."""
+    import joblib
+
+    specs = build_specs(config_dir / "navigation.yaml", [Variant("ppc", {})], [0, 1], quick=True)
+    with joblib.parallel_config(backend="threading"):
+        res = sweep.run_sweep(specs, tmp_path, quiet=True)
+    assert sorted(counted) == [0, 1] and len(res["computed"]) == 2
+
+
 def test_one_thread_restores_numba_threads():
     import numba
 

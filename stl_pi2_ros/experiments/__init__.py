@@ -65,7 +65,8 @@ def run_experiment(name: str, *, seeds=None, jobs: int | None = None, out=None,
     -------
     dict
         ``tables``, ``figures`` (paths), ``markdown``, ``computed`` and ``reused`` (run keys),
-        ``wall_s``, ``out``.
+        ``wall_s``, ``out``, and ``records``: the run records of each (scenario name, variant
+        name), in seed order.
     """
     if name not in EXPERIMENTS:
         raise ConfigError(f"unknown experiment {name!r}; known: {sorted(EXPERIMENTS)}")
@@ -97,7 +98,8 @@ def run_experiment(name: str, *, seeds=None, jobs: int | None = None, out=None,
             "specs": [spec_dict(s) for s in specs]}
     (out / "experiment.json").write_text(json.dumps(meta, indent=1))
     return {**rep, "computed": sweep["computed"], "reused": sweep["reused"], "wall_s": wall,
-            "out": out}
+            "out": out, "records": {(ln.scenario, ln.variant.name): ln.records(sweep["records"])
+                                    for ln in lines}}
 
 
 def _load():
