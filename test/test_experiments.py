@@ -13,7 +13,7 @@ import pytest
 
 from stl_pi2_ros.cli import main
 from stl_pi2_ros.errors import ConfigError
-from stl_pi2_ros.experiments import EXPERIMENTS, run_experiment, sweep
+from stl_pi2_ros.experiments import EXPERIMENTS, NAMES, run_experiment, sweep
 from stl_pi2_ros.experiments.figures import two_std_ellipses
 from stl_pi2_ros.experiments.spec import (Variant, build_specs, load_variants_file, parse_jobs,
                                           parse_seeds, parse_variant)
@@ -276,6 +276,10 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
 
 
 # ----- the command line --------------------------------------------------------------------
+def test_the_subcommand_knows_every_experiment():
+    assert NAMES == tuple(EXPERIMENTS)
+
+
 @pytest.mark.parametrize("argv, message", [
     (["experiment", "fig7"], "unknown experiment 'fig7'"),
     (["experiment", "noise", "--seeds", "9-0"], "--seeds '9-0'"),

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 from matplotlib.collections import PatchCollection
-from matplotlib.patches import Ellipse
+from matplotlib.patches import Ellipse, Patch
 
 from ..plotting import _new_figure, plot_samples, plot_trajectories
 from ..runlog import episode_of, scene_of
@@ -107,8 +107,13 @@ def noisy_runs(scenario, record: dict):
                                                       np.zeros((scenario.T, scenario.m)), xs),
                        title=title)
     ax = fig.axes[0]
-    ax.add_collection(PatchCollection(two_std_ellipses(xs), facecolor="0.82", edgecolor="none",
-                                      zorder=0.5))
+    # above the sample paths (zorder 2), below the mean (4): the runs that leave it show
+    ax.add_collection(PatchCollection(two_std_ellipses(xs), facecolor="0.78", edgecolor="none",
+                                      zorder=2.5))
+    leg = ax.get_legend()
+    handles = list(getattr(leg, "legend_handles", None) or leg.legendHandles)   # mpl 3.6
+    handles.append(Patch(facecolor="0.78", label="2 std of a Gaussian fit per time"))
+    ax.legend(handles=handles, fontsize=8, loc="upper right")
     return fig
 
 

@@ -103,7 +103,7 @@ def _split_top_level(text: str) -> list[str]:
     """Split at commas outside brackets, so that ``a=[1, 2],b=3`` gives two items."""
     parts, depth, cur = [], 0, ""
     for ch in text:
-        depth += ch in "[{" 
+        depth += ch in "[{"
         depth -= ch in "]}"
         if ch == "," and depth == 0:
             parts.append(cur)
