@@ -77,6 +77,11 @@ def test_run_keys_follow_scenario_content_and_overrides(config_dir, tmp_path):
     copy.write_text(nav.read_text().replace("rho_min: 0.05", "rho_min: 0.04"))
     assert build_specs(copy, same[:1], [0])[0].key != a
     assert build_specs(nav, same[:1], [1])[0].key != a
+    # --set (common) reaches every variant; a variant's own value wins
+    both = build_specs(nav, [Variant("a", {}), Variant("b", {"samples": 20})], [0],
+                       common={"samples": 50, "nesterov": False})
+    assert [s.settings for s in both] == [{"nesterov": False, "samples": 50},
+                                          {"nesterov": False, "samples": 20}]
     with pytest.raises(ConfigError, match="variant 'x': unknown PI2 setting.*'bogus'"):
         build_specs(nav, [Variant("x", {"bogus": 1})], [0])
     with pytest.raises(ConfigError, match="variant 'y': pi2.samples = 1"):

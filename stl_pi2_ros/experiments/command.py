@@ -62,15 +62,17 @@ def cmd_experiment(args) -> int:
     for path in args.scenarios:
         if not Path(path).is_file():
             raise ConfigError(f"scenario file {path!r} does not exist")
+    from ..recording import install_sigterm_handler
+    install_sigterm_handler()        # SIGTERM unwinds too: joblib stops its workers
     try:
         res = run_experiment(args.name, seeds=seeds, jobs=jobs, out=args.out, quick=args.quick,
                              scenarios=args.scenarios, variants=unique_variants(variants),
                              common=common, cost_target=args.cost_target, quiet=args.quiet,
                              argv={k: v for k, v in vars(args).items() if k != "func"})
-    except KeyboardInterrupt:
+    except (KeyboardInterrupt, SystemExit) as e:
         print("\ninterrupted: the finished runs are kept; rerun the same command to resume",
               file=sys.stderr)
-        return 130
+        return 130 if isinstance(e, KeyboardInterrupt) else e.code
     print(res["markdown"])
     print(f"\n{len(res['computed'])} run(s) computed, {len(res['reused'])} reused, "
           f"{res['wall_s']:.1f} s; {res['out']}/tables: "
