@@ -229,7 +229,7 @@ EXPECTED = {
               {"noise_lin.png", "noise_ppc.png", "curves_navigation_noisy.png"}),
     "three-robots": ({"summary", "curves", "three_robots"},
                      {"trajectories_ppc.png", "trajectories_lin.png", "curves_consensus.png"}),
-    "compare": ({"summary", "curves"},
+    "compare": ({"summary", "curves", "evaluation"},
                 {"curves_navigation.png", "trajectories_navigation_default.png",
                  "trajectories_navigation_wide.png"}),
 }
@@ -246,7 +246,7 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
     if name == "compare":
         kw = dict(scenarios=[config_dir / "navigation.yaml"],
                   variants=[Variant("default", {}), Variant("wide", {"cov_init": 4e-3})],
-                  cost_target=4.5)
+                  cost_target=4.5, eval_runs=3)
     out = tmp_path / name
     res = run_experiment(name, seeds=[0, 1], jobs=1, out=out, quick=True, **kw)
     n_runs = len(res["computed"])
@@ -275,6 +275,10 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
         assert t[0]["rho_median"] == pytest.approx(-2.376, abs=1e-3)     # theta = 0
         assert [r["paper_cost"] for r in t] == [4.87, 8.01, 11.37]
         assert {"cost_median", "cost_min", "cost_max", "share_rho_min"} <= set(t[1])
+    if name == "compare":
+        ev = json.loads((out / "tables" / "evaluation.json").read_text())
+        assert [(r["variant"], r["runs_per_seed"]) for r in ev] == [("default", 3), ("wide", 3)]
+        assert all(r["cost_std_median"] == 0 for r in ev)       # no noise in this scenario
     # the second run reuses every run
     again = run_experiment(name, seeds=[0, 1], jobs=1, out=out, quick=True, **kw)
     assert not again["computed"] and len(again["reused"]) == n_runs and len(counted) == n_runs
@@ -298,6 +302,8 @@ def test_the_subcommand_knows_every_experiment():
     (["experiment", "compare", "{nav}", "--variant", "a:", "--variant", "a:h=2"],
      "variant 'a' is given twice"),
     (["experiment", "noise", "{nav}"], "are for 'compare'"),
+    (["experiment", "compare", "{nav}", "--eval-runs", "many"], "--eval-runs 'many'"),
+    (["experiment", "compare", "{nav}", "--eval-runs", "-2"], "--eval-runs -2"),
 ])
 def test_bad_input_is_one_error_line(argv, message, config_dir, tmp_path, capsys):
     argv = [a.replace("{nav}", str(config_dir / "navigation.yaml")) for a in argv]

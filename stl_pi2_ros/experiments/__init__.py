@@ -4,7 +4,7 @@
 
     stl-pi2 experiment NAME [SCENARIO ...] [--seeds 0-9] [--jobs J] [--out DIR] [--quick]
                             [--variant NAME:KEY=VALUE,...]... [--variants FILE]
-                            [--set KEY=VALUE]... [--cost-target C] [--quiet]
+                            [--set KEY=VALUE]... [--cost-target C] [--eval-runs R] [--quiet]
 
 ``NAME`` is ``convergence``, ``noise``, ``three-robots`` or ``compare`` (``catalog``);
 ``SCENARIO`` files and ``--variant(s)`` are for ``compare`` (``spec``). The runs go through

@@ -28,14 +28,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import numpy as np
-
 from ..errors import ConfigError
 from ..scenario import load_scenario
 from . import figures
 from .spec import RunSpec, Variant, build_specs
-from .tables import (CURVE_COLUMNS, SUMMARY_COLUMNS, curve_rows, markdown, never, pm,
-                     seed_text, spread, summary_row, write_table)
+from .tables import (CURVE_COLUMNS, SUMMARY_COLUMNS, curve_rows, evaluation_row,
+                     evaluation_seed_rows, markdown, never, pm, summary_row, write_table)
 
 
 def config_dir() -> Path:
@@ -87,6 +85,7 @@ class Options:
     scenarios: list[str] = field(default_factory=list)
     variants: list[Variant] = field(default_factory=list)
     cost_target: float | None = None
+    eval_runs: int = 0                                # compare: noisy runs of each learned policy
 
 
 class Experiment:
@@ -139,6 +138,19 @@ def _summary_markdown(rows) -> str:
         ("iterations until mean C ≤ target",
          lambda r: "—" if r["cost_target"] is None else never(r["iters_to_cost_target"])),
         ("iterations until mean ρ ≥ ρ_min", lambda r: never(r["iters_to_rho_min"]))])
+
+
+def _evaluation_markdown(rows) -> str:
+    return markdown(rows, [
+        ("scenario", "scenario"), ("variant", "variant"), ("seeds", "seeds"),
+        ("runs per seed", "runs_per_seed"),
+        ("C: mean over runs, median over seeds [min, max]", lambda r: f"{r['cost_mean_median']:.3f} "
+         f"[{r['cost_mean_min']:.3f}, {r['cost_mean_max']:.3f}]"),
+        ("C std, median", lambda r: f"{r['cost_std_median']:.3f}"),
+        ("ρ: mean over runs, median [min, max]", lambda r: f"{r['rho_mean_median']:.3f} "
+         f"[{r['rho_mean_min']:.3f}, {r['rho_mean_max']:.3f}]"),
+        ("ρ std, median", lambda r: f"{r['rho_std_median']:.3f}"),
+        ("noisy runs with ρ ≥ ρ_min", lambda r: f"{r['pooled_satisfied_frac']:.0%}")])
 
 
 def _curves_by_scenario(lines, by_key, out: Path, cost_target=None) -> list[Path]:
@@ -231,34 +243,14 @@ class Noise(Experiment):
         for ln in lines:
             recs = ln.records(by_key)
             law = recs[0]["base_law"]
-            for r in recs:
-                ev = r["evaluation"]
-                per_seed.append({"base_law": law, "seed": r["seed"], "runs": ev["runs"],
-                                 "cost_mean": ev["cost_mean"], "cost_std": ev["cost_std"],
-                                 "rho_mean": ev["robustness_mean"], "rho_std": ev["robustness_std"],
-                                 "satisfied_frac": ev["satisfied_frac"],
-                                 "train_cost": r["final"]["cost"],
-                                 "train_rho": r["final"]["robustness"]})
-            mine = [p for p in per_seed if p["base_law"] == law]
-            first = mine[0]
-            pooled_c = np.concatenate([r["evaluation"]["cost"] for r in recs])
-            pooled_r = np.concatenate([r["evaluation"]["robustness"] for r in recs])
+            per_seed += evaluation_seed_rows(recs)
+            ev = evaluation_row(ln.scenario, ln.variant.name, recs)
             paper = PAPER["noise"][law]
-            row = {"base_law": law, "seeds": seed_text([r["seed"] for r in recs]),
-                   "runs_per_seed": first["runs"],
-                   "paper_cost_mean": paper["cost_mean"], "paper_cost_std": paper["cost_std"],
-                   "paper_rho_mean": paper["rho_mean"], "paper_rho_std": paper["rho_std"],
-                   "first_seed": first["seed"],
-                   "first_cost_mean": first["cost_mean"], "first_cost_std": first["cost_std"],
-                   "first_rho_mean": first["rho_mean"], "first_rho_std": first["rho_std"]}
-            for key in ("cost_mean", "cost_std", "rho_mean", "rho_std"):
-                s = spread([p[key] for p in mine])
-                row.update({f"{key}_median": s["median"], f"{key}_min": s["min"],
-                            f"{key}_max": s["max"]})
-            row.update(pooled_cost_mean=float(pooled_c.mean()), pooled_cost_std=float(pooled_c.std()),
-                       pooled_rho_mean=float(pooled_r.mean()), pooled_rho_std=float(pooled_r.std()),
-                       pooled_satisfied_frac=float(np.mean(pooled_r >= recs[0]["rho_min"])))
-            rows.append(row)
+            rows.append({"base_law": law, "seeds": ev["seeds"],
+                         "runs_per_seed": ev["runs_per_seed"],
+                         "paper_cost_mean": paper["cost_mean"], "paper_cost_std": paper["cost_std"],
+                         "paper_rho_mean": paper["rho_mean"], "paper_rho_std": paper["rho_std"],
+                         **{k: v for k, v in ev.items() if k not in ("scenario", "variant")}})
             fig = figures.noisy_runs(scen, recs[0])
             figs.append(figures.save(fig, out / "figures" / f"noise_{law}.png"))
         cols = list(rows[0])
@@ -348,7 +340,7 @@ class Compare(Experiment):
         variants = opts.variants or [Variant("default", {})]
         lines = []
         for path in opts.scenarios:
-            lines += self.lines_of(path, variants, opts)
+            lines += self.lines_of(path, variants, opts, eval_runs=opts.eval_runs)
         files = {}
         for ln in lines:
             if files.setdefault(ln.scenario, ln.scenario_file) != ln.scenario_file:
@@ -365,7 +357,12 @@ class Compare(Experiment):
             rec = _median_seed(ln.records(by_key))
             figs.append(figures.save(figures.initial_and_final(scen, rec), out / "figures" /
                                      f"trajectories_{ln.scenario}_{ln.variant.name}.png"))
-        return {"tables": files, "figures": figs, "markdown": _summary_markdown(rows)}
+        md = _summary_markdown(rows)
+        if opts.eval_runs:
+            ev = [evaluation_row(ln.scenario, ln.variant.name, ln.records(by_key)) for ln in lines]
+            files += write_table(out / "tables", "evaluation", ev, list(ev[0]))
+            md += "\n\n" + _evaluation_markdown(ev)
+        return {"tables": files, "figures": figs, "markdown": md}
 
 
 EXPERIMENTS = {e.name: e for e in (Convergence(), Noise(), ThreeRobots(), Compare())}

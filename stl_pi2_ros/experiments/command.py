@@ -40,6 +40,9 @@ def add_parser(subparsers) -> None:
                    help="override a setting in every run (a variant's own value wins)")
     e.add_argument("--cost-target", type=float, default=None,
                    help="compare: count the iterations until the mean cost <= this")
+    e.add_argument("--eval-runs", default="0", metavar="R",
+                   help="compare: run each learned policy R times with the scenario's noise "
+                        "(tables/evaluation)")
     e.add_argument("--quiet", action="store_true", help="no progress bar")
     e.set_defaults(func=cmd_experiment)
 
@@ -53,6 +56,11 @@ def cmd_experiment(args) -> int:
 
     seeds = None if args.seeds is None else parse_seeds(args.seeds)
     jobs = parse_jobs(args.jobs)
+    try:
+        eval_runs = int(args.eval_runs)
+    except ValueError:
+        raise ConfigError(f"--eval-runs {args.eval_runs!r}: expected a number of noisy runs "
+                          f">= 0") from None
     variants = [parse_variant(v) for v in args.variant]
     if args.variants:
         variants += load_variants_file(args.variants)
@@ -67,7 +75,8 @@ def cmd_experiment(args) -> int:
     try:
         res = run_experiment(args.name, seeds=seeds, jobs=jobs, out=args.out, quick=args.quick,
                              scenarios=args.scenarios, variants=unique_variants(variants),
-                             common=common, cost_target=args.cost_target, quiet=args.quiet,
+                             common=common, cost_target=args.cost_target,
+                             eval_runs=eval_runs, quiet=args.quiet,
                              argv={k: v for k, v in vars(args).items() if k != "func"})
     except (KeyboardInterrupt, SystemExit) as e:
         print("\ninterrupted: the finished runs are kept; rerun the same command to resume",

@@ -20,7 +20,7 @@ __all__ = ["EXPERIMENTS", "run_experiment"]
 def run_experiment(name: str, *, seeds=None, jobs: int | None = None, out=None,
                    quick: bool = False, scenarios=(), variants: list[Variant] | None = None,
                    common: dict | None = None, cost_target: float | None = None,
-                   quiet: bool = True, argv=None) -> dict:
+                   eval_runs: int = 0, quiet: bool = True, argv=None) -> dict:
     """Plan, sweep and report one experiment; return what was written and the run counts.
 
     Parameters
@@ -35,9 +35,10 @@ def run_experiment(name: str, *, seeds=None, jobs: int | None = None, out=None,
         Default ``experiments/NAME``.
     quick : bool
         Tiny K and N, a few evaluation runs: a smoke test, not a result.
-    scenarios, variants, common, cost_target
+    scenarios, variants, common, cost_target, eval_runs
         ``compare``'s scenario files and variants; ``--set`` overrides for every run; the
-        cost whose first crossing by the mean curve is counted.
+        cost whose first crossing by the mean curve is counted; the noisy runs of each
+        learned policy (``compare``; 0: none).
 
     Returns
     -------
@@ -49,15 +50,17 @@ def run_experiment(name: str, *, seeds=None, jobs: int | None = None, out=None,
     if name not in EXPERIMENTS:
         raise ConfigError(f"unknown experiment {name!r}; known: {sorted(EXPERIMENTS)}")
     exp = EXPERIMENTS[name]
-    if (scenarios or variants) and not exp.takes_scenarios:
-        raise ConfigError(f"experiment {name}: scenario files and --variant(s) are for "
-                          f"'compare'; {name} has its own")
+    if (scenarios or variants or eval_runs) and not exp.takes_scenarios:
+        raise ConfigError(f"experiment {name}: scenario files, --variant(s) and --eval-runs "
+                          f"are for 'compare'; {name} has its own")
+    if isinstance(eval_runs, bool) or not isinstance(eval_runs, int) or eval_runs < 0:
+        raise ConfigError(f"--eval-runs {eval_runs!r}: expected a number of noisy runs >= 0")
     seeds = parse_seeds(exp.default_seeds) if seeds is None else list(seeds)
     if not seeds:
         raise ConfigError("--seeds: no seeds given")
     opts = Options(seeds=seeds, quick=quick, common=dict(common or {}),
                    scenarios=[str(s) for s in scenarios], variants=list(variants or []),
-                   cost_target=cost_target)
+                   cost_target=cost_target, eval_runs=eval_runs)
     out = Path(out or Path("experiments") / name)
     t0 = time.perf_counter()
     load0 = _load()

@@ -93,6 +93,45 @@ def summary_row(scenario: str, variant: str, records: list[dict],
     }
 
 
+def evaluation_seed_rows(records: list[dict]) -> list[dict]:
+    """Per seed: the mean and std over its noisy evaluation runs of cost and robustness, the
+    share of those runs with ``rho >= rho_min``, and the noise-free final cost and robustness."""
+    out = []
+    for r in records:
+        ev = r["evaluation"]
+        out.append({"base_law": r["base_law"], "seed": r["seed"], "runs": ev["runs"],
+                    "cost_mean": ev["cost_mean"], "cost_std": ev["cost_std"],
+                    "rho_mean": ev["robustness_mean"], "rho_std": ev["robustness_std"],
+                    "satisfied_frac": ev["satisfied_frac"], "train_cost": r["final"]["cost"],
+                    "train_rho": r["final"]["robustness"]})
+    return out
+
+
+def evaluation_row(scenario: str, variant: str, records: list[dict]) -> dict:
+    """The noisy evaluation of a (scenario, variant) over its seeds.
+
+    ``first_*``: the first seed's mean and std over its runs (the paper's one controller);
+    ``<stat>_median|min|max``: over the seeds, of each seed's ``cost_mean``, ``cost_std``,
+    ``rho_mean``, ``rho_std``; ``pooled_*``: over all runs of all seeds.
+    """
+    seeds = evaluation_seed_rows(records)
+    first = seeds[0]
+    row = {"scenario": scenario, "variant": variant, "base_law": records[0]["base_law"],
+           "seeds": seed_text([r["seed"] for r in records]), "runs_per_seed": first["runs"],
+           "first_seed": first["seed"],
+           "first_cost_mean": first["cost_mean"], "first_cost_std": first["cost_std"],
+           "first_rho_mean": first["rho_mean"], "first_rho_std": first["rho_std"]}
+    for key in ("cost_mean", "cost_std", "rho_mean", "rho_std"):
+        s = spread([p[key] for p in seeds])
+        row.update({f"{key}_median": s["median"], f"{key}_min": s["min"], f"{key}_max": s["max"]})
+    C = np.concatenate([r["evaluation"]["cost"] for r in records])
+    rho = np.concatenate([r["evaluation"]["robustness"] for r in records])
+    row.update(pooled_cost_mean=float(C.mean()), pooled_cost_std=float(C.std()),
+               pooled_rho_mean=float(rho.mean()), pooled_rho_std=float(rho.std()),
+               pooled_satisfied_frac=float(np.mean(rho >= records[0]["rho_min"])))
+    return row
+
+
 CURVE_COLUMNS = ["scenario", "variant", "iteration", "seeds", "cost_mean", "cost_std",
                  "rho_mean", "rho_std"]
 
