@@ -304,6 +304,7 @@ def test_the_subcommand_knows_every_experiment():
     (["experiment", "noise", "{nav}"], "are for 'compare'"),
     (["experiment", "compare", "{nav}", "--eval-runs", "many"], "--eval-runs 'many'"),
     (["experiment", "compare", "{nav}", "--eval-runs", "-2"], "--eval-runs -2"),
+    (["experiment", "compare", "{nav}", "--cost-target", "fast"], "--cost-target 'fast'"),
 ])
 def test_bad_input_is_one_error_line(argv, message, config_dir, tmp_path, capsys):
     argv = [a.replace("{nav}", str(config_dir / "navigation.yaml")) for a in argv]

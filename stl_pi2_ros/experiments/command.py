@@ -25,10 +25,10 @@ def add_parser(subparsers) -> None:
     e.add_argument("name", metavar="NAME", help=f"one of: {names}")
     e.add_argument("scenarios", nargs="*", metavar="SCENARIO",
                    help="compare: scenario YAML files")
-    e.add_argument("--seeds", default=None,
+    e.add_argument("--seeds", default=None, metavar="0-9",
                    help="e.g. 0-9, 3 or 0,2,5 (default 0-19 for convergence, else 0-9)")
-    e.add_argument("--jobs", default=None, help="parallel runs (default: every core)")
-    e.add_argument("--out", default=None, help="output directory (default experiments/NAME)")
+    e.add_argument("--jobs", default=None, metavar="J", help="parallel runs (default: every core)")
+    e.add_argument("--out", default=None, metavar="DIR", help="output directory (default experiments/NAME)")
     e.add_argument("--quick", action="store_true",
                    help="tiny K and N: a smoke test of the whole pipeline, not a result")
     e.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
@@ -38,7 +38,7 @@ def add_parser(subparsers) -> None:
                    help="compare: YAML/JSON mapping of variant names to settings")
     e.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="override a setting in every run (a variant's own value wins)")
-    e.add_argument("--cost-target", type=float, default=None,
+    e.add_argument("--cost-target", default=None, metavar="C",
                    help="compare: count the iterations until the mean cost <= this")
     e.add_argument("--eval-runs", default="0", metavar="R",
                    help="compare: run each learned policy R times with the scenario's noise "
@@ -61,6 +61,10 @@ def cmd_experiment(args) -> int:
     except ValueError:
         raise ConfigError(f"--eval-runs {args.eval_runs!r}: expected a number of noisy runs "
                           f">= 0") from None
+    try:
+        cost_target = None if args.cost_target is None else float(args.cost_target)
+    except ValueError:
+        raise ConfigError(f"--cost-target {args.cost_target!r}: expected a cost") from None
     variants = [parse_variant(v) for v in args.variant]
     if args.variants:
         variants += load_variants_file(args.variants)
@@ -75,7 +79,7 @@ def cmd_experiment(args) -> int:
     try:
         res = run_experiment(args.name, seeds=seeds, jobs=jobs, out=args.out, quick=args.quick,
                              scenarios=args.scenarios, variants=unique_variants(variants),
-                             common=common, cost_target=args.cost_target,
+                             common=common, cost_target=cost_target,
                              eval_runs=eval_runs, quiet=args.quiet,
                              argv={k: v for k, v in vars(args).items() if k != "func"})
     except (KeyboardInterrupt, SystemExit) as e:
