@@ -87,7 +87,10 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
               "x_final": np.asarray(res.trajectory[0]).tolist(), "evaluation": ev,
               "wall_s": time.perf_counter() - t0}
     if runs_dir is not None:
-        write_json_atomic(Path(runs_dir) / f"{spec.key}.json", record)
+        try:
+            write_json_atomic(Path(runs_dir) / f"{spec.key}.json", record)
+        except OSError:              # a cluster worker that cannot write there: the parent will
+            pass
     return record
 
 
