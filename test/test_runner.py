@@ -65,6 +65,13 @@ def test_evaluate_reports_spread(navigation_noisy):
     assert res["runs"] == 12 and len(res["cost"]) == 12
     assert res["robustness_std"] > 0
     assert res["robustness_mean"] == pytest.approx(np.mean(res["robustness"]))
+    assert "x" not in res
+    # the same runs with their states: each run's robustness and cost follow from its x
+    tr = evaluate(navigation_noisy, np.zeros((navigation_noisy.T, 2)), runs=12, seed=0,
+                  trajectories=True)
+    assert tr["x"].shape == (12, navigation_noisy.T + 1, 2)
+    assert tr["robustness"] == res["robustness"] and tr["cost"] == res["cost"]
+    np.testing.assert_array_equal(navigation_noisy.task.robustness(tr["x"]), res["robustness"])
 
 
 def test_nesterov_restart_rule(consensus):
