@@ -47,6 +47,10 @@ Decisions (see NOTES.md)
   ``N`` weights (the decentralised graph). The mean update is the same either way; only the
   cross-robot covariance entries are dropped.
 * Penalty: ``P^lam(rho) = lam (rho_min - rho)^3`` for ``rho < rho_min``, else 0.
+* Beyond the paper, each off by default (``costtogo``, ``adapt``): ``weighting: per_step`` gives
+  weights ``w (N, T)`` per time step from a cost-to-go (Remark 2); ``temperature: ess`` sets ``h``
+  for an ``ess_target`` share of ``N``; ``lam_schedule: dual`` drives ``lam`` by the constraint;
+  ``funnel_adapt: shift`` slides the funnels (the ``Trainer`` applies it).
 * ``theta`` has one row per applied input, ``T`` rows: ``k_t = sum_{t' <= t} theta_t'``
   for ``t = 0..T-1`` (a ``theta_T`` would act on no input). ``theta^(0) = 0``.
 """
@@ -80,6 +84,17 @@ class PI2Config:
     cov_center: str = "new"
     sample_cov: str = "current"
     cov_structure: str = "full"
+    # beyond the paper (README "Beyond the paper"); the defaults are the paper's method
+    weighting: str = "trajectory"
+    temperature: str = "fixed"
+    ess_target: float = 0.2
+    lam_step: float = 0.5
+    lam_min: float = 1e-2
+    lam_max: float = 1e8
+    lam_margin: float = 0.0
+    funnel_adapt: str = "off"
+    funnel_step: float = 0.05
+    funnel_max: float = 0.5
 
     def __post_init__(self):
         def bad(key, expected):
@@ -100,8 +115,8 @@ class PI2Config:
         if not (isinstance(self.cov_min, (int, float)) and math.isfinite(self.cov_min)
                 and self.cov_min >= 0):
             bad("cov_min", "a finite number >= 0")
-        if self.lam_schedule not in ("log", "linear"):
-            bad("lam_schedule", "'log' or 'linear'")
+        if self.lam_schedule not in ("log", "linear", "dual"):
+            bad("lam_schedule", "'log', 'linear' or 'dual'")
         if not isinstance(self.nesterov, bool):
             bad("nesterov", "true or false")
         if not isinstance(self.nesterov_restart, bool):
@@ -112,6 +127,26 @@ class PI2Config:
             bad("sample_cov", "'current' or 'initial'")
         if self.cov_structure not in ("full", "per_robot"):
             bad("cov_structure", "'full' or 'per_robot'")
+        if self.weighting not in ("trajectory", "per_step"):
+            bad("weighting", "'trajectory' or 'per_step'")
+        if self.temperature not in ("fixed", "ess"):
+            bad("temperature", "'fixed' or 'ess'")
+        if self.funnel_adapt not in ("off", "shift"):
+            bad("funnel_adapt", "'off' or 'shift'")
+
+        def number(key, ok, expected):
+            v = getattr(self, key)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v)
+                                                                             and ok(v)):
+                bad(key, expected)
+
+        number("ess_target", lambda v: 0 < v <= 1, "a share of the samples in (0, 1]")
+        number("lam_step", lambda v: v > 0, "a finite number > 0")
+        number("lam_min", lambda v: v > 0, "a finite number > 0")
+        number("lam_max", lambda v: v >= self.lam_min, f"a finite number >= lam_min")
+        number("lam_margin", lambda v: v >= 0, "a finite number >= 0")
+        number("funnel_step", lambda v: 0 < v <= 1, "a fraction of the funnel width in (0, 1]")
+        number("funnel_max", lambda v: 0 <= v < 10, "a fraction of the funnel width in [0, 10)")
 
     def with_overrides(self, **overrides) -> "PI2Config":
         """A copy with some fields replaced; unknown names raise ``ConfigError``."""
@@ -122,8 +157,13 @@ class PI2Config:
         return replace(self, **{k: v for k, v in overrides.items() if v is not None})
 
     def lam_values(self) -> np.ndarray:
-        """``lam`` of iterations ``1..K``: log- or linearly spaced from start to end."""
+        """``lam`` of iterations ``1..K``: log- or linearly spaced from start to end.
+
+        ``dual``: ``lam_start`` throughout, to be replaced iteration by iteration (``adapt``).
+        """
         K = self.iterations
+        if self.lam_schedule == "dual":
+            return np.full(K, float(self.lam_start))
         if self.lam_schedule == "log":
             return np.geomspace(self.lam_start, self.lam_end, K)
         return np.linspace(self.lam_start, self.lam_end, K)
@@ -189,7 +229,8 @@ def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_mi
     Parameters
     ----------
     samples : (N, T, m) array
-    w : (N,) array
+    w : (N,) array, or (N, T) for one set of weights per time step (``weighting: per_step``):
+        then ``theta_t = sum_i w_{i,t} tilde theta_{t,i}`` and the covariance likewise
     center : (T, m) array or None
         ``c_t``; None means the new mean.
     cov_min : (m, m) or (T, m, m) array
@@ -199,9 +240,14 @@ def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_mi
     theta : (T, m) array
     cov : (T, m, m) array
     """
-    theta = np.tensordot(w, samples, axes=1)
+    if w.ndim == 2:
+        theta = np.einsum("nt,ntm->tm", w, samples)
+        sw = np.sqrt(w)[:, :, None]
+    else:
+        theta = np.tensordot(w, samples, axes=1)
+        sw = np.sqrt(w)[:, None, None]
     d = samples - (theta if center is None else center)
-    dw = (np.sqrt(w)[:, None, None] * d).transpose(1, 0, 2)          # (T, N, m)
+    dw = (sw * d).transpose(1, 0, 2)                                  # (T, N, m)
     cov = cov_min + np.matmul(dw.transpose(0, 2, 1), dw)
     return theta, cov
 
@@ -307,6 +353,7 @@ class PI2:
         self.groups = groups
         self.blocks = [Exploration(theta0[:, g], config, r) for g, r in zip(groups, rngs)]
         self.restarts = 0
+        self.last_h = config.h                       # temperature of the latest weights
         self.k = 0                                   # iterations told so far
         self._lam = config.lam_values()
 
@@ -358,6 +405,11 @@ class PI2:
         """Penalty weight of the next iteration ``k + 1``."""
         return float(self._lam[min(self.k, len(self._lam) - 1)])
 
+    @lam.setter
+    def lam(self, value: float) -> None:
+        """Set the next iteration's penalty weight (``lam_schedule: dual``)."""
+        self._lam[min(self.k, len(self._lam) - 1)] = float(value)
+
     def ask(self) -> np.ndarray:
         """Sample ``N`` parameter sets ``(N, T, m)`` around ``theta_hat``, block by block."""
         N = self.config.samples
@@ -369,8 +421,19 @@ class PI2:
         return out
 
     def weigh(self, J: np.ndarray) -> np.ndarray:
-        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples."""
-        return weights(J, self.config.h, self.config.elite)
+        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples.
+
+        Per-step objectives ``J (N, T)`` give per-step weights ``w (N, T)``; with
+        ``temperature: ess`` the temperature is solved (``adapt.sample_weights``) and kept in
+        ``last_h``.
+        """
+        J = np.asarray(J)
+        if J.ndim == 1 and self.config.temperature == "fixed":
+            return weights(J, self.config.h, self.config.elite)
+        from .adapt import sample_weights
+
+        w, self.last_h = sample_weights(J, self.config)
+        return w
 
     def tell(self, samples: np.ndarray, J: np.ndarray, *, restart: bool = False) -> np.ndarray:
         """Update from the samples of ``ask`` and their objectives; return the weights.
@@ -379,9 +442,9 @@ class PI2:
         momentum is added this iteration (adaptive restart, O'Donoghue & Candes 2015).
         """
         N = self.config.samples
-        if samples.shape != (N,) + self.shape or np.shape(J) != (N,):
-            raise ValueError(f"tell expects samples {(N,) + self.shape} and J ({N},), got "
-                             f"{samples.shape} and {np.shape(J)}")
+        if samples.shape != (N,) + self.shape or np.shape(J) not in ((N,), (N, self.shape[0])):
+            raise ValueError(f"tell expects samples {(N,) + self.shape} and J ({N},) or "
+                             f"({N}, {self.shape[0]}), got {samples.shape} and {np.shape(J)}")
         w = self.weigh(J)
         self.tell_weights(samples, w, restart=restart)
         return w

@@ -25,6 +25,10 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
+          # beyond the paper, all off by default (README "Beyond the paper"):
+          # weighting: trajectory | per_step; temperature: fixed | ess, ess_target: 0.2;
+          # lam: {schedule: dual, start, step, min, max, margin};
+          # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5
     recording: {every: 10}              # which iterations the CLI and learner record
 
 Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside``,
@@ -403,14 +407,17 @@ class Scenario:
 
 def _pi2_config(p: dict) -> PI2Config:
     _keys(p, "pi2", {"iterations", "samples", "elite", "h", "cov_init", "cov_min", "lam",
-                     "nesterov", "nesterov_restart", "cov_center", "sample_cov", "cov_structure"})
+                     "nesterov", "nesterov_restart", "cov_center", "sample_cov", "cov_structure",
+                     "weighting", "temperature", "ess_target", "funnel_adapt", "funnel_step",
+                     "funnel_max"})
     kw = {k: v for k, v in p.items() if k != "lam"}
     lam = p.get("lam", {}) or {}
-    _keys(lam, "pi2.lam", {"schedule", "start", "end"})
-    for k in ("start", "end", "schedule"):
+    _keys(lam, "pi2.lam", {"schedule", "start", "end", "step", "min", "max", "margin"})
+    for k in ("start", "end", "schedule", "step", "min", "max", "margin"):
         if k in lam:
             kw[f"lam_{k}"] = lam[k]
-    for k in ("elite", "h", "cov_init", "cov_min", "lam_start", "lam_end"):
+    for k in ("elite", "h", "cov_init", "cov_min", "lam_start", "lam_end", "lam_step", "lam_min",
+              "lam_max", "lam_margin", "ess_target", "funnel_step", "funnel_max"):
         if k in kw:
             kw[k] = _number(kw[k], f"pi2.{k.replace('lam_', 'lam.')}")
     return PI2Config(**kw)
