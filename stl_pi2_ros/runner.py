@@ -35,6 +35,8 @@ try:                                 # optional: rosdep has no key for it, pip i
 except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
+from .adapt import Adaptation
+from .costtogo import step_objective
 from .pi2 import PI2, penalty
 from .scenario import Scenario
 
@@ -147,6 +149,8 @@ class Trainer:
         self.seed = int(seed)
         self.config = scenario.pi2.with_overrides(**pi2_overrides)
         self.pi2 = make_pi2(scenario, self.config, self.seed)
+        #: lam_schedule dual and funnel_adapt; ``self.scenario`` is the funnel in use
+        self.adaptation = Adaptation(scenario, self.config)
         self.history: list[dict] = []
         self.next_index = 1
         self._t0 = time.perf_counter()
@@ -218,7 +222,11 @@ class Trainer:
                 prev, cur = self.history[-2], self.history[-1]
                 j = lambda h: h["cost"] + float(penalty(h["robustness"], s.rho_min, batch.lam))
                 restart = j(cur) > j(prev)
-            w = self.pi2.tell(batch.theta[:N], J, restart=restart)
+            if self.config.weighting == "per_step":
+                J_w = step_objective(s, x[:N], u[:N], batch.lam, rho_psi=rho_psi[:N])
+            else:
+                J_w = J
+            w = self.pi2.tell(batch.theta[:N], J_w, restart=restart)
             self.last_samples = (x[:N], u[:N])
             self._pending = {
                 "lam": float(batch.lam),
@@ -226,9 +234,16 @@ class Trainer:
                 "C_mean": float(np.mean(C[:N])), "C_std": float(np.std(C[:N])),
                 "rho_mean": float(np.mean(rho[:N])), "rho_std": float(np.std(rho[:N])),
                 "satisfied_frac": float(np.mean(rho[:N] >= s.rho_min)),
-                "w_max": float(np.max(w)), "ess": float(1.0 / np.sum(w * w)),
+                "w_max": float(np.max(w)), "ess": float(np.mean(1.0 / np.sum(w * w, axis=0))),
                 "restart": bool(restart),
             }
+            if self.config.temperature == "ess":
+                self._pending["h"] = float(np.mean(self.pi2.last_h))
+            if self.adaptation.active:
+                self.scenario = self.adaptation.after_iteration(
+                    self.pi2, s, lam=batch.lam, rho_mean=float(rho[-1]), sub_rho_mean=sub[-1],
+                    rho_samples=rho[:N])
+                self._pending.update(self.adaptation.state())
         self.next_index += 1
         return entry
 
@@ -248,10 +263,10 @@ def run(trainer: Trainer, callback=None) -> TrainResult:
 
     ``callback(trainer, batch, x, u, entry)`` runs after each batch (progress, recording).
     """
-    s = trainer.scenario
     with single_threaded_blas():
         while not trainer.done:
             batch = trainer.ask()
+            s = trainer.scenario                 # funnel_adapt may swap it between batches
             x, u = s.model.rollout(batch.kff, batch_noise(s, trainer.seed, batch),
                                    trainer.law.code, trainer.law.gain)
             entry = trainer.tell(batch, x, u)
