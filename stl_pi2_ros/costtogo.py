@@ -74,13 +74,21 @@ import numpy as np
 from .stl import Task, Temporal, sliding_min
 
 
-def _inner_values(r: np.ndarray, lo: int, hi_e: int, c: int, e: float) -> np.ndarray:
-    """``m(t1) = min r[t1 + c : min(t1 + e, T) + 1]`` for ``t1 = lo..hi_e``, ``(..., hi_e-lo+1)``."""
-    T = r.shape[-1] - 1
+def _rev_acc(ufunc, a: np.ndarray) -> np.ndarray:
+    """``ufunc.accumulate`` from the end along axis 0 (time first: numpy accumulates fast there)."""
+    return ufunc.accumulate(a[::-1], axis=0)[::-1]
+
+
+def _inner_values(rt: np.ndarray, lo: int, hi_e: int, c: int, e: float) -> np.ndarray:
+    """``m(t1) = min r[t1 + c : min(t1 + e, T) + 1]`` for ``t1 = lo..hi_e``; time first."""
+    T = rt.shape[0] - 1
+    if hi_e == lo:                                    # one instant (a G): one window
+        end = T if math.isinf(e) else min(lo + int(e), T)
+        return np.min(rt[lo + c:end + 1], axis=0)[None]
     if math.isinf(e):
-        suffix = np.minimum.accumulate(r[..., ::-1], axis=-1)[..., ::-1]
-        return suffix[..., lo + c:hi_e + c + 1]
-    return sliding_min(r[..., lo + c:], int(e) - c + 1)[..., :hi_e - lo + 1]
+        return _rev_acc(np.minimum, rt)[lo + c:hi_e + c + 1]
+    inner = sliding_min(np.moveaxis(rt[lo + c:], 0, -1), int(e) - c + 1)
+    return np.moveaxis(inner, -1, 0)[:hi_e - lo + 1]
 
 
 def fg_suffix_robustness(r, lo: int, hi: int, c: int, e: float) -> np.ndarray:
@@ -101,19 +109,19 @@ def fg_suffix_robustness(r, lo: int, hi: int, c: int, e: float) -> np.ndarray:
     -------
     (..., T+1) array; ``+inf`` where nothing of the subtask is left.
     """
-    r = np.asarray(r, dtype=float)
-    T = r.shape[-1] - 1
+    rt = np.ascontiguousarray(np.moveaxis(np.asarray(r, dtype=float), -1, 0))   # (T+1, ...)
+    T = rt.shape[0] - 1
+    col = (-1,) + (1,) * (rt.ndim - 1)
     hi_e = min(hi, T - c)                 # last t1 whose inner window meets the trace
     t = np.arange(T + 1)
-    out = np.full(r.shape, -np.inf)
-    left = np.zeros(T + 1, dtype=bool)           # does anything of the subtask lie ahead?
+    out = np.full(rt.shape, -np.inf)
+    left = np.zeros(T + 1, dtype=bool)    # does anything of the subtask lie ahead?
     if hi_e >= lo:
         # instants t1 >= t - c: their whole inner window lies ahead; best is a suffix max of m
-        m = _inner_values(r, lo, hi_e, c, e)
-        best = np.maximum.accumulate(m[..., ::-1], axis=-1)[..., ::-1]        # max m[j:]
+        best = _rev_acc(np.maximum, _inner_values(rt, lo, hi_e, c, e))      # max m[j:]
         jA = np.maximum(lo, t - c)
         okA = jA <= hi_e
-        out[..., okA] = best[..., jA[okA] - lo]
+        out[okA] = best[jA[okA] - lo]
         # instants t1 < t - c whose window [t, min(t1 + e, T)] is not empty: the smallest
         # admissible t1 = max(lo, t - e) has the longest window left, so the largest minimum
         t1b = np.full(T + 1, lo) if math.isinf(e) else np.maximum(lo, t - int(e))
@@ -121,13 +129,13 @@ def fg_suffix_robustness(r, lo: int, hi: int, c: int, e: float) -> np.ndarray:
         if okB.any():
             end = T if math.isinf(e) else min(lo + int(e), T)
             # min r[t : min(t1b + e, T) + 1]: r(t) if t1b = t - e > lo, else min r[t : end + 1]
-            run_min = np.minimum.accumulate(r[..., :end + 1][..., ::-1], axis=-1)[..., ::-1]
+            run_min = _rev_acc(np.minimum, rt[:end + 1])
             tb = t[okB]
-            vals = np.where(t1b[okB] > lo, r[..., tb], run_min[..., np.minimum(tb, end)])
-            out[..., okB] = np.maximum(out[..., okB], vals)
+            vals = np.where((t1b[okB] > lo).reshape(col), rt[tb], run_min[np.minimum(tb, end)])
+            out[okB] = np.maximum(out[okB], vals)
         left = okA | okB
-    out[..., ~left] = np.inf
-    return out
+    out[~left] = np.inf
+    return np.moveaxis(out, 0, -1)
 
 
 def _fg_form(formula: Temporal, dt: float, T: int) -> tuple[int, int, int, float]:
