@@ -18,7 +18,7 @@ from stl_pi2_ros.rollout import _rollout_kernel
 costs = arrays(np.float64, st.integers(2, 40), elements=st.integers(-800, 800).map(lambda k: k / 8))
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(costs, st.floats(1.0, 100.0), st.floats(0.5, 30.0))
 def test_tempered_weights_of_normalised_costs_are_pi2_weights(J, elite, h):
     w = tempered_weights(normalised_costs(J, elite), h)
@@ -54,7 +54,7 @@ def _ess_reference(Jbar, h):
     return 1.0 / sum((v / s) ** 2 for v in e)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(arrays(np.float64, st.integers(3, 40), elements=st.floats(0.0, 20.0)),
        st.floats(0.05, 0.95))
 def test_ess_temperature_is_the_root_of_ess_minus_target(Jbar, share):

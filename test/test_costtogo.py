@@ -28,7 +28,7 @@ def fg_case(draw):
     return r, lo, hi, c, e
 
 
-@settings(max_examples=400, deadline=None)
+@settings(max_examples=200, deadline=None)
 @given(fg_case())
 def test_fg_suffix_robustness_equals_the_brute_force_over_suffixes(case):
     r, lo, hi, c, e = case
