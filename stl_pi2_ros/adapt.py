@@ -22,8 +22,8 @@ maths                 code              meaning
 ``ESS*``              ``ess_target``    target, as a fraction of ``N``
 ``lam_k``             ``lam``           penalty weight of iteration ``k``
 ``bar rho_k``         ``rho_mean``      robustness of the noise-free mean trajectory
-``sigma_k``           ``rho_std``       spread of the samples' robustness in iteration ``k``
 ``eta``               ``lam_step``      log-step of the dual ascent
+``delta``             ``lam_margin``    the dual ascent's target above ``rho_min``
 ``f_i``               ``shift``         funnel shift of subtask ``i``, fraction of its width
 ``w_i``               (width)           ``rho_max,i - gamma_inf,i`` of the file's funnel
 ====================  ================  ====================================================
@@ -162,28 +162,32 @@ def sample_weights(J, config) -> tuple[np.ndarray, object]:
 
 
 # ----- the penalty weight by dual ascent ------------------------------------------------------
-def dual_lam(lam: float, rho_mean: float, rho_std: float, rho_min: float, *, step: float,
-             lam_min: float, lam_max: float, margin: float = 0.0) -> float:
+def dual_lam(lam: float, rho_mean: float, rho_min: float, *, step: float, lam_min: float,
+             lam_max: float, margin: float = 0.0) -> float:
     """The next penalty weight of ``lam_schedule: dual``.
 
-    .. math:: z_k = \\mathrm{clip}\\Big(\\frac{\\rho_{\\min} + \\delta - \\bar\\rho_k}
-              {\\sigma_k}, -1, 1\\Big), \\qquad
+    .. math:: z_k = \\begin{cases} \\mathrm{clip}\\big((\\rho_{\\min} + \\delta - \\bar\\rho_k)
+              / \\delta, -1, 1\\big) & \\delta > 0 \\\\
+              \\mathrm{sgn}(\\rho_{\\min} - \\bar\\rho_k) & \\delta = 0 \\end{cases}, \\qquad
               \\lambda_{k+1} = \\mathrm{clip}(\\lambda_k e^{\\eta z_k},
               \\lambda_{\\min}, \\lambda_{\\max})
 
-    a dual ascent on the constraint ``bar rho >= rho_min + delta`` (``delta = lam_margin``) in
-    ``ln lam``, so that ``lam`` stays positive and moves by factors: it grows while the mean
-    trajectory misses the constraint and shrinks while it meets it. The violation is measured in
-    units of the exploration's own spread ``sigma_k`` (the std of the samples' robustness) and
-    clipped, so ``lam`` changes by at most ``e^eta`` per iteration whatever the scenario's scale
-    of robustness; no robustness unit needs tuning. With ``sigma_k = 0``, ``z_k`` is the sign of
-    the violation.
+    a dual ascent on the constraint ``bar rho >= rho_min + delta`` (``delta = lam_margin``,
+    ``eta = lam_step``) in ``ln lam``, so that ``lam`` stays positive and moves by factors: it
+    grows while the mean trajectory misses the target and shrinks while it exceeds it. The step
+    is normalised: a full factor ``e^eta`` up whenever the constraint ``rho_min`` itself is
+    missed, a full factor down above ``rho_min + 2 delta``, proportional in between (with
+    ``delta = 0``, the sign). So ``lam``'s scale never needs tuning: from ``lam_start`` it climbs
+    by ``e^eta`` per violating iteration until the penalty bites. (Normalising by the samples'
+    robustness spread instead was tried first: that spread is dominated by a few far-off samples,
+    so ``lam`` crept up by a few percent per iteration and ended at ~300 on the three robots,
+    far too weak.) NaN or ``-inf`` robustness counts as a violation.
     """
     g = rho_min + margin - rho_mean
-    if not math.isfinite(g):
-        z = 1.0 if not g < 0 else -1.0          # NaN or -inf robustness: push the penalty up
-    elif rho_std > 0:
-        z = min(max(g / rho_std, -1.0), 1.0)
+    if not g < math.inf:                         # NaN or -inf robustness of the mean
+        z = 1.0
+    elif margin > 0:
+        z = min(max(g / margin, -1.0), 1.0)
     else:
         z = float(np.sign(g))
     return float(min(max(lam * math.exp(step * z), lam_min), lam_max))
@@ -253,8 +257,8 @@ class FunnelShift:
 class Adaptation:
     """What a ``Trainer`` adapts between iterations, from its ``PI2Config`` (all off: nothing).
 
-    ``after_iteration`` takes the iteration's ``lam`` and robustness (mean trajectory and
-    samples), sets the
+    ``after_iteration`` takes the iteration's ``lam`` and the mean trajectory's robustness, sets
+    the
     penalty weight of the next iteration in the ``PI2`` (``lam_schedule: dual``) and returns the
     scenario whose base law the next batch uses (``funnel_adapt``). ``state`` is what the history
     records of it.
@@ -269,13 +273,11 @@ class Adaptation:
     def active(self) -> bool:
         return self.funnel is not None or self.config.lam_schedule == "dual"
 
-    def after_iteration(self, pi2, scenario, *, lam: float, rho_mean: float, sub_rho_mean,
-                        rho_samples):
+    def after_iteration(self, pi2, scenario, *, lam: float, rho_mean: float, sub_rho_mean):
         c = self.config
         if c.lam_schedule == "dual" and not pi2.done:
-            pi2.lam = dual_lam(lam, rho_mean, float(np.std(rho_samples)),
-                               scenario.rho_min, step=c.lam_step, lam_min=c.lam_min,
-                               lam_max=c.lam_max, margin=c.lam_margin)
+            pi2.lam = dual_lam(lam, rho_mean, scenario.rho_min, step=c.lam_step,
+                               lam_min=c.lam_min, lam_max=c.lam_max, margin=c.lam_margin)
         if self.funnel is not None:
             scenario = self.funnel.update(scenario, sub_rho_mean, scenario.rho_min)
         return scenario

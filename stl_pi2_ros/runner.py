@@ -241,8 +241,7 @@ class Trainer:
                 self._pending["h"] = float(np.mean(self.pi2.last_h))
             if self.adaptation.active:
                 self.scenario = self.adaptation.after_iteration(
-                    self.pi2, s, lam=batch.lam, rho_mean=float(rho[-1]), sub_rho_mean=sub[-1],
-                    rho_samples=rho[:N])
+                    self.pi2, s, lam=batch.lam, rho_mean=float(rho[-1]), sub_rho_mean=sub[-1])
                 self._pending.update(self.adaptation.state())
         self.next_index += 1
         return entry

@@ -94,25 +94,25 @@ def test_sample_weights_with_the_ess_temperature_hold_the_target():
     np.testing.assert_allclose(w, weights(J, h=h, elite=cfg.elite), rtol=1e-10)
 
 
-@pytest.mark.parametrize("lam, rho, std, expected", [
-    (100.0, -0.5, 0.1, 100.0 * math.exp(0.5)),            # far below: z clipped to 1
-    (100.0, 0.01, 0.02, 100.0 * math.exp(0.5 * 0.5)),     # (0.02 - 0.01) / 0.02 = 0.5
-    (100.0, 0.05, 0.01, 100.0 * math.exp(-0.5)),          # above by 3 sigma: z = -1
-    (100.0, 0.03, 0.0, 100.0 * math.exp(-0.5)),           # no spread: the sign
-    (100.0, 0.02, 0.0, 100.0),                            # on the constraint: unchanged
-    (1e8, -1.0, 0.1, 1e8),                                # held at lam_max
-    (0.011, 1.0, 0.1, 0.01),                              # held at lam_min
-    (100.0, math.nan, 0.1, 100.0 * math.exp(0.5)),        # NaN robustness pushes up
+@pytest.mark.parametrize("rho, margin, expected", [
+    (-0.5, 0.0, 100.0 * math.exp(0.5)),          # violated: a full step up
+    (0.03, 0.0, 100.0 * math.exp(-0.5)),         # met: a full step down
+    (0.02, 0.0, 100.0),                          # on the constraint: unchanged
+    (0.02, 0.01, 100.0 * math.exp(0.5)),         # target 0.03: (0.03 - 0.02) / 0.01 = 1
+    (0.025, 0.01, 100.0 * math.exp(0.25)),       # half way to the target: half a step
+    (0.035, 0.01, 100.0 * math.exp(-0.25)),
+    (0.9, 0.01, 100.0 * math.exp(-0.5)),         # far above: clipped to a full step down
+    (math.nan, 0.0, 100.0 * math.exp(0.5)),      # NaN robustness pushes up
+    (-math.inf, 0.01, 100.0 * math.exp(0.5)),
 ])
-def test_dual_lam_follows_its_formula(lam, rho, std, expected):
-    got = dual_lam(lam, rho, std, 0.02, step=0.5, lam_min=0.01, lam_max=1e8)
+def test_dual_lam_follows_its_formula(rho, margin, expected):
+    got = dual_lam(100.0, rho, 0.02, step=0.5, lam_min=0.01, lam_max=1e8, margin=margin)
     assert got == pytest.approx(expected, rel=1e-14)
 
 
-def test_dual_lam_margin_raises_the_target():
-    # with margin 0.01 the target is 0.03: rho = 0.025 is 0.5 sigma short
-    got = dual_lam(10.0, 0.025, 0.01, 0.02, step=1.0, lam_min=0.1, lam_max=1e3, margin=0.01)
-    assert got == pytest.approx(10.0 * math.exp(0.5), rel=1e-14)
+def test_dual_lam_is_held_within_its_bounds():
+    assert dual_lam(1e8, -1.0, 0.02, step=0.5, lam_min=0.01, lam_max=1e8) == 1e8
+    assert dual_lam(0.011, 1.0, 0.02, step=0.5, lam_min=0.01, lam_max=1e8) == 0.01
 
 
 def test_update_with_per_step_weights_is_the_update_of_each_step():

@@ -49,14 +49,15 @@ def test_per_step_weighting_uses_the_step_objectives(navigation):
 
 
 def test_dual_lam_in_the_loop_follows_its_formula(navigation):
-    c = dict(iterations=6, samples=10, lam_schedule="dual", lam_start=5.0, lam_step=0.7)
+    c = dict(iterations=6, samples=10, lam_schedule="dual", lam_start=5.0, lam_step=0.7,
+             lam_margin=0.004)
     r = train(navigation, seed=0, **c)
     h = r.history
     assert h[1]["lam"] == 5.0
     for k in range(1, 6):
-        expected = dual_lam(h[k]["lam"], h[k - 1]["robustness"], h[k]["rho_std"],
-                            navigation.rho_min, step=0.7, lam_min=r.pi2_config.lam_min,
-                            lam_max=r.pi2_config.lam_max)
+        expected = dual_lam(h[k]["lam"], h[k - 1]["robustness"], navigation.rho_min, step=0.7,
+                            lam_min=r.pi2_config.lam_min, lam_max=r.pi2_config.lam_max,
+                            margin=0.004)
         assert h[k + 1]["lam"] == pytest.approx(expected, rel=1e-14)
 
 
