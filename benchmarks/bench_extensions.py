@@ -33,12 +33,24 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
+#: the variants of the README table (each a set of --set overrides); the defaults of a setting
+#: are left out, so "ess" is ess_target 0.2 and "dual" is lam_step 0.5, lam_margin 0
 VARIANTS = {
     "plain": {},
     "per_step": {"weighting": "per_step"},
     "ess": {"temperature": "ess"},
-    "dual": {"lam_schedule": "dual"},
+    "ess30": {"temperature": "ess", "ess_target": 0.3},
+    "ess40": {"temperature": "ess", "ess_target": 0.4},
     "funnel": {"funnel_adapt": "shift"},
+    "ess_funnel": {"temperature": "ess", "funnel_adapt": "shift", "funnel_step": 0.02,
+                   "funnel_max": 0.3},
+    "dual": {"lam_schedule": "dual"},
+    "dual_m": {"lam_schedule": "dual", "lam_margin": 0.005},
+    "dual_s02": {"lam_schedule": "dual", "lam_margin": 0.005, "lam_step": 0.2},
+    "ess_dual_m": {"temperature": "ess", "lam_schedule": "dual", "lam_margin": 0.005},
+    "ess_dual_s02": {"temperature": "ess", "lam_schedule": "dual", "lam_margin": 0.005,
+                     "lam_step": 0.2},
+    "ess_dual_m2": {"temperature": "ess", "lam_schedule": "dual", "lam_margin": 0.002},
 }
 
 
