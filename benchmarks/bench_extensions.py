@@ -132,7 +132,8 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="0-9")
     p.add_argument("--jobs", type=int, default=2)
     p.add_argument("--out", default="runs/bench_extensions")
-    p.add_argument("--scenarios", nargs="+", default=["consensus", "navigation", "navigation_noisy"])
+    p.add_argument("--scenarios", nargs="+",
+                   default=["consensus", "navigation", "navigation_noisy"])
     p.add_argument("--variants", nargs="+", default=list(VARIANTS))
     p.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",
                    help="an extra variant, e.g. 'ess40:temperature=ess,ess_target=0.4'")

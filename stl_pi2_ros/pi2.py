@@ -143,7 +143,7 @@ class PI2Config:
         number("ess_target", lambda v: 0 < v <= 1, "a share of the samples in (0, 1]")
         number("lam_step", lambda v: v > 0, "a finite number > 0")
         number("lam_min", lambda v: v > 0, "a finite number > 0")
-        number("lam_max", lambda v: v >= self.lam_min, f"a finite number >= lam_min")
+        number("lam_max", lambda v: v >= self.lam_min, "a finite number >= lam_min")
         number("lam_margin", lambda v: v >= 0, "a finite number >= 0")
         number("funnel_step", lambda v: 0 < v <= 1, "a fraction of the funnel width in (0, 1]")
         number("funnel_max", lambda v: 0 <= v < 10, "a fraction of the funnel width in [0, 10)")
