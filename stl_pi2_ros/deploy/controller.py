@@ -1,0 +1,192 @@
+"""The deploy-mode controller of one robot as a plain class: poses and clock in, a command out.
+
+``ControllerCore`` is everything ``nodes/deploy_controller.py`` does except the messages. Per
+event (a start, a pose, a timer tick, all with the node's clock as integer nanoseconds) it
+decides whether a command is due and which:
+
+1. **Due.** By the clock (``sync = False``, real robots): step ``k = floor((now - t_0)/dt)``
+   at each tick, once per step. In lockstep with a plant (``sync = True``): step ``k`` is due
+   when every needed pose carries a stamp of step ``k`` or later, so the command of step ``k``
+   uses the poses of step ``k``, whatever order the clock and the poses arrive in.
+2. **Zero** after the horizon (``k >= T``) and whenever a needed pose is stale (``PoseBook``);
+   the robots that became stale or fresh again are reported, for the node to warn.
+3. **Drive.** The state ``x`` from the needed robots' task points (the pose, or in unicycle mode
+   its look-ahead point), the policy's velocity (``DeployPolicy.velocity``), then the robot's
+   command: holonomic ``(v_x, v_y)`` in the robot's frame (``cmd_frame = 'body'``, REP 103) or
+   the world frame; unicycle ``(v, omega)`` of the look-ahead transformation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import ConfigError
+from .policy import DeployPolicy
+from .run import DeployedRun
+from .timing import PoseBook, StaleWatch, StepClock, step_of_poses
+from .unicycle import look_ahead_point, unicycle_command, world_to_body
+
+CMD_MODES = ("holonomic", "unicycle")
+CMD_FRAMES = ("body", "world")
+
+
+@dataclass
+class Command:
+    """One command to publish.
+
+    ``linear_x, linear_y, angular_z`` are the ``Twist`` fields; ``u`` is the policy's
+    single-integrator velocity of the task point (world frame, drift included when the
+    controller adds it); ``mode`` is ``drive``, ``stale`` or ``horizon``.
+    """
+
+    step: int
+    stamp_ns: int
+    mode: str
+    linear_x: float = 0.0
+    linear_y: float = 0.0
+    angular_z: float = 0.0
+    u: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    newly_stale: list = field(default_factory=list)
+    fresh_again: list = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class CommandSettings:
+    """How a robot takes its command; checked on construction.
+
+    Parameters
+    ----------
+    cmd_mode : {'holonomic', 'unicycle'}
+    look_ahead : float
+        ``l`` (m, > 0), unicycle mode.
+    max_linear, max_angular : float
+        Speed limits (m/s, rad/s, > 0), unicycle mode.
+    cmd_frame : {'body', 'world'}
+        Frame of a holonomic command.
+    """
+
+    cmd_mode: str = "holonomic"
+    look_ahead: float = 0.1
+    max_linear: float = 1.0
+    max_angular: float = 4.0
+    cmd_frame: str = "body"
+
+    def __post_init__(self):
+        if self.cmd_mode not in CMD_MODES:
+            raise ConfigError(f"cmd_mode = {self.cmd_mode!r}: expected one of {list(CMD_MODES)}")
+        if self.cmd_frame not in CMD_FRAMES:
+            raise ConfigError(f"cmd_frame = {self.cmd_frame!r}: expected one of "
+                              f"{list(CMD_FRAMES)}")
+        for name in ("look_ahead", "max_linear", "max_angular"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and v > 0 and np.isfinite(v)):
+                raise ConfigError(f"{name} = {v!r}: expected a finite number > 0")
+
+    @property
+    def task_offset(self) -> float:
+        """How far ahead of the pose the task point is: ``l`` for unicycles, else 0."""
+        return self.look_ahead if self.cmd_mode == "unicycle" else 0.0
+
+
+class ControllerCore:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    run : DeployedRun
+    robot : str
+        Name of the robot (one of the scenario's).
+    settings : CommandSettings
+    add_drift : bool
+        Send ``f_i(x) + u_i`` (True, real robots) or ``u_i`` (a plant that adds the coupling).
+    pose_timeout : float
+        Seconds after which a pose is stale.
+    topics : dict robot -> topic
+        Where each robot's pose comes from (for the warnings).
+    sync : bool
+        Lockstep: a step is due when the needed poses of that step are in.
+    """
+
+    def __init__(self, run: DeployedRun, robot: str, settings: CommandSettings, *,
+                 add_drift: bool, pose_timeout: float, topics: dict[str, str], sync: bool):
+        s = run.scenario
+        self.scenario = s
+        self.robot = robot
+        self.index = s.robot_index(robot)
+        self.settings = settings
+        self.sync = bool(sync)
+        self.policy = DeployPolicy(run, self.index, add_drift=add_drift)
+        self.needed = tuple(s.robots[i] for i in self.policy.needed)
+        self.clock = StepClock(s.dt, s.T)
+        self.poses = PoseBook(s.robots, topics, pose_timeout)
+        self.watch = StaleWatch()
+        #: commands decided, by mode
+        self.counts = {"drive": 0, "stale": 0, "horizon": 0}
+
+    # ----- events ----------------------------------------------------------------------------
+    def on_start(self, t0_ns: int) -> bool:
+        """A start message; True if it (re)starts the policy."""
+        return self.clock.start(t0_ns)
+
+    def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
+                now_ns: int) -> Command | None:
+        """A pose of ``robot``; in lockstep it may complete a step (then its command)."""
+        if robot not in self.scenario.robots:
+            return None
+        self.poses.update(robot, x, y, yaw, stamp_ns, now_ns)
+        if not self.sync or robot not in self.needed:
+            return None
+        return self._due(self._pose_step(), now_ns)
+
+    def on_tick(self, now_ns: int) -> Command | None:
+        """A timer tick; by the clock, the command of the current step if it is new."""
+        if self.sync:
+            return self._due(self._pose_step(), now_ns)
+        return self._due(self.clock.step_at(now_ns), now_ns)
+
+    # ----- decisions -------------------------------------------------------------------------
+    def _pose_step(self) -> int | None:
+        return step_of_poses(self.clock, self.poses, self.needed)
+
+    def _due(self, k: int | None, now_ns: int) -> Command | None:
+        k = self.clock.next_due(k)
+        if k is None:
+            return None
+        return self.decide(k, now_ns)
+
+    def task_point(self, robot: str) -> np.ndarray:
+        """The position of ``robot`` for the task: its pose, or the look-ahead point."""
+        p = self.poses.poses[robot]
+        return look_ahead_point(p.x, p.y, p.yaw, self.settings.task_offset)
+
+    def decide(self, k: int, now_ns: int) -> Command:
+        """The command of step ``k`` at ``now`` (see the module docstring)."""
+        stamp = self.clock.stamp_ns(k)
+        stale = self.poses.stale(self.needed, now_ns)
+        new, back = self.watch.observe(stale)
+        if not self.clock.drives(k):
+            mode = "horizon"
+        elif stale:
+            mode = "stale"
+        else:
+            mode = "drive"
+        self.counts[mode] += 1
+        cmd = Command(step=k, stamp_ns=stamp, mode=mode, newly_stale=new, fresh_again=back)
+        if mode != "drive":
+            return cmd
+        idx = {name: i for i, name in enumerate(self.scenario.robots)}
+        x = self.policy.state({idx[r]: self.task_point(r) for r in self.needed})
+        u = self.policy.velocity(x, k)
+        cmd.u = u
+        own = self.poses.poses[self.robot]
+        st = self.settings
+        if st.cmd_mode == "unicycle":
+            cmd.linear_x, cmd.angular_z = unicycle_command(u, own.yaw, st.look_ahead,
+                                                           st.max_linear, st.max_angular)
+        elif st.cmd_frame == "body":
+            cmd.linear_x, cmd.linear_y = world_to_body(float(u[0]), float(u[1]), own.yaw)
+        else:
+            cmd.linear_x, cmd.linear_y = float(u[0]), float(u[1])
+        return cmd

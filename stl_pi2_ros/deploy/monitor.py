@@ -1,0 +1,210 @@
+"""The online STL monitor: the robustness of a deployment, step by step, as a plain class.
+
+The monitor samples the robots' task points once per step, ``x_0 .. x_T`` (``T + 1`` samples,
+as a training rollout), into a trace of the scenario's shape ``(T+1, n)``. All robustness is
+computed by ``stl.Task`` on that trace, so once the trace is full the final robustness is
+``Task.robustness`` of it, the number ``stl-pi2 evaluate`` and the training summary give for
+the same trajectory, to the bit.
+
+Per step ``t`` it reports, for every subtask ``i`` (``status``, shape ``(4, M)``):
+
+==========  =====================================================================================
+row         meaning
+==========  =====================================================================================
+0           ``rho^psi_i(t)``: robustness of the subtask's non-temporal formula at ``x_t``
+1           ``gamma_i(t)``: the funnel's lower edge (PPC keeps ``gamma_i < rho^psi_i < rho_max``)
+2           ``rho_max,i``: the funnel's upper edge
+3           ``rho^phi_i`` of the trace so far, held at ``x_t`` to the horizon: "if the robots
+            stopped here"; at ``t = T`` the final robustness of subtask ``i``
+==========  =====================================================================================
+
+A step whose sample was missed (a late timer) takes the next sample (``held`` counts them);
+a robot whose pose never came is NaN, and NaN robustness is not satisfied.
+
+The cost needs the inputs ``u_t``, which the monitor does not see; it infers them from the
+motion, ``u_t = (x_{t+1} - x_t)/dt - f(x_t)``: the input of an Euler-integrated plant, up to
+rounding; under process noise the realised disturbance is part of it.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..scenario import Scenario
+from .timing import PoseBook, StepClock, step_of_poses
+from .unicycle import look_ahead_point
+
+
+class OnlineMonitor:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    """
+
+    def __init__(self, scenario: Scenario):
+        self.scenario = scenario
+        self.T = scenario.T
+        self.x = np.full((self.T + 1, scenario.n), np.nan)
+        #: samples recorded, ``0..T+1``; the trace is complete at ``T + 1``
+        self.filled = 0
+        #: steps that took a later sample because theirs was missed
+        self.held = 0
+        times = np.arange(self.T + 1) * scenario.dt
+        self._gamma = np.stack([s.funnel.gamma(times) for s in scenario.subtasks], axis=-1)
+        self._rho_max = np.array([s.funnel.rho_max for s in scenario.subtasks])
+
+    @property
+    def done(self) -> bool:
+        return self.filled == self.T + 1
+
+    @property
+    def step(self) -> int:
+        """The step of the latest sample (-1 before the first)."""
+        return self.filled - 1
+
+    def record(self, k: int, x) -> bool:
+        """The sample of step ``k``, ``x (n,)``; False if it is not new (``k`` already filled).
+
+        Steps between the last sample and ``k`` get this sample too (counted in ``held``).
+        Samples past ``T`` are ignored.
+        """
+        if k < self.filled or self.done:
+            return False
+        k = min(int(k), self.T)
+        x = np.asarray(x, dtype=float)
+        self.held += k - self.filled
+        self.x[self.filled:k + 1] = x
+        self.filled = k + 1
+        return True
+
+    def rho_psi(self) -> np.ndarray:
+        """``rho^psi`` of every subtask at every sample so far, ``(filled, M)``."""
+        # the kernel is per sample, so the NaN rows still to come do not touch these
+        return self.scenario.task.psi_robustness(self.x)[:self.filled]
+
+    def _held_trace(self) -> np.ndarray:
+        x = self.x.copy()
+        if 0 < self.filled <= self.T:
+            x[self.filled:] = x[self.filled - 1]
+        return x
+
+    def subtask_robustness(self) -> np.ndarray:
+        """``rho^phi_i`` of the trace held at its last sample, ``(M,)`` (row 3 of ``status``)."""
+        return self.scenario.task.subtask_robustness(self._held_trace())
+
+    def status(self) -> np.ndarray:
+        """The ``(4, M)`` table of the module docstring at the latest step."""
+        if self.filled == 0:
+            raise RuntimeError("no sample yet")
+        k = self.step
+        rho_psi = self.scenario.task.psi_robustness(self.x)[k]
+        return np.stack([rho_psi, self._gamma[k], self._rho_max, self.subtask_robustness()])
+
+    def inputs(self) -> np.ndarray:
+        """The inputs inferred from the motion, ``(T, m)`` (see the module docstring)."""
+        x = self.x
+        F = self.scenario.model.F
+        return (x[1:] - x[:-1]) / self.scenario.dt - x[:-1] @ F.T
+
+    def verdict(self, run_dir: str = "") -> dict:
+        """The final result: ``cost``, ``robustness``, ``subtask_robustness``, ``satisfied``, ...
+
+        ``robustness`` is ``Task.robustness`` of the trace; NaN (a robot never seen) is written
+        as None, and is not satisfied.
+        """
+        if not self.done:
+            raise RuntimeError(f"the trace has {self.filled} of {self.T + 1} samples")
+        s = self.scenario
+        rho_psi = s.task.psi_robustness(self.x)
+        sub = s.task.subtask_robustness(rho_psi=rho_psi)
+        rho = float(np.min(sub)) if not np.any(np.isnan(sub)) else math.nan
+        cost = float(s.cost(self.x, self.inputs(), rho_psi=rho_psi))
+
+        def num(v):
+            return None if math.isnan(v) else v
+
+        return {"run_dir": str(run_dir), "scenario": s.name, "cost": num(cost),
+                "cost_name": s.cost_name, "robustness": num(rho),
+                "subtask_robustness": [num(float(v)) for v in sub],
+                "rho_min": s.rho_min, "satisfied": bool(rho >= s.rho_min),
+                "steps": self.T, "held_samples": self.held}
+
+
+class MonitorCore:
+    """The monitor node without messages: poses and clock in, per-step status and verdict out.
+
+    It samples every robot's task point (its pose, or the point ``look_ahead`` ahead of it)
+    once per step: by the clock at each tick, or in lockstep (``sync``) when every robot's
+    pose of the step is in. ``on_pose`` and ``on_tick`` return the ``(4, M)`` status of a new
+    step, or None; ``verdict`` is set once the trace is complete.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    topics : dict robot -> topic
+    look_ahead : float
+        ``l`` (m, >= 0); 0 for holonomic robots.
+    sync : bool
+    run_dir : str
+        Written into the verdict.
+    """
+
+    def __init__(self, scenario: Scenario, topics: dict[str, str], *, look_ahead: float = 0.0,
+                 sync: bool = False, run_dir: str = ""):
+        if not (look_ahead >= 0 and math.isfinite(look_ahead)):
+            raise ValueError(f"look_ahead = {look_ahead!r}: expected a finite number >= 0")
+        self.scenario = scenario
+        self.look_ahead = float(look_ahead)
+        self.sync = bool(sync)
+        self.run_dir = str(run_dir)
+        self.clock = StepClock(scenario.dt, scenario.T)
+        # staleness is the controllers' business; the monitor takes the newest pose it has
+        self.poses = PoseBook(scenario.robots, topics, 1e9)
+        self.trace = OnlineMonitor(scenario)
+        self.verdict: dict | None = None
+
+    def on_start(self, t0_ns: int) -> bool:
+        """A start message; a new start begins a new trace."""
+        if not self.clock.start(t0_ns):
+            return False
+        self.trace = OnlineMonitor(self.scenario)
+        self.verdict = None
+        return True
+
+    def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
+                now_ns: int):
+        if robot not in self.scenario.robots:
+            return None
+        self.poses.update(robot, x, y, yaw, stamp_ns, now_ns)
+        if not self.sync:
+            return None
+        return self._sample(step_of_poses(self.clock, self.poses, self.scenario.robots))
+
+    def on_tick(self, now_ns: int):
+        if self.sync:
+            return self._sample(step_of_poses(self.clock, self.poses, self.scenario.robots))
+        return self._sample(self.clock.step_at(now_ns))
+
+    def state(self) -> np.ndarray:
+        """The task points of all robots now, ``(n,)``; NaN for a robot not seen yet."""
+        x = np.full(self.scenario.n, np.nan)
+        for i, r in enumerate(self.scenario.robots):
+            p = self.poses.poses.get(r)
+            if p is not None:
+                x[2 * i:2 * i + 2] = look_ahead_point(p.x, p.y, p.yaw, self.look_ahead)
+        return x
+
+    def _sample(self, k):
+        if self.trace.done:
+            return None
+        k = self.clock.next_due(k)
+        if k is None or not self.trace.record(k, self.state()):
+            return None
+        status = self.trace.status()
+        if self.trace.done:
+            self.verdict = self.trace.verdict(self.run_dir)
+        return status

@@ -1,0 +1,206 @@
+"""The plant: the scenario's robots moved by velocity commands, one rollout (no rclpy).
+
+``PlantCore`` holds the robots' poses and advances them one step ``dt`` at a time with the
+commands of that step (``Twist`` fields ``linear.x, linear.y, angular.z`` per robot):
+
+* ``holonomic``: ``u_i`` is the command turned from the robot's frame into the world frame
+  (``cmd_frame = 'body'``; the heading stays at its initial value), and the step is the
+  training simulator's, ``Model.integrate``: ``x_{t+1} = x_t + dt (f(x_t) + u_t + w_t)``
+  with the consensus coupling ``f`` (so its controllers send ``u_i`` alone). With
+  ``add_drift = False`` the plant leaves ``f`` out (``x_{t+1} = x_t + dt (u_t + w_t)``), like a
+  real robot, and the controllers must add it.
+* ``unicycle``: each robot is a unicycle (``unicycle.unicycle_step``); it cannot be pushed
+  sideways by a velocity coupling, so the controllers add the drift (``add_drift`` must be
+  False here). The axle starts where its look-ahead point (``look_ahead`` ahead) is the
+  scenario's initial position.
+
+Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (NOTES 5), drawn from the
+generator given, one ``(n,)`` draw per step.
+
+``CommandBarrier`` is the lockstep: the plant waits for every robot's command stamped with the
+time of the step it is at. ``HeldCommands`` is the real-time alternative: the newest command of
+each robot, zero when it is older than a timeout (what a robot's own watchdog does).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..scenario import Scenario
+from .timing import seconds_to_ns
+from .unicycle import axle_of_point, body_to_world, unicycle_step
+
+ROBOT_MODELS = ("holonomic", "unicycle")
+
+
+class PlantCore:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    scenario : Scenario
+    robot_model : {'holonomic', 'unicycle'}
+    add_drift : bool
+        Whether the plant adds the consensus coupling (holonomic only).
+    noise_std : (R,) array or float
+        Velocity noise std per robot (m/s); 0 for none.
+    rng : numpy.random.Generator or None
+        Needed when there is noise.
+    initial_yaw : (R,) array or None
+        Headings at ``t = 0`` (rad); None for 0.
+    look_ahead : float
+        Unicycle: how far ahead of the axle the task point is (m).
+    cmd_frame : {'body', 'world'}
+        Frame of holonomic commands.
+    """
+
+    def __init__(self, scenario: Scenario, *, robot_model: str = "holonomic",
+                 add_drift: bool = True, noise_std=0.0, rng=None, initial_yaw=None,
+                 look_ahead: float = 0.0, cmd_frame: str = "body"):
+        if robot_model not in ROBOT_MODELS:
+            raise ConfigError(f"robot_model = {robot_model!r}: expected one of "
+                              f"{list(ROBOT_MODELS)}")
+        if robot_model == "unicycle" and add_drift and scenario.model.has_drift:
+            raise ConfigError("add_drift = true with robot_model = 'unicycle': a unicycle cannot "
+                              "be pushed sideways by the consensus coupling; let the controllers "
+                              "add it (their add_drift: true) and set the plant's to false")
+        if cmd_frame not in ("body", "world"):
+            raise ConfigError(f"cmd_frame = {cmd_frame!r}: expected 'body' or 'world'")
+        self.scenario = scenario
+        self.model = scenario.model
+        self.robot_model = robot_model
+        self.add_drift = bool(add_drift)
+        self.cmd_frame = cmd_frame
+        R = scenario.R
+        std = np.broadcast_to(np.asarray(noise_std, dtype=float), (R,))
+        if np.any(~np.isfinite(std)) or np.any(std < 0):
+            raise ConfigError(f"noise_std = {noise_std!r}: expected numbers >= 0 (m/s)")
+        self.noise_std = np.repeat(std, 2)
+        if np.any(self.noise_std > 0) and rng is None:
+            raise ValueError("process noise needs a numpy.random.Generator")
+        self.rng = rng
+        yaw = np.zeros(R) if initial_yaw is None or len(initial_yaw) == 0 else \
+            np.asarray(initial_yaw, dtype=float)
+        if yaw.shape != (R,) or not np.all(np.isfinite(yaw)):
+            raise ConfigError(f"initial_yaw = {list(np.ravel(initial_yaw))!r}: expected {R} "
+                              f"finite headings (rad), or none")
+        self.yaw = yaw.copy()
+        self.x = scenario.x0.copy()
+        if robot_model == "unicycle":
+            for i in range(R):
+                self.x[2 * i:2 * i + 2] = axle_of_point(scenario.x0[2 * i:2 * i + 2],
+                                                        yaw[i], look_ahead)
+        #: steps taken; the rollout ends at T
+        self.t = 0
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.scenario.T
+
+    def pose(self, i: int) -> tuple[float, float, float]:
+        """``(x, y, yaw)`` of robot ``i`` (0-based)."""
+        return float(self.x[2 * i]), float(self.x[2 * i + 1]), float(self.yaw[i])
+
+    def noise(self) -> np.ndarray | None:
+        if not np.any(self.noise_std > 0):
+            return None
+        return self.rng.standard_normal(self.scenario.n) * self.noise_std
+
+    def step(self, commands) -> None:
+        """Advance one step with ``commands[i] = (linear_x, linear_y, angular_z)`` of robot ``i``."""
+        if self.done:
+            raise RuntimeError(f"the rollout has ended at step {self.scenario.T}")
+        commands = np.asarray(commands, dtype=float)
+        R, dt = self.scenario.R, self.scenario.dt
+        if commands.shape != (R, 3):
+            raise ValueError(f"expected commands of shape ({R}, 3), got {commands.shape}")
+        w = self.noise()
+        if self.robot_model == "unicycle":
+            wz = np.zeros(self.scenario.n) if w is None else w
+            for i in range(R):
+                x, y, yaw = unicycle_step(self.x[2 * i], self.x[2 * i + 1], self.yaw[i],
+                                          commands[i, 0], commands[i, 2], dt,
+                                          (wz[2 * i], wz[2 * i + 1]))
+                self.x[2 * i], self.x[2 * i + 1], self.yaw[i] = x, y, yaw
+        else:
+            u = np.empty(self.scenario.n)
+            for i in range(R):
+                vx, vy = float(commands[i, 0]), float(commands[i, 1])
+                if self.cmd_frame == "body":
+                    vx, vy = body_to_world(vx, vy, self.yaw[i])
+                u[2 * i], u[2 * i + 1] = vx, vy
+            if self.add_drift:
+                self.x = self.model.integrate(self.x[None], u[None],
+                                              None if w is None else w[None])[0]
+            else:
+                self.x = self.x + dt * (u if w is None else u + w)
+        self.t += 1
+
+
+class CommandBarrier:
+    """The lockstep: one command per robot, stamped with the time of the awaited step.
+
+    ``offer(robot, stamp_ns, command)`` returns ``'accepted'``, ``'complete'`` (the last
+    missing one), or why it was dropped: ``'stale'`` (an earlier step), ``'early'`` (a later
+    step), ``'duplicate'``, ``'unknown'`` (not a robot of the scenario).
+    """
+
+    def __init__(self, robots):
+        self.robots = tuple(robots)
+        self.stamp_ns: int | None = None
+        self.commands: dict[str, tuple] = {}
+        self.counts = {k: 0 for k in ("stale", "early", "duplicate", "unknown")}
+
+    def expect(self, stamp_ns: int) -> None:
+        self.stamp_ns = int(stamp_ns)
+        self.commands = {}
+
+    @property
+    def missing(self) -> list[str]:
+        return [r for r in self.robots if r not in self.commands]
+
+    def offer(self, robot: str, stamp_ns: int, command) -> str:
+        if robot not in self.robots:
+            verdict = "unknown"
+        elif self.stamp_ns is None or stamp_ns < self.stamp_ns:
+            verdict = "stale"
+        elif stamp_ns > self.stamp_ns:
+            verdict = "early"
+        elif robot in self.commands:
+            verdict = "duplicate"
+        else:
+            self.commands[robot] = tuple(command)
+            return "complete" if not self.missing else "accepted"
+        self.counts[verdict] += 1
+        return verdict
+
+    def ordered(self) -> list[tuple]:
+        """The commands in robot order (once complete)."""
+        return [self.commands[r] for r in self.robots]
+
+
+class HeldCommands:
+    """The newest command of each robot, zero once older than ``timeout_s`` (real time)."""
+
+    def __init__(self, robots, timeout_s: float):
+        if not timeout_s > 0:
+            raise ValueError(f"command timeout {timeout_s!r} s must be > 0")
+        self.robots = tuple(robots)
+        self.timeout_ns = seconds_to_ns(timeout_s)
+        self._latest: dict[str, tuple[int, tuple]] = {}
+
+    def update(self, robot: str, now_ns: int, command) -> None:
+        if robot in self.robots:
+            self._latest[robot] = (int(now_ns), tuple(command))
+
+    def current(self, now_ns: int) -> list[tuple]:
+        """One ``(linear_x, linear_y, angular_z)`` per robot, zero for a silent robot."""
+        out = []
+        for r in self.robots:
+            got = self._latest.get(r)
+            if got is None or now_ns - got[0] > self.timeout_ns:
+                out.append((0.0, 0.0, 0.0))
+            else:
+                out.append(got[1])
+        return out
