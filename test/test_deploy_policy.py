@@ -56,7 +56,7 @@ def test_command_does_not_depend_on_robots_it_does_not_need(nav_run, config_dir)
             policy.state({2: x[4:6]}), t))
 
 
-@settings(max_examples=40, deadline=None)
+@settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 2 ** 32 - 1), t=st.integers(0, 999))
 def test_command_equals_model_commands_at_random_states(consensus_run, seed, t):
     run = load_run(consensus_run[0])

@@ -2,11 +2,12 @@
 
 The monitor samples the robots' task points once per step, ``x_0 .. x_T`` (``T + 1`` samples,
 as a training rollout), into a trace of the scenario's shape ``(T+1, n)``. All robustness is
-computed by ``stl.Task`` on that trace, so once the trace is full the final robustness is
+computed by ``stl`` on that trace, so once the trace is full the final robustness is
 ``Task.robustness`` of it, the number ``stl-pi2 evaluate`` and the training summary give for
 the same trajectory, to the bit.
 
-Per step ``t`` it reports, for every subtask ``i`` (``status``, shape ``(4, M)``):
+Per step ``t`` it reports, for every subtask ``i`` (``status``, shape ``(4, M)``; computed with
+the numpy predicates, ``Conjunction.robustness``, equal to the compiled kernel up to rounding):
 
 ==========  =====================================================================================
 row         meaning
@@ -56,6 +57,8 @@ class OnlineMonitor:
         times = np.arange(self.T + 1) * scenario.dt
         self._gamma = np.stack([s.funnel.gamma(times) for s in scenario.subtasks], axis=-1)
         self._rho_max = np.array([s.funnel.rho_max for s in scenario.subtasks])
+        self._r = np.full((self.T + 1, len(scenario.subtasks)), np.nan)
+        self._r_filled = 0
 
     @property
     def done(self) -> bool:
@@ -83,26 +86,42 @@ class OnlineMonitor:
 
     def rho_psi(self) -> np.ndarray:
         """``rho^psi`` of every subtask at every sample so far, ``(filled, M)``."""
-        # the kernel is per sample, so the NaN rows still to come do not touch these
-        return self.scenario.task.psi_robustness(self.x)[:self.filled]
+        self._update_rho_psi()
+        return self._r[:self.filled].copy()
 
-    def _held_trace(self) -> np.ndarray:
-        x = self.x.copy()
+    def _update_rho_psi(self) -> None:
+        # numpy per new sample (Conjunction.robustness): the compiled Task kernel is parallel,
+        # and starting its threads for one sample costs milliseconds
+        new = slice(self._r_filled, self.filled)
+        if new.start < new.stop:
+            xs = self.x[new]
+            self._r[new] = np.stack([s.formula.psi.robustness(xs)
+                                     for s in self.scenario.subtasks], axis=-1)
+            self._r_filled = self.filled
+
+    def _held_rho_psi(self) -> np.ndarray:
+        """``rho^psi`` of the trace held at its last sample to the horizon, ``(T+1, M)``.
+
+        Per sample, so the held samples' rows are copies of the last row.
+        """
+        self._update_rho_psi()
+        r = self._r.copy()
         if 0 < self.filled <= self.T:
-            x[self.filled:] = x[self.filled - 1]
-        return x
+            r[self.filled:] = r[self.filled - 1]
+        return r
 
     def subtask_robustness(self) -> np.ndarray:
         """``rho^phi_i`` of the trace held at its last sample, ``(M,)`` (row 3 of ``status``)."""
-        return self.scenario.task.subtask_robustness(self._held_trace())
+        return self.scenario.task.subtask_robustness(rho_psi=self._held_rho_psi())
 
     def status(self) -> np.ndarray:
         """The ``(4, M)`` table of the module docstring at the latest step."""
         if self.filled == 0:
             raise RuntimeError("no sample yet")
         k = self.step
-        rho_psi = self.scenario.task.psi_robustness(self.x)[k]
-        return np.stack([rho_psi, self._gamma[k], self._rho_max, self.subtask_robustness()])
+        r = self._held_rho_psi()
+        sub = self.scenario.task.subtask_robustness(rho_psi=r)
+        return np.stack([r[k], self._gamma[k], self._rho_max, sub])
 
     def inputs(self) -> np.ndarray:
         """The inputs inferred from the motion, ``(T, m)`` (see the module docstring)."""

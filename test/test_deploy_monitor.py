@@ -1,0 +1,136 @@
+"""The online monitor gives ``Task.robustness`` of the trace, step by step and at the end."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
+from stl_pi2_ros.deploy.monitor import MonitorCore, OnlineMonitor
+
+MS = 1_000_000
+
+
+def _random_trace(scenario, seed, scale):
+    """A random walk from x0 (the kind of trace a noisy deployment gives), (T+1, n)."""
+    rng = np.random.default_rng(seed)
+    steps = rng.normal(scale=scale * math.sqrt(scenario.dt), size=(scenario.T, scenario.n))
+    return scenario.x0 + np.concatenate([np.zeros((1, scenario.n)), np.cumsum(steps, 0)])
+
+
+def _check_online(scenario, x):
+    mon = OnlineMonitor(scenario)
+    rho_psi = scenario.task.psi_robustness(x)
+    for k in range(scenario.T + 1):
+        assert mon.record(k, x[k]) and not mon.record(k, x[k])
+        if k % 17 and k != scenario.T:
+            continue
+        status = mon.status()
+        assert status.shape == (4, len(scenario.subtasks))
+        np.testing.assert_allclose(status[0], rho_psi[k], rtol=0, atol=1e-12)
+        held = np.concatenate([x[:k + 1], np.repeat(x[k:k + 1], scenario.T - k, axis=0)])
+        np.testing.assert_allclose(status[3], scenario.task.subtask_robustness(held), rtol=0,
+                                   atol=1e-12)
+    return mon
+
+
+@settings(max_examples=8, deadline=None)
+@given(seed=st.integers(0, 2 ** 32 - 1), scale=st.floats(0.1, 3.0))
+def test_final_robustness_is_task_robustness_of_the_trace(navigation, seed, scale):
+    x = _random_trace(navigation, seed, scale)
+    mon = _check_online(navigation, x)
+    v = mon.verdict("runs/x")
+    assert v["robustness"] == float(navigation.task.robustness(x))
+    assert v["subtask_robustness"] == navigation.task.subtask_robustness(x).tolist()
+    assert v["satisfied"] == bool(navigation.task.robustness(x) >= navigation.rho_min)
+    assert v["run_dir"] == "runs/x" and v["held_samples"] == 0
+
+
+@settings(max_examples=3, deadline=None)
+@given(seed=st.integers(0, 2 ** 32 - 1))
+def test_final_robustness_on_the_three_robots(consensus, seed):
+    x = _random_trace(consensus, seed, 0.5)
+    mon = OnlineMonitor(consensus)
+    for k in range(consensus.T + 1):
+        mon.record(k, x[k])
+    np.testing.assert_allclose(mon.rho_psi(), consensus.task.psi_robustness(x), rtol=0,
+                               atol=1e-12)
+    v = mon.verdict()
+    assert v["robustness"] == float(consensus.task.robustness(x))
+    assert v["subtask_robustness"] == consensus.task.subtask_robustness(x).tolist()
+
+
+def test_funnel_rows_are_the_scenarios_funnels(navigation):
+    mon = OnlineMonitor(navigation)
+    x, _ = navigation.rollout()
+    for k in range(0, 120):
+        mon.record(k, x[0, k])
+    status = mon.status()
+    for i, s in enumerate(navigation.subtasks):
+        assert status[1, i] == s.funnel.gamma(119 * navigation.dt)
+        assert status[2, i] == s.funnel.rho_max
+
+
+def test_cost_from_the_motion_equals_the_training_cost(nav_run, consensus_run):
+    for run_dir, result in (nav_run, consensus_run):
+        s = result.scenario
+        x, u = result.trajectory
+        mon = OnlineMonitor(s)
+        for k in range(s.T + 1):
+            mon.record(k, x[k])
+        np.testing.assert_allclose(mon.inputs(), u, rtol=0, atol=1e-9)
+        v = mon.verdict()
+        assert v["cost"] == pytest.approx(result.final["cost"], rel=1e-9)
+        assert v["robustness"] == result.final["robustness"]        # the same trace: exact
+
+
+def test_a_missed_sample_takes_the_next_one(navigation):
+    x = _random_trace(navigation, 3, 1.0)
+    mon = OnlineMonitor(navigation)
+    for k in (0, 1, 4, 5):                          # 2 and 3 missed
+        mon.record(k, x[k])
+    assert mon.held == 2 and mon.step == 5
+    np.testing.assert_array_equal(mon.x[2], x[4])
+    np.testing.assert_array_equal(mon.x[3], x[4])
+    assert mon.record(navigation.T + 7, x[-1])      # past the horizon: the last sample
+    assert mon.done and not mon.record(navigation.T + 8, x[-1])
+
+
+def test_a_robot_never_seen_is_not_satisfied(consensus):
+    mon = MonitorCore(consensus, {r: f"/{r}/pose" for r in consensus.robots})
+    mon.on_start(0)
+    for k in range(consensus.T + 1):
+        mon.on_pose("robot1", 2.0, 4.2, 0.0, k * 10 * MS, k * 10 * MS)
+        mon.on_pose("robot2", 3.0, 4.2, 0.0, k * 10 * MS, k * 10 * MS)
+        mon.on_tick(k * 10 * MS)
+    v = mon.verdict
+    assert v["robustness"] is None and v["satisfied"] is False
+    assert v["subtask_robustness"][0] is not None and v["subtask_robustness"][6] is None
+
+
+def test_lockstep_monitor_samples_the_poses_of_each_step(nav_run):
+    run_dir, result = nav_run
+    s = result.scenario
+    x, _ = result.trajectory
+    mon = MonitorCore(s, {"robot1": "/robot1/pose"}, sync=True, run_dir=str(run_dir))
+    step = 50 * MS
+    assert mon.on_pose("robot1", *x[0], 0.0, 0, 0) is None          # before the start
+    mon.on_start(0)
+    statuses = [mon.on_tick(0)]
+    for k in range(1, s.T + 1):
+        assert mon.on_tick(k * step) is None                        # the clock alone: no
+        statuses.append(mon.on_pose("robot1", *x[k], 0.0, k * step, k * step))
+    assert all(st is not None for st in statuses)
+    assert mon.verdict["robustness"] == result.final["robustness"]
+    assert mon.verdict["run_dir"] == str(run_dir)
+    assert mon.on_pose("robot1", *x[-1], 0.0, (s.T + 1) * step, 0) is None   # done
+
+
+def test_monitor_of_unicycles_uses_the_look_ahead_point(navigation):
+    mon = MonitorCore(navigation, {"robot1": "/robot1/pose"}, look_ahead=0.1)
+    mon.on_pose("robot1", 1.0, 2.0, math.pi / 2, 1, 1)
+    np.testing.assert_allclose(mon.state(), [1.0, 2.1], atol=1e-15)
+    with pytest.raises(ValueError):
+        MonitorCore(navigation, {}, look_ahead=-0.1)

@@ -1,0 +1,153 @@
+"""The plant, and the whole deployment loop without ROS: controllers, plant and monitor cores
+driven in lockstep by plain Python, as the nodes drive them with messages."""
+
+import math
+
+import numpy as np
+import pytest
+
+from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
+from stl_pi2_ros.deploy.controller import CommandSettings, ControllerCore
+from stl_pi2_ros.deploy.monitor import MonitorCore
+from stl_pi2_ros.deploy.plant import CommandBarrier, HeldCommands, PlantCore
+from stl_pi2_ros.deploy.run import load_run
+from stl_pi2_ros.errors import ConfigError
+
+#: the unicycle settings of the checks: see unicycle_settings() below
+LOOK_AHEAD, MAX_LINEAR, MAX_ANGULAR = 0.1, 1.0, 4.0
+
+
+def lockstep(run, plant, settings, *, add_drift, look_ahead=0.0):
+    """Drive ``plant`` with one ``ControllerCore`` per robot and a ``MonitorCore``, in lockstep.
+
+    Returns ``(monitor, task points (T+1, n))``.
+    """
+    s = run.scenario
+    topics = {r: f"/{r}/pose" for r in s.robots}
+    cores = [ControllerCore(run, r, settings, add_drift=add_drift, pose_timeout=1.0,
+                            topics=topics, sync=True) for r in s.robots]
+    monitor = MonitorCore(s, topics, look_ahead=look_ahead, sync=True)
+    barrier = CommandBarrier(s.robots)
+    for node in (*cores, monitor):
+        node.on_start(0)
+    points = []
+    step_ns = cores[0].clock.step_ns
+    for k in range(s.T + 1):
+        stamp = k * step_ns
+        barrier.expect(stamp)
+        for i, r in enumerate(s.robots):               # the plant publishes the poses of step k
+            pose = plant.pose(i)
+            monitor.on_pose(r, *pose, stamp, stamp)
+            for core in cores:
+                cmd = core.on_pose(r, *pose, stamp, stamp)
+                if cmd is not None:
+                    verdict = barrier.offer(core.robot, cmd.stamp_ns,
+                                            (cmd.linear_x, cmd.linear_y, cmd.angular_z))
+                    assert verdict in ("accepted", "complete")
+        points.append(monitor.state())
+        if k < s.T:
+            assert not barrier.missing
+            plant.step(barrier.ordered())
+    assert monitor.verdict is not None
+    return monitor, np.array(points)
+
+
+def test_holonomic_deployment_through_the_plant_is_the_training_rollout(consensus_run):
+    run_dir, result = consensus_run
+    run = load_run(run_dir)
+    plant = PlantCore(run.scenario, robot_model="holonomic", add_drift=True)
+    monitor, x = lockstep(run, plant, CommandSettings(cmd_frame="body"), add_drift=False)
+    x_ref, _ = result.trajectory
+    np.testing.assert_array_equal(x, x_ref)            # the same kernels in the same order
+    assert monitor.verdict["robustness"] == result.final["robustness"]
+    assert monitor.verdict["cost"] == pytest.approx(result.final["cost"], rel=1e-9)
+
+
+def test_controllers_adding_the_drift_to_a_plant_without_it(consensus_run):
+    run_dir, result = consensus_run
+    run = load_run(run_dir)
+    plant = PlantCore(run.scenario, robot_model="holonomic", add_drift=False)
+    monitor, x = lockstep(run, plant, CommandSettings(cmd_frame="world"), add_drift=True)
+    assert np.abs(x - result.trajectory[0]).max() < 1e-9
+    assert monitor.verdict["robustness"] == pytest.approx(result.final["robustness"], abs=1e-9)
+
+
+def unicycle_settings():
+    """l = 0.1 m: with 4 rad/s the point moves sideways at up to l w_max = 0.4 m/s, enough once
+    the robot faces its path; a smaller l saturates the turn rate (the point lags, rho drops),
+    a larger one moves the axle further from the funnel-following point (it is l away)."""
+    return CommandSettings(cmd_mode="unicycle", look_ahead=LOOK_AHEAD, max_linear=MAX_LINEAR,
+                           max_angular=MAX_ANGULAR)
+
+
+def test_unicycles_meet_rho_min_on_the_navigation_task(nav_run):
+    run_dir, result = nav_run
+    run = load_run(run_dir)
+    x_ref, _ = result.trajectory
+    d = x_ref[1] - x_ref[0]
+    yaw0 = math.atan2(d[1], d[0])                      # facing the way the policy goes first
+    plant = PlantCore(run.scenario, robot_model="unicycle", add_drift=False,
+                      initial_yaw=[yaw0], look_ahead=LOOK_AHEAD)
+    monitor, p = lockstep(run, plant, unicycle_settings(), add_drift=True,
+                          look_ahead=LOOK_AHEAD)
+    np.testing.assert_array_equal(p[0], run.scenario.x0)   # the point starts where training did
+    rho = monitor.verdict["robustness"]
+    assert rho >= run.scenario.rho_min, monitor.verdict
+    assert abs(rho - result.final["robustness"]) < 5e-3
+    assert np.abs(p - x_ref).max() < 0.05              # the point follows the learned path
+
+
+def test_noise_is_drawn_from_the_generator(nav_run):
+    s = load_run(nav_run[0]).scenario
+    a = PlantCore(s, noise_std=0.2, rng=np.random.default_rng(4))
+    b = PlantCore(s, noise_std=0.2, rng=np.random.default_rng(4))
+    w = np.random.default_rng(4).standard_normal(2) * 0.2
+    for p in (a, b):
+        p.step([(0.5, 0.0, 0.0)])
+    np.testing.assert_array_equal(a.x, b.x)
+    np.testing.assert_allclose(a.x, s.x0 + s.dt * (np.array([0.5, 0.0]) + w), atol=1e-15)
+    with pytest.raises(ValueError, match="Generator"):
+        PlantCore(s, noise_std=0.2)
+
+
+def test_the_rollout_ends_at_T(nav_run):
+    s = load_run(nav_run[0]).scenario
+    p = PlantCore(s)
+    for _ in range(s.T):
+        p.step([(0.0, 0.0, 0.0)])
+    assert p.done
+    with pytest.raises(RuntimeError, match="ended at step 200"):
+        p.step([(0.0, 0.0, 0.0)])
+
+
+def test_plant_settings_are_checked(consensus, navigation):
+    with pytest.raises(ConfigError, match="a unicycle cannot be pushed sideways"):
+        PlantCore(consensus, robot_model="unicycle", add_drift=True)
+    PlantCore(navigation, robot_model="unicycle", add_drift=True)   # no coupling: nothing to add
+    with pytest.raises(ConfigError, match="robot_model = 'boat'"):
+        PlantCore(navigation, robot_model="boat")
+    with pytest.raises(ConfigError, match="initial_yaw .* expected 3 finite headings"):
+        PlantCore(consensus, initial_yaw=[0.0, 1.0])
+    with pytest.raises(ConfigError, match="noise_std"):
+        PlantCore(navigation, noise_std=-1.0)
+
+
+def test_command_barrier_verdicts():
+    b = CommandBarrier(["a", "b"])
+    assert b.offer("a", 0, (1, 0, 0)) == "stale"           # nothing expected yet
+    b.expect(10)
+    assert b.offer("a", 5, (1, 0, 0)) == "stale"
+    assert b.offer("a", 20, (1, 0, 0)) == "early"
+    assert b.offer("c", 10, (1, 0, 0)) == "unknown"
+    assert b.offer("b", 10, (2, 0, 0)) == "accepted" and b.missing == ["a"]
+    assert b.offer("b", 10, (9, 0, 0)) == "duplicate"
+    assert b.offer("a", 10, (1, 0, 0)) == "complete"
+    assert b.ordered() == [(1, 0, 0), (2, 0, 0)]
+    assert b.counts == {"stale": 2, "early": 1, "duplicate": 1, "unknown": 1}
+
+
+def test_held_commands_time_out_to_zero():
+    h = HeldCommands(["a", "b"], 0.1)
+    h.update("a", 0, (1.0, 2.0, 0.5))
+    assert h.current(100_000_000) == [(1.0, 2.0, 0.5), (0.0, 0.0, 0.0)]
+    assert h.current(100_000_001) == [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)]
