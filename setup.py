@@ -45,6 +45,9 @@ setup(
             "simulator = stl_pi2_ros.nodes.simulator:main",
             "controller = stl_pi2_ros.nodes.controller:main",
             "learner = stl_pi2_ros.nodes.learner:main",
+            "deploy_controller = stl_pi2_ros.nodes.deploy_controller:main",
+            "plant = stl_pi2_ros.nodes.plant:main",
+            "monitor = stl_pi2_ros.nodes.monitor:main",
         ],
     },
 )

@@ -1,0 +1,140 @@
+"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, and the plant.
+
+    ros2 launch stl_pi2_ros deploy.launch.py run_dir:=runs/consensus-ppc-s0 \\
+        [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \\
+        [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \\
+        [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \\
+        [use_sim_time:=false] [seed:=0]
+
+Everything comes from the run directory (its scenario.yaml names the robots). Without the
+plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
+``pose_type:=odom``) and listens on ``/<robot>/cmd_vel``; start them with
+``ros2 service call /monitor/start std_srvs/srv/Trigger``. With ``plant:=true`` the plant
+simulates the robots and starts the run itself. ``add_drift:=auto`` lets the controllers add
+the consensus drift unless the plant does (holonomic robots in the plant).
+``lockstep:=true`` (with the plant) runs on the plant's /clock as fast as the commands come.
+If a node refuses its parameters (a bad run directory), the whole launch stops.
+"""
+
+import os
+
+import yaml
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
+from launch.substitutions import LaunchConfiguration
+from launch_ros.actions import Node
+
+PACKAGE = "stl_pi2_ros"
+
+#: name -> (default, description); run_dir has no default: it is required
+ARGUMENTS = {
+    "plant": ("false", "true: simulate the robots with the plant (one rollout)"),
+    "cmd_mode": ("holonomic", "holonomic (linear.x/y) or unicycle (linear.x, angular.z)"),
+    "noise": ("true", "plant: process noise (the scenario's std, or 0.2 m/s)"),
+    "lockstep": ("false", "plant: run on its /clock in lockstep (true) or in real time"),
+    "look_ahead": ("0.1", "unicycle: distance (m) of the point that follows the policy"),
+    "max_linear": ("1.0", "unicycle: speed limit (m/s)"),
+    "max_angular": ("4.0", "unicycle: turn-rate limit (rad/s)"),
+    "pose_timeout": ("0.5", "seconds after which a pose is stale and the robot stops"),
+    "pose_type": ("pose", "pose (PoseStamped on /<robot>/pose) or odom (Odometry on "
+                          "/<robot>/odom), for every robot"),
+    "add_drift": ("auto", "controllers send f_i(x) + u_i (true) or u_i (false); auto: false "
+                          "exactly when the plant adds the coupling"),
+    "use_sim_time": ("false", "nodes on /clock (forced true with lockstep)"),
+    "seed": ("0", "plant: seed of the noise"),
+}
+
+
+def _bool(name: str, text: str) -> bool:
+    if text.lower() not in ("true", "false"):
+        raise RuntimeError(f"{name}:={text!r}: expected true or false")
+    return text.lower() == "true"
+
+
+def _float(name: str, text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise RuntimeError(f"{name}:={text!r}: expected a number") from None
+
+
+def robots_of(run_dir: str) -> list:
+    """The robots of a run directory, refusing a missing or inconsistent one.
+
+    The full check is ``stl_pi2_ros.deploy.run.load_run`` (the nodes repeat it); if the launch
+    process cannot import the package, the robots are read from scenario.yaml alone.
+    """
+    if not run_dir:
+        raise RuntimeError("run_dir:=... is required: the output directory of 'stl-pi2 train'")
+    try:
+        from stl_pi2_ros.deploy.run import load_run
+    except ImportError:
+        load_run = None
+    if load_run is not None:
+        try:
+            return list(load_run(run_dir).scenario.robots)
+        except ValueError as e:
+            raise RuntimeError(f"refusing to deploy: {e}") from None
+    path = os.path.join(run_dir, "scenario.yaml")
+    if not os.path.isfile(path):
+        raise RuntimeError(f"refusing to deploy: {path}: no such file")
+    with open(path) as f:
+        data = yaml.safe_load(f)
+    robots = data.get("robots") if isinstance(data, dict) else None
+    if not robots or not all(isinstance(r, str) for r in robots):
+        raise RuntimeError(f"refusing to deploy: {path}: expected a list of robot names")
+    return robots
+
+
+def _nodes(context):
+    arg = {name: LaunchConfiguration(name).perform(context) for name in ARGUMENTS}
+    run_dir = os.path.abspath(LaunchConfiguration("run_dir").perform(context))
+    robots = robots_of(run_dir)
+    plant = _bool("plant", arg["plant"])
+    noise = _bool("noise", arg["noise"])
+    lockstep = _bool("lockstep", arg["lockstep"])
+    if lockstep and not plant:
+        raise RuntimeError("lockstep:=true needs plant:=true (the plant owns /clock)")
+    mode = arg["cmd_mode"]
+    if mode not in ("holonomic", "unicycle"):
+        raise RuntimeError(f"cmd_mode:={mode!r}: expected holonomic or unicycle")
+    plant_adds_drift = plant and mode == "holonomic"
+    if arg["add_drift"] == "auto":
+        add_drift = not plant_adds_drift
+    else:
+        add_drift = _bool("add_drift", arg["add_drift"])
+    look_ahead = _float("look_ahead", arg["look_ahead"])
+    sim_time = lockstep or _bool("use_sim_time", arg["use_sim_time"])
+    poses = {f"{r}.pose_type": arg["pose_type"] for r in robots}
+    common = {"run_dir": run_dir, "use_sim_time": sim_time, "sync": lockstep}
+    stop = Shutdown(reason="a deployment node has exited")
+    nodes = []
+    for robot in robots:
+        nodes.append(Node(
+            package=PACKAGE, executable="deploy_controller", name="deploy_controller",
+            namespace=robot, output="screen", on_exit=stop,
+            parameters=[{**common, **poses, "robot": robot, "cmd_mode": mode,
+                         "add_drift": add_drift, "look_ahead": look_ahead,
+                         "max_linear": _float("max_linear", arg["max_linear"]),
+                         "max_angular": _float("max_angular", arg["max_angular"]),
+                         "pose_timeout": _float("pose_timeout", arg["pose_timeout"])}]))
+    nodes.append(Node(
+        package=PACKAGE, executable="monitor", name="monitor", output="screen", on_exit=stop,
+        parameters=[{**common, **poses,
+                     "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
+    if plant:
+        nodes.append(Node(
+            package=PACKAGE, executable="plant", name="plant", output="screen", on_exit=stop,
+            parameters=[{"run_dir": run_dir, "robot_model": mode,
+                         "add_drift": plant_adds_drift, "noise": noise, "lockstep": lockstep,
+                         "seed": int(arg["seed"]), "use_sim_time": False if lockstep else sim_time,
+                         "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
+    return nodes
+
+
+def generate_launch_description():
+    args = [DeclareLaunchArgument("run_dir", description="run directory of 'stl-pi2 train' "
+                                  "(scenario.yaml, summary.json, theta.npz)")]
+    args += [DeclareLaunchArgument(name, default_value=default, description=text)
+             for name, (default, text) in ARGUMENTS.items()]
+    return LaunchDescription(args + [OpaqueFunction(function=_nodes)])

@@ -1,0 +1,184 @@
+"""What the deployment nodes share: the run directory, pose inputs, the start topic, QoS.
+
+The logic lives in ``stl_pi2_ros.deploy`` (no rclpy); this module converts the standard
+messages to its plain values:
+
+* poses: ``geometry_msgs/PoseStamped`` or ``nav_msgs/Odometry`` (``<robot>.pose_type``), to
+  ``(x, y, yaw, stamp_ns)``;
+* the start: ``std_msgs/Header`` on ``/deploy/start`` (latched), whose ``stamp`` is ``t_0``.
+"""
+
+from __future__ import annotations
+
+from geometry_msgs.msg import PoseStamped
+from nav_msgs.msg import Odometry
+from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
+                       qos_profile_sensor_data)
+from std_msgs.msg import Header
+
+from ..deploy.run import load_run
+from ..deploy.unicycle import yaw_of_quaternion
+from ..errors import ConfigError
+from .common import LATCHED_QOS, stamp
+
+#: The shared start of the policy: ``std_msgs/Header``, ``stamp`` = t_0 on the nodes' clock.
+TOPIC_START = "/deploy/start"
+#: The monitor's outputs.
+TOPIC_ROBUSTNESS = "/monitor/robustness"
+TOPIC_VERDICT = "/monitor/verdict"
+#: The monitor's service that publishes a start ``start_delay`` seconds ahead.
+SERVICE_START = "/monitor/start"
+#: The frame of every pose and command of the world (all robots in one frame).
+FRAME = "world"
+
+#: /deploy/start and /monitor/verdict: the latest one, also for late joiners.
+START_QOS = LATCHED_QOS
+#: Velocity commands: ROS's default (reliable, volatile, depth 10).
+CMD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
+#: Poses: reliable (a lockstep plant must not lose one) or best effort (many robot drivers).
+POSE_QOS = {"reliable": CMD_QOS, "best_effort": qos_profile_sensor_data}
+POSE_TYPES = {"pose": (PoseStamped, "pose"), "odom": (Odometry, "odom")}
+
+
+def time_ns(msg_time) -> int:
+    """Integer nanoseconds of a ``builtin_interfaces/Time``."""
+    return msg_time.sec * 1_000_000_000 + msg_time.nanosec
+
+
+def start_message(t0_ns: int) -> Header:
+    return Header(stamp=stamp(t0_ns), frame_id=FRAME)
+
+
+def pose_of(msg) -> tuple[float, float, float, int]:
+    """``(x, y, yaw, stamp_ns)`` of a ``PoseStamped`` or an ``Odometry``."""
+    pose = msg.pose.pose if isinstance(msg, Odometry) else msg.pose
+    q = pose.orientation
+    return (pose.position.x, pose.position.y, yaw_of_quaternion(q.x, q.y, q.z, q.w),
+            time_ns(msg.header.stamp))
+
+
+class RunCache:
+    """Loads a run directory once (the parameter check and the node use the same object)."""
+
+    def __init__(self):
+        self._loaded = {}
+
+    def check(self, value) -> str | None:
+        try:
+            self.get(value)
+        except (ConfigError, OSError) as e:
+            return str(e)
+        return None
+
+    def get(self, value):
+        if not value:
+            raise ConfigError("expected the run directory of a trained policy "
+                              "(e.g. runs/consensus-ppc-s0)")
+        got = self._loaded.get(value)
+        if got is None:
+            got = load_run(value)
+            self._loaded[value] = got
+        return got
+
+
+def declare_run(params):
+    """The read-only ``run_dir`` parameter; returns the ``DeployedRun`` (refused if bad)."""
+    runs = RunCache()
+    value = params.declare("run_dir", "", "Run directory of 'stl-pi2 train' (scenario.yaml, "
+                           "summary.json, theta.npz): the policy and its scenario",
+                           check=runs.check)
+    return runs.get(value)
+
+
+def declare_pose_inputs(params, robots) -> dict[str, tuple[type, str]]:
+    """``<robot>.pose_type`` (``pose`` or ``odom``) for each robot; ``{robot: (type, topic)}``.
+
+    The topic is ``/<robot>/pose`` for ``PoseStamped`` and ``/<robot>/odom`` for
+    ``Odometry``; remap it to the robot's own (``-r /robot1/odom:=/tb3_0/odom``).
+    """
+    def check(value):
+        return None if value in POSE_TYPES else f"expected one of {sorted(POSE_TYPES)}"
+
+    out = {}
+    for r in robots:
+        kind = params.declare(f"{r}.pose_type", "pose",
+                              f"Pose message of {r}: 'pose' (geometry_msgs/PoseStamped on "
+                              f"/{r}/pose) or 'odom' (nav_msgs/Odometry on /{r}/odom)",
+                              check=check)
+        msg_type, leaf = POSE_TYPES[kind]
+        out[r] = (msg_type, f"/{r}/{leaf}")
+    return out
+
+
+def declare_pose_qos(params):
+    def check(value):
+        return None if value in POSE_QOS else f"expected one of {sorted(POSE_QOS)}"
+
+    return POSE_QOS[params.declare(
+        "pose_reliability", "reliable", "QoS reliability of the pose subscriptions: "
+        "'reliable' or 'best_effort' (matches either kind of publisher)", check=check)]
+
+
+def subscribe_poses(node, inputs: dict[str, tuple[type, str]], robots, callback, qos) -> list:
+    """Subscribe to the poses of ``robots``; ``callback(robot, x, y, yaw, stamp_ns)``."""
+    subs = []
+    for r in robots:
+        msg_type, topic = inputs[r]
+        subs.append(node.create_subscription(
+            msg_type, topic, lambda msg, r=r: callback(r, *pose_of(msg)), qos))
+    return subs
+
+
+def one_of(options) -> "callable":
+    def check(value):
+        return None if value in options else f"expected one of {list(options)}"
+    return check
+
+
+def positive_number(value) -> str | None:
+    return None if value > 0 else "expected a number > 0"
+
+
+def non_negative(value) -> str | None:
+    return None if value >= 0 else "expected a number >= 0"
+
+
+class StepTimer:
+    """A timer every ``dt`` of the node's clock, in phase with the start ``t_0``.
+
+    ``start_at(t0_ns)`` waits with a one-shot timer until ``t_0`` if it lies ahead, then ticks
+    every ``dt`` (and once at once), so that the ticks fall just after ``t_0 + k dt``, where
+    ``floor`` gives step ``k``; a new start replaces the old timers.
+    """
+
+    def __init__(self, node, dt: float, callback):
+        self.node = node
+        self.dt = dt
+        self.callback = callback
+        self._timer = None
+        self._align = None
+
+    def start_at(self, t0_ns: int) -> None:
+        self.cancel()
+        delay = (t0_ns - self.node.get_clock().now().nanoseconds) / 1e9
+        if delay > 0:
+            self._align = self.node.create_timer(delay, self._aligned)
+        else:
+            self._begin()
+
+    def cancel(self) -> None:
+        for t in (self._timer, self._align):
+            if t is not None:
+                self.node.destroy_timer(t)
+        self._timer = self._align = None
+
+    def _aligned(self) -> None:
+        self.node.destroy_timer(self._align)
+        self._align = None
+        self._begin()
+
+    def _begin(self) -> None:
+        self._timer = self.node.create_timer(self.dt, self.callback)
+        self.callback()

@@ -1,0 +1,269 @@
+"""The simulator's plant mode: one rollout of the run's robots, on standard topics.
+
+Publishes each robot's pose on ``/<robot>/pose`` (``geometry_msgs/PoseStamped``, frame
+``world``; also ``nav_msgs/Odometry`` on ``/<robot>/odom`` with ``publish_odom``) and moves the
+robots with what comes on ``/<robot>/cmd_vel`` (``TwistStamped``, or ``Twist`` with
+``cmd_stamped: false``), as ``deploy.PlantCore`` integrates it: holonomic robots with the
+consensus coupling added by the plant (so the controllers send ``u_i`` alone), or unicycles.
+Process noise with ``noise: true``. Any other simulator that speaks these topics can take its
+place.
+
+Two ways to keep time:
+
+* real time (``lockstep: false``): a timer every ``dt`` of the node's clock; each step uses the
+  newest command of each robot (zero once older than ``cmd_timeout``, as a robot's own
+  watchdog does). Once the controllers and the monitor are connected (``auto_start``) it
+  publishes ``/deploy/start`` with ``t_0 = now + start_delay``.
+* lockstep (``lockstep: true``), as fast as the commands come: the plant owns ``/clock``
+  (sim time starts at 1 s, so no stamp is zero), publishes ``/clock`` and the poses of step
+  ``t``, waits for every robot's ``cmd_vel`` stamped with that step's time
+  (``deploy.CommandBarrier``), integrates one step and goes on. Every node then runs on sim
+  time (``use_sim_time``) with ``sync: true``; noise-free, it reproduces the training rollout
+  of the learned policy.
+
+Each rollout ends at the horizon: the last poses stay published (real time) or are the last
+(lockstep).
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rosgraph_msgs.msg import Clock as ClockMsg
+from std_msgs.msg import Header
+
+from ..deploy.plant import ROBOT_MODELS, CommandBarrier, HeldCommands, PlantCore
+from ..deploy.timing import StepClock, seconds_to_ns
+from ..deploy.unicycle import quaternion_of_yaw
+from .common import CLOCK_QOS, CheckedParameters, spin_node, stamp, steady_clock
+from .deploy_common import (
+    CMD_QOS,
+    FRAME,
+    START_QOS,
+    TOPIC_START,
+    declare_run,
+    non_negative,
+    one_of,
+    positive_number,
+    start_message,
+    time_ns,
+)
+
+#: Sim time of step 0 in lockstep (ns): not zero, which ROS reads as "no stamp".
+LOCKSTEP_T0 = 1_000_000_000
+#: Period of the wall-clock timer that checks connections and the lockstep wait (s).
+TICK = 0.05
+#: The velocity noise std used with ``noise: true`` when the scenario has none (m/s, NOTES 5).
+DEFAULT_NOISE_STD = 0.2
+
+
+class PlantNode(Node):
+    """See the module docstring. Keyword arguments go to ``rclpy.node.Node``.
+
+    Attributes for inspection (and tests): ``core`` (the ``PlantCore``), ``clock`` (its
+    ``StepClock``), ``started``, ``barrier``.
+    """
+
+    def __init__(self, node_name: str = "plant", **kwargs):
+        super().__init__(node_name, **kwargs)
+        try:
+            self._setup()
+        except BaseException:
+            self.destroy_node()
+            raise
+
+    def _setup(self) -> None:
+        params = CheckedParameters(self)
+        run = declare_run(params)
+        s = run.scenario
+        self.scenario = s
+        model = params.declare("robot_model", "holonomic", "holonomic (linear.x/y) or "
+                               "unicycle (linear.x, angular.z)", check=one_of(ROBOT_MODELS))
+        add_drift = params.declare(
+            "add_drift", True, "Holonomic: add the consensus coupling f(x) of the scenario "
+            "(true: the controllers send u_i alone); must be false for unicycles")
+        noise = params.declare("noise", False, "Process noise: a velocity disturbance w ~ "
+                               "N(0, noise_std^2) per step")
+        noise_std = params.declare(
+            "noise_std", -1.0, f"Noise std (m/s); negative: the scenario's process_noise.std, "
+            f"or {DEFAULT_NOISE_STD} if the scenario has none")
+        seed = params.declare("seed", 0, "Seed of the noise")
+        self.lockstep = params.declare("lockstep", False, "Own /clock and wait for every "
+                                       "robot's command of each step (sim time, as fast as "
+                                       "the commands come); false: real time")
+        yaw = params.declare("initial_yaw", Parameter.Type.DOUBLE_ARRAY,
+                             "Headings (rad) at t = 0, one per robot; unset: 0")
+        look_ahead = params.declare(
+            "look_ahead", 0.0, "Unicycle: the controllers' look_ahead; the axle starts so that "
+            "this point is at the scenario's initial position", check=non_negative)
+        cmd_frame = params.declare("cmd_frame", "body", "Holonomic: frame of linear.x/y",
+                                   check=one_of(("body", "world")))
+        self.stamped = params.declare("cmd_stamped", True, "Commands are TwistStamped (true) "
+                                      "or Twist (false; not in lockstep)")
+        cmd_timeout = params.declare("cmd_timeout", 0.5, "Real time: seconds after which a "
+                                     "robot's last command is dropped (zero)",
+                                     check=positive_number)
+        self.step_timeout = params.declare(
+            "step_timeout", 2.0, "Lockstep: wall seconds to wait for the commands of a step "
+            "before warning and publishing its poses again", read_only=False,
+            check=positive_number, apply=lambda v: setattr(self, "step_timeout", v))
+        self.auto_start = params.declare("auto_start", True, f"Publish {TOPIC_START} once "
+                                         "every controller (and the monitor) is connected")
+        self.start_delay = params.declare("start_delay", 1.0, "Real time: seconds between "
+                                          "the start and t0", check=non_negative)
+        self.wait_for = params.declare(
+            "wait_for", -1, f"Subscribers of {TOPIC_START} to wait for before starting; "
+            f"negative: one controller per robot and the monitor")
+        publish_odom = params.declare("publish_odom", False, "Also publish nav_msgs/Odometry "
+                                      "on /<robot>/odom")
+        if self.lockstep and not self.stamped:
+            raise ValueError("cmd_stamped = false with lockstep = true: the lockstep matches "
+                             "commands to steps by their stamps")
+
+        std = 0.0
+        if noise:
+            std = s.noise_std if noise_std < 0 else np.full(s.R, noise_std)
+            if noise_std < 0 and not np.any(s.noise_std > 0):
+                std = np.full(s.R, DEFAULT_NOISE_STD)
+        self.core = PlantCore(s, robot_model=model, add_drift=add_drift, noise_std=std,
+                              rng=np.random.default_rng(seed), initial_yaw=yaw,
+                              look_ahead=look_ahead, cmd_frame=cmd_frame)
+        self.clock = StepClock(s.dt, s.T)
+        self.barrier = CommandBarrier(s.robots)
+        self.held = HeldCommands(s.robots, cmd_timeout)
+        self.started = False
+        self.finished = False
+        self._waiting_since = 0.0
+
+        self._pose_pubs = [self.create_publisher(PoseStamped, f"/{r}/pose", CMD_QOS)
+                           for r in s.robots]
+        self._odom_pubs = [self.create_publisher(Odometry, f"/{r}/odom", CMD_QOS)
+                           for r in s.robots] if publish_odom else []
+        self._start_pub = self.create_publisher(Header, TOPIC_START, START_QOS)
+        self._clock_pub = self.create_publisher(ClockMsg, "/clock", CLOCK_QOS) \
+            if self.lockstep else None
+        cmd_type = TwistStamped if self.stamped else Twist
+        self._cmd_subs = [self.create_subscription(
+            cmd_type, f"/{r}/cmd_vel", lambda msg, r=r: self._on_cmd(r, msg), CMD_QOS)
+            for r in s.robots]
+        self._wall = self.create_timer(TICK, self._on_wall_tick, clock=steady_clock())
+        self._timer = None if self.lockstep else self.create_timer(s.dt, self._on_tick)
+        if self.lockstep:
+            self._publish_clock(LOCKSTEP_T0)
+        self.get_logger().info(
+            f"plant of {s.name} ({run.run_dir}): {s.R} {model} robot(s), "
+            f"{'lockstep on /clock' if self.lockstep else 'real time'}, noise std "
+            f"{np.max(self.core.noise_std):g} m/s, add_drift={add_drift}")
+
+    # ----- connection and start --------------------------------------------------------------
+    def _listeners(self) -> int:
+        return self.scenario.R + 1 if self.wait_for < 0 else self.wait_for
+
+    def _connected(self) -> bool:
+        return (all(sub.get_publisher_count() > 0 for sub in self._cmd_subs)
+                and self._start_pub.get_subscription_count() >= self._listeners())
+
+    def _now(self) -> int:
+        return self.get_clock().now().nanoseconds
+
+    def _start(self) -> None:
+        self.started = True
+        t0 = LOCKSTEP_T0 if self.lockstep else self._now() + seconds_to_ns(self.start_delay)
+        self.clock.start(t0)
+        self._start_pub.publish(start_message(t0))
+        self.get_logger().info(f"start at t0 = {t0 / 1e9:.3f} s: {self.scenario.T} steps of "
+                               f"{self.scenario.dt} s")
+        if self.lockstep:
+            self._publish_step()
+
+    def _on_wall_tick(self) -> None:
+        if not self.started:
+            if self.auto_start and self._connected():
+                self._start()
+            return
+        if self.lockstep and not self.finished and \
+                time.monotonic() - self._waiting_since > self.step_timeout:
+            self.get_logger().warn(
+                f"step {self.core.t}: no command from {', '.join(self.barrier.missing)} "
+                f"(stamped {self.barrier.stamp_ns / 1e9:.3f} s) within {self.step_timeout} s; "
+                f"publishing the poses of the step again")
+            self._publish_step()
+
+    # ----- lockstep --------------------------------------------------------------------------
+    def _publish_step(self) -> None:
+        """/clock and the poses of the current step; wait for its commands."""
+        k = self.core.t
+        t = self.clock.stamp_ns(k)
+        self._publish_clock(t)
+        self._publish_poses(t)
+        self._waiting_since = time.monotonic()
+        if self.core.done:
+            if not self.finished:
+                self.finished = True
+                self.get_logger().info(f"rollout finished at step {k}")
+            return
+        if self.barrier.stamp_ns != t:
+            self.barrier.expect(t)
+
+    def _on_cmd(self, robot: str, msg) -> None:
+        twist = msg.twist if self.stamped else msg
+        cmd = (twist.linear.x, twist.linear.y, twist.angular.z)
+        if not self.lockstep:
+            self.held.update(robot, self._now(), cmd)
+            return
+        if not self.started or self.finished:
+            return
+        if self.barrier.offer(robot, time_ns(msg.header.stamp), cmd) == "complete":
+            self.core.step(self.barrier.ordered())
+            self._publish_step()
+
+    # ----- real time -------------------------------------------------------------------------
+    def _on_tick(self) -> None:
+        now = self._now()
+        k = self.clock.step_at(now) if self.started else None
+        if k is None:                               # before t0: the initial poses
+            self._publish_poses(now)
+            return
+        while self.core.t < min(k, self.scenario.T):
+            self.core.step(self.held.current(now))
+        if self.core.done and not self.finished:
+            self.finished = True
+            self.get_logger().info(f"rollout finished at step {self.core.t}")
+        self._publish_poses(self.clock.stamp_ns(self.core.t) if not self.finished else now)
+
+    # ----- publishing ------------------------------------------------------------------------
+    def _publish_clock(self, t_ns: int) -> None:
+        self._clock_pub.publish(ClockMsg(clock=stamp(t_ns)))
+
+    def _publish_poses(self, t_ns: int) -> None:
+        when = stamp(t_ns)
+        for i, pub in enumerate(self._pose_pubs):
+            x, y, yaw = self.core.pose(i)
+            msg = PoseStamped()
+            msg.header.stamp = when
+            msg.header.frame_id = FRAME
+            msg.pose.position.x = x
+            msg.pose.position.y = y
+            q = quaternion_of_yaw(yaw)
+            (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
+             msg.pose.orientation.w) = q
+            pub.publish(msg)
+            if self._odom_pubs:
+                odom = Odometry()
+                odom.header = msg.header
+                odom.child_frame_id = f"{self.scenario.robots[i]}/base_link"
+                odom.pose.pose = msg.pose
+                self._odom_pubs[i].publish(odom)
+
+
+def main(args=None) -> int:
+    return spin_node("plant", PlantNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
