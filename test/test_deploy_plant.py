@@ -7,9 +7,8 @@ import numpy as np
 import pytest
 
 from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
-from stl_pi2_ros.deploy.controller import CommandSettings, ControllerCore
-from stl_pi2_ros.deploy.monitor import MonitorCore
-from stl_pi2_ros.deploy.plant import CommandBarrier, HeldCommands, PlantCore
+from stl_pi2_ros.deploy.controller import CommandSettings
+from stl_pi2_ros.deploy.plant import CommandBarrier, HeldCommands, PlantCore, lockstep_rollout
 from stl_pi2_ros.deploy.run import load_run
 from stl_pi2_ros.errors import ConfigError
 
@@ -18,38 +17,10 @@ LOOK_AHEAD, MAX_LINEAR, MAX_ANGULAR = 0.1, 1.0, 4.0
 
 
 def lockstep(run, plant, settings, *, add_drift, look_ahead=0.0):
-    """Drive ``plant`` with one ``ControllerCore`` per robot and a ``MonitorCore``, in lockstep.
-
-    Returns ``(monitor, task points (T+1, n))``.
-    """
-    s = run.scenario
-    topics = {r: f"/{r}/pose" for r in s.robots}
-    cores = [ControllerCore(run, r, settings, add_drift=add_drift, pose_timeout=1.0,
-                            topics=topics, sync=True) for r in s.robots]
-    monitor = MonitorCore(s, topics, look_ahead=look_ahead, sync=True)
-    barrier = CommandBarrier(s.robots)
-    for node in (*cores, monitor):
-        node.on_start(0)
-    points = []
-    step_ns = cores[0].clock.step_ns
-    for k in range(s.T + 1):
-        stamp = k * step_ns
-        barrier.expect(stamp)
-        for i, r in enumerate(s.robots):               # the plant publishes the poses of step k
-            pose = plant.pose(i)
-            monitor.on_pose(r, *pose, stamp, stamp)
-            for core in cores:
-                cmd = core.on_pose(r, *pose, stamp, stamp)
-                if cmd is not None:
-                    verdict = barrier.offer(core.robot, cmd.stamp_ns,
-                                            (cmd.linear_x, cmd.linear_y, cmd.angular_z))
-                    assert verdict in ("accepted", "complete")
-        points.append(monitor.state())
-        if k < s.T:
-            assert not barrier.missing
-            plant.step(barrier.ordered())
-    assert monitor.verdict is not None
-    return monitor, np.array(points)
+    """``lockstep_rollout``, and the task points it sampled, (T+1, n)."""
+    monitor = lockstep_rollout(run, plant, settings, add_drift=add_drift, look_ahead=look_ahead)
+    assert monitor.verdict is not None and monitor.trace.done
+    return monitor, monitor.trace.x
 
 
 def test_holonomic_deployment_through_the_plant_is_the_training_rollout(consensus_run):

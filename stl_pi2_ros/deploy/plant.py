@@ -20,6 +20,10 @@ generator given, one ``(n,)`` draw per step.
 ``CommandBarrier`` is the lockstep: the plant waits for every robot's command stamped with the
 time of the step it is at. ``HeldCommands`` is the real-time alternative: the newest command of
 each robot, zero when it is older than a timeout (what a robot's own watchdog does).
+
+``lockstep_rollout`` is the whole deployment without ROS: the plant, one ``ControllerCore`` per
+robot and a ``MonitorCore``, exchanging what the nodes exchange as messages, in the order the
+lockstep plant node does.
 """
 
 from __future__ import annotations
@@ -204,3 +208,54 @@ class HeldCommands:
             else:
                 out.append(got[1])
         return out
+
+
+def lockstep_rollout(run, plant: PlantCore, settings, *, add_drift: bool,
+                     look_ahead: float = 0.0):
+    """Deploy ``run`` on ``plant`` in lockstep, without ROS; returns the ``MonitorCore``.
+
+    Parameters
+    ----------
+    run : DeployedRun
+    plant : PlantCore
+        At step 0.
+    settings : controller.CommandSettings
+        Of every robot.
+    add_drift : bool
+        The controllers' (see ``policy``).
+    look_ahead : float
+        The monitor's (``settings.look_ahead`` for unicycles, 0 for holonomic robots).
+
+    Returns
+    -------
+    monitor.MonitorCore
+        With the sampled trace (``trace.x``) and its ``verdict``.
+    """
+    from .controller import ControllerCore
+    from .monitor import MonitorCore
+
+    s = run.scenario
+    topics = {r: f"/{r}/pose" for r in s.robots}
+    cores = [ControllerCore(run, r, settings, add_drift=add_drift, pose_timeout=1.0,
+                            topics=topics, sync=True) for r in s.robots]
+    monitor = MonitorCore(s, topics, look_ahead=look_ahead, sync=True, run_dir=str(run.run_dir))
+    barrier = CommandBarrier(s.robots)
+    for node in (*cores, monitor):
+        node.on_start(0)
+    step_ns = cores[0].clock.step_ns
+    while True:
+        stamp = plant.t * step_ns
+        barrier.expect(stamp)
+        for i, r in enumerate(s.robots):               # the poses of the step
+            pose = plant.pose(i)
+            monitor.on_pose(r, *pose, stamp, stamp)
+            for core in cores:
+                cmd = core.on_pose(r, *pose, stamp, stamp)
+                if cmd is not None:
+                    barrier.offer(core.robot, cmd.stamp_ns,
+                                  (cmd.linear_x, cmd.linear_y, cmd.angular_z))
+        if plant.done:
+            return monitor
+        if barrier.missing:
+            raise RuntimeError(f"step {plant.t}: no command from {barrier.missing}")
+        plant.step(barrier.ordered())
