@@ -28,3 +28,6 @@ def navigation(config_dir):
 def navigation_noisy(config_dir):
     from stl_pi2_ros import load_scenario
     return load_scenario(config_dir / "navigation_noisy.yaml")
+
+#: trained run directories for the deployment tests (fixtures nav_run, consensus_run, run_copy)
+pytest_plugins = ["deploy_runs"]

@@ -1,7 +1,7 @@
 """Small trained run directories for the deployment tests (trained in-process, written by
 ``runlog.RunRecorder`` as ``stl-pi2 train`` writes them).
 
-Import the fixtures into a test module: ``from deploy_runs import nav_run, consensus_run``.
+A pytest plugin (``conftest.py``): the fixtures ``nav_run``, ``consensus_run`` and ``run_copy``.
 """
 
 import shutil

@@ -7,7 +7,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
 from stl_pi2_ros.deploy.monitor import MonitorCore, OnlineMonitor
 
 MS = 1_000_000

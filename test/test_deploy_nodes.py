@@ -23,7 +23,6 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from std_msgs.msg import Float64MultiArray, Header, String  # noqa: E402
 
-from deploy_runs import consensus_run, nav_run  # noqa: E402,F401  (fixtures)
 from stl_pi2_ros import cli  # noqa: E402
 from stl_pi2_ros.nodes.common import stamp  # noqa: E402
 from stl_pi2_ros.nodes.deploy_common import (CMD_QOS, START_QOS, TOPIC_ROBUSTNESS,  # noqa: E402

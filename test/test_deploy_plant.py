@@ -6,7 +6,6 @@ import math
 import numpy as np
 import pytest
 
-from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
 from stl_pi2_ros.deploy.controller import CommandSettings
 from stl_pi2_ros.deploy.plant import CommandBarrier, HeldCommands, PlantCore, lockstep_rollout
 from stl_pi2_ros.deploy.run import load_run

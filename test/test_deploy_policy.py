@@ -8,7 +8,6 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
 from stl_pi2_ros import Scenario
 from stl_pi2_ros.deploy.controller import CommandSettings, ControllerCore
 from stl_pi2_ros.deploy.policy import DeployPolicy, needed_robots

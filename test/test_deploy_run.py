@@ -5,7 +5,6 @@ import json
 import numpy as np
 import pytest
 
-from deploy_runs import consensus_run, nav_run, run_copy  # noqa: F401  (fixtures)
 from stl_pi2_ros.control_laws import LAW_PPC
 from stl_pi2_ros.deploy.run import load_run
 from stl_pi2_ros.errors import ConfigError

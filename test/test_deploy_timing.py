@@ -6,7 +6,6 @@ The clock is injected (integer nanoseconds), so nothing here sleeps.
 import numpy as np
 import pytest
 
-from deploy_runs import consensus_run, nav_run  # noqa: F401  (fixtures)
 from stl_pi2_ros.deploy.controller import CommandSettings, ControllerCore
 from stl_pi2_ros.deploy.policy import DeployPolicy
 from stl_pi2_ros.deploy.run import load_run
