@@ -104,6 +104,8 @@ def test_a_robot_never_seen_is_not_satisfied(consensus):
         mon.on_pose("robot1", 2.0, 4.2, 0.0, k * 10 * MS, k * 10 * MS)
         mon.on_pose("robot2", 3.0, 4.2, 0.0, k * 10 * MS, k * 10 * MS)
         mon.on_tick(k * 10 * MS)
+    assert mon.verdict is None                      # robot3 holds the sample of step T back
+    mon.on_tick((consensus.T + 1) * 10 * MS)        # until the clock has left it
     v = mon.verdict
     assert v["robustness"] is None and v["satisfied"] is False
     assert v["subtask_robustness"][0] is not None and v["subtask_robustness"][6] is None
@@ -133,3 +135,17 @@ def test_monitor_of_unicycles_uses_the_look_ahead_point(navigation):
     np.testing.assert_allclose(mon.state(), [1.0, 2.1], atol=1e-15)
     with pytest.raises(ValueError):
         MonitorCore(navigation, {}, look_ahead=-0.1)
+
+
+def test_real_time_monitor_samples_by_stamps_and_falls_back_on_the_clock(navigation):
+    step = 50 * MS
+    mon = MonitorCore(navigation, {"robot1": "/robot1/pose"})
+    mon.on_start(0)
+    assert mon.on_pose("robot1", 3.0, 0.3, 0.0, 0, 10) is not None      # step 0 by its stamp
+    # a pose stamped in step 1 arrives late, after the clock has entered step 2: it is step 1
+    assert mon.on_tick(step + 1) is None                               # step 0 still running
+    assert mon.on_pose("robot1", 3.1, 0.3, 0.0, step + 5, 2 * step + 1) is not None
+    assert mon.trace.step == 1 and mon.trace.x[1, 0] == 3.1
+    # the poses stop: the clock moves the trace on, holding the last pose
+    assert mon.on_tick(5 * step) is not None and mon.trace.step == 4 and mon.trace.held == 2
+    np.testing.assert_array_equal(mon.trace.x[4], [3.1, 0.3])

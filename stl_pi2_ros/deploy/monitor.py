@@ -157,9 +157,13 @@ class MonitorCore:
     """The monitor node without messages: poses and clock in, per-step status and verdict out.
 
     It samples every robot's task point (its pose, or the point ``look_ahead`` ahead of it)
-    once per step: by the clock at each tick, or in lockstep (``sync``) when every robot's
-    pose of the step is in. ``on_pose`` and ``on_tick`` return the ``(4, M)`` status of a new
-    step, or None; ``verdict`` is set once the trace is complete.
+    once per step. Step ``k``'s sample is taken as soon as every robot has a pose stamped in
+    step ``k`` or later (so a plant that stamps its poses with the step times is sampled
+    exactly); without ``sync`` also once the node's clock has left step ``k`` (so a robot
+    whose poses stop does not stall the monitor). In lockstep (``sync``) only the poses count:
+    the plant's clock may run ahead of the poses the monitor has read. ``on_pose`` and
+    ``on_tick`` return the ``(4, M)`` status of a new step, or None; ``verdict`` is set once
+    the trace is complete.
 
     Parameters
     ----------
@@ -199,14 +203,19 @@ class MonitorCore:
         if robot not in self.scenario.robots:
             return None
         self.poses.update(robot, x, y, yaw, stamp_ns, now_ns)
-        if not self.sync:
-            return None
-        return self._sample(step_of_poses(self.clock, self.poses, self.scenario.robots))
+        return self._sample(self._due_step(now_ns))
 
     def on_tick(self, now_ns: int):
+        return self._sample(self._due_step(now_ns))
+
+    def _due_step(self, now_ns: int) -> int | None:
+        by_poses = step_of_poses(self.clock, self.poses, self.scenario.robots)
         if self.sync:
-            return self._sample(step_of_poses(self.clock, self.poses, self.scenario.robots))
-        return self._sample(self.clock.step_at(now_ns))
+            return by_poses
+        k = self.clock.step_at(now_ns)
+        by_clock = None if k is None or k < 1 else k - 1
+        steps = [k for k in (by_poses, by_clock) if k is not None]
+        return max(steps) if steps else None
 
     def state(self) -> np.ndarray:
         """The task points of all robots now, ``(n,)``; NaN for a robot not seen yet."""
