@@ -1,8 +1,9 @@
 """The monitor: the STL robustness of a deployment, online, from the robots' poses.
 
 Subscribes to every robot's pose (as the controllers: ``<robot>.pose_type``, remappable
-topics) and to ``/deploy/start``, samples the task points once per step ``dt`` of the node's
-clock (or, with ``sync``, when the poses of a step are in) and publishes
+topics) and to ``/deploy/start``, samples the task points once per step ``dt`` (when every
+robot's pose of the step is in, or, without ``sync``, once the node's clock has left the step)
+and publishes
 
 * ``/monitor/robustness`` (``std_msgs/Float64MultiArray``) at every step: a ``4 x M`` array,
   row-major, ``layout.dim = [("rho_psi,gamma,rho_max,rho_phi_so_far", 4, 4M),
