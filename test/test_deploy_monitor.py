@@ -117,35 +117,57 @@ def test_lockstep_monitor_samples_the_poses_of_each_step(nav_run):
     x, _ = result.trajectory
     mon = MonitorCore(s, {"robot1": "/robot1/pose"}, sync=True, run_dir=str(run_dir))
     step = 50 * MS
-    assert mon.on_pose("robot1", *x[0], 0.0, 0, 0) is None          # before the start
+    assert mon.on_pose("robot1", *x[0], 0.0, 0, 0) == []            # before the start
     mon.on_start(0)
-    statuses = [mon.on_tick(0)]
-    for k in range(1, s.T + 1):
-        assert mon.on_tick(k * step) is None                        # the clock alone: no
-        statuses.append(mon.on_pose("robot1", *x[k], 0.0, k * step, k * step))
-    assert all(st is not None for st in statuses)
+    assert mon.on_tick(0) == []
+    statuses = []
+    for k in range(s.T + 1):
+        assert mon.on_tick((k + 3) * step) == []                    # the clock alone: no
+        statuses += mon.on_pose("robot1", *x[k], 0.0, k * step, k * step)
+    assert len(statuses) == s.T + 1
     assert mon.verdict["robustness"] == result.final["robustness"]
-    assert mon.verdict["run_dir"] == str(run_dir)
-    assert mon.on_pose("robot1", *x[-1], 0.0, (s.T + 1) * step, 0) is None   # done
+    assert mon.verdict["run_dir"] == str(run_dir) and mon.verdict["held_samples"] == 0
+    assert mon.on_pose("robot1", *x[-1], 0.0, (s.T + 1) * step, 0) == []   # done
+
+
+def test_a_robot_whose_topic_runs_ahead_does_not_shift_the_others(consensus):
+    """The lockstep does not wait for the monitor: robot1's pose of step 1 can come before
+    robot3's pose of step 0. Step 0 must still be sampled from the poses of step 0."""
+    step = 10 * MS
+    mon = MonitorCore(consensus, {r: "" for r in consensus.robots}, sync=True)
+    mon.on_start(0)
+    p = {k: np.arange(6.0) + 10 * k for k in range(3)}            # the poses of steps 0..2
+
+    def pose(r, k):
+        return mon.on_pose(consensus.robots[r], *p[k][2 * r:2 * r + 2], 0.0, k * step, 0)
+
+    assert pose(0, 0) == [] and pose(1, 0) == []
+    assert pose(0, 1) == [] and pose(1, 1) == [] and pose(0, 2) == []   # robots 1, 2 ahead
+    assert len(pose(2, 0)) == 1                                     # step 0 complete
+    np.testing.assert_array_equal(mon.trace.x[0], p[0])
+    assert len(pose(2, 1)) == 1
+    np.testing.assert_array_equal(mon.trace.x[1], p[1])
+    assert mon.held == 0
+
+
+def test_real_time_monitor_holds_older_poses_and_falls_back_on_the_clock(navigation):
+    step = 50 * MS
+    mon = MonitorCore(navigation, {"robot1": "/robot1/pose"})
+    mon.on_start(0)
+    assert len(mon.on_pose("robot1", 3.0, 0.3, 0.0, 0, 10)) == 1    # step 0 by its stamp
+    assert mon.on_tick(step + 1) == []                              # step 1 still running
+    # a pose stamped in step 3 arrives: steps 1 and 2 repeat the pose of step 0
+    assert len(mon.on_pose("robot1", 3.1, 0.3, 0.0, 3 * step + 5, 3 * step + 9)) == 3
+    np.testing.assert_array_equal(mon.trace.x[1:3, 0], [3.0, 3.0])
+    assert mon.trace.x[3, 0] == 3.1 and mon.held == 2
+    # the poses stop: the clock moves the trace on, repeating the last pose
+    assert len(mon.on_tick(6 * step)) == 2 and mon.trace.step == 5 and mon.held == 4
 
 
 def test_monitor_of_unicycles_uses_the_look_ahead_point(navigation):
     mon = MonitorCore(navigation, {"robot1": "/robot1/pose"}, look_ahead=0.1)
-    mon.on_pose("robot1", 1.0, 2.0, math.pi / 2, 1, 1)
-    np.testing.assert_allclose(mon.state(), [1.0, 2.1], atol=1e-15)
+    mon.on_start(1)
+    assert len(mon.on_pose("robot1", 1.0, 2.0, math.pi / 2, 1, 1)) == 1
+    np.testing.assert_allclose(mon.trace.x[0], [1.0, 2.1], atol=1e-15)
     with pytest.raises(ValueError):
         MonitorCore(navigation, {}, look_ahead=-0.1)
-
-
-def test_real_time_monitor_samples_by_stamps_and_falls_back_on_the_clock(navigation):
-    step = 50 * MS
-    mon = MonitorCore(navigation, {"robot1": "/robot1/pose"})
-    mon.on_start(0)
-    assert mon.on_pose("robot1", 3.0, 0.3, 0.0, 0, 10) is not None      # step 0 by its stamp
-    # a pose stamped in step 1 arrives late, after the clock has entered step 2: it is step 1
-    assert mon.on_tick(step + 1) is None                               # step 0 still running
-    assert mon.on_pose("robot1", 3.1, 0.3, 0.0, step + 5, 2 * step + 1) is not None
-    assert mon.trace.step == 1 and mon.trace.x[1, 0] == 3.1
-    # the poses stop: the clock moves the trace on, holding the last pose
-    assert mon.on_tick(5 * step) is not None and mon.trace.step == 4 and mon.trace.held == 2
-    np.testing.assert_array_equal(mon.trace.x[4], [3.1, 0.3])

@@ -34,7 +34,7 @@ import math
 import numpy as np
 
 from ..scenario import Scenario
-from .timing import PoseBook, StepClock, step_of_poses
+from .timing import StepClock
 from .unicycle import look_ahead_point
 
 
@@ -157,13 +157,19 @@ class MonitorCore:
     """The monitor node without messages: poses and clock in, per-step status and verdict out.
 
     It samples every robot's task point (its pose, or the point ``look_ahead`` ahead of it)
-    once per step. Step ``k``'s sample is taken as soon as every robot has a pose stamped in
-    step ``k`` or later (so a plant that stamps its poses with the step times is sampled
-    exactly); without ``sync`` also once the node's clock has left step ``k`` (so a robot
-    whose poses stop does not stall the monitor). In lockstep (``sync``) only the poses count:
-    the plant's clock may run ahead of the poses the monitor has read. ``on_pose`` and
-    ``on_tick`` return the ``(4, M)`` status of a new step, or None; ``verdict`` is set once
-    the trace is complete.
+    once per step, from the poses' stamps: the sample of step ``k`` takes, for each robot, its
+    newest pose stamped in step ``k`` or before, and is taken once every robot has a pose
+    stamped in step ``k`` or later (so a plant that stamps its poses with the step times is
+    sampled exactly, whatever order the robots' topics arrive in: the monitor does not hold
+    the lockstep back, so the poses of later steps of one robot may come before those of
+    another). Without ``sync`` a step is also sampled once the node's clock has left it, so a
+    robot whose poses stop does not stall the monitor; in lockstep (``sync``) only the poses
+    count, since the plant's clock runs ahead of the poses the monitor has read.
+
+    ``on_pose`` and ``on_tick`` return the ``(4, M)`` status of every step sampled by the
+    event (a list, often empty); ``verdict`` is set once the trace is complete. ``held``
+    counts the samples for which some robot had no pose of that very step (a slower pose
+    stream, or a silent robot): they repeat an older pose.
 
     Parameters
     ----------
@@ -181,58 +187,82 @@ class MonitorCore:
         if not (look_ahead >= 0 and math.isfinite(look_ahead)):
             raise ValueError(f"look_ahead = {look_ahead!r}: expected a finite number >= 0")
         self.scenario = scenario
+        self.topics = dict(topics)
         self.look_ahead = float(look_ahead)
         self.sync = bool(sync)
         self.run_dir = str(run_dir)
         self.clock = StepClock(scenario.dt, scenario.T)
-        # staleness is the controllers' business; the monitor takes the newest pose it has
-        self.poses = PoseBook(scenario.robots, topics, 1e9)
-        self.trace = OnlineMonitor(scenario)
+        self._reset()
+
+    def _reset(self) -> None:
+        self.trace = OnlineMonitor(self.scenario)
         self.verdict: dict | None = None
+        self.held = 0
+        #: per robot, ``[(step, task point)]`` in stamp order, from the last sampled step on
+        self.history: dict[str, list] = {r: [] for r in self.scenario.robots}
 
     def on_start(self, t0_ns: int) -> bool:
         """A start message; a new start begins a new trace."""
         if not self.clock.start(t0_ns):
             return False
-        self.trace = OnlineMonitor(self.scenario)
-        self.verdict = None
+        self._reset()
         return True
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
-                now_ns: int):
-        if robot not in self.scenario.robots:
-            return None
-        self.poses.update(robot, x, y, yaw, stamp_ns, now_ns)
-        return self._sample(self._due_step(now_ns))
+                now_ns: int) -> list:
+        if robot not in self.history or not self.clock.started:
+            return []
+        t = int(stamp_ns) if stamp_ns else int(now_ns)
+        k = -1 if t < self.clock.t0_ns else self.clock.step_of_stamp(t)
+        hist = self.history[robot]
+        if hist and k < hist[-1][0]:
+            return []                                   # out of order
+        hist.append((k, look_ahead_point(x, y, yaw, self.look_ahead)))
+        return self._sample(now_ns)
 
-    def on_tick(self, now_ns: int):
-        return self._sample(self._due_step(now_ns))
+    def on_tick(self, now_ns: int) -> list:
+        return self._sample(now_ns)
 
-    def _due_step(self, now_ns: int) -> int | None:
-        by_poses = step_of_poses(self.clock, self.poses, self.scenario.robots)
-        if self.sync:
-            return by_poses
-        k = self.clock.step_at(now_ns)
-        by_clock = None if k is None or k < 1 else k - 1
-        steps = [k for k in (by_poses, by_clock) if k is not None]
-        return max(steps) if steps else None
+    def state_at(self, k: int) -> tuple[np.ndarray, bool]:
+        """The sample of step ``k``, ``(n,)``, and whether every robot had a pose of step ``k``.
 
-    def state(self) -> np.ndarray:
-        """The task points of all robots now, ``(n,)``; NaN for a robot not seen yet."""
+        Per robot: its newest pose of step ``k`` or before, else its oldest pose, else NaN.
+        """
         x = np.full(self.scenario.n, np.nan)
+        exact = True
         for i, r in enumerate(self.scenario.robots):
-            p = self.poses.poses.get(r)
-            if p is not None:
-                x[2 * i:2 * i + 2] = look_ahead_point(p.x, p.y, p.yaw, self.look_ahead)
-        return x
+            hist = self.history[r]
+            before = [p for step, p in hist if step <= k]
+            if before:
+                x[2 * i:2 * i + 2] = before[-1]
+            elif hist:
+                x[2 * i:2 * i + 2] = hist[0][1]
+            exact = exact and any(step == k for step, _ in hist)
+        return x, exact
 
-    def _sample(self, k):
-        if self.trace.done:
-            return None
-        k = self.clock.next_due(k)
-        if k is None or not self.trace.record(k, self.state()):
-            return None
-        status = self.trace.status()
-        if self.trace.done:
+    def _ready(self, k: int, now_ns: int) -> bool:
+        if all(h and h[-1][0] >= k for h in self.history.values()):
+            return True
+        if self.sync:
+            return False
+        step = self.clock.step_at(now_ns)
+        return step is not None and step > k
+
+    def _sample(self, now_ns: int) -> list:
+        out = []
+        while self.clock.started and not self.trace.done:
+            k = self.trace.filled
+            if not self._ready(k, now_ns):
+                break
+            x, exact = self.state_at(k)
+            self.held += not exact
+            self.trace.record(k, x)
+            for r, hist in self.history.items():    # keep the newest pose of step k or before
+                keep = [i for i, (step, _) in enumerate(hist) if step <= k]
+                if keep:
+                    del hist[:keep[-1]]
+            out.append(self.trace.status())
+        if self.trace.done and self.verdict is None:
             self.verdict = self.trace.verdict(self.run_dir)
-        return status
+            self.verdict["held_samples"] = self.held
+        return out

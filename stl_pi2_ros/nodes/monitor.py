@@ -1,9 +1,9 @@
 """The monitor: the STL robustness of a deployment, online, from the robots' poses.
 
 Subscribes to every robot's pose (as the controllers: ``<robot>.pose_type``, remappable
-topics) and to ``/deploy/start``, samples the task points once per step ``dt`` (when every
-robot's pose of the step is in, or, without ``sync``, once the node's clock has left the step)
-and publishes
+topics) and to ``/deploy/start``, samples the task points once per step ``dt`` from the poses'
+stamps (when every robot's pose of the step is in, or, without ``sync``, once the node's
+clock has left the step; see ``deploy.MonitorCore``) and publishes
 
 * ``/monitor/robustness`` (``std_msgs/Float64MultiArray``) at every step: a ``4 x M`` array,
   row-major, ``layout.dim = [("rho_psi,gamma,rho_max,rho_phi_so_far", 4, 4M),
@@ -122,19 +122,21 @@ class MonitorNode(Node):
     def _on_tick(self) -> None:
         self._publish(self.core.on_tick(self._now()))
 
-    def _publish(self, status) -> None:
-        if status is None:
-            return
-        msg = Float64MultiArray()
-        msg.layout.dim = self._dims
-        msg.data = np.ascontiguousarray(status, dtype=np.float64).ravel().tolist()
-        self._rob_pub.publish(msg)
-        self.published += 1
+    def _publish(self, statuses) -> None:
+        for status in statuses:
+            self._publish_status(status)
         v = self.core.verdict
         if v is not None and self._sent is not v:
             self._sent = v
             self._verdict_pub.publish(String(data=json.dumps(v)))
             self.get_logger().info(f"verdict: {json.dumps(v)}")
+
+    def _publish_status(self, status) -> None:
+        msg = Float64MultiArray()
+        msg.layout.dim = self._dims
+        msg.data = np.ascontiguousarray(status, dtype=np.float64).ravel().tolist()
+        self._rob_pub.publish(msg)
+        self.published += 1
 
 
 def main(args=None) -> int:
