@@ -117,11 +117,10 @@ def test_lockstep_monitor_samples_the_poses_of_each_step(nav_run):
     x, _ = result.trajectory
     mon = MonitorCore(s, {"robot1": "/robot1/pose"}, sync=True, run_dir=str(run_dir))
     step = 50 * MS
-    assert mon.on_pose("robot1", *x[0], 0.0, 0, 0) == []            # before the start
+    assert mon.on_pose("robot1", *x[0], 0.0, 0, 0) == []            # before the start: kept
     mon.on_start(0)
-    assert mon.on_tick(0) == []
-    statuses = []
-    for k in range(s.T + 1):
+    statuses = mon.on_tick(0)                                       # step 0 from it
+    for k in range(1, s.T + 1):
         assert mon.on_tick((k + 3) * step) == []                    # the clock alone: no
         statuses += mon.on_pose("robot1", *x[k], 0.0, k * step, k * step)
     assert len(statuses) == s.T + 1

@@ -193,13 +193,13 @@ class MonitorCore:
         self.run_dir = str(run_dir)
         self.clock = StepClock(scenario.dt, scenario.T)
         self._reset()
+        #: per robot, ``[(stamp_ns, task point)]`` in stamp order (also from before the start)
+        self.history: dict[str, list] = {r: [] for r in self.scenario.robots}
 
     def _reset(self) -> None:
         self.trace = OnlineMonitor(self.scenario)
         self.verdict: dict | None = None
         self.held = 0
-        #: per robot, ``[(step, task point)]`` in stamp order, from the last sampled step on
-        self.history: dict[str, list] = {r: [] for r in self.scenario.robots}
 
     def on_start(self, t0_ns: int) -> bool:
         """A start message; a new start begins a new trace."""
@@ -210,15 +210,20 @@ class MonitorCore:
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
                 now_ns: int) -> list:
-        if robot not in self.history or not self.clock.started:
+        if robot not in self.history:
             return []
         t = int(stamp_ns) if stamp_ns else int(now_ns)
-        k = -1 if t < self.clock.t0_ns else self.clock.step_of_stamp(t)
         hist = self.history[robot]
-        if hist and k < hist[-1][0]:
+        if hist and t < hist[-1][0]:
             return []                                   # out of order
-        hist.append((k, look_ahead_point(x, y, yaw, self.look_ahead)))
+        hist.append((t, look_ahead_point(x, y, yaw, self.look_ahead)))
+        if len(hist) > 4 * self.scenario.T + 16:        # not started for long: keep it bounded
+            del hist[:len(hist) // 2]
         return self._sample(now_ns)
+
+    def _step(self, stamp_ns: int) -> int:
+        """The step of a stamp; -1 before ``t_0``."""
+        return -1 if stamp_ns < self.clock.t0_ns else self.clock.step_of_stamp(stamp_ns)
 
     def on_tick(self, now_ns: int) -> list:
         return self._sample(now_ns)
@@ -232,16 +237,16 @@ class MonitorCore:
         exact = True
         for i, r in enumerate(self.scenario.robots):
             hist = self.history[r]
-            before = [p for step, p in hist if step <= k]
+            before = [p for t, p in hist if self._step(t) <= k]
             if before:
                 x[2 * i:2 * i + 2] = before[-1]
             elif hist:
                 x[2 * i:2 * i + 2] = hist[0][1]
-            exact = exact and any(step == k for step, _ in hist)
+            exact = exact and any(self._step(t) == k for t, _ in hist)
         return x, exact
 
     def _ready(self, k: int, now_ns: int) -> bool:
-        if all(h and h[-1][0] >= k for h in self.history.values()):
+        if all(h and self._step(h[-1][0]) >= k for h in self.history.values()):
             return True
         if self.sync:
             return False
@@ -258,7 +263,7 @@ class MonitorCore:
             self.held += not exact
             self.trace.record(k, x)
             for r, hist in self.history.items():    # keep the newest pose of step k or before
-                keep = [i for i, (step, _) in enumerate(hist) if step <= k]
+                keep = [i for i, (t, _) in enumerate(hist) if self._step(t) <= k]
                 if keep:
                     del hist[:keep[-1]]
             out.append(self.trace.status())
