@@ -97,6 +97,8 @@ class PlantCore:
                                                         yaw[i], look_ahead)
         #: steps taken; the rollout ends at T
         self.t = 0
+        # load (or compile) the kernel now, not within the first step of a real-time rollout
+        self.model.integrate(self.x[None], np.zeros((1, scenario.n)), None)
 
     @property
     def done(self) -> bool:

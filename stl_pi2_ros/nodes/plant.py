@@ -46,6 +46,7 @@ from .deploy_common import (
     FRAME,
     START_QOS,
     TOPIC_START,
+    StepTimer,
     declare_run,
     non_negative,
     one_of,
@@ -152,7 +153,9 @@ class PlantNode(Node):
             cmd_type, f"/{r}/cmd_vel", lambda msg, r=r: self._on_cmd(r, msg), CMD_QOS)
             for r in s.robots]
         self._wall = self.create_timer(TICK, self._on_wall_tick, clock=steady_clock())
-        self._timer = None if self.lockstep else self.create_timer(s.dt, self._on_tick)
+        # real time: the initial poses every dt until t0, then steps in phase with t0
+        self._idle = None if self.lockstep else self.create_timer(s.dt, self._on_idle_tick)
+        self._ticks = StepTimer(self, s.dt, self._on_tick)
         if self.lockstep:
             self._publish_clock(LOCKSTEP_T0)
         self.get_logger().info(
@@ -180,6 +183,8 @@ class PlantNode(Node):
                                f"{self.scenario.dt} s")
         if self.lockstep:
             self._publish_step()
+        else:
+            self._ticks.start_at(t0)
 
     def _on_wall_tick(self) -> None:
         if not self.started:
@@ -223,11 +228,17 @@ class PlantNode(Node):
             self._publish_step()
 
     # ----- real time -------------------------------------------------------------------------
+    def _on_idle_tick(self) -> None:
+        now = self._now()
+        if self.clock.step_at(now) is None:         # before t0: the initial poses
+            self._publish_poses(now)
+        else:
+            self.destroy_timer(self._idle)
+
     def _on_tick(self) -> None:
         now = self._now()
-        k = self.clock.step_at(now) if self.started else None
-        if k is None:                               # before t0: the initial poses
-            self._publish_poses(now)
+        k = self.clock.step_at(now)
+        if k is None:
             return
         while self.core.t < min(k, self.scenario.T):
             self.core.step(self.held.current(now))
