@@ -69,7 +69,8 @@ class RunCache:
         try:
             self.get(value)
         except (ConfigError, OSError) as e:
-            return str(e)
+            # the parameter check names the parameter and the value already
+            return str(e).removeprefix(f"run_dir = {str(value)!r}: ")
         return None
 
     def get(self, value):
