@@ -39,9 +39,9 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
 from .errors import ConfigError
+from .jit import kernel
 from .stl import LINEAR, NORM_LE, predicate_v
 
 LAW_NONE, LAW_PPC, LAW_LIN = 0, 1, 2
@@ -73,7 +73,7 @@ class BaseLaw:
         return LAW_CODES[self.kind]
 
 
-@njit(cache=True)
+@kernel
 def transform_S(xi, beta, xi_c, m, alpha, kappa):
     """Scalar ``S(xi)`` held at ``S(1) = B`` for ``xi > 1`` (see ``funnel``); NaN stays NaN."""
     if xi != xi:
@@ -85,7 +85,7 @@ def transform_S(xi, beta, xi_c, m, alpha, kappa):
     return m + alpha * math.expm1(kappa * xe)
 
 
-@njit(cache=True)
+@kernel
 def ppc_row(x, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
             r_lo, r_hi, h, s, dv, out):
     """PPC command of robots ``[r_lo, r_hi)`` for one state ``x`` at step ``t``.
@@ -152,7 +152,7 @@ def ppc_row(x, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
                     out[2 * r + 1] += cj * w * dv[j, 1]
 
 
-@njit(cache=True)
+@kernel
 def lin_row(x, K, r_lo, r_hi, out):
     """LIN command ``-K x`` for robots ``[r_lo, r_hi)``."""
     n = x.shape[0]
@@ -163,7 +163,7 @@ def lin_row(x, K, r_lo, r_hi, out):
         out[e] = -acc
 
 
-@njit(cache=True)
+@kernel
 def saturate_add_row(u_hat, kff, umax, r_lo, r_hi, out):
     """``out_r = proj_{||.|| <= umax_r}(u_hat_r + kff_r)`` for robots ``[r_lo, r_hi)``."""
     for r in range(r_lo, r_hi):

@@ -24,9 +24,9 @@ fraction of a velocity bound); the file key is ``process_noise.std``.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit
 
 from .errors import ConfigError
+from .jit import kernel
 
 
 def laplacian(n_robots: int, graph) -> np.ndarray:
@@ -63,7 +63,7 @@ def drift_matrix(n_robots: int, coupling: float, graph) -> np.ndarray:
     return -coupling * np.kron(laplacian(n_robots, graph), np.eye(2))
 
 
-@njit(cache=True)
+@kernel
 def euler_row(x, u, w, dt, F, has_drift, out):
     """One Euler step of one rollout: ``out = x + dt (F x + u + w)``; ``w`` may be empty."""
     n = x.shape[0]

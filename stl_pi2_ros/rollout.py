@@ -21,15 +21,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from .control_laws import LAW_LIN, LAW_PPC, lin_row, ppc_row, saturate_add_row
 from .dynamics import euler_row
 from .errors import ShapeError
+from .jit import kernel
 from .stl import FlatPredicates
 
 
-@njit(cache=True)
+@kernel
 def _command_row(x, t, kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
                  tparams, mix, umax, r_lo, r_hi, h, s, dv, u_hat, out):
     if law == LAW_PPC:
@@ -43,7 +44,7 @@ def _command_row(x, t, kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max
     saturate_add_row(u_hat, kff, umax, r_lo, r_hi, out)
 
 
-@njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def _rollout_kernel(x0, kff, noise, dt, F, has_drift, law, K, kind, W, C, Rr, A, sub_start,
                     gamma, rho_max, tparams, mix, umax, xs, us):
     B, T, n = kff.shape
@@ -65,7 +66,7 @@ def _rollout_kernel(x0, kff, noise, dt, F, has_drift, law, K, kind, W, C, Rr, A,
             euler_row(xs[b, t], us[b, t], w, dt, F, has_drift, xs[b, t + 1])
 
 
-@njit(cache=True)
+@kernel
 def _commands_kernel(x, t, kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
                      tparams, mix, umax, r_lo, r_hi, out):
     B, n = x.shape
@@ -82,7 +83,7 @@ def _commands_kernel(x, t, kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho
             out[b, e - 2 * r_lo] = full[e]
 
 
-@njit(cache=True)
+@kernel
 def _integrate_kernel(x, u, noise, dt, F, has_drift, out):
     B = x.shape[0]
     has_noise = noise.shape[0] == B

@@ -57,9 +57,10 @@ import re
 from dataclasses import dataclass, field
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
 from .errors import ConfigError, ShapeError
+from .jit import kernel
 
 #: predicate kinds, as integer codes used by the compiled kernels
 NORM_LE, NORM_GE, LINEAR = 0, 1, 2
@@ -498,7 +499,7 @@ class FlatPredicates:
                    sub_start=starts.astype(np.int64))
 
 
-@njit(cache=True, inline="always")
+@kernel(inline="always")
 def predicate_v(x, j, W, C):
     """``v_j(x) = sum_r W[j, r] p_r - C[j]`` of one state ``x (n,)`` as ``(v_x, v_y)``.
 
@@ -514,7 +515,7 @@ def predicate_v(x, j, W, C):
     return vx, vy
 
 
-@njit(cache=True)
+@kernel
 def predicate_value(x, j, kind, W, C, Rr, A):
     """``h_j(x)`` of one state ``x (n,)``, the same arithmetic as the PPC kernel."""
     vx, vy = predicate_v(x, j, W, C)
@@ -527,7 +528,7 @@ def predicate_value(x, j, kind, W, C, Rr, A):
     return d - Rr[j]
 
 
-@njit(cache=True, parallel=True)
+@kernel(parallel=True)
 def _psi_kernel(x, kind, W, C, Rr, A, sub_start, out):
     B, S, _ = x.shape
     M = sub_start.shape[0] - 1

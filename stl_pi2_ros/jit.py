@@ -1,0 +1,116 @@
+"""The one decorator of the compiled kernels: ``numba.njit`` with a cache keyed on the sources.
+
+numba's ``cache=True`` keys a cached kernel on the source file *that defines it* (its
+modification time and size). A kernel compiles its callees into itself, so when a helper in
+another module changes (``stl.predicate_v``, inlined by the PPC and rollout kernels) the
+caller's cache entry still looks valid and numba loads stale machine code. ``kernel`` puts the
+cache of every kernel of this package in a directory named after a hash of the sources of all
+modules that hold kernels, so any edit of any of them selects a fresh, empty cache directory
+and everything is compiled again.
+
+Where the directory lives (``CACHE_DIR``):
+
+* ``$NUMBA_CACHE_DIR/stl_pi2_ros-<hash>`` if the user set ``NUMBA_CACHE_DIR``;
+* else ``stl_pi2_ros/__pycache__/numba-<hash>`` if the package folder is writable (older
+  ``numba-*`` siblings are removed, as they can never be used again);
+* else ``$XDG_CACHE_HOME/stl_pi2_ros/numba-<hash>`` (``~/.cache``).
+
+Threads: the parallel kernels (``parallel=True``, ``prange``) run on ``numba``'s thread pool
+and honour ``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; ``limit_threads`` sets both
+numba's and the BLAS thread count in one call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import shutil
+from pathlib import Path
+
+import numba
+from numba.core import config as _numba_config
+
+PACKAGE_DIR = Path(__file__).resolve().parent
+
+
+def source_hash(package_dir: Path = PACKAGE_DIR) -> str:
+    """SHA-256 (16 hex digits) of every module of the package that uses numba.
+
+    A module counts if its text contains ``numba`` or this module's decorator; the hash covers
+    the relative path and the bytes of each, in sorted order.
+    """
+    h = hashlib.sha256()
+    for path in sorted(package_dir.rglob("*.py")):
+        data = path.read_bytes()
+        if b"numba" in data or b"from .jit import" in data or b"from ..jit import" in data:
+            h.update(str(path.relative_to(package_dir)).encode() + b"\0")
+            h.update(hashlib.sha256(data).digest())
+    return h.hexdigest()[:16]
+
+
+def _writable(d: Path) -> bool:
+    try:
+        d.mkdir(parents=True, exist_ok=True)
+    except OSError:
+        return False
+    return os.access(d, os.W_OK | os.X_OK)
+
+
+def cache_dir(digest: str) -> Path:
+    """The cache directory for sources of hash ``digest`` (see the module docstring)."""
+    user = os.environ.get("NUMBA_CACHE_DIR")
+    if user:
+        return Path(user) / f"stl_pi2_ros-{digest}"
+    pycache = PACKAGE_DIR / "__pycache__"
+    if _writable(pycache):
+        for old in pycache.glob("numba-*"):
+            if old.name != f"numba-{digest}":
+                shutil.rmtree(old, ignore_errors=True)
+        return pycache / f"numba-{digest}"
+    xdg = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return xdg / "stl_pi2_ros" / f"numba-{digest}"
+
+
+SOURCE_HASH = source_hash()
+CACHE_DIR = cache_dir(SOURCE_HASH)
+
+
+@contextlib.contextmanager
+def _cache_dir_set():
+    # numba picks a function's cache locator when it is decorated; setting CACHE_DIR only
+    # for that moment leaves the cache of any other numba user alone
+    before = _numba_config.CACHE_DIR
+    _numba_config.CACHE_DIR = str(CACHE_DIR)
+    try:
+        yield
+    finally:
+        _numba_config.CACHE_DIR = before
+
+
+def kernel(fn=None, **options):
+    """``numba.njit(cache=True, **options)`` with the cache in ``CACHE_DIR``.
+
+    Use as ``@kernel`` or ``@kernel(parallel=True)``.
+    """
+    def wrap(f):
+        with _cache_dir_set():
+            return numba.njit(cache=True, **options)(f)
+
+    return wrap if fn is None else wrap(fn)
+
+
+def limit_threads(n: int):
+    """Run the kernels on ``n`` threads and BLAS on one: ``numba.set_num_threads(n)`` plus a
+    process-wide threadpoolctl BLAS limit (when threadpoolctl is installed).
+
+    Call it once per worker process when several trainings share the cores (one training per
+    core: ``limit_threads(1)``). ``n`` must not exceed ``NUMBA_NUM_THREADS`` (the pool size,
+    by default the core count).
+    """
+    numba.set_num_threads(int(n))
+    try:
+        from threadpoolctl import threadpool_limits
+    except ImportError:            # pragma: no cover
+        return
+    threadpool_limits(limits=1, user_api="blas")

@@ -1,0 +1,77 @@
+"""The numba cache follows every edit of the kernel sources, inlined helpers included."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numba
+import pytest
+
+import stl_pi2_ros
+from stl_pi2_ros import control_laws, dynamics, jit, rollout, stl
+
+PKG = Path(stl_pi2_ros.__file__).resolve().parent
+
+# one PPC command through control_laws.ppc_row, which inlines stl.predicate_v: a linear
+# predicate h = v_x - 0 at x = 0 gives xi = (1 - h) / 2 = 0.5 and u_x = S(xi) = xi
+PROBE = """
+import numpy as np
+from stl_pi2_ros import control_laws as cl, jit
+out = np.zeros(2)
+cl.ppc_row(np.zeros(2), 0, np.array([2]), np.ones((1, 1)), np.zeros((1, 2)), np.zeros(1),
+           np.array([[1.0, 0.0]]), np.array([0, 1]), np.array([[-1.0]]), np.ones(1),
+           np.array([[1.0, 1.0, 0.0, 0.0, 1.0]]), np.ones(1), 0, 1, np.empty(1), np.empty(1),
+           np.empty((1, 2)), out)
+hits = sum(cl.ppc_row.stats.cache_hits.values())
+print(out[0], hits, jit.CACHE_DIR)
+"""
+
+
+def _kernels(module):
+    return [v for v in vars(module).values() if isinstance(v, numba.core.dispatcher.Dispatcher)]
+
+
+def test_every_kernel_caches_in_the_hashed_directory():
+    found = [k for m in (stl, control_laws, dynamics, rollout) for k in _kernels(m)]
+    assert len(found) >= 10
+    for k in found:
+        assert Path(k.stats.cache_path).is_relative_to(jit.CACHE_DIR), k
+
+
+def test_source_hash_changes_with_any_kernel_module(tmp_path):
+    copy = tmp_path / "stl_pi2_ros"
+    shutil.copytree(PKG, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = jit.source_hash(copy)
+    assert before == jit.SOURCE_HASH
+    (copy / "cli.py").write_text((copy / "cli.py").read_text() + "\n# not a kernel module\n")
+    assert jit.source_hash(copy) == before
+    stl_py = copy / "stl.py"
+    stl_py.write_text(stl_py.read_text().replace("vx = -C[j, 0]", "vx = 0.5 - C[j, 0]"))
+    assert jit.source_hash(copy) != before
+
+
+def _probe(root: Path):
+    env = {"PATH": "/usr/bin:/bin", "PYTHONPATH": str(root), "HOME": str(root)}
+    r = subprocess.run([sys.executable, "-c", PROBE], cwd=root, env=env, capture_output=True,
+                       text=True, timeout=600)
+    assert r.returncode == 0, r.stderr
+    value, hits, cache = r.stdout.split()
+    return float(value), int(hits), Path(cache)
+
+
+@pytest.mark.slow
+def test_editing_an_inlined_helper_recompiles_its_callers(tmp_path):
+    """Compile, edit ``stl.predicate_v`` (inlined into ``control_laws.ppc_row``), run again."""
+    shutil.copytree(PKG, tmp_path / "stl_pi2_ros", ignore=shutil.ignore_patterns("__pycache__"))
+    value, hits, cache1 = _probe(tmp_path)
+    assert (value, hits) == (0.5, 0)
+    assert cache1.is_relative_to(tmp_path) and cache1.is_dir()
+    assert _probe(tmp_path) == (0.5, 1, cache1)               # the cache is used
+    stl_py = tmp_path / "stl_pi2_ros" / "stl.py"
+    text = stl_py.read_text()
+    assert text.count("vx = -C[j, 0]") == 1
+    stl_py.write_text(text.replace("vx = -C[j, 0]", "vx = 0.5 - C[j, 0]"))
+    value, hits, cache2 = _probe(tmp_path)                    # h = 0.5: xi = 0.25
+    assert (value, hits) == (0.25, 0) and cache2 != cache1
+    assert not cache1.exists()                                # the stale cache is gone
