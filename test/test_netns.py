@@ -1,0 +1,197 @@
+"""tools/netns_graph.sh: the node graph with every node in a network namespace of its own.
+
+The dry-run tests need neither root nor ROS. The others run the script for real: they need
+root, ``ip`` (iproute2), rclpy and ``ros2 run stl_pi2_ros`` (a built, sourced package with
+rmw_cyclonedds_cpp), and skip otherwise, naming what is missing.
+"""
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "tools" / "netns_graph.sh"
+#: ROS_DOMAIN_ID inside the namespaces (they are isolated; any id would do)
+DOMAIN = 63
+
+
+def script_env():
+    """This interpreter's ``python3`` first on PATH: the one the script and the nodes use."""
+    env = dict(os.environ)
+    env["PATH"] = os.pathsep.join([str(Path(sys.executable).parent), env.get("PATH", "")])
+    return env
+
+
+def run_script(*args, timeout=60):
+    return subprocess.run(["bash", str(SCRIPT), *map(str, args)], capture_output=True,
+                          text=True, env=script_env(), timeout=timeout)
+
+
+# ----- without root: the node list --------------------------------------------------------------
+def test_dry_run_starts_one_controller_per_robot_of_the_scenario(config_dir, tmp_path):
+    r = run_script("--dry-run", "--scenario", config_dir / "consensus.yaml", "--out",
+                   tmp_path / "run", "--iterations", 2, "--samples", 8, "--seed", 4,
+                   "--param", "learning:=robots", "--", "-p", "record_every:=-1")
+    assert r.returncode == 0, r.stderr
+    lines = r.stdout.splitlines()[1:]
+    roles = [line.split()[0] for line in lines]
+    assert roles == ["simulator", "robot1", "robot2", "robot3", "learner"]
+    addresses = [line.split()[1].rstrip(":") for line in lines]
+    assert len(set(addresses)) == 5 and all(a.startswith("10.231.7.") for a in addresses)
+    for line in lines:                      # every node: the same scenario, the shared param
+        assert f"scenario:={config_dir / 'consensus.yaml'}" in line
+        assert "-p learning:=robots" in line
+        assert ("record_every:=-1" in line) == line.startswith("learner")
+    assert "-r __ns:=/robot2 -p robot:=robot2" in lines[2]
+    learner = lines[-1]
+    for p in ("run_id:=1", f"out_dir:={tmp_path / 'run'}", "seed:=4", "iterations:=2",
+              "samples:=8"):
+        assert f"-p {p}" in learner
+    assert not (tmp_path / "run").exists()          # a dry run creates nothing
+
+
+def test_dry_run_follows_the_robots_and_the_shards(config_dir):
+    r = run_script("--dry-run", "--scenario", config_dir / "navigation.yaml", "--shards", 2)
+    assert r.returncode == 0, r.stderr
+    roles = [line.split()[0] for line in r.stdout.splitlines()[1:]]
+    assert roles == ["shard_0-simulator", "shard_0-robot1", "shard_1-simulator",
+                     "shard_1-robot1", "learner"]
+    assert "-p shards:=2" in r.stdout.splitlines()[-1]
+
+
+def test_a_node_list_from_a_file(config_dir, tmp_path):
+    nodes = tmp_path / "nodes.txt"
+    nodes.write_text("# a comment\nsim simulator\n\nr1 controller -r __ns:=/robot1\n"
+                     "learner learner -p deploy:=false\n")
+    r = run_script("--dry-run", "--scenario", config_dir / "consensus.yaml", "--nodes", nodes)
+    assert r.returncode == 0, r.stderr
+    assert [line.split()[0] for line in r.stdout.splitlines()[1:]] == ["sim", "r1", "learner"]
+    nodes.write_text("sim simulator\n")
+    r = run_script("--dry-run", "--scenario", config_dir / "consensus.yaml", "--nodes", nodes)
+    assert r.returncode == 2 and "no role 'learner'" in r.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--samples", "many"], "--samples = 'many'"),
+    (["--subnet", "8.8.8"], "private /24"),
+    (["--domain-id", "300"], "--domain-id = '300'"),
+    (["--frobnicate"], "unknown option '--frobnicate'"),
+    (["--scenario", "nowhere.yaml"], "nowhere.yaml"),
+])
+def test_bad_options_are_refused(args, words):
+    r = run_script("--dry-run", *args)
+    assert r.returncode == 2 and words in r.stderr, r.stderr
+
+
+# ----- as root, for real --------------------------------------------------------------------------
+def _requirements() -> str | None:
+    if os.geteuid() != 0:
+        return "needs root (network namespaces)"
+    if shutil.which("ip") is None:
+        return "needs ip (iproute2)"
+    try:
+        import rclpy  # noqa: F401
+    except ImportError:
+        return "needs rclpy (source ROS 2 Jazzy)"
+    if shutil.which("ros2") is None:
+        return "needs ros2 on PATH"
+    for pkg in ("stl_pi2_ros", "rmw_cyclonedds_cpp"):
+        if subprocess.run(["ros2", "pkg", "prefix", pkg], capture_output=True).returncode:
+            return f"needs the ROS package {pkg} (build and source the workspace)"
+    return None
+
+
+@pytest.fixture(scope="module")
+def netns():
+    reason = _requirements()
+    if reason:
+        pytest.skip(reason)
+
+
+def namespaces_of(pid: int) -> list[str]:
+    out = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    return [line.split()[0] for line in out.splitlines() if line.startswith(f"stlpi2-{pid}-")]
+
+
+def start(*args, domain=DOMAIN):
+    return subprocess.Popen(["bash", str(SCRIPT), "--domain-id", str(domain), *map(str, args)],
+                            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            env=script_env())
+
+
+def without(entry: dict, *keys) -> dict:
+    return {k: v for k, v in entry.items() if k not in keys}
+
+
+@pytest.mark.slow
+def test_training_across_namespaces_equals_one_host(netns, config_dir, tmp_path):
+    import stl_pi2_ros
+    from stl_pi2_ros.cli import main as cli
+
+    scenario = config_dir / "consensus.yaml"
+    t0 = time.perf_counter()
+    p = start("--scenario", scenario, "--out", tmp_path / "netns", "--seed", 0,
+              "--iterations", 2, "--samples", 8, "--keep-logs")
+    out, _ = p.communicate(timeout=600)
+    wall = time.perf_counter() - t0
+    assert p.returncode == 0, out[-4000:]
+    assert namespaces_of(p.pid) == [], out[-2000:]
+    print(f"across namespaces: {wall:.1f} s")
+
+    assert cli(["train", str(scenario), "--seed", "0", "--iterations", "2", "--samples", "8",
+                "--out", str(tmp_path / "one"), "--quiet"]) == 0
+    reference = stl_pi2_ros.train(stl_pi2_ros.load_scenario(scenario), seed=0, iterations=2,
+                                  samples=8)
+    got = np.load(tmp_path / "netns" / "theta.npz")
+    one = np.load(tmp_path / "one" / "theta.npz")
+    assert sorted(got.files) == sorted(one.files)
+    for k in one.files:
+        np.testing.assert_array_equal(got[k], one[k], err_msg=k)
+    np.testing.assert_array_equal(got["theta_next"], reference.theta)
+
+    summary = json.loads((tmp_path / "netns" / "summary.json").read_text())
+    expected = json.loads((tmp_path / "one" / "summary.json").read_text())
+    assert summary["status"] == "finished"
+    assert ([without(e, "wall_s") for e in summary["history"]]
+            == [without(e, "wall_s") for e in expected["history"]]
+            == [without(e, "wall_s") for e in reference.history])
+    assert without(summary, "history", "scenario_file") == without(expected, "history",
+                                                                   "scenario_file")
+    logs = tmp_path / "netns" / "logs"
+    assert {f.name for f in logs.glob("*.log")} == {
+        "simulator.log", "robot1.log", "robot2.log", "robot3.log", "learner.log"}
+    assert "<AllowMulticast>false</AllowMulticast>" in (
+        logs / "learner.cyclonedds.xml").read_text()
+
+
+def test_a_failing_learner_fails_the_script_and_leaves_nothing(netns, config_dir, tmp_path):
+    p = start("--scenario", config_dir / "consensus.yaml", "--out", tmp_path / "run",
+              "--", "-p", "samples:=1", domain=DOMAIN + 1)
+    out, _ = p.communicate(timeout=180)
+    assert p.returncode == 2, out[-3000:]                  # the learner refuses N = 1
+    assert "samples" in out
+    assert namespaces_of(p.pid) == []
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_graph_and_leaves_nothing(netns, config_dir, tmp_path):
+    p = start("--scenario", config_dir / "consensus.yaml", "--out", tmp_path / "run",
+              "--iterations", 50, "--samples", 8, domain=DOMAIN + 2)
+    deadline = time.monotonic() + 120
+    while not (tmp_path / "run" / "summary.json").exists() and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert p.poll() is None, p.communicate()[0][-3000:]
+    p.send_signal(signal.SIGINT)
+    out, _ = p.communicate(timeout=60)
+    assert p.returncode == 130, out[-3000:]
+    assert namespaces_of(p.pid) == []
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "interrupted", out[-3000:]

@@ -1,0 +1,328 @@
+#!/usr/bin/env bash
+# Run the node graph with every node on a "host" of its own: one Linux network namespace per
+# node, linked by veth pairs to a bridge in a namespace of its own, Cyclone DDS finding its
+# peers by unicast (multicast off). The same setup as several machines on one LAN.
+#
+#   sudo -E tools/netns_graph.sh [options] [-- EXTRA_LEARNER_ROS_ARGS...]
+#
+# Needs root, iproute2, a sourced ROS 2 Jazzy with rmw_cyclonedds_cpp and a built (sourced)
+# stl_pi2_ros; the `python3` on PATH runs the nodes and must import numba etc.
+#
+# Options:
+#   --out DIR           run directory of the learner (default runs/netns-<scenario>-s<seed>)
+#   --scenario FILE     a path, or a file in the package's config/ (default consensus.yaml)
+#   --params-file FILE  node parameters for every node (default: none; the nodes' defaults)
+#   --iterations K, --samples N, --seed S    the learner's parameters (default: the scenario's)
+#   --run-id ID         the learner's run_id (default 1: a fixed id, deterministic messages)
+#   --param NAME:=VALUE a parameter for every node, e.g. --param learning:=robots (repeatable)
+#   --ros-arg ARG       a raw ROS argument for every node (repeatable)
+#   --shards S          S simulators, each with its own controllers, in /shard_<k> (k = 0..S-1);
+#                       the learner gets -p shards:=S (issue 7 part 3; S = 1 is today's graph)
+#   --nodes FILE        the node list, one line per node: ROLE EXECUTABLE [ROS-ARGS...]
+#                       (a ROLE `learner` is required; `#` starts a comment); overrides
+#                       the list made from the scenario's robots and --shards
+#   --domain-id D       ROS_DOMAIN_ID inside the namespaces (default 0)
+#   --subnet A.B.C      the private /24 of the namespaces (default 10.231.7)
+#   --keep-logs         keep every node's output, ROS log and Cyclone XML in DIR/logs/
+#   --dry-run           print the node list and each node's command, then exit (no root needed)
+#   --timeout SEC       kill the graph if the learner has not exited after SEC (default: none)
+#   -- ARGS...          extra ROS arguments for the learner only (e.g. -p record_every:=-1)
+#
+# Exit code: the learner's (0 finished, 1 failed, 130 interrupted); 2 for bad usage or a
+# missing requirement; 3 if something the script created was left behind; 124 on --timeout.
+# Whatever happens (success, failure, Ctrl-C, SIGTERM), the nodes are stopped and every
+# namespace and link the script created is deleted. It touches no other interface or namespace.
+set -uo pipefail
+
+die() { echo "netns_graph: $*" >&2; exit 2; }
+log() { echo "netns_graph: $*" >&2; }
+
+# ----- options ----------------------------------------------------------------------------------
+OUT="" SCENARIO="consensus.yaml" PARAMS_FILE="" ITERATIONS="" SAMPLES="" SEED="" RUN_ID=1
+SHARDS=1 NODES_FILE="" DOMAIN_ID=0 SUBNET="10.231.7" KEEP_LOGS=0 DRY_RUN=0 TIMEOUT=""
+ALL_ARGS=() LEARNER_ARGS=()
+need() { [[ $# -ge 2 ]] || die "$1 needs a value"; }
+while [[ $# -gt 0 ]]; do
+    case "$1" in
+        --out) need "$@"; OUT=$2; shift 2 ;;
+        --scenario) need "$@"; SCENARIO=$2; shift 2 ;;
+        --params-file) need "$@"; PARAMS_FILE=$2; shift 2 ;;
+        --iterations) need "$@"; ITERATIONS=$2; shift 2 ;;
+        --samples) need "$@"; SAMPLES=$2; shift 2 ;;
+        --seed) need "$@"; SEED=$2; shift 2 ;;
+        --run-id) need "$@"; RUN_ID=$2; shift 2 ;;
+        --param) need "$@"; ALL_ARGS+=(-p "$2"); shift 2 ;;
+        --ros-arg) need "$@"; ALL_ARGS+=("$2"); shift 2 ;;
+        --shards) need "$@"; SHARDS=$2; shift 2 ;;
+        --nodes) need "$@"; NODES_FILE=$2; shift 2 ;;
+        --domain-id) need "$@"; DOMAIN_ID=$2; shift 2 ;;
+        --subnet) need "$@"; SUBNET=$2; shift 2 ;;
+        --timeout) need "$@"; TIMEOUT=$2; shift 2 ;;
+        --keep-logs) KEEP_LOGS=1; shift ;;
+        --dry-run) DRY_RUN=1; shift ;;
+        --) shift; LEARNER_ARGS=("$@"); break ;;
+        -h|--help) sed -n '2,/^set -uo/p' "$0" | sed '$d; s/^# \{0,1\}//'; exit 0 ;;
+        *) die "unknown option '$1' (see --help)" ;;
+    esac
+done
+
+is_uint() { [[ $1 =~ ^[0-9]+$ ]]; }
+for pair in "iterations:$ITERATIONS" "samples:$SAMPLES" "seed:$SEED"; do
+    v=${pair#*:}
+    [[ -z $v ]] || is_uint "$v" || die "--${pair%%:*} = '$v': expected a non-negative integer"
+done
+is_uint "$RUN_ID" && ((RUN_ID >= 1)) || die "--run-id = '$RUN_ID': expected an integer >= 1"
+is_uint "$SHARDS" && ((SHARDS >= 1)) || die "--shards = '$SHARDS': expected an integer >= 1"
+is_uint "$DOMAIN_ID" && ((DOMAIN_ID <= 232)) || die "--domain-id = '$DOMAIN_ID': expected 0..232"
+[[ $SUBNET =~ ^(10|172|192)\.[0-9]{1,3}\.[0-9]{1,3}$ ]] \
+    || die "--subnet = '$SUBNET': expected the first three octets of a private /24, e.g. 10.231.7"
+[[ -z $TIMEOUT ]] || is_uint "$TIMEOUT" || die "--timeout = '$TIMEOUT': expected seconds"
+[[ -z $PARAMS_FILE || -f $PARAMS_FILE ]] || die "--params-file '$PARAMS_FILE': no such file"
+[[ -z $PARAMS_FILE ]] || PARAMS_FILE=$(realpath "$PARAMS_FILE")
+
+# ----- the node list (from a file, or from the scenario's robots below) --------------------
+ROLES=() EXES=() NODE_ARGS=()     # NODE_ARGS[i]: the node's own ROS args, one string, unquoted
+if [[ -n $NODES_FILE ]]; then
+    [[ -f $NODES_FILE ]] || die "--nodes '$NODES_FILE': no such file"
+    while read -r role exe rest; do
+        [[ -z $role || $role == \#* ]] && continue
+        [[ $role =~ ^[A-Za-z0-9_]+([-.][A-Za-z0-9_]+)*$ ]] \
+            || die "--nodes: role '$role': expected letters, digits, '_', '-' and '.'"
+        [[ -n $exe ]] || die "--nodes: role '$role' has no executable"
+        ROLES+=("$role") EXES+=("$exe") NODE_ARGS+=("${rest%%#*}")
+    done <"$NODES_FILE"
+    [[ " ${ROLES[*]} " == *" learner "* ]] || die "--nodes '$NODES_FILE' has no role 'learner'"
+fi
+
+# ----- the scenario ---------------------------------------------------------------------------
+if [[ -f $SCENARIO ]]; then
+    SCENARIO=$(realpath "$SCENARIO")
+else
+    command -v ros2 >/dev/null \
+        || die "--scenario '$SCENARIO': no such file (and no ros2 on PATH to look in the package's config/)"
+    prefix=$(ros2 pkg prefix stl_pi2_ros 2>/dev/null) \
+        || die "ros2 does not find the package stl_pi2_ros: build it and source its install/"
+    for cand in "$prefix/share/stl_pi2_ros/config/$SCENARIO" \
+                "$prefix/share/stl_pi2_ros/config/$SCENARIO.yaml"; do
+        [[ -f $cand ]] && { SCENARIO=$cand; break; }
+    done
+    [[ -f $SCENARIO ]] || die "--scenario '$SCENARIO': no such file, nor in $prefix/share/stl_pi2_ros/config"
+fi
+# name and robots through the package itself, so the list follows the scenario file
+read -r SCEN_NAME ROBOTS < <(python3 -c '
+import sys
+from stl_pi2_ros import load_scenario
+s = load_scenario(sys.argv[1])
+print(s.name, *s.robots)' "$SCENARIO") \
+    || die "cannot read the robots of $SCENARIO with the python3 on PATH ($(command -v python3))"
+read -r -a ROBOTS <<<"$ROBOTS"
+[[ -n $OUT ]] || OUT="runs/netns-$SCEN_NAME-s${SEED:-0}"
+OUT=$(realpath -m "$OUT")
+
+if [[ -z $NODES_FILE ]]; then
+    for ((k = 0; k < SHARDS; k++)); do
+        if ((SHARDS == 1)); then ns="" tag=""; else ns="/shard_$k" tag="shard_$k-"; fi
+        ROLES+=("${tag}simulator") EXES+=(simulator)
+        NODE_ARGS+=("${ns:+-r __ns:=$ns}")
+        for robot in "${ROBOTS[@]}"; do
+            ROLES+=("$tag$robot") EXES+=(controller)
+            NODE_ARGS+=("-r __ns:=$ns/$robot -p robot:=$robot -p use_sim_time:=true")
+        done
+    done
+    ROLES+=(learner) EXES+=(learner)
+    NODE_ARGS+=("-p use_sim_time:=true$( ((SHARDS > 1)) && echo " -p shards:=$SHARDS")")
+fi
+LEARNER=-1
+for i in "${!ROLES[@]}"; do [[ ${ROLES[$i]} == learner ]] && LEARNER=$i; done
+((LEARNER >= 0)) || die "the node list has no role 'learner'"
+((${#ROLES[@]} <= 250)) || die "${#ROLES[@]} nodes: at most 250 fit the /24"
+learner_own=(-p "run_id:=$RUN_ID" -p "out_dir:=$OUT")
+[[ -z $SEED ]] || learner_own+=(-p "seed:=$SEED")
+[[ -z $ITERATIONS ]] || learner_own+=(-p "iterations:=$ITERATIONS")
+[[ -z $SAMPLES ]] || learner_own+=(-p "samples:=$SAMPLES")
+
+# the full command of node i, in CMD
+command_of() {
+    local i=$1 own
+    read -r -a own <<<"${NODE_ARGS[$i]}"
+    CMD=(ros2 run stl_pi2_ros "${EXES[$i]}" --ros-args)
+    [[ -z $PARAMS_FILE ]] || CMD+=(--params-file "$PARAMS_FILE")
+    CMD+=(-p "scenario:=$SCENARIO" "${own[@]}" "${ALL_ARGS[@]}")
+    ((i != LEARNER)) || CMD+=("${learner_own[@]}" "${LEARNER_ARGS[@]}")
+}
+address_of() { echo "$SUBNET.$(($1 + 1))"; }
+
+if ((DRY_RUN)); then
+    echo "scenario $SCEN_NAME ($SCENARIO), robots ${ROBOTS[*]}, ${#ROLES[@]} nodes, out $OUT"
+    for i in "${!ROLES[@]}"; do
+        command_of "$i"
+        printf '%s %s:' "${ROLES[$i]}" "$(address_of "$i")"
+        printf ' %q' "${CMD[@]}"
+        echo
+    done
+    exit 0
+fi
+
+# ----- requirements -----------------------------------------------------------------------------
+(($(id -u) == 0)) || die "needs root (network namespaces): run it with sudo -E"
+command -v ip >/dev/null || die "no 'ip': install iproute2"
+command -v ros2 >/dev/null || die "no ros2 on PATH: source ROS 2 Jazzy and the package"
+ros2 pkg prefix stl_pi2_ros >/dev/null 2>&1 || die "ros2 does not find stl_pi2_ros: build and source it"
+ros2 pkg prefix rmw_cyclonedds_cpp >/dev/null 2>&1 || die "rmw_cyclonedds_cpp is not installed"
+mkdir -p "$OUT" || die "cannot create --out '$OUT'"
+
+# ----- teardown, armed before anything is created ------------------------------------------------
+PREFIX="stlpi2-$$"
+BRIDGE_NS="$PREFIX-bridge"
+WORK=$(mktemp -d "/tmp/$PREFIX.XXXXXX") || die "mktemp failed"
+CREATED=()        # namespaces this script has created, in order
+PIDS=()           # PIDS[i]: node i's process (leader of its own session and process group)
+STATUS=""         # exit code decided so far
+TORN_DOWN=0
+TIMER=""          # the --timeout watcher
+
+stop_nodes() {
+    local pid alive t
+    for pid in "${PIDS[@]}"; do [[ -n $pid ]] && kill -TERM -- "-$pid" 2>/dev/null; done
+    for ((t = 0; t < 100; t++)); do        # 10 s for the learner to close its run directory
+        alive=0
+        for pid in "${PIDS[@]}"; do [[ -n $pid ]] && kill -0 -- "-$pid" 2>/dev/null && alive=1; done
+        ((alive)) || break
+        sleep 0.1
+    done
+    for pid in "${PIDS[@]}"; do
+        if [[ -n $pid ]] && kill -0 -- "-$pid" 2>/dev/null; then
+            log "process group $pid did not stop after SIGTERM: SIGKILL"
+            kill -KILL -- "-$pid" 2>/dev/null
+        fi
+    done
+    for pid in "${PIDS[@]}"; do [[ -n $pid ]] && wait "$pid" 2>/dev/null; done
+    wait 2>/dev/null        # the tee of the learner's output
+}
+
+teardown() {
+    ((TORN_DOWN)) && return
+    TORN_DOWN=1
+    trap '' INT TERM HUP USR1
+    [[ -z $TIMER ]] || kill "$TIMER" 2>/dev/null
+    stop_nodes
+    local i ns left
+    for i in "${!PIDS[@]}"; do ip -n "$BRIDGE_NS" link del "v$i" 2>/dev/null; done
+    ip -n "$BRIDGE_NS" link del br0 2>/dev/null
+    for ((i = ${#CREATED[@]} - 1; i >= 0; i--)); do
+        ns=${CREATED[$i]}
+        ip netns pids "$ns" 2>/dev/null | xargs -r kill -KILL 2>/dev/null
+        ip netns del "$ns" 2>/dev/null || log "could not delete namespace $ns"
+    done
+    if ((KEEP_LOGS)); then
+        mkdir -p "$OUT/logs" && cp -r "$WORK/." "$OUT/logs/" && log "logs in $OUT/logs"
+    elif [[ ${STATUS:-1} != 0 ]]; then
+        for f in "$WORK"/*.log; do
+            [[ -f $f ]] || continue
+            echo "----- last lines of $(basename "$f" .log) -----" >&2
+            tail -n 15 "$f" >&2
+        done
+    fi
+    rm -rf "$WORK"
+    left=$(ip netns list 2>/dev/null | awk '{print $1}' | grep -F -- "$PREFIX-" || true)
+    if [[ -n $left ]]; then
+        log "left behind: $left"
+        STATUS=3
+    fi
+}
+on_exit() { local rc=$?; [[ -n $STATUS ]] || STATUS=$rc; teardown; exit "$STATUS"; }
+on_signal() { log "$1: stopping the graph"; STATUS=$2; exit "$2"; }
+trap on_exit EXIT
+trap 'on_signal SIGINT 130' INT
+trap 'on_signal SIGTERM 143' TERM
+trap 'on_signal SIGHUP 129' HUP
+
+# ----- the network --------------------------------------------------------------------------------
+new_ns() { ip netns add "$1" || die "ip netns add $1 failed"; CREATED+=("$1"); }
+
+new_ns "$BRIDGE_NS"
+ip -n "$BRIDGE_NS" link add br0 type bridge || die "cannot create the bridge"
+ip -n "$BRIDGE_NS" link set br0 up
+PEERS=""
+for i in "${!ROLES[@]}"; do PEERS+="      <Peer address=\"$(address_of "$i")\"/>"$'\n'; done
+for i in "${!ROLES[@]}"; do
+    ns="$PREFIX-${ROLES[$i]}"
+    new_ns "$ns"
+    # both ends are created inside namespaces: the host's own interfaces are never touched
+    ip -n "$BRIDGE_NS" link add "v$i" type veth peer name eth0 netns "$ns" \
+        || die "cannot create the veth pair of ${ROLES[$i]}"
+    ip -n "$BRIDGE_NS" link set "v$i" master br0 up
+    ip -n "$ns" link set lo up
+    ip -n "$ns" addr add "$(address_of "$i")/24" dev eth0
+    ip -n "$ns" link set eth0 up
+    cat >"$WORK/${ROLES[$i]}.cyclonedds.xml" <<EOF
+<?xml version="1.0" encoding="UTF-8"?>
+<!-- ${ROLES[$i]} at $(address_of "$i"): only eth0, no multicast, every node a unicast peer -->
+<CycloneDDS xmlns="https://cdds.io/config">
+  <Domain Id="any">
+    <General>
+      <Interfaces><NetworkInterface name="eth0"/></Interfaces>
+      <AllowMulticast>false</AllowMulticast>
+    </General>
+    <Discovery>
+      <ParticipantIndex>auto</ParticipantIndex>
+      <Peers>
+$PEERS      </Peers>
+    </Discovery>
+  </Domain>
+</CycloneDDS>
+EOF
+done
+
+# ----- the nodes ------------------------------------------------------------------------------------
+start_node() {
+    local i=$1 role=${ROLES[$1]}
+    local envs=(env -u ROS_AUTOMATIC_DISCOVERY_RANGE -u ROS_STATIC_PEERS -u ROS_LOCALHOST_ONLY
+                RMW_IMPLEMENTATION=rmw_cyclonedds_cpp ROS_DOMAIN_ID="$DOMAIN_ID"
+                CYCLONEDDS_URI="file://$WORK/$role.cyclonedds.xml"
+                ROS_LOG_DIR="$WORK/ros/$role" PYTHONUNBUFFERED=1)
+    command_of "$i"
+    echo "${CMD[*]}" >"$WORK/$role.log"
+    # setsid: a session and process group of its own, so that one kill reaches `ros2 run` and
+    # the node it starts, and the terminal's Ctrl-C reaches only this script (which forwards it)
+    if ((i == LEARNER)); then
+        setsid ip netns exec "$PREFIX-$role" "${envs[@]}" "${CMD[@]}" \
+            > >(tee -a "$WORK/$role.log") 2>&1 </dev/null &
+    else
+        setsid ip netns exec "$PREFIX-$role" "${envs[@]}" "${CMD[@]}" \
+            >>"$WORK/$role.log" 2>&1 </dev/null &
+    fi
+    PIDS[$i]=$!
+}
+
+log "scenario $SCEN_NAME, ${#ROLES[@]} nodes in namespaces $PREFIX-*, subnet $SUBNET.0/24," \
+    "domain $DOMAIN_ID, run_id $RUN_ID, out $OUT"
+T0_US=${EPOCHREALTIME/./}
+for i in "${!ROLES[@]}"; do ((i == LEARNER)) || start_node "$i"; done
+start_node "$LEARNER"
+if [[ -n $TIMEOUT ]]; then
+    ( sleep "$TIMEOUT"; kill -USR1 $$ ) 2>/dev/null &
+    TIMER=$!
+    trap 'log "the learner has not exited after ${TIMEOUT} s"; STATUS=124; exit 124' USR1
+fi
+
+# wait for the learner; report any node that exits before it (the learner then times out and
+# fails on its own: it never waits forever)
+WAITING=("${PIDS[@]}")
+while :; do
+    finished=""
+    wait -n -p finished "${WAITING[@]}"
+    rc=$?
+    [[ -n $finished ]] || continue           # a trap interrupted the wait
+    [[ $finished != "${PIDS[$LEARNER]}" ]] || break
+    for i in "${!PIDS[@]}"; do
+        [[ ${PIDS[$i]} == "$finished" ]] && log "${ROLES[$i]} exited with code $rc before the learner"
+    done
+    rest=()
+    for pid in "${WAITING[@]}"; do [[ $pid == "$finished" ]] || rest+=("$pid"); done
+    WAITING=("${rest[@]}")
+done
+elapsed_us=$(( ${EPOCHREALTIME/./} - T0_US ))
+log "learner exited with code $rc after $((elapsed_us / 1000000)).$(printf '%03d' $((elapsed_us / 1000 % 1000))) s"
+STATUS=$rc
+exit "$rc"
