@@ -179,7 +179,7 @@ CREATED=()        # namespaces this script has created, in order
 PIDS=()           # PIDS[i]: node i's process (leader of its own session and process group)
 STATUS=""         # exit code decided so far
 TORN_DOWN=0
-TIMER=""          # the --timeout watcher
+TIMER=""          # the --timeout sleep
 
 stop_nodes() {
     local pid alive t
@@ -203,7 +203,7 @@ stop_nodes() {
 teardown() {
     ((TORN_DOWN)) && return
     TORN_DOWN=1
-    trap '' INT TERM HUP USR1
+    trap '' INT TERM HUP
     [[ -z $TIMER ]] || kill "$TIMER" 2>/dev/null
     stop_nodes
     local i ns left
@@ -253,8 +253,8 @@ for i in "${!ROLES[@]}"; do
         || die "cannot create the veth pair of ${ROLES[$i]}"
     ip -n "$BRIDGE_NS" link set "v$i" master br0 up
     ip -n "$ns" link set lo up
-    ip -n "$ns" addr add "$(address_of "$i")/24" dev eth0
-    ip -n "$ns" link set eth0 up
+    ip -n "$ns" addr add "$(address_of "$i")/24" dev eth0 && ip -n "$ns" link set eth0 up \
+        || die "cannot bring up the address of ${ROLES[$i]}"
     cat >"$WORK/${ROLES[$i]}.cyclonedds.xml" <<EOF
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- ${ROLES[$i]} at $(address_of "$i"): only eth0, no multicast, every node a unicast peer -->
@@ -301,20 +301,25 @@ T0_US=${EPOCHREALTIME/./}
 for i in "${!ROLES[@]}"; do ((i == LEARNER)) || start_node "$i"; done
 start_node "$LEARNER"
 if [[ -n $TIMEOUT ]]; then
-    ( sleep "$TIMEOUT"; kill -USR1 $$ ) 2>/dev/null &
+    sleep "$TIMEOUT" &
     TIMER=$!
-    trap 'log "the learner has not exited after ${TIMEOUT} s"; STATUS=124; exit 124' USR1
 fi
 
 # wait for the learner; report any node that exits before it (the learner then times out and
 # fails on its own: it never waits forever)
-WAITING=("${PIDS[@]}")
+WAITING=("${PIDS[@]}" $TIMER)
 while :; do
     finished=""
     wait -n -p finished "${WAITING[@]}"
     rc=$?
     [[ -n $finished ]] || continue           # a trap interrupted the wait
     [[ $finished != "${PIDS[$LEARNER]}" ]] || break
+    if [[ $finished == "$TIMER" ]]; then
+        TIMER=""
+        log "the learner has not exited after $TIMEOUT s: stopping the graph"
+        STATUS=124
+        exit 124
+    fi
     for i in "${!PIDS[@]}"; do
         [[ ${PIDS[$i]} == "$finished" ]] && log "${ROLES[$i]} exited with code $rc before the learner"
     done
