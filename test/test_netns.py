@@ -2,7 +2,9 @@
 
 The dry-run tests need neither root nor ROS. The others run the script for real: they need
 root, ``ip`` (iproute2), rclpy and ``ros2 run stl_pi2_ros`` (a built, sourced package with
-rmw_cyclonedds_cpp), and skip otherwise, naming what is missing.
+rmw_cyclonedds_cpp), and skip otherwise, naming what is missing. A training across the
+namespaces (K = 2, N = 8) takes about 18 s on the 2-core development machine, so it and the
+Ctrl-C test are ``slow`` (``pytest -m slow test/test_netns.py``).
 """
 
 import json
@@ -173,11 +175,13 @@ def test_training_across_namespaces_equals_one_host(netns, config_dir, tmp_path)
 
 
 def test_a_failing_learner_fails_the_script_and_leaves_nothing(netns, config_dir, tmp_path):
+    nodes = tmp_path / "nodes.txt"                 # the learner alone: quick to start and fail
+    nodes.write_text("learner learner\n")
     p = start("--scenario", config_dir / "consensus.yaml", "--out", tmp_path / "run",
-              "--", "-p", "samples:=1", domain=DOMAIN + 1)
+              "--nodes", nodes, "--", "-p", "samples:=1", domain=DOMAIN + 1)
     out, _ = p.communicate(timeout=180)
     assert p.returncode == 2, out[-3000:]                  # the learner refuses N = 1
-    assert "samples" in out
+    assert "samples = 1" in out
     assert namespaces_of(p.pid) == []
 
 

@@ -6,7 +6,9 @@
 #   sudo -E tools/netns_graph.sh [options] [-- EXTRA_LEARNER_ROS_ARGS...]
 #
 # Needs root, iproute2, a sourced ROS 2 Jazzy with rmw_cyclonedds_cpp and a built (sourced)
-# stl_pi2_ros; the `python3` on PATH runs the nodes and must import numba etc.
+# stl_pi2_ros. The nodes run with `ros2 run --prefix PYTHON`, the python3 on PATH by default, so
+# they use the interpreter that has numba and the other dependencies (a virtualenv, say) even
+# when the installed executables' shebang names another one.
 #
 # Options:
 #   --out DIR           run directory of the learner (default runs/netns-<scenario>-s<seed>)
@@ -21,6 +23,7 @@
 #   --nodes FILE        the node list, one line per node: ROLE EXECUTABLE [ROS-ARGS...]
 #                       (a ROLE `learner` is required; `#` starts a comment); overrides
 #                       the list made from the scenario's robots and --shards
+#   --python PY         the interpreter of the nodes (default: python3 on PATH)
 #   --domain-id D       ROS_DOMAIN_ID inside the namespaces (default 0)
 #   --subnet A.B.C      the private /24 of the namespaces (default 10.231.7)
 #   --keep-logs         keep every node's output, ROS log and Cyclone XML in DIR/logs/
@@ -39,7 +42,7 @@ log() { echo "netns_graph: $*" >&2; }
 
 # ----- options ----------------------------------------------------------------------------------
 OUT="" SCENARIO="consensus.yaml" PARAMS_FILE="" ITERATIONS="" SAMPLES="" SEED="" RUN_ID=1
-SHARDS=1 NODES_FILE="" DOMAIN_ID=0 SUBNET="10.231.7" KEEP_LOGS=0 DRY_RUN=0 TIMEOUT=""
+SHARDS=1 NODES_FILE="" PYTHON="" DOMAIN_ID=0 SUBNET="10.231.7" KEEP_LOGS=0 DRY_RUN=0 TIMEOUT=""
 ALL_ARGS=() LEARNER_ARGS=()
 need() { [[ $# -ge 2 ]] || die "$1 needs a value"; }
 while [[ $# -gt 0 ]]; do
@@ -55,6 +58,7 @@ while [[ $# -gt 0 ]]; do
         --ros-arg) need "$@"; ALL_ARGS+=("$2"); shift 2 ;;
         --shards) need "$@"; SHARDS=$2; shift 2 ;;
         --nodes) need "$@"; NODES_FILE=$2; shift 2 ;;
+        --python) need "$@"; PYTHON=$2; shift 2 ;;
         --domain-id) need "$@"; DOMAIN_ID=$2; shift 2 ;;
         --subnet) need "$@"; SUBNET=$2; shift 2 ;;
         --timeout) need "$@"; TIMEOUT=$2; shift 2 ;;
@@ -79,6 +83,7 @@ is_uint "$DOMAIN_ID" && ((DOMAIN_ID <= 232)) || die "--domain-id = '$DOMAIN_ID':
 [[ -z $TIMEOUT ]] || is_uint "$TIMEOUT" || die "--timeout = '$TIMEOUT': expected seconds"
 [[ -z $PARAMS_FILE || -f $PARAMS_FILE ]] || die "--params-file '$PARAMS_FILE': no such file"
 [[ -z $PARAMS_FILE ]] || PARAMS_FILE=$(realpath "$PARAMS_FILE")
+PYTHON=$(command -v "${PYTHON:-python3}") || die "--python '${PYTHON:-python3}': not found"
 
 # ----- the node list (from a file, or from the scenario's robots below) --------------------
 ROLES=() EXES=() NODE_ARGS=()     # NODE_ARGS[i]: the node's own ROS args, one string, unquoted
@@ -109,12 +114,12 @@ else
     [[ -f $SCENARIO ]] || die "--scenario '$SCENARIO': no such file, nor in $prefix/share/stl_pi2_ros/config"
 fi
 # name and robots through the package itself, so the list follows the scenario file
-read -r SCEN_NAME ROBOTS < <(python3 -c '
+read -r SCEN_NAME ROBOTS < <("$PYTHON" -c '
 import sys
 from stl_pi2_ros import load_scenario
 s = load_scenario(sys.argv[1])
 print(s.name, *s.robots)' "$SCENARIO") \
-    || die "cannot read the robots of $SCENARIO with the python3 on PATH ($(command -v python3))"
+    || die "cannot read the robots of $SCENARIO with $PYTHON (see --python)"
 read -r -a ROBOTS <<<"$ROBOTS"
 [[ -n $OUT ]] || OUT="runs/netns-$SCEN_NAME-s${SEED:-0}"
 OUT=$(realpath -m "$OUT")
@@ -145,7 +150,7 @@ learner_own=(-p "run_id:=$RUN_ID" -p "out_dir:=$OUT")
 command_of() {
     local i=$1 own
     read -r -a own <<<"${NODE_ARGS[$i]}"
-    CMD=(ros2 run stl_pi2_ros "${EXES[$i]}" --ros-args)
+    CMD=(ros2 run --prefix "$PYTHON" stl_pi2_ros "${EXES[$i]}" --ros-args)
     [[ -z $PARAMS_FILE ]] || CMD+=(--params-file "$PARAMS_FILE")
     CMD+=(-p "scenario:=$SCENARIO" "${own[@]}" "${ALL_ARGS[@]}")
     ((i != LEARNER)) || CMD+=("${learner_own[@]}" "${LEARNER_ARGS[@]}")
