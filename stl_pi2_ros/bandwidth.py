@@ -213,8 +213,11 @@ def batch_bytes(fl: list[Flow]) -> int:
     return sum(f.bytes for f in fl if f.per != "run")
 
 
-def on_the_wire(size: int) -> int:
+def on_the_wire(size: int, framing: int = ETHERNET_FRAMING) -> int:
     """Estimated Ethernet bytes of one message of CDR ``size`` bytes sent to one receiver.
+
+    ``framing`` is added per Ethernet frame: 38 bytes on a real link; 14 (the header) is what
+    an interface's byte counters count, e.g. a veth's.
 
     The sample travels in one DATA submessage if it fits a fragment, else in
     ``ceil(size / FRAGMENT_SIZE)`` DATA_FRAG submessages; these are packed into RTPS messages
@@ -238,13 +241,26 @@ def on_the_wire(size: int) -> int:
     per_packet = MTU - IP_HEADER
     for d in datagrams:
         packets = math.ceil((UDP_HEADER + d) / per_packet)
-        total += UDP_HEADER + d + packets * (IP_HEADER + ETHERNET_FRAMING)
+        total += UDP_HEADER + d + packets * (IP_HEADER + framing)
     return total
 
 
-def wire_batch_bytes(fl: list[Flow]) -> int:
+def wire_batch_bytes(fl: list[Flow], framing: int = ETHERNET_FRAMING) -> int:
     """``batch_bytes`` with every message's headers (``on_the_wire``)."""
-    return sum(f.copies * f.count * on_the_wire(f.size) for f in fl if f.per != "run")
+    return sum(f.copies * f.count * on_the_wire(f.size, framing) for f in fl if f.per != "run")
+
+
+def training_flows(mode: str, N: int, T: int, R: int, K: int,
+                   clock_every: int = CLOCK_EVERY) -> list[list[Flow]]:
+    """The flows of every batch of a training: K batches of ``N + 1`` rollouts, then the
+    final batch of the mean policy alone (``B = 1``), as ``runner.Trainer`` asks for them."""
+    return [flows(mode, N, T, R, clock_every)] * K + [flows(mode, 0, T, R, clock_every)]
+
+
+def sent_by(batches: list[list[Flow]], sender: str, framing: int = ETHERNET_FRAMING) -> int:
+    """Estimated bytes on the wire that ``sender`` (a ``Flow.sender``) sends in ``batches``."""
+    return sum(f.copies * f.count * on_the_wire(f.size, framing)
+               for fl in batches for f in fl if f.sender == sender)
 
 
 # ----- the report -------------------------------------------------------------------------------
@@ -269,7 +285,8 @@ def report(N: int = 100, T: int = 1000, R: int = 3, K: int = 50, step_ms: float 
         step = step_bytes(fl)
         per_batch, wire = batch_bytes(fl), wire_batch_bytes(fl)
         seconds = T * step_ms / 1000.0
-        run = (K + 1) * per_batch + sum(f.bytes for f in fl if f.per == "run")
+        run = sum(batch_bytes(b) for b in training_flows(mode, N, T, R, K, clock_every)) \
+            + sum(f.bytes for f in fl if f.per == "run")
         summary.append(f"| {mode} | {_fmt(step)} | {_fmt(per_batch)} | {_fmt(wire)} | "
                        f"{8 * wire / seconds / 1e6:.0f} Mbit/s | {_fmt(run)} |")
     lines += ["", "| mode | lockstep per step | per batch | per batch on the wire (est.) | "

@@ -26,7 +26,9 @@
 #   --python PY         the interpreter of the nodes (default: python3 on PATH)
 #   --domain-id D       ROS_DOMAIN_ID inside the namespaces (default 0)
 #   --subnet A.B.C      the private /24 of the namespaces (default 10.231.7)
-#   --keep-logs         keep every node's output, ROS log and Cyclone XML in DIR/logs/
+#   --keep-logs         keep every node's output, ROS log and Cyclone XML in DIR/logs/, and
+#                       each node's bridge-port counters (bytes sent and received) in
+#                       DIR/logs/bridge_traffic.txt
 #   --dry-run           print the node list and each node's command, then exit (no root needed)
 #   --timeout SEC       kill the graph if the learner has not exited after SEC (default: none)
 #   -- ARGS...          extra ROS arguments for the learner only (e.g. -p record_every:=-1)
@@ -39,6 +41,8 @@ set -uo pipefail
 
 die() { echo "netns_graph: $*" >&2; exit 2; }
 log() { echo "netns_graph: $*" >&2; }
+((BASH_VERSINFO[0] > 5 || (BASH_VERSINFO[0] == 5 && BASH_VERSINFO[1] >= 1))) \
+    || die "needs bash >= 5.1 (wait -n -p), this is $BASH_VERSION"
 
 # ----- options ----------------------------------------------------------------------------------
 OUT="" SCENARIO="consensus.yaml" PARAMS_FILE="" ITERATIONS="" SAMPLES="" SEED="" RUN_ID=1
@@ -212,6 +216,13 @@ teardown() {
     [[ -z $TIMER ]] || kill "$TIMER" 2>/dev/null
     stop_nodes
     local i ns left
+    if ((KEEP_LOGS)) && ((${#CREATED[@]})); then
+        # what each node sent (RX of its bridge port) and received (TX), for the bandwidth figures
+        for i in "${!PIDS[@]}"; do
+            echo "${ROLES[$i]} $(address_of "$i") v$i"
+            ip -n "$BRIDGE_NS" -s link show "v$i" 2>/dev/null
+        done >"$WORK/bridge_traffic.txt"
+    fi
     for i in "${!PIDS[@]}"; do ip -n "$BRIDGE_NS" link del "v$i" 2>/dev/null; done
     ip -n "$BRIDGE_NS" link del br0 2>/dev/null
     for ((i = ${#CREATED[@]} - 1; i >= 0; i--)); do
