@@ -300,10 +300,12 @@ start_node() {
     command_of "$i"
     echo "${CMD[*]}" >"$WORK/$role.log"
     # setsid: a session and process group of its own, so that one kill reaches `ros2 run` and
-    # the node it starts, and the terminal's Ctrl-C reaches only this script (which forwards it)
+    # the node it starts, and the terminal's Ctrl-C reaches only this script (which stops the
+    # nodes); the tee of the learner's output ignores it, so the learner can still write
+    # while it closes its run directory
     if ((i == LEARNER)); then
         setsid ip netns exec "$PREFIX-$role" "${envs[@]}" "${CMD[@]}" \
-            > >(tee -a "$WORK/$role.log") 2>&1 </dev/null &
+            > >(trap '' INT; exec tee -a "$WORK/$role.log") 2>&1 </dev/null &
     else
         setsid ip netns exec "$PREFIX-$role" "${envs[@]}" "${CMD[@]}" \
             >>"$WORK/$role.log" 2>&1 </dev/null &
