@@ -3,7 +3,7 @@
 The dry-run tests need neither root nor ROS. The others run the script for real: they need
 root, ``ip`` (iproute2), rclpy and ``ros2 run stl_pi2_ros`` (a built, sourced package with
 rmw_cyclonedds_cpp), and skip otherwise, naming what is missing. A training across the
-namespaces (K = 2, N = 8) takes about 18 s on the 2-core development machine, so it and the
+namespaces (K = 2, N = 8) takes 18 to 38 s on the loaded 2-core development machine, so it and the
 Ctrl-C test are ``slow`` (``pytest -m slow test/test_netns.py``).
 """
 
