@@ -538,6 +538,8 @@ def _psi_kernel(x, kind, W, C, Rr, A, sub_start, out):
                 r = np.inf
                 for j in range(sub_start[i], sub_start[i + 1]):
                     h = predicate_value(x[b, t], j, kind, W, C, Rr, A)
-                    if not h >= r:             # also takes NaN, so a NaN state stays NaN
+                    # a NaN predicate makes the conjunction NaN wherever it stands: take h
+                    # when it is smaller or NaN, and never replace a NaN already taken
+                    if r == r and not h >= r:
                         r = h
                 out[b, t, i] = r

@@ -316,6 +316,16 @@ def test_nan_states_give_nan_robustness_not_satisfaction():
     assert np.isnan(task.subtask_robustness(x)).all() and np.isnan(task.robustness(x))
 
 
+def test_a_nan_predicate_makes_its_conjunction_nan_wherever_it_is():
+    two = Conjunction((HALF_X.predicates[0], Predicate.halfplane(0, (0.0, 1.0), 0.0, R1)))
+    task = Task((Temporal.parse("G[0,inf]", two),), 1.0, 2)
+    x = np.zeros((3, 2))
+    x[1, 0] = np.nan                           # the first predicate NaN, the second not
+    rp = task.psi_robustness(x)[:, 0]
+    assert np.isnan(rp[1]) and np.isfinite(rp[[0, 2]]).all()
+    np.testing.assert_array_equal(rp, two.robustness(x))
+
+
 def test_inner_window_without_samples_is_rejected():
     with pytest.raises(ConfigError, match="inner window .* holds no sample"):
         Task((Temporal.parse("F[0,1] G[0.05,0.08]", HALF_X),), 0.1, 20)
