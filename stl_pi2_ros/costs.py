@@ -60,7 +60,7 @@ def make_cost(spec: dict, n_subtasks: int):
         raise ConfigError(f"cost = {spec!r}: expected a mapping with a 'name' key, one of "
                           f"{sorted(COSTS)}")
     name = spec["name"]
-    if name not in COSTS:
+    if not isinstance(name, str) or name not in COSTS:
         raise ConfigError(f"cost.name = {name!r}: expected one of {sorted(COSTS)}")
     allowed = COSTS[name][1]
     params = dict(allowed)

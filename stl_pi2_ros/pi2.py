@@ -84,14 +84,18 @@ class PI2Config:
                 bad(key, "an integer >= 1")
         if self.samples < 2:
             bad("samples", "at least 2 samples")
-        if not (0 < self.elite <= 100):
+
+        def real(key):            # a number, not a bool nor a string such as --set elite=abc
+            v = getattr(self, key)
+            return (isinstance(v, (int, float, np.integer, np.floating))
+                    and not isinstance(v, bool) and math.isfinite(v))
+
+        if not (real("elite") and 0 < self.elite <= 100):
             bad("elite", "a percentage in (0, 100]")
         for key in ("h", "cov_init", "lam_start", "lam_end"):
-            v = getattr(self, key)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            if not (real(key) and getattr(self, key) > 0):
                 bad(key, "a finite number > 0")
-        if not (isinstance(self.cov_min, (int, float)) and math.isfinite(self.cov_min)
-                and self.cov_min >= 0):
+        if not (real("cov_min") and self.cov_min >= 0):
             bad("cov_min", "a finite number >= 0")
         if self.lam_schedule not in ("log", "linear"):
             bad("lam_schedule", "'log' or 'linear'")

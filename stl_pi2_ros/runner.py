@@ -33,6 +33,7 @@ try:                                 # optional: rosdep has no key for it, pip i
 except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
+from . import memory
 from .pi2 import PI2, penalty
 from .scenario import Scenario
 
@@ -116,6 +117,12 @@ class Trainer:
     seed : int
     **pi2_overrides
         Replace fields of the scenario's ``PI2Config`` (e.g. ``iterations``, ``samples``).
+
+    Raises
+    ------
+    ConfigError
+        For a bad override, or a run whose arrays would not fit in the memory available
+        (``memory.check``), before anything large is allocated.
     """
 
     def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0, **pi2_overrides):
@@ -123,6 +130,8 @@ class Trainer:
         self.law = scenario.law(base_law)
         self.seed = int(seed)
         self.config = scenario.pi2.with_overrides(**pi2_overrides)
+        memory.check(memory.estimate(scenario.T, scenario.n, len(scenario.subtasks),
+                                     self.config.samples, noise=scenario.has_noise))
         rng = np.random.default_rng(np.random.SeedSequence(self.seed, spawn_key=(0,)))
         self.pi2 = PI2(np.zeros((scenario.T, scenario.m)), self.config, rng)
         self.history: list[dict] = []

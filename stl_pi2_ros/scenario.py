@@ -43,8 +43,8 @@ from functools import cached_property
 from pathlib import Path
 
 import numpy as np
-import yaml
 
+from . import checks, yaml12
 from .control_laws import BaseLaw
 from .costs import COSTS, make_cost
 from .dynamics import drift_matrix
@@ -72,16 +72,15 @@ def _keys(d, where: str, allowed: set, required: set = frozenset()):
 
 
 def _number(v, where: str, *, positive=False, nonneg=False, allow=None):
-    if allow is not None and v in allow:
+    if allow is not None and isinstance(v, str) and v in allow:
         return allow[v]
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        extra = f" or one of {sorted(allow)}" if allow else ""
-        raise ConfigError(f"{where} = {v!r}: expected a finite number{extra}")
-    if positive and not v > 0:
-        raise ConfigError(f"{where} = {v!r}: expected a number > 0")
-    if nonneg and not v >= 0:
-        raise ConfigError(f"{where} = {v!r}: expected a number >= 0")
-    return float(v)
+    try:
+        return checks.number(v, where, positive=positive, nonneg=nonneg)
+    except ConfigError:
+        if allow and (isinstance(v, bool) or not isinstance(v, (int, float))):
+            raise ConfigError(f"{where} = {v!r}: expected a finite number or one of "
+                              f"{sorted(allow)}") from None
+        raise
 
 
 def _robot(v, where: str, R: int) -> int:
@@ -91,10 +90,12 @@ def _robot(v, where: str, R: int) -> int:
 
 
 def _vec2(v, where: str):
-    if (not isinstance(v, (list, tuple)) or len(v) != 2
-            or not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in v)):
-        raise ConfigError(f"{where} = {v!r}: expected [x, y]")
-    return (float(v[0]), float(v[1]))
+    if not isinstance(v, (list, tuple)) or len(v) != 2:
+        raise ConfigError(f"{where} = {v!r}: expected [x, y] (two finite numbers)")
+    try:
+        return (checks.number(v[0], where), checks.number(v[1], where))
+    except ConfigError:
+        raise ConfigError(f"{where} = {v!r}: expected [x, y] (two finite numbers)") from None
 
 
 def _per_robot(v, where: str, R: int, *, positive=False, nonneg=False) -> np.ndarray:
@@ -115,13 +116,16 @@ def _predicate(d, where: str, R: int) -> Predicate:
         raise ConfigError(f"{where} = {d!r}: expected a mapping with 'type' (one of "
                           f"['centroid', 'halfplane', 'pair', 'point'])")
     kind = d["type"]
+    if not isinstance(kind, str):
+        raise ConfigError(f"{where}.type = {kind!r}: expected one of "
+                          f"['centroid', 'halfplane', 'pair', 'point']")
     if kind in _OPS and d.get("op") not in _OPS[kind]:
         raise ConfigError(f"{where}.op = {d.get('op')!r}: expected one of {list(_OPS[kind])}")
     if kind == "point":
         _keys(d, where, {"type", "robot", "op", "center", "radius"}, {"robot", "op", "center", "radius"})
         return Predicate.near_point(_robot(d["robot"], f"{where}.robot", R),
                                     _vec2(d["center"], f"{where}.center"),
-                                    _number(d["radius"], f"{where}.radius", nonneg=True), R,
+                                    checks.radius(d["radius"], f"{where}.radius"), R,
                                     within=d["op"] == "within")
     if kind == "pair":
         _keys(d, where, {"type", "robots", "op", "distance"}, {"robots", "op", "distance"})
@@ -139,7 +143,7 @@ def _predicate(d, where: str, R: int) -> Predicate:
             raise ConfigError(f"{where}.others = {others!r}: expected a list of robot numbers")
         return Predicate.near_centroid(_robot(d["robot"], f"{where}.robot", R),
                                        [_robot(o, f"{where}.others", R) for o in others],
-                                       _number(d["radius"], f"{where}.radius", nonneg=True), R,
+                                       checks.radius(d["radius"], f"{where}.radius"), R,
                                        within=d["op"] == "within")
     if kind == "halfplane":
         _keys(d, where, {"type", "robot", "normal", "offset"}, {"robot", "normal", "offset"})
@@ -152,12 +156,17 @@ def _predicate(d, where: str, R: int) -> Predicate:
 
 @dataclass(frozen=True)
 class Subtask:
-    """One temporal formula with its funnel, transform and weight ``beta_i``."""
+    """One temporal formula with its funnel, transform and weight ``beta_i``.
+
+    ``name`` is the file's ``name:`` (``phi<i>``, 1-based, where none is given); it names the
+    subtask in output, plots, topics (``/stl/<name>/funnel``) and summaries.
+    """
 
     formula: Temporal
     funnel: Funnel
     transform: Transform
     weight: float
+    name: str = ""
 
 
 @dataclass(frozen=True, eq=False)
@@ -204,6 +213,11 @@ class Scenario:
     @property
     def has_noise(self) -> bool:
         return bool(np.any(self.noise_std > 0))
+
+    @property
+    def subtask_names(self) -> tuple[str, ...]:
+        """Each subtask's name (its ``name:`` key, ``phi<i>`` where none is given)."""
+        return tuple(st.name for st in self.subtasks)
 
     @property
     def stl(self) -> str:
@@ -336,10 +350,9 @@ class Scenario:
         given_weights = [("weight" in t) if isinstance(t, dict) else False for t in tasks]
         if any(given_weights) and not all(given_weights):
             raise ConfigError("task[*].weight: give a weight for every subtask or for none")
+        names = _subtask_names(tasks)
         for i, t in enumerate(tasks):
             w = f"task[{i}]"
-            _keys(t, w, {"name", "temporal", "psi", "funnel", "transform", "weight"},
-                  {"temporal", "psi", "funnel", "transform"})
             psi = t["psi"]
             if isinstance(psi, dict):
                 psi = [psi]
@@ -374,7 +387,7 @@ class Scenario:
                 raise ConfigError(msg if msg.startswith(w) else f"{w}.{msg}") from None
             weight = (_number(t["weight"], f"{w}.weight", positive=True) if given_weights[i]
                       else 1.0 / len(tasks))
-            subtasks.append(Subtask(formula, funnel, transform, weight))
+            subtasks.append(Subtask(formula, funnel, transform, weight, names[i]))
         if any(given_weights):
             total = sum(s.weight for s in subtasks)
             if abs(total - 1.0) > 1e-9:
@@ -401,6 +414,26 @@ class Scenario:
                    source=source)
 
 
+def _subtask_names(tasks: list) -> list[str]:
+    """The subtasks' ``name:`` keys (``phi<i>`` where none is given): distinct ROS name
+    tokens, since they become topic names ``/stl/<name>/funnel``."""
+    names = []
+    for i, t in enumerate(tasks):
+        w = f"task[{i}]"
+        _keys(t, w, {"name", "temporal", "psi", "funnel", "transform", "weight"},
+              {"temporal", "psi", "funnel", "transform"})
+        name = t.get("name", f"phi{i + 1}")
+        if not (isinstance(name, str) and name.isascii() and name[:1].isalpha()
+                and all(c.isalnum() or c == "_" for c in name)):
+            raise ConfigError(f"{w}.name = {name!r}: expected a name of letters, digits and "
+                              f"underscores starting with a letter (it becomes a topic name)")
+        if name in names:
+            raise ConfigError(f"{w}.name = {name!r}: already the name of task[{names.index(name)}]"
+                              f"; subtask names must differ")
+        names.append(name)
+    return names
+
+
 def _pi2_config(p: dict) -> PI2Config:
     _keys(p, "pi2", {"iterations", "samples", "elite", "h", "cov_init", "cov_min", "lam",
                      "nesterov", "nesterov_restart", "cov_center", "sample_cov"})
@@ -422,16 +455,13 @@ def load_scenario(path) -> Scenario:
     Raises
     ------
     ConfigError
-        With the key, the value and what was expected.
+        With the key, the value and what was expected; also for a directory or a file that
+        is not valid YAML (read with YAML 1.2 rules, ``yaml12``).
     FileNotFoundError
         If the file does not exist.
     """
     path = Path(path)
-    with path.open() as f:
-        try:
-            d = yaml.safe_load(f)
-        except yaml.YAMLError as e:
-            raise ConfigError(f"{path}: not valid YAML: {e}") from None
+    d = yaml12.load_file(path)
     try:
         return Scenario.from_dict(d, source=str(path))
     except ConfigError as e:

@@ -89,6 +89,18 @@ def edit(d, path, value):
     (("pi2", "elite"), 150.0, r"pi2.elite = 150.0: expected a percentage"),
     (("dynamics", "graph"), [[1, 5]], r"dynamics.graph edge \[1, 5\]"),
     (("task", 0, "weight"), 0.5, r"give a weight for every subtask or for none"),
+    # every number is finite at load time (issue 9): .inf and .nan used to load
+    (("initial_state", 0), [math.inf, 0.8], r"initial_state\[0\] = \[inf, 0.8\]: expected \[x, y\]"),
+    (("initial_state", 1), [2.0, math.nan], r"initial_state\[1\] = \[2.0, nan\]: expected \[x, y\]"),
+    (("task", 0, "psi", 0, "center"), [math.inf, 1.0], r"task\[0\]\.psi\[0\]\.center = \[inf"),
+    (("dynamics", "coupling"), math.nan, r"dynamics.coupling = nan: expected a finite number"),
+    (("pi2", "h"), math.inf, r"pi2.h = inf: expected a finite number"),
+    (("pi2", "elite"), "abc", r"pi2.elite = 'abc': expected a finite number"),
+    # a disc of radius 0 is refused here, by the rule the recorder's Disc uses (checks.radius)
+    (("task", 0, "psi", 0, "radius"), 0, r"task\[0\]\.psi\[0\]\.radius = 0: expected a number > 0"),
+    (("task", 6, "psi", 0, "radius"), 0.0, r"task\[6\]\.psi\[0\]\.radius = 0.0: expected a number > 0"),
+    (("task", 1, "name"), "phi1", r"task\[1\]\.name = 'phi1': already the name of task\[0\]"),
+    (("task", 1, "name"), "goal two", r"task\[1\]\.name = 'goal two': expected a name of letters"),
 ])
 def test_config_errors_name_key_value_and_expectation(config_dir, tmp_path, path, value, pattern):
     d = edit(base(config_dir), path, value)
@@ -105,6 +117,38 @@ def test_not_yaml_and_missing_file(tmp_path):
         load_scenario(f)
     with pytest.raises(FileNotFoundError):
         load_scenario(tmp_path / "nope.yaml")
+    with pytest.raises(ConfigError, match="is a directory; expected a scenario YAML file"):
+        load_scenario(tmp_path)
+    f.write_bytes(b"\xff\xfe\x00bad")
+    with pytest.raises(ConfigError, match="not a UTF-8 text file"):
+        load_scenario(f)
+    f.write_text("a: 1\na: 2\n")
+    with pytest.raises(ConfigError, match="line 2, column 1: found duplicate key"):
+        load_scenario(f)
+
+
+@pytest.mark.parametrize("spelling", ["2e-7", "2.0e-7", "2E-7", "0.0000002"])
+def test_numbers_follow_yaml_1_2(config_dir, tmp_path, spelling):
+    """``2e-7`` is a float in YAML 1.2 (PyYAML's YAML 1.1 reads it as a string)."""
+    text = (config_dir / "consensus.yaml").read_text()
+    assert "cov_min: 2.0e-7" in text
+    f = tmp_path / "s.yaml"
+    f.write_text(text.replace("cov_min: 2.0e-7", f"cov_min: {spelling}"))
+    assert load_scenario(f).pi2.cov_min == 2e-7
+    f.write_text(text.replace("nesterov: false", "nesterov: no"))
+    with pytest.raises(ConfigError, match="pi2.nesterov = 'no': expected true or false"):
+        load_scenario(f)                        # YAML 1.2: 'no' is a string, not a bool
+
+
+def test_subtask_names_are_kept(config_dir, tmp_path, consensus):
+    assert consensus.subtask_names == tuple(f"phi{i}" for i in range(1, 8))
+    d = base(config_dir)
+    d["task"][0]["name"] = "goal_1"
+    del d["task"][1]["name"]                    # unnamed: phi<i> of its position
+    f = tmp_path / "named.yaml"
+    f.write_text(yaml.safe_dump(d))
+    assert load_scenario(f).subtask_names == ("goal_1", "phi2", "phi3", "phi4", "phi5",
+                                              "phi6", "phi7")
 
 
 NEW_TASK = """
@@ -166,3 +210,71 @@ def test_subtask_weights_must_sum_to_one(config_dir, tmp_path):
         t["weight"] = w
     f.write_text(yaml.safe_dump(d))
     assert [s.weight for s in load_scenario(f).subtasks][0] == 0.4
+
+
+# ----- random mutations of the shipped files: only ConfigError escapes ----------------------
+from hypothesis import HealthCheck, given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+SHIPPED = ["consensus.yaml", "navigation.yaml", "navigation_noisy.yaml"]
+
+_scalars = st.one_of(
+    st.none(), st.booleans(), st.integers(-10 ** 30, 10 ** 30),
+    st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=12),
+    st.sampled_from(["rho_min", "inf", "F[0,7]", "G[0,inf]", "point", "within", "log",
+                     "complete", "energy", "ppc", "phi1", "robot1"]))
+_values = st.recursive(_scalars, lambda inner: st.one_of(
+    st.lists(inner, max_size=4), st.dictionaries(st.text(max_size=8), inner, max_size=3)),
+    max_leaves=8)
+
+
+def _paths(d, prefix=()):
+    yield prefix
+    items = d.items() if isinstance(d, dict) else enumerate(d) if isinstance(d, list) else ()
+    for k, v in items:
+        yield from _paths(v, prefix + (k,))
+
+
+@st.composite
+def _mutated(draw):
+    import ruamel.yaml
+    name = draw(st.sampled_from(SHIPPED))
+    from stl_pi2_ros.yaml12 import load
+    from conftest import ROOT
+    text = (ROOT / "config" / name).read_text()
+    how = draw(st.sampled_from(["replace", "delete", "add", "text"]))
+    if how == "text":                           # damage the text itself
+        i = draw(st.integers(0, len(text)))
+        j = draw(st.integers(i, min(len(text), i + 20)))
+        return text[:i] + draw(st.text(max_size=10)) + text[j:]
+    d = load(text, name)
+    paths = [p for p in _paths(d) if p]
+    path = draw(st.sampled_from(paths))
+    parent = d
+    for k in path[:-1]:
+        parent = parent[k]
+    if how == "replace":
+        parent[path[-1]] = draw(_values)
+    elif how == "delete":
+        del parent[path[-1]]
+    elif isinstance(parent, dict):
+        parent[draw(st.text(max_size=8))] = draw(_values)
+    else:
+        parent.append(draw(_values))
+    y = ruamel.yaml.YAML(typ="safe", pure=True)
+    import io
+    buf = io.StringIO()
+    y.dump(d, buf)
+    return buf.getvalue()
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(text=_mutated())
+def test_mutated_shipped_scenarios_raise_only_config_error(tmp_path_factory, text):
+    f = tmp_path_factory.mktemp("mut") / "s.yaml"
+    f.write_text(text, encoding="utf-8", errors="surrogatepass")
+    try:
+        s = load_scenario(f)
+    except ConfigError:
+        return
+    assert s.T >= 1 and np.all(np.isfinite(s.x0))

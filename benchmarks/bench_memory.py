@@ -1,0 +1,37 @@
+"""The memory estimate of a run (``stl_pi2_ros.memory``) beside the measured peak.
+
+    python benchmarks/bench_memory.py [--iterations 3]
+
+The peak is what ``tracemalloc`` sees numpy allocate during ``train`` (numpy reports its
+array buffers to it); the estimate must not be below it.
+"""
+
+import argparse
+import tracemalloc
+from pathlib import Path
+
+from stl_pi2_ros import load_scenario, train
+from stl_pi2_ros.memory import estimate, gib
+
+CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--iterations", type=int, default=3)
+    args = ap.parse_args()
+    print(f"{'scenario':18} {'N':>4} {'T':>5}  {'estimate':>10} {'measured peak':>14}  ratio")
+    for name, N in (("consensus", 100), ("consensus", 400), ("navigation", 100),
+                    ("navigation_noisy", 100)):
+        s = load_scenario(CONFIG / f"{name}.yaml")
+        train(s, iterations=1, samples=N)                  # compile outside the measurement
+        est = estimate(s.T, s.n, len(s.subtasks), N, noise=s.has_noise).total
+        tracemalloc.start()
+        train(s, iterations=args.iterations, samples=N)
+        peak = tracemalloc.get_traced_memory()[1]
+        tracemalloc.stop()
+        print(f"{name:18} {N:4d} {s.T:5d}  {gib(est):>10} {gib(peak):>14}  {est / peak:5.2f}")
+
+
+if __name__ == "__main__":
+    main()
