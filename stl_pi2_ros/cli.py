@@ -50,7 +50,7 @@ def _progress(total: int, quiet: bool):
 
 
 def cmd_train(args) -> int:
-    from .recording import install_sigterm_handler
+    from .signals import install_sigterm_handler
     from .runlog import RunRecorder
     from .runner import Trainer, run
 
