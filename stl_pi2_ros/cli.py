@@ -9,9 +9,14 @@ Commands::
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
 
-``--set`` overrides any PI^2 setting (``elite``, ``h``, ``cov_init``, ``cov_min``,
-``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``, ``nesterov_restart``,
-``cov_center``, ``sample_cov``).
+``--set`` overrides any PI^2 setting (``iterations``, ``samples``, ``elite``, ``h``,
+``cov_init``, ``cov_min``, ``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``,
+``nesterov_restart``, ``cov_center``, ``sample_cov``); values are read as YAML 1.2
+(``--set cov_min=2e-7``). Every other setting is the scenario's; ``summary.json`` records
+where each one came from.
+
+Bad input ends with one line ``stl-pi2: error: ...`` on stderr and exit code 2, before
+anything is written.
 """
 
 from __future__ import annotations
@@ -24,22 +29,48 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
-from .errors import ConfigError
+from . import yaml12
+from .errors import ConfigError, RecordingError
 from .scenario import load_scenario
 
 DEFAULT_CONFIG = "config/consensus.yaml"
 
 
-def _parse_set(items):
-    import yaml
-
+def _parse_set(items) -> dict:
+    """``--set KEY=VALUE`` items as a mapping; values are parsed as YAML 1.2 scalars."""
     out = {}
     for it in items or []:
         if "=" not in it:
             raise ConfigError(f"--set {it!r}: expected KEY=VALUE")
         k, v = it.split("=", 1)
-        out[k.strip()] = yaml.safe_load(v)
+        k = k.strip()
+        value = yaml12.load(v, f"--set {it}")
+        if value is None:
+            raise ConfigError(f"--set {it!r}: expected a value after '='")
+        if k in out and out[k] != value:
+            raise ConfigError(f"--set {k} given twice ({out[k]!r} and {value!r}); give it once")
+        out[k] = value
     return out
+
+
+def _overrides(args) -> tuple[dict, dict]:
+    """The PI^2 overrides of ``--set`` and the flags, and where each came from.
+
+    ``--iterations N`` is ``--set iterations=N`` (likewise ``--samples``); giving both with
+    different values is an error.
+    """
+    overrides = _parse_set(args.set)
+    sources = {k: "--set" for k in overrides}
+    for flag in ("iterations", "samples"):
+        v = getattr(args, flag)
+        if v is None:
+            continue
+        if flag in overrides and overrides[flag] != v:
+            raise ConfigError(f"--{flag} {v} and --set {flag}={overrides[flag]!r} disagree; "
+                              f"give one")
+        overrides[flag] = v
+        sources[flag] = f"--{flag}"
+    return overrides, sources
 
 
 def _progress(total: int, quiet: bool):
@@ -50,16 +81,22 @@ def _progress(total: int, quiet: bool):
 
 
 def cmd_train(args) -> int:
-    from .signals import install_sigterm_handler
     from .runlog import RunRecorder
     from .runner import Trainer, run
+    from .signals import install_sigterm_handler
 
     scenario = load_scenario(args.config)
-    overrides = _parse_set(args.set)
-    overrides.update(iterations=args.iterations, samples=args.samples)
-    trainer = Trainer(scenario, base_law=args.base_law, seed=args.seed, **overrides)
+    overrides, sources = _overrides(args)
+    for flag, given in (("base_law", args.base_law), ("seed", args.seed),
+                        ("record_every", args.record_every)):
+        if given is not None:
+            sources[flag] = "--" + flag.replace("_", "-")
+    # everything is validated (settings, memory) before the run directory is created
+    trainer = Trainer(scenario, base_law=args.base_law, seed=args.seed or 0, **overrides)
     out = Path(args.out or f"runs/{scenario.name}-{trainer.law.kind}-s{trainer.seed}")
-    recorder = RunRecorder(out, trainer, record_every=args.record_every)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {out}: exists and is not a directory")
+    recorder = RunRecorder(out, trainer, record_every=args.record_every, sources=sources)
     install_sigterm_handler()
     if not args.quiet:
         print(f"scenario {scenario.name}: {scenario.stl}", file=sys.stderr)
@@ -99,12 +136,23 @@ def _load_run(run_dir: Path):
     summary_path = run_dir / "summary.json"
     if not summary_path.is_file():
         raise ConfigError(f"{run_dir}: no summary.json; is this a run directory of 'stl-pi2 train'?")
-    summary = json.loads(summary_path.read_text())
+    try:
+        summary = json.loads(summary_path.read_text())
+    except (ValueError, UnicodeDecodeError) as e:
+        raise RecordingError(f"{summary_path}: not valid JSON ({e})") from None
+    if not isinstance(summary, dict) or "base_law" not in summary:
+        raise RecordingError(f"{summary_path}: not the summary of a run (no 'base_law')")
     cfg = run_dir / "scenario.yaml"
     if not cfg.is_file():
         cfg = Path(summary.get("scenario_file") or "")
     scenario = load_scenario(cfg)
-    theta = np.load(run_dir / "theta.npz")["theta"]
+    try:
+        theta = np.load(run_dir / "theta.npz")["theta"]
+    except (OSError, ValueError, KeyError) as e:
+        raise RecordingError(f"{run_dir / 'theta.npz'}: cannot read theta ({e})") from None
+    if theta.shape != (scenario.T, scenario.m):
+        raise RecordingError(f"{run_dir / 'theta.npz'}: theta has shape {theta.shape}, the "
+                             f"scenario needs ({scenario.T}, {scenario.m})")
     return summary, scenario, theta
 
 
@@ -125,9 +173,9 @@ def cmd_evaluate(args) -> int:
 
 
 def cmd_inspect(args) -> int:
-    from .recording import format_inspection, inspect
+    from .recording import inspect_main
 
-    print(format_inspection(inspect(args.file)))
+    print(inspect_main(args.file))
     return 0
 
 
@@ -147,8 +195,8 @@ def cmd_check(args) -> int:
     print(f"task: {s.stl}")
     print(f"base law {s.base_law.kind} alone (theta = 0, no noise): "
           f"rho = {sub.min():.4f}, C = {float(s.cost(x, u)[0]):.4f}")
-    for i, (st, r) in enumerate(zip(s.subtasks, sub)):
-        print(f"  phi{i + 1}: rho = {r:+.4f}  {st.formula.text}")
+    for st, r in zip(s.subtasks, sub):
+        print(f"  {st.name}: rho = {r:+.4f}  {st.formula.text}")
     return 0
 
 
@@ -162,9 +210,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"scenario YAML (default {DEFAULT_CONFIG})")
     t.add_argument("--base-law", choices=["ppc", "lin", "none"], default=None,
                    help="base law (default: the scenario's)")
-    t.add_argument("--seed", type=int, default=0)
-    t.add_argument("--iterations", type=int, default=None, help="K (default: the scenario's)")
-    t.add_argument("--samples", type=int, default=None, help="N (default: the scenario's)")
+    t.add_argument("--seed", type=int, default=None, help="seed (default 0)")
+    t.add_argument("--iterations", type=int, default=None,
+                   help="K (default: the scenario's; same as --set iterations=K)")
+    t.add_argument("--samples", type=int, default=None,
+                   help="N (default: the scenario's; same as --set samples=N)")
     t.add_argument("--out", default=None, help="run directory (default runs/NAME-LAW-sSEED)")
     t.add_argument("--record-every", type=int, default=None,
                    help="record iterations 0, 1, every E-th and the last (-1: none)")
@@ -198,8 +248,11 @@ def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (ConfigError, FileNotFoundError) as e:
-        print(f"stl-pi2: error: {e}", file=sys.stderr)
+    except (ConfigError, RecordingError, OSError) as e:
+        # one line, like argparse's own errors: the thing, the value, what was expected
+        text = str(e) if not isinstance(e, OSError) or not e.filename else (
+            f"{e.filename}: {e.strerror}")
+        print(f"stl-pi2: error: {' '.join(text.split())}", file=sys.stderr)
         return 2
 
 

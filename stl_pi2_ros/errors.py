@@ -1,7 +1,7 @@
 """Exception types of the package.
 
 Input is validated at the boundary (scenario files, public functions); the inner loops trust
-their arguments. Both types subclass builtins so that callers may catch ``ValueError``.
+their arguments. All types subclass ``ValueError`` so that callers may catch that.
 """
 
 
@@ -14,3 +14,8 @@ class ConfigError(ValueError):
 
 class ShapeError(ValueError):
     """An array argument has the wrong shape."""
+
+
+class RecordingError(ValueError):
+    """An episode file cannot be read as one (not MCAP, not an episode, damaged), or an
+    ``EpisodeWriter`` is used out of order."""

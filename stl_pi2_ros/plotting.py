@@ -46,6 +46,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Circle
 
+from .errors import RecordingError
 from .recording import Episode, Scene, inspect, read_episode
 
 __all__ = [
@@ -343,7 +344,7 @@ def plot_funnels(scene: Scene, episode: Episode) -> Figure:
         ax.plot(t, top, color="C0", lw=1.0, ls=":", label=r"$\rho^{\max}$")
         ax.set_title(_wrap(scene.subtask_labels[i], 60), fontsize=8)
         ax.set_xlabel("time [s]")
-        ax.set_ylabel(f"phi{i + 1}")
+        ax.set_ylabel(scene.subtask_names[i])
         ax.grid(True, alpha=0.3)
         if i == 0:
             ax.legend(fontsize=7, loc="lower right")
@@ -370,11 +371,12 @@ def _iteration_of(path: Path, ep: Episode | None = None) -> int:
 def _load_summary(run_dir: Path) -> dict:
     sp = run_dir / "summary.json"
     if not sp.is_file():
-        raise ValueError(f"{sp} does not exist")
+        raise RecordingError(f"{run_dir}: no summary.json; expected a run directory of "
+                             f"'stl-pi2 train' or the learner node")
     try:
         return json.loads(sp.read_text())
-    except json.JSONDecodeError as exc:
-        raise ValueError(f"{sp} is not valid JSON: {exc}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise RecordingError(f"{sp} is not valid JSON: {exc}") from None
 
 
 def _episode_files(run_dir: Path) -> list[Path]:
@@ -407,7 +409,7 @@ def load_run(run_dir: str | os.PathLike, *, samples: bool = True) -> tuple[dict,
 
     Raises
     ------
-    ValueError
+    RecordingError
         If ``summary.json`` is missing or not valid JSON.
     """
     run_dir = Path(run_dir)

@@ -39,7 +39,7 @@ def scene_of(scenario: Scenario) -> Scene:
                 continue
             if len(nz) == 1:
                 kind = "goal" if p.kind == "norm_le" else "obstacle"
-                discs.setdefault((p.center, p.radius, kind), []).append(f"phi{i + 1}")
+                discs.setdefault((p.center, p.radius, kind), []).append(s.name)
             elif len(nz) == 2 and p.center == (0.0, 0.0):
                 link = (min(nz), max(nz))
                 if link not in links:
@@ -49,7 +49,7 @@ def scene_of(scenario: Scenario) -> Scene:
                    for (c, r, k), names in discs.items())
     return Scene(robot_names=tuple(scenario.robots), discs=shapes, links=tuple(links),
                  subtask_labels=tuple(s.formula.text for s in scenario.subtasks),
-                 task_label=scenario.stl)
+                 task_label=scenario.stl, subtask_names=scenario.subtask_names)
 
 
 def _atomic_json(path: Path, data: dict) -> None:
@@ -68,15 +68,21 @@ class RunRecorder:
     record_every : int or None
         Record iteration 0, 1, every ``record_every``-th and the last; None uses the
         scenario's ``recording.every``; ``-1`` records nothing.
+    sources : mapping, optional
+        Where each explicitly given setting came from (``{"iterations": "--iterations"}``,
+        ``{"samples": "parameter"}``); every other setting is the scenario's. Written to
+        ``summary.json`` under ``settings`` (see ``settings``).
     """
 
-    def __init__(self, run_dir, trainer, *, record_every: int | None = None):
+    def __init__(self, run_dir, trainer, *, record_every: int | None = None,
+                 sources: dict | None = None):
         self.run_dir = Path(run_dir)
         self.trainer = trainer
         s = trainer.scenario
         self.scene = scene_of(s)
         self.every = s.record_every if record_every is None else record_every
         self.episodes: list[Path] = []
+        self.sources = dict(sources or {})
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if s.source and Path(s.source).is_file():
             shutil.copyfile(s.source, self.run_dir / "scenario.yaml")
@@ -128,6 +134,20 @@ class RunRecorder:
                  theta_next=tr.pi2.theta, cov=tr.pi2.cov, updates=tr.pi2.k)
         os.replace(tmp, self.run_dir / "theta.npz")
 
+    def settings(self) -> dict:
+        """Every method setting of the run with its origin: ``{"elite": {"value": 80.0,
+        "from": "scenario"}, "iterations": {"value": 3, "from": "--iterations"}, ...}``.
+
+        ``from`` is ``"scenario"`` (the scenario file's value, or its documented default), the
+        flag or ``"parameter"`` that overrode it, or ``"default"`` for the seed.
+        """
+        tr = self.trainer
+        values = dict(vars(tr.config))
+        values.update(base_law=tr.law.kind, seed=tr.seed, record_every=self.every)
+        origin = {k: self.sources.get(k, "default" if k == "seed" else "scenario")
+                  for k in values}
+        return {k: {"value": v, "from": origin[k]} for k, v in values.items()}
+
     def summary(self, status: str) -> dict:
         tr = self.trainer
         s = tr.scenario
@@ -137,9 +157,10 @@ class RunRecorder:
             "robustness": last["robustness"], "subtask_robustness": last["subtask_robustness"]}
         return {"status": status, "scenario": s.name, "scenario_file": s.source, "stl": s.stl,
                 "subtasks": [st.formula.text for st in s.subtasks],
+                "subtask_names": list(s.subtask_names),
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
                 "cost_name": s.cost_name, "package_version": __version__,
-                "pi2": dict(vars(tr.config)), "final": final, "history": tr.history,
+                "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final, "history": tr.history,
                 "episodes": [p.name for p in self.episodes]}
 
     def _write_summary(self, status: str) -> None:

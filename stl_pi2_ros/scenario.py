@@ -398,6 +398,9 @@ class Scenario:
         cost_name, cost_params = make_cost(d["cost"], len(subtasks))
         bl = d.get("base_law", {"type": "ppc"}) or {}
         _keys(bl, "base_law", {"type", "gain"})
+        if not isinstance(bl.get("type", "ppc"), str):
+            raise ConfigError(f"base_law.type = {bl['type']!r}: expected one of "
+                              f"['lin', 'none', 'ppc']")
         base_law = BaseLaw(kind=bl.get("type", "ppc"),
                            gain=_number(bl.get("gain", 1.0), "base_law.gain", nonneg=True))
         pi2 = _pi2_config(d.get("pi2", {}) or {})

@@ -121,3 +121,104 @@ def test_theta_file_matches_the_summary_after_an_interrupt(config_dir, tmp_path)
     x, u = s.rollout(saved["theta"])
     assert float(s.cost(x, u)[0]) == summary["final"]["cost"]
     assert not np.array_equal(saved["theta_next"], saved["theta"])
+
+
+# ----- bad input: one line "stl-pi2: error: ...", exit 2, nothing written (issue 9) ---------
+def _scenario_with(config_dir, tmp_path, old, new, name="consensus.yaml"):
+    text = (config_dir / name).read_text()
+    assert old in text
+    f = tmp_path / f"edited{len(list(tmp_path.glob('edited*.yaml')))}.yaml"
+    f.write_text(text.replace(old, new))
+    return f
+
+
+def _bad_inputs(config_dir, tmp_path):
+    readme = config_dir.parent / "README.md"
+    out = ["--out", str(tmp_path / "run"), "--quiet"]
+    return {
+        "directory as scenario": (["train", str(tmp_path)] + out,
+                                  "is a directory; expected a scenario YAML file"),
+        "not an MCAP file": (["inspect", str(readme)], "README.md: not an MCAP file"),
+        "missing MCAP file": (["inspect", str(tmp_path / "x.mcap")], "no such file"),
+        "not a run directory": (["plot", str(tmp_path)], "no summary.json"),
+        "infinite initial state": (["train", str(_scenario_with(
+            config_dir, tmp_path, "[3.0, 0.8]", "[.inf, 0.8]"))] + out,
+            "initial_state[0] = [inf, 0.8]: expected [x, y] (two finite numbers)"),
+        "NaN initial state": (["train", str(_scenario_with(
+            config_dir, tmp_path, "[3.0, 0.8]", "[.nan, 0.8]"))] + out,
+            "initial_state[0] = [nan, 0.8]: expected [x, y]"),
+        "radius 0": (["train", str(_scenario_with(
+            config_dir, tmp_path, "radius: 0.1}]\n    funnel: {rho_max: 0.1, gamma_0: -4.0",
+            "radius: 0}]\n    funnel: {rho_max: 0.1, gamma_0: -4.0"))] + out,
+            "task[0].psi[0].radius = 0: expected a number > 0"),
+        "horizon too long": (["train", str(_scenario_with(
+            config_dir, tmp_path, "horizon: 10.0", "horizon: 100000.0"))] + out,
+            "T = 10000000 steps x m = 6 inputs need about 584.0 GiB"),
+        "elite=abc": (["train", str(config_dir / "consensus.yaml"), "--set", "elite=abc"] + out,
+                      "pi2.elite = 'abc': expected a percentage in (0, 100]"),
+        "unknown --set key": (["train", str(config_dir / "consensus.yaml"), "--set",
+                               "elit=50"] + out, "unknown PI2 setting(s) ['elit']"),
+        "--set without value": (["train", str(config_dir / "consensus.yaml"), "--set",
+                                 "elite="] + out, "expected a value after '='"),
+        "--iterations and --set disagree": (["train", str(config_dir / "consensus.yaml"),
+                                             "--iterations", "2", "--set", "iterations=3"] + out,
+                                            "--iterations 2 and --set iterations=3 disagree"),
+    }
+
+
+CASES = ["directory as scenario", "not an MCAP file", "missing MCAP file", "not a run directory",
+         "infinite initial state", "NaN initial state", "radius 0", "horizon too long",
+         "elite=abc", "unknown --set key", "--set without value",
+         "--iterations and --set disagree"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_bad_input_ends_in_one_error_line(config_dir, tmp_path, capsys, monkeypatch, case):
+    from stl_pi2_ros import memory
+    monkeypatch.setattr(memory, "available_bytes", lambda: 8 * 2 ** 30)
+    argv, expected = _bad_inputs(config_dir, tmp_path)[case]
+    before = sorted(p.name for p in tmp_path.iterdir())
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    lines = captured.err.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("stl-pi2: error: "), captured.err
+    assert expected in lines[0]
+    assert captured.out == ""
+    assert sorted(p.name for p in tmp_path.iterdir()) == before     # nothing written
+
+
+def test_set_iterations_is_applied_and_recorded(config_dir, tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["train", str(config_dir / "navigation.yaml"), "--set", "iterations=3",
+                 "--set", "cov_min=2e-7", "--samples", "6", "--out", str(out),
+                 "--record-every", "-1", "--quiet"]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert [h["iteration"] for h in summary["history"]] == [0, 1, 2, 3]
+    s = summary["settings"]
+    assert s["iterations"] == {"value": 3, "from": "--set"}
+    assert s["cov_min"] == {"value": 2e-7, "from": "--set"}
+    assert s["samples"] == {"value": 6, "from": "--samples"}
+    assert s["elite"] == {"value": 25.0, "from": "scenario"}
+    assert s["record_every"] == {"value": -1, "from": "--record-every"}
+    assert s["seed"] == {"value": 0, "from": "default"}
+    assert s["base_law"] == {"value": "ppc", "from": "scenario"}
+    assert summary["subtask_names"] == ["phi1", "phi2"]
+
+
+def test_subtask_names_reach_output_and_topics(config_dir, tmp_path, capsys):
+    f = _scenario_with(config_dir, tmp_path, "  - name: phi1\n", "  - name: goal\n",
+                       "navigation.yaml")
+    assert main(["check", str(f)]) == 0
+    text = capsys.readouterr().out
+    assert "  goal: rho = " in text and "  phi2: rho = " in text
+    out = tmp_path / "run"
+    assert main(["train", str(f), "--iterations", "1", "--samples", "4", "--out", str(out),
+                 "--quiet"]) == 0
+    capsys.readouterr()
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["subtask_names"] == ["goal", "phi2"]
+    assert main(["inspect", str(out / "episodes" / "iter_001.mcap")]) == 0
+    text = capsys.readouterr().out
+    assert "/stl/goal/funnel" in text and "/stl/phi2/funnel" in text
+    scene, ep = read_episode(out / "episodes" / "iter_001.mcap")
+    assert scene.subtask_names == ("goal", "phi2") and not np.isnan(ep.gamma).any()

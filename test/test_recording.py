@@ -565,3 +565,112 @@ def test_foxglove_layout_matches_recorded_topics(tmp_path):
         assert p.split(".")[0] in recorded, p
     raw = [c["topicPath"] for pid, c in cfg.items() if pid.startswith("RawMessages!")]
     assert raw == ["/episode/info"] and recorded["/episode/info"] == "std_msgs/msg/String"
+
+
+# ----------------------------------------------------------------------------- issue 9
+def test_rosbag2_metadata_record_names_jazzy(written):
+    """The record rosbag2 Jazzy's MCAP storage writes and ``ros2 bag info`` reads."""
+    path, _, _ = written
+    with open(path, "rb") as f:
+        records = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
+    assert records["rosbag2"] == {"ROS_DISTRO": "jazzy"}
+
+
+def test_rosbag2_reader_sees_ros_distro_jazzy(written):
+    rosbag2_py = pytest.importorskip("rosbag2_py")
+    path, _, _ = written
+    meta = rosbag2_py.Info().read_metadata(str(path), "mcap")
+    assert meta.ros_distro == "jazzy"
+    assert meta.message_count > 0
+
+
+def test_read_episode_without_samples_decodes_no_sample_message(written, monkeypatch):
+    from stl_pi2_ros.recording import reader as reader_mod
+
+    decoded = []
+    real = reader_mod.DecoderFactory.decoder_for
+
+    def counting(self, encoding, schema):
+        inner = real(self, encoding, schema)
+        name = schema.name
+
+        def decode(data):
+            decoded.append(name)
+            return inner(data)
+        return decode
+
+    monkeypatch.setattr(reader_mod.DecoderFactory, "decoder_for", counting)
+    path, _, ep = written
+    _, got = read_episode(path, samples=False)
+    assert got.samples_x is None
+    assert "nav_msgs/msg/Path" not in decoded and "visualization_msgs/msg/MarkerArray" not in decoded
+    decoded.clear()
+    _, got = read_episode(path, samples=True)
+    assert decoded.count("nav_msgs/msg/Path") == N * R            # the sample paths only
+    np.testing.assert_array_equal(got.x, ep.x)
+
+
+def test_marker_constants_are_the_message_constants(typestore):
+    from stl_pi2_ros.recording import messages
+
+    Marker = typestore.types["visualization_msgs/msg/Marker"]
+    for name in ("CYLINDER", "LINE_STRIP", "LINE_LIST", "TEXT_VIEW_FACING", "ADD"):
+        assert getattr(messages, f"MARKER_{name}") == getattr(Marker, name)
+
+
+def test_display_track_heading_and_path():
+    from stl_pi2_ros.recording.display import DisplayTrack, decimate, due
+
+    tr = DisplayTrack(2, path_max_poses=3)
+    p = tr.add(0, [0, 0, 5, 5], [0.0, 0.0, 0.0, 1.0])       # robot 1 still, robot 2 north
+    assert p[0].yaw is None and p[0].quaternion == (0.0, 0.0, 0.0, 1.0)
+    assert p[1].yaw == pytest.approx(math.pi / 2)
+    p = tr.add(10, [1, 0, 5, 6], [-1.0, 0.0, 0.0, 0.0])     # robot 2 stops: heading held
+    assert p[0].yaw == pytest.approx(math.pi) and p[1].yaw == pytest.approx(math.pi / 2)
+    p = tr.add(20, [0, 0, 5, 6], None)                      # last sample: no command
+    assert p[0].yaw == pytest.approx(math.pi)
+    assert [q.t_ns for q in tr.path(0)] == [0, 10, 20]
+    for k in range(3, 10):
+        tr.add(10 * k, [0, 0, 0, 0], None)
+    assert list(decimate(10, 3)) == [0, 4, 8, 9] and len(tr.path(1)) == 4
+    assert tr.path(1)[-1].t_ns == 90                        # always ends at the newest pose
+    assert [k for k in range(7) if due(k, 3)] == [0, 3, 6] and due(5, 0, last=True)
+    assert not any(due(k, 0) for k in range(5))
+    tr.reset()
+    assert tr.path(0) == [] and tr.yaw == [None, None]
+
+
+def test_disc_and_scenario_share_the_radius_rule():
+    from stl_pi2_ros import ConfigError
+
+    with pytest.raises(ConfigError, match=r"Disc.radius = 0: expected a number > 0"):
+        Disc((0.0, 0.0), 0, "goal", "g")
+    with pytest.raises(ConfigError, match=r"Disc.radius = nan: expected a finite number"):
+        Disc((0.0, 0.0), float("nan"), "goal", "g")
+
+
+def test_errors_are_the_package_types(tmp_path):
+    from stl_pi2_ros.errors import RecordingError
+
+    (tmp_path / "a.mcap").write_text("not mcap")
+    with pytest.raises(RecordingError, match="not an MCAP file"):
+        inspect(tmp_path / "a.mcap")
+    with pytest.raises(RecordingError, match="not a readable MCAP file"):
+        read_episode(tmp_path / "a.mcap")
+    with pytest.raises(RecordingError, match="no such file"):
+        inspect_main(tmp_path / "b.mcap")
+
+
+def test_named_subtasks_give_funnel_topics(tmp_path):
+    rng = np.random.default_rng(2)
+    scene = Scene(ROBOTS, (), (), ("a", "b"), "a & b", subtask_names=("reach", "avoid"))
+    ep = Episode(0.1, rng.normal(size=(4, 6)), rng.normal(size=(3, 6)), rng.normal(size=(4, 2)),
+                 rng.normal(size=(4, 2)), np.ones(2), None, {})
+    path = write_episode(tmp_path / "n.mcap", scene, ep)
+    topics = {t["topic"] for t in inspect(path)["topics"]}
+    assert {"/stl/reach/funnel", "/stl/avoid/funnel"} <= topics
+    scene2, ep2 = read_episode(path)
+    assert scene2.subtask_names == ("reach", "avoid")
+    np.testing.assert_array_equal(ep2.gamma, ep.gamma)
+    with pytest.raises(ValueError, match="one distinct name per subtask"):
+        Scene(ROBOTS, (), (), ("a", "b"), "a & b", subtask_names=("x", "x"))

@@ -4,13 +4,15 @@ episode file naming and time grid. Plain data: no MCAP, no ROS.
 
 from __future__ import annotations
 
-import math
 import os
 from dataclasses import dataclass, field
 from pathlib import Path as FsPath
 from typing import Any, Mapping
 
 import numpy as np
+
+from .. import checks
+from ..errors import ConfigError
 
 
 #: Identifier of the episode file format, stored in ``/episode/info``.
@@ -43,12 +45,10 @@ class Disc:
     def __post_init__(self) -> None:
         c = tuple(float(v) for v in np.asarray(self.center, dtype=float).reshape(-1))
         if len(c) != 2:
-            raise ValueError(f"Disc.center must have 2 coordinates, got {self.center!r}")
-        r = float(self.radius)
-        if not (r > 0.0 and math.isfinite(r)):
-            raise ValueError(f"Disc.radius must be positive and finite, got {self.radius!r}")
+            raise ConfigError(f"Disc.center must have 2 coordinates, got {self.center!r}")
+        r = checks.radius(self.radius, "Disc.radius")     # the scenario's rule
         if self.kind not in DISC_KINDS:
-            raise ValueError(f"Disc.kind must be one of {DISC_KINDS}, got {self.kind!r}")
+            raise ConfigError(f"Disc.kind must be one of {DISC_KINDS}, got {self.kind!r}")
         object.__setattr__(self, "center", c)
         object.__setattr__(self, "radius", r)
         object.__setattr__(self, "label", str(self.label))
@@ -71,6 +71,9 @@ class Scene:
         STL string of each subtask ``phi_1..phi_M``.
     task_label : str
         STL string of the whole task.
+    subtask_names : tuple of str, optional
+        Name of each subtask (the scenario's ``name:`` keys), used in topic names
+        ``/stl/<name>/funnel``; default ``phi1 .. phiM``.
     """
 
     robot_names: tuple[str, ...]
@@ -78,34 +81,45 @@ class Scene:
     links: tuple[tuple[int, int], ...]
     subtask_labels: tuple[str, ...]
     task_label: str
+    subtask_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         names = tuple(str(r) for r in self.robot_names)
         if not names:
-            raise ValueError("Scene.robot_names must not be empty")
+            raise ConfigError("Scene.robot_names must not be empty")
         for name in names:
             if not _is_ros_token(name):
-                raise ValueError(
+                raise ConfigError(
                     f"robot name {name!r} is not a valid ROS name token "
                     "(letters, digits, '_', not starting with a digit)"
                 )
         if len(set(names)) != len(names):
-            raise ValueError(f"Scene.robot_names must be unique, got {names!r}")
+            raise ConfigError(f"Scene.robot_names must be unique, got {names!r}")
         discs = tuple(self.discs)
         for d in discs:
             if not isinstance(d, Disc):
-                raise ValueError(f"Scene.discs must hold Disc objects, got {type(d).__name__}")
+                raise ConfigError(f"Scene.discs must hold Disc objects, got {type(d).__name__}")
         links = []
         for link in self.links:
             a, b = (int(v) for v in link)
             if not (0 <= a < len(names) and 0 <= b < len(names)) or a == b:
-                raise ValueError(f"Scene.links entry {link!r} is not a pair of distinct robot indices")
+                raise ConfigError(f"Scene.links entry {link!r} is not a pair of distinct robot indices")
             links.append((a, b))
         object.__setattr__(self, "robot_names", names)
         object.__setattr__(self, "discs", discs)
         object.__setattr__(self, "links", tuple(links))
         object.__setattr__(self, "subtask_labels", tuple(str(s) for s in self.subtask_labels))
         object.__setattr__(self, "task_label", str(self.task_label))
+        subs = tuple(str(s) for s in self.subtask_names) or tuple(
+            f"phi{i + 1}" for i in range(len(self.subtask_labels)))
+        if len(subs) != len(self.subtask_labels) or len(set(subs)) != len(subs):
+            raise ConfigError(f"Scene.subtask_names {subs!r}: expected one distinct name per "
+                              f"subtask ({len(self.subtask_labels)})")
+        for name in subs:
+            if not _is_ros_token(name):
+                raise ConfigError(f"subtask name {name!r} is not a valid ROS name token "
+                                  "(letters, digits, '_', not starting with a digit)")
+        object.__setattr__(self, "subtask_names", subs)
 
     @property
     def n_robots(self) -> int:
@@ -127,6 +141,7 @@ class Scene:
             ],
             "links": [list(link) for link in self.links],
             "subtask_labels": list(self.subtask_labels),
+            "subtask_names": list(self.subtask_names),
             "task_label": self.task_label,
         }
 
@@ -142,6 +157,7 @@ class Scene:
             links=tuple(tuple(link) for link in data.get("links", ())),
             subtask_labels=tuple(data.get("subtask_labels", ())),
             task_label=data.get("task_label", ""),
+            subtask_names=tuple(data.get("subtask_names", ())),
         )
 
 
@@ -224,7 +240,7 @@ def should_record(iteration: int, total_iterations: int, every: int = 10) -> boo
 
     Raises
     ------
-    ValueError
+    ConfigError
         If an argument is not an integer or out of range.
 
     Examples
@@ -238,11 +254,11 @@ def should_record(iteration: int, total_iterations: int, every: int = 10) -> boo
     total_iterations = _as_int(total_iterations, "total_iterations")
     every = _as_int(every, "every")
     if total_iterations < 0:
-        raise ValueError(f"total_iterations must be >= 0, got {total_iterations}")
+        raise ConfigError(f"total_iterations must be >= 0, got {total_iterations}")
     if not 0 <= iteration <= total_iterations:
-        raise ValueError(f"iteration must be in [0, {total_iterations}], got {iteration}")
+        raise ConfigError(f"iteration must be in [0, {total_iterations}], got {iteration}")
     if every < 0:
-        raise ValueError(f"every must be >= 0, got {every}")
+        raise ConfigError(f"every must be >= 0, got {every}")
     if iteration == 0 or iteration == total_iterations:
         return True
     return every > 0 and iteration % every == 0
@@ -253,18 +269,18 @@ def episode_path(run_dir: str | os.PathLike, iteration: int) -> FsPath:
 
     Raises
     ------
-    ValueError
+    ConfigError
         If ``iteration`` is negative or not an integer.
     """
     iteration = _as_int(iteration, "iteration")
     if iteration < 0:
-        raise ValueError(f"iteration must be >= 0, got {iteration}")
+        raise ConfigError(f"iteration must be >= 0, got {iteration}")
     return FsPath(run_dir) / "episodes" / f"iter_{iteration:03d}.mcap"
 
 
 def _as_int(value: Any, name: str) -> int:
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
+        raise ConfigError(f"{name} must be an integer, got {value!r}")
     return int(value)
 
 
@@ -289,9 +305,9 @@ def sample_indices(n_steps: int, stride: int) -> np.ndarray:
     """
     n_steps, stride = _as_int(n_steps, "n_steps"), _as_int(stride, "stride")
     if n_steps < 0:
-        raise ValueError(f"n_steps must be >= 0, got {n_steps}")
+        raise ConfigError(f"n_steps must be >= 0, got {n_steps}")
     if stride < 1:
-        raise ValueError(f"stride must be >= 1, got {stride}")
+        raise ConfigError(f"stride must be >= 1, got {stride}")
     idx = np.arange(0, n_steps + 1, stride)
     if idx[-1] != n_steps:
         idx = np.append(idx, n_steps)

@@ -7,6 +7,8 @@ import os
 from pathlib import Path as FsPath
 from typing import Any, Mapping
 
+from ..errors import RecordingError
+
 
 def _qos_summary(yaml_text: str) -> str:
     fields = {}
@@ -80,9 +82,14 @@ def inspect(path: str | os.PathLike) -> dict:
     from mcap.reader import make_reader
 
     path = FsPath(path)
+    if not path.is_file():
+        raise RecordingError(f"{path}: no such file; expected an MCAP file")
     with open(path, "rb") as f:
-        reader = make_reader(f)
-        header = reader.get_header()
+        try:
+            reader = make_reader(f)
+            header = reader.get_header()
+        except Exception as exc:          # mcap's own types: InvalidMagic, EndOfFile, ...
+            raise RecordingError(f"{path}: not an MCAP file ({type(exc).__name__})") from None
         try:
             summary = reader.get_summary()
         except Exception:  # no footer: unfinished file
@@ -177,15 +184,7 @@ def inspect_main(path: str | os.PathLike) -> str:
 
     Raises
     ------
-    ValueError
+    RecordingError
         If ``path`` does not exist or is not an MCAP file.
     """
-    p = FsPath(path)
-    if not p.is_file():
-        raise ValueError(f"no such file: {p}")
-    try:
-        return format_inspection(inspect(p))
-    except ValueError:
-        raise
-    except Exception as exc:  # mcap raises its own error types
-        raise ValueError(f"{p}: not a readable MCAP file ({exc})") from exc
+    return format_inspection(inspect(path))

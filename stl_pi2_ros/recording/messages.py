@@ -10,6 +10,12 @@ import math
 
 import numpy as np
 
+from ..errors import ConfigError
+
+#: The ROS 2 distribution whose message definitions and bag format the files follow.
+ROS_DISTRO = "jazzy"
+#: Name of the MCAP metadata record in which rosbag2 keeps ``ROS_DISTRO``.
+ROSBAG2_METADATA = "rosbag2"
 #: Frame of every message.
 FRAME_ID = "world"
 #: ``RMW_DURATION_INFINITE`` as rosbag2 writes it (sec, nsec).
@@ -45,7 +51,7 @@ TOPIC_TYPES = {
     "/<robot>/path": T_PATH,
     "/<robot>/cmd_vel": T_TWIST,
     "/stl/robustness": T_F64A,
-    "/stl/phi<i>/funnel": T_VEC3,
+    "/stl/<subtask>/funnel": T_VEC3,
     "/samples/<robot>": T_PATH,
     "/scene": T_MARKERS,
     "/episode/info": T_STRING,
@@ -79,11 +85,11 @@ def qos_profiles_yaml(
         A one-profile YAML sequence.
     """
     if reliability not in ("reliable", "best_effort"):
-        raise ValueError(f"unknown reliability {reliability!r}")
+        raise ConfigError(f"unknown reliability {reliability!r}")
     if durability not in ("volatile", "transient_local"):
-        raise ValueError(f"unknown durability {durability!r}")
+        raise ConfigError(f"unknown durability {durability!r}")
     if history not in ("keep_last", "keep_all"):
-        raise ValueError(f"unknown history {history!r}")
+        raise ConfigError(f"unknown history {history!r}")
     sec, nsec = _INFINITE
     inf = f"\n    sec: {sec}\n    nsec: {nsec}"
     return (
@@ -157,6 +163,15 @@ class Msgs:
         return self.PoseStamped(
             header=self.header(t_ns),
             pose=self.Pose(position=self.Point(x=float(px), y=float(py), z=0.0), orientation=q),
+        )
+
+    def pose(self, p):
+        """``PoseStamped`` of a ``display.Pose2D``."""
+        qx, qy, qz, qw = p.quaternion
+        return self.PoseStamped(
+            header=self.header(p.t_ns),
+            pose=self.Pose(position=self.Point(x=p.x, y=p.y, z=0.0),
+                           orientation=self.Quaternion(x=qx, y=qy, z=qz, w=qw)),
         )
 
     def marker(self, ns: str, mid: int, mtype: int, *, pose=None, scale=(1.0, 1.0, 1.0),

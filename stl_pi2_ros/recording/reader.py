@@ -7,15 +7,15 @@ import os
 from typing import Any
 
 import numpy as np
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
 
+from ..errors import RecordingError
 from .episode import Episode, Scene, stamp_ns
 
 
 def _open_reader(f):
-    from mcap.reader import make_reader
-    from mcap_ros2.decoder import DecoderFactory
-
-    return make_reader(f, decoder_factories=[DecoderFactory()])
+    return make_reader(f)
 
 
 def _read_info(reader) -> dict | None:
@@ -31,6 +31,27 @@ def _read_info(reader) -> dict | None:
     return None
 
 
+def _wanted(topic: str, samples: bool) -> bool:
+    """Topics ``read_episode`` decodes: not the derived ones (paths, scene markers, the
+    sample cloud's markers), and the sample paths only if ``samples``."""
+    if topic.endswith("/path") or topic.startswith("/scene"):
+        return False
+    return samples or not topic.startswith("/samples/")
+
+
+def _decode(reader, samples: bool):
+    """``(channel, message, decoded)`` of the wanted topics; the others are never decoded."""
+    factory = DecoderFactory()
+    decoders: dict[int, Any] = {}
+    for schema, channel, message in reader.iter_messages(log_time_order=False):
+        if not _wanted(channel.topic, samples):
+            continue
+        dec = decoders.get(channel.id)
+        if dec is None:
+            dec = decoders[channel.id] = factory.decoder_for(channel.message_encoding, schema)
+        yield channel, message, dec(message.data)
+
+
 def read_episode(path: str | os.PathLike, *, samples: bool = True) -> tuple[Scene, Episode]:
     """Read an episode written by :class:`EpisodeWriter`.
 
@@ -43,7 +64,8 @@ def read_episode(path: str | os.PathLike, *, samples: bool = True) -> tuple[Scen
     ----------
     path : path-like
     samples : bool, optional
-        Decode the sample cloud (default True; it dominates the read time).
+        Decode the sample cloud (default True; it dominates the read time). With False
+        its messages are skipped undecoded.
 
     Returns
     -------
@@ -54,27 +76,25 @@ def read_episode(path: str | os.PathLike, *, samples: bool = True) -> tuple[Scen
 
     Raises
     ------
-    ValueError
-        If the file lacks the episode information.
+    RecordingError
+        If the file is not an MCAP file or lacks the episode information.
     """
-    with open(path, "rb") as f:
-        reader = _open_reader(f)
-        info = _read_info(reader)
-        summary = reader.get_summary()
-        # the paths and the scene are derived data: not decoded (they dominate decoding time)
-        skip = {"/scene"} | ({c.topic for c in summary.channels.values()
-                              if c.topic.endswith("/path") or (not samples and c.topic.startswith("/samples/"))}
-                             if summary is not None else set())
-        topics = None if summary is None else sorted(
-            {c.topic for c in summary.channels.values()} - skip)
-        msgs = []
-        for schema, channel, message, decoded in reader.iter_decoded_messages(
-                topics=topics, log_time_order=False):
-            if info is None and channel.topic == "/episode/info":
-                info = json.loads(decoded.data)
-            msgs.append((channel.topic, message.log_time, message.sequence, decoded))
+    try:
+        with open(path, "rb") as f:
+            reader = _open_reader(f)
+            info = _read_info(reader)
+            msgs = []
+            for channel, message, decoded in _decode(reader, samples):
+                if info is None and channel.topic == "/episode/info":
+                    info = json.loads(decoded.data)
+                msgs.append((channel.topic, message.log_time, message.sequence, decoded))
+    except RecordingError:
+        raise
+    except Exception as exc:                  # mcap raises its own types (InvalidMagic, ...)
+        raise RecordingError(f"{path}: not a readable MCAP file ({type(exc).__name__}: "
+                             f"{' '.join(str(exc).split())})") from None
     if info is None:
-        raise ValueError(f"{path}: no episode information (not written by stl_pi2_ros.recording?)")
+        raise RecordingError(f"{path}: no episode information (not written by stl_pi2_ros.recording?)")
     scene = Scene.from_dict(info["scene"])
     dt = float(info["dt"])
     R, mm = scene.n_robots, scene.n_subtasks
@@ -83,14 +103,14 @@ def read_episode(path: str | os.PathLike, *, samples: bool = True) -> tuple[Scen
         idx_robot[f"/{r}/pose"] = ("pose", i)
         idx_robot[f"/{r}/cmd_vel"] = ("cmd", i)
         idx_robot[f"/samples/{r}"] = ("samples", i)
-    for i in range(mm):
-        idx_robot[f"/stl/phi{i + 1}/funnel"] = ("funnel", i)
+    for i, name in enumerate(scene.subtask_names):
+        idx_robot[f"/stl/{name}/funnel"] = ("funnel", i)
     idx_robot["/stl/robustness"] = ("rob", 0)
 
     def k_of(t_ns: int) -> int:
         k = int(round(t_ns / (dt * 1e9)))
         if stamp_ns(k, dt) != t_ns:
-            raise ValueError(f"{path}: stamp {t_ns} ns is not on the dt={dt} grid")
+            raise RecordingError(f"{path}: stamp {t_ns} ns is not on the dt={dt} grid")
         return k
 
     pose, cmd, rob, fun = {}, {}, {}, {}

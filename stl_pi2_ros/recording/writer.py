@@ -13,8 +13,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from ..errors import ConfigError, RecordingError, ShapeError
 from ..signals import deferred_signals
-from .display import decimate
+from .display import DisplayTrack, due
 from .episode import FORMAT, Episode, Scene, _as_int, sample_indices, stamp_ns
 from .messages import (
     DISC_HEIGHT,
@@ -32,6 +33,8 @@ from .messages import (
     T_STRING,
     T_TWIST,
     T_VEC3,
+    ROS_DISTRO,
+    ROSBAG2_METADATA,
     Msgs,
 )
 
@@ -71,14 +74,14 @@ def _dumps(obj: Any) -> str:
     try:
         return json.dumps(obj, default=_json_default)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"episode metadata must be JSON-serialisable: {exc}") from None
+        raise ConfigError(f"episode metadata must be JSON-serialisable: {exc}") from None
 
 
 
 def _vec(a: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=np.float64)
     if arr.shape != shape:
-        raise ValueError(f"{name} must have shape {shape}, got {arr.shape}")
+        raise ShapeError(f"{name} must have shape {shape}, got {arr.shape}")
     return arr
 
 
@@ -132,21 +135,21 @@ class EpisodeWriter:
         defer_signals: bool = True,
     ) -> None:
         if not isinstance(scene, Scene):
-            raise ValueError(f"scene must be a Scene, got {type(scene).__name__}")
+            raise ConfigError(f"scene must be a Scene, got {type(scene).__name__}")
         metadata = dict(metadata or {})
         if dt is None:
             if "dt" not in metadata:
-                raise ValueError("dt must be given (or present as metadata['dt'])")
+                raise ConfigError("dt must be given (or present as metadata['dt'])")
             dt = metadata["dt"]
         dt = float(dt)
         if not (dt > 0.0 and math.isfinite(dt)):
-            raise ValueError(f"dt must be positive and finite, got {dt!r}")
+            raise ConfigError(f"dt must be positive and finite, got {dt!r}")
         path_stride = _as_int(path_stride, "path_stride")
         path_max_poses = _as_int(path_max_poses, "path_max_poses")
         if path_stride < 1:
-            raise ValueError(f"path_stride must be >= 1, got {path_stride}")
+            raise ConfigError(f"path_stride must be >= 1, got {path_stride}")
         if path_max_poses < 2:
-            raise ValueError(f"path_max_poses must be >= 2, got {path_max_poses}")
+            raise ConfigError(f"path_max_poses must be >= 2, got {path_max_poses}")
         self.path = FsPath(path)
         self.scene = scene
         self.metadata = metadata
@@ -166,8 +169,8 @@ class EpisodeWriter:
         self._scene_written = False
         self._samples_written = False
         self._seq: dict[int, int] = {}
-        self._poses: list[list[Any]] = [[] for _ in scene.robot_names]
-        self._yaw: list[float | None] = [None] * scene.n_robots
+        self._track = DisplayTrack(scene.n_robots, path_max_poses)
+        self._pose_msgs: list[list[Any]] = [[] for _ in scene.robot_names]   # of _track.poses
         self._last_path_k = -1
         self._x0: np.ndarray | None = None
 
@@ -196,7 +199,7 @@ class EpisodeWriter:
     def open(self) -> None:
         """Open the file and write header, channels, metadata and ``/episode/info``."""
         if self._writer is not None or self._closed:
-            raise ValueError("EpisodeWriter can be opened only once")
+            raise RecordingError("EpisodeWriter can be opened only once")
         from mcap.writer import CompressionType, Writer
 
         self._m = Msgs()
@@ -208,6 +211,8 @@ class EpisodeWriter:
                 w.start(profile="ros2", library=_library_string())
                 self._writer = w
                 self._register_channels()
+                # what rosbag2 Jazzy's MCAP storage writes: `ros2 bag info` shows the distro
+                w.add_metadata(ROSBAG2_METADATA, {"ROS_DISTRO": ROS_DISTRO})
                 w.add_metadata(
                     "episode",
                     {
@@ -262,8 +267,8 @@ class EpisodeWriter:
         self._ch_cmd = [channel(f"/{r}/cmd_vel", T_TWIST, QOS_STREAM) for r in names]
         self._ch_rob = channel("/stl/robustness", T_F64A, QOS_STREAM)
         self._ch_funnel = [
-            channel(f"/stl/phi{i + 1}/funnel", T_VEC3, QOS_STREAM)
-            for i in range(self.scene.n_subtasks)
+            channel(f"/stl/{name}/funnel", T_VEC3, QOS_STREAM)
+            for name in self.scene.subtask_names
         ]
         self._ch_samples = [channel(f"/samples/{r}", T_PATH, QOS_STREAM) for r in names]
         self._channel = channel
@@ -278,7 +283,7 @@ class EpisodeWriter:
 
     def _check_open(self) -> None:
         if self._writer is None:
-            raise ValueError("EpisodeWriter is not open (use it as a context manager)")
+            raise RecordingError("EpisodeWriter is not open (use it as a context manager)")
 
     # -- scene -------------------------------------------------------------
     def _write_scene(self) -> None:
@@ -344,7 +349,7 @@ class EpisodeWriter:
         self._check_open()
         k = _as_int(k, "k")
         if k != self._next_k:
-            raise ValueError(
+            raise RecordingError(
                 f"steps must be written consecutively from 0: expected k={self._next_k}, got {k}"
             )
         n, mm = 2 * self.scene.n_robots, self.scene.n_subtasks
@@ -359,13 +364,9 @@ class EpisodeWriter:
             if not self._scene_written:
                 self._x0 = x_k.copy()
                 self._write_scene()
-            for i in range(self.scene.n_robots):
-                if u_k is not None:
-                    ux, uy = float(u_k[2 * i]), float(u_k[2 * i + 1])
-                    if math.hypot(ux, uy) >= 1e-12:
-                        self._yaw[i] = math.atan2(uy, ux)
-                pose = m.pose_stamped(t, x_k[2 * i], x_k[2 * i + 1], self._yaw[i])
-                self._poses[i].append(pose)
+            for i, p in enumerate(self._track.add(t, x_k, u_k)):
+                pose = m.pose(p)
+                self._pose_msgs[i].append(pose)
                 self._add(self._ch_pose[i], t, pose, T_POSE)
             if u_k is not None:
                 for i in range(self.scene.n_robots):
@@ -386,15 +387,15 @@ class EpisodeWriter:
                 )
                 self._add(self._ch_funnel[i], t, msg, T_VEC3)
             self._next_k = k + 1
-            if k % self.path_stride == 0:
+            if due(k, self.path_stride):
                 self._write_paths()
 
     def _write_paths(self) -> None:
         k = self._next_k - 1
         t = stamp_ns(k, self.dt)
         for i in range(self.scene.n_robots):
-            poses = self._poses[i]
-            sel = [poses[j] for j in decimate(len(poses), self.path_max_poses)]
+            poses = self._pose_msgs[i]
+            sel = [poses[j] for j in self._track.path_indices(i)]
             self._add(self._ch_path[i], t, self._m.Path(header=self._m.header(t), poses=sel), T_PATH)
         self._last_path_k = k
 
@@ -410,11 +411,11 @@ class EpisodeWriter:
         """
         self._check_open()
         if self._samples_written:
-            raise ValueError("write_samples may be called only once per episode")
+            raise RecordingError("write_samples may be called only once per episode")
         s = np.asarray(samples_x, dtype=np.float64)
         n = 2 * self.scene.n_robots
         if s.ndim != 3 or s.shape[2] != n or s.shape[1] < 1:
-            raise ValueError(f"samples_x must have shape (N, T+1, {n}), got {s.shape}")
+            raise ShapeError(f"samples_x must have shape (N, T+1, {n}), got {s.shape}")
         idx = sample_indices(s.shape[1] - 1, stride)
         stamps = [stamp_ns(int(k), self.dt) for k in idx]
         m = self._m
@@ -466,22 +467,22 @@ class EpisodeWriter:
 
 def _validate_episode(scene: Scene, ep: Episode) -> None:
     if not isinstance(ep, Episode):
-        raise ValueError(f"episode must be an Episode, got {type(ep).__name__}")
+        raise ConfigError(f"episode must be an Episode, got {type(ep).__name__}")
     n, mm = 2 * scene.n_robots, scene.n_subtasks
     x = np.asarray(ep.x)
     if x.ndim != 2 or x.shape[1] != n or x.shape[0] < 1:
-        raise ValueError(f"episode.x must have shape (T+1, {n}), got {x.shape}")
+        raise ShapeError(f"episode.x must have shape (T+1, {n}), got {x.shape}")
     T = x.shape[0] - 1
     for name, shape in (("u", (T, n)), ("rho_psi", (T + 1, mm)), ("gamma", (T + 1, mm)), ("rho_max", (mm,))):
         arr = np.asarray(getattr(ep, name))
         if arr.shape != shape:
-            raise ValueError(f"episode.{name} must have shape {shape}, got {arr.shape}")
+            raise ShapeError(f"episode.{name} must have shape {shape}, got {arr.shape}")
     if ep.samples_x is not None:
         s = np.asarray(ep.samples_x)
         if s.ndim != 3 or s.shape[1:] != (T + 1, n):
-            raise ValueError(f"episode.samples_x must have shape (N, {T + 1}, {n}), got {s.shape}")
+            raise ShapeError(f"episode.samples_x must have shape (N, {T + 1}, {n}), got {s.shape}")
     if not isinstance(ep.metadata, Mapping):
-        raise ValueError(f"episode.metadata must be a dict, got {type(ep.metadata).__name__}")
+        raise ConfigError(f"episode.metadata must be a dict, got {type(ep.metadata).__name__}")
 
 
 def write_episode(
@@ -514,7 +515,7 @@ def write_episode(
     _validate_episode(scene, episode)
     sample_stride = _as_int(sample_stride, "sample_stride")
     if sample_stride < 1:
-        raise ValueError(f"sample_stride must be >= 1, got {sample_stride}")
+        raise ConfigError(f"sample_stride must be >= 1, got {sample_stride}")
     x = np.asarray(episode.x, dtype=np.float64)
     u = np.asarray(episode.u, dtype=np.float64)
     rho = np.asarray(episode.rho_psi, dtype=np.float64)
