@@ -9,7 +9,9 @@ same bits as ``Model.rollout``, so a training through the graph equals ``stl-pi2
 
 It owns sim time: ``/clock`` advances by ``dt`` per step, over all batches, never backwards;
 its own timeouts run on wall time. It also publishes the display rollout (the batch's last
-row: the noise-free mean policy) as ``/<robot>/pose`` and ``/<robot>/path``.
+row: the noise-free mean policy) as ``/<robot>/pose`` and ``/<robot>/path``, with the
+display rules of the recorded episodes (``recording.display``: heading, decimated path,
+stream QoS).
 
 Services: ``/simulator/run_batch`` (``std_srvs/Trigger``) starts the batch whose spec came
 last on ``/learner/batch``; ``/simulator/reset`` aborts a running batch.
@@ -18,7 +20,6 @@ last on ``/learner/batch``; ``/simulator/reset`` aborts a running batch.
 from __future__ import annotations
 
 import json
-import math
 import time
 
 import numpy as np
@@ -49,6 +50,7 @@ from ..protocol import (
     robot_topic,
     scenario_fingerprint,
 )
+from ..recording.display import DisplayTrack, due
 from ..runner import Batch, batch_noise
 from .common import (
     CLOCK_QOS,
@@ -103,11 +105,11 @@ class SimulatorNode(Node):
             read_only=False, check=at_least(1), apply=lambda v: setattr(self, "clock_every", v))
         self.display_every = params.declare(
             "display_every", 10, "Publish /<robot>/pose of the display rollout every this many "
-            "steps, and add it to the path (0: only at the end)", read_only=False,
+            "steps (0: only at the end)", read_only=False,
             check=at_least(0), apply=lambda v: setattr(self, "display_every", v))
         self.path_every = params.declare(
-            "path_every", 100, "Publish /<robot>/path every this many steps (0: only at the "
-            "end)", read_only=False, check=at_least(0),
+            "path_every", 100, "Publish /<robot>/path (every step so far, decimated to at most "
+            "251 poses) every this many steps (0: only at the end)", read_only=False, check=at_least(0),
             apply=lambda v: setattr(self, "path_every", v))
 
         s = self.scenario
@@ -136,8 +138,10 @@ class SimulatorNode(Node):
         self._status_pub = pub(self, String, TOPIC_STATUS, EVENTS_QOS)
         self._pose_pubs = [pub(self, PoseStamped, robot_topic(r, "pose"), EVENTS_QOS)
                            for r in self.robots]
-        self._path_pubs = [pub(self, Path, robot_topic(r, "path"), LATCHED_QOS)
+        self._path_pubs = [pub(self, Path, robot_topic(r, "path"), EVENTS_QOS)
                            for r in self.robots]
+        self._track = DisplayTrack(self.R)
+        self._pose_msgs: list[dict] = [{} for _ in self.robots]   # index in _track -> msg
         sub(self, Float64MultiArray, TOPIC_BATCH, self._on_spec, LATCHED_QOS)
         self._cmd_subs = [sub(self, Float64MultiArray, robot_topic(name, "command"),
                               lambda msg, r=r: self._on_command(r, msg), LOCKSTEP_QOS)
@@ -231,8 +235,8 @@ class SimulatorNode(Node):
         self._traj[:, 0] = self._x
         if self._global_step > 0:
             self._global_step += 1          # one idle step between batches: stamps stay unique
-        self._path = [[] for _ in self.robots]
-        self._yaw = [0.0] * self.R
+        self._track.reset()
+        self._pose_msgs = [{} for _ in self.robots]
         self.barrier.start(spec.run, spec.batch, self.epoch, B)
         self.running = True
         self._t_start = time.perf_counter()
@@ -360,35 +364,37 @@ class SimulatorNode(Node):
         """Pose (and path) of the display rollout at step ``t``, as in a recorded episode.
 
         ``x`` is its state ``x_t (n,)``, stamped with the sim time of global step ``step``;
-        the orientation is the heading of its command ``u_t (n,)``, held when that is zero
-        and at ``t = T`` (``u`` None).
+        ``u`` its command ``u_t (n,)`` (None at ``t = T``). Every step goes into the
+        ``DisplayTrack`` (the heading follows every command); poses are published every
+        ``display_every`` steps, paths every ``path_every`` steps, both at ``t = T``.
         """
         end = t == self.T
-        if not end and (self.display_every == 0 or t % self.display_every):
-            return
-        now = stamp(sim_ns(step * self.dt))
-        row = x
-        for r, pub in enumerate(self._pose_pubs):
-            if u is not None:
-                ux, uy = float(u[2 * r]), float(u[2 * r + 1])
-                if math.hypot(ux, uy) >= 1e-12:
-                    self._yaw[r] = math.atan2(uy, ux)
-            pose = PoseStamped()
-            pose.header.stamp = now
-            pose.header.frame_id = FRAME
-            pose.pose.position.x = float(row[2 * r])
-            pose.pose.position.y = float(row[2 * r + 1])
-            pose.pose.orientation.z = math.sin(0.5 * self._yaw[r])
-            pose.pose.orientation.w = math.cos(0.5 * self._yaw[r])
-            self._path[r].append(pose)
-            pub.publish(pose)
-        if end or (self.path_every and t % self.path_every == 0):
+        poses = self._track.add(sim_ns(step * self.dt), x, u)
+        if due(t, self.display_every, end):
+            for r, pub in enumerate(self._pose_pubs):
+                pub.publish(self._pose_msg(r, len(self._track.poses[r]) - 1, poses[r]))
+        if due(t, self.path_every, end):
+            now = stamp(sim_ns(step * self.dt))
             for r, pub in enumerate(self._path_pubs):
                 path = Path()
                 path.header.stamp = now
                 path.header.frame_id = FRAME
-                path.poses = self._path[r]
+                path.poses = [self._pose_msg(r, j, self._track.poses[r][j])
+                              for j in self._track.path_indices(r)]
                 pub.publish(path)
+
+    def _pose_msg(self, r: int, j: int, p) -> PoseStamped:
+        """The ``PoseStamped`` of robot ``r``'s ``j``-th display pose (built once)."""
+        msg = self._pose_msgs[r].get(j)
+        if msg is None:
+            msg = PoseStamped()
+            msg.header.stamp = stamp(p.t_ns)
+            msg.header.frame_id = FRAME
+            msg.pose.position.x = p.x
+            msg.pose.position.y = p.y
+            _, _, msg.pose.orientation.z, msg.pose.orientation.w = p.quaternion
+            self._pose_msgs[r][j] = msg
+        return msg
 
 
 def main(args=None) -> int:
