@@ -15,6 +15,10 @@ the same ``Batch`` after ``/simulator/reset``, up to ``max_retries`` times; then
 with ``summary.json`` status ``failed``. The run directory is the one ``stl-pi2 train`` writes
 (``runlog.RunRecorder``).
 
+The method is the scenario's: ``seed``, ``iterations``, ``samples``, ``base_law`` and
+``record_every`` take the scenario's values unless given explicitly (``-p``, a params file,
+a launch argument), and ``summary.json`` says which were (``settings``).
+
 Everything is driven by callbacks and one wall-clock timer, never a blocking call, so the
 node works in any executor (also together with the other nodes in one process). ``done``,
 ``status`` (``waiting``, ``training``, ``deploying``, ``finished``, ``failed``,
@@ -154,13 +158,20 @@ class LearnerNode(Node):
         if hasattr(self, "book"):
             self.book.max_retries = value
 
+    def _explicit(self, names) -> dict:
+        """``{name: "parameter"}`` for the parameters given explicitly (``-p``, params file,
+        launch argument, ``parameter_overrides``) rather than defaulted to the scenario's."""
+        given = getattr(self, "_parameter_overrides", {})    # rclpy keeps them per node
+        return {name: "parameter" for name in names if name in given}
+
     def _setup(self) -> None:
         p = self._declare()
         s = self.scenario
-        base_law = None if p["base_law"] == s.base_law.kind else p["base_law"]
+        sources = self._explicit(("seed", "iterations", "samples", "base_law", "record_every"))
+        override = {k: p[k] for k in ("iterations", "samples") if k in sources}
         try:
-            self.trainer = Trainer(s, base_law=base_law, seed=p["seed"],
-                                   iterations=p["iterations"], samples=p["samples"])
+            self.trainer = Trainer(s, base_law=p["base_law"] if "base_law" in sources else None,
+                                   seed=p["seed"], **override)
         except ConfigError as e:
             raise ParameterException(str(e), ["iterations", "samples", "base_law"]) from None
         self.run_id = p["run_id"] or random.SystemRandom().randrange(1, 2 ** 31)
@@ -186,7 +197,8 @@ class LearnerNode(Node):
         self._run_cli = self.create_client(Trigger, SERVICE_RUN_BATCH)
         self._reset_cli = self.create_client(Trigger, SERVICE_RESET)
 
-        self.recorder = RunRecorder(self.run_dir, self.trainer, record_every=p["record_every"])
+        self.recorder = RunRecorder(self.run_dir, self.trainer, record_every=p["record_every"],
+                                    sources=sources)
         self._batch: Batch | None = None
         self._phase = "idle"           # idle | resetting | calling | running | pause
         self._deadline = float("inf")
