@@ -6,6 +6,11 @@
 #
 # `scenario` is a path or a file name in the package's config/ directory; every node must load
 # the same one. Doubles are written with a decimal point (rclpy does not turn 5 into 5.0).
+#
+# Only node and ROS settings live here. The method (K, N, base law, what is recorded, every
+# PI^2 setting) is the scenario file's; the learner's seed, iterations, samples, base_law and
+# record_every differ from it only when given explicitly (a launch argument, -p, or a line
+# added here), and the run's summary.json says where each setting came from.
 simulator:
   ros__parameters:
     scenario: consensus.yaml
@@ -26,12 +31,7 @@ learner:
   ros__parameters:
     scenario: consensus.yaml
     use_sim_time: true
-    seed: 0
-    iterations: 50             # K
-    samples: 100               # N
-    base_law: ppc              # ppc | lin | none
     out_dir: ""                # empty: runs/consensus-ppc-s0
-    record_every: 10           # record iterations 0, 1, 10, 20, ... and the last
     run_id: 0                  # 0: random
     startup_timeout: 30.0
     batch_timeout: 120.0       # wall seconds for one try of a batch (101 x 1000 steps)

@@ -5,6 +5,8 @@
 #   ros2 run stl_pi2_ros learner    --ros-args --params-file navigation_params.yaml
 #
 # Use scenario: navigation_noisy.yaml for the noisy variant. Doubles are written as 1.0.
+# Only node and ROS settings live here; the method is the scenario file's (see
+# consensus_params.yaml).
 simulator:
   ros__parameters:
     scenario: navigation.yaml
@@ -23,12 +25,7 @@ learner:
   ros__parameters:
     scenario: navigation.yaml
     use_sim_time: true
-    seed: 0
-    iterations: 25
-    samples: 100
-    base_law: ppc
     out_dir: ""                # empty: runs/navigation-ppc-s0
-    record_every: 5
     run_id: 0
     startup_timeout: 30.0
     batch_timeout: 60.0

@@ -1,19 +1,22 @@
 """The node graph of a scenario: one simulator, one controller per robot, and the learner.
 
     ros2 launch stl_pi2_ros consensus.launch.py [seed:=1] [iterations:=50] [samples:=100]
-        [base_law:=ppc|lin|none] [out_dir:=runs/mine] [deploy:=true]
+        [base_law:=ppc|lin|none] [record_every:=10] [out_dir:=runs/mine] [deploy:=true]
         [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml]
 
 The robots are read from the scenario file when the launch runs, so a scenario with other
 robots needs no other launch file. Controllers and the learner run on sim time (the
-simulator's /clock). Arguments left empty keep the value of the params file. When the
-learner exits (training finished or failed) the whole launch shuts down, unless it deploys.
-``navigation.launch.py`` is this file with the navigation defaults.
+simulator's /clock). One source of truth: the scenario file holds the method, the params
+file only node and ROS settings; a learner argument left empty keeps the scenario's value
+(or the node's default), one given is an explicit override that ``summary.json`` records.
+When the learner exits (training finished or failed) the whole launch shuts down, unless it
+deploys. ``navigation.launch.py`` is this file with the navigation defaults.
+
+To add a launch argument for the learner, add a line to ``LEARNER_ARGS``.
 """
 
 import os
 
-import yaml
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -22,14 +25,17 @@ from launch_ros.parameter_descriptions import ParameterValue
 
 PACKAGE = "stl_pi2_ros"
 
-#: Launch arguments that override the learner's parameters when not empty.
+#: Launch arguments that override the learner's parameters when not empty:
+#: name -> (type, description, what an empty argument means).
 LEARNER_ARGS = {
-    "seed": (int, "seed of the samples and the noise"),
-    "iterations": (int, "PI^2 iterations K"),
-    "samples": (int, "samples N per iteration"),
-    "base_law": (str, "base law: ppc, lin or none"),
-    "out_dir": (str, "run directory (default runs/<scenario>-<law>-s<seed>)"),
-    "deploy": (bool, "true: keep running the final policy after training"),
+    "seed": (int, "seed of the samples and the noise", "0"),
+    "iterations": (int, "PI^2 iterations K", "the scenario's"),
+    "samples": (int, "samples N per iteration", "the scenario's"),
+    "base_law": (str, "base law: ppc, lin or none", "the scenario's"),
+    "record_every": (int, "record iterations 0, 1, every E-th and the last (-1: none)",
+                     "the scenario's"),
+    "out_dir": (str, "run directory", "runs/<scenario>-<law>-s<seed>"),
+    "deploy": (bool, "true: keep running the final policy after training", "the params file's"),
 }
 
 
@@ -52,8 +58,9 @@ def resolve(value: str, share: str) -> str:
 
 
 def robots_of(scenario: str) -> list:
-    with open(scenario) as f:
-        data = yaml.safe_load(f)
+    from stl_pi2_ros.yaml12 import load_file       # YAML 1.2, as the nodes read it
+
+    data = load_file(scenario)
     robots = data.get("robots") if isinstance(data, dict) else None
     if not robots or not all(isinstance(r, str) for r in robots):
         raise RuntimeError(f"{scenario}: expected a list of robot names under 'robots'")
@@ -76,7 +83,7 @@ def _graph(context):
     params_file = resolve(LaunchConfiguration("params_file").perform(context), share)
     common = {"scenario": scenario}
     learner = {"scenario": scenario, "use_sim_time": True}
-    for name, (kind, _) in LEARNER_ARGS.items():
+    for name, (kind, _, _) in LEARNER_ARGS.items():
         text = LaunchConfiguration(name).perform(context)
         if text != "":
             learner[name] = _convert(kind, text)
@@ -102,8 +109,8 @@ def graph_launch_description(scenario: str, params_file: str) -> LaunchDescripti
                               description="node parameters: a path or a file in config/"),
     ]
     args += [DeclareLaunchArgument(name, default_value="", description=f"{text} "
-                                   "(empty: from the params file)")
-             for name, (_, text) in LEARNER_ARGS.items()]
+                                   f"(empty: {empty})")
+             for name, (_, text, empty) in LEARNER_ARGS.items()]
     return LaunchDescription(args + [OpaqueFunction(function=_graph)])
 
 
