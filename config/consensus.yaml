@@ -1,6 +1,6 @@
 # Three robots (two ground vehicles and a drone) under a consensus protocol: the paper's
 # "complex task" (Section V-B). Every value is the paper's; t_c (not given there) is each
-# eventually-subtask's deadline (NOTES 11).
+# eventually-subtask's deadline (docs/decisions.md §11).
 name: consensus
 description: >-
   Two ground robots reach goals within 7 s keeping 1 +/- 0.1 m apart and 1.2 m from an

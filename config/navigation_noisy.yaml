@@ -1,5 +1,5 @@
 # The simple navigation task with process noise (Section V-A, second part): Sigma_w = 0.2 I,
-# "20% of the input bound", read as a velocity noise std of 0.2 m/s (NOTES 5); elite 50 %,
+# "20% of the input bound", read as a velocity noise std of 0.2 m/s (docs/decisions.md §5); elite 50 %,
 # lam linear up to 50000 over K = 50 iterations, Nesterov off. Other values as navigation.yaml.
 name: navigation_noisy
 description: >-

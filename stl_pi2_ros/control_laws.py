@@ -16,7 +16,7 @@ paper              code           meaning
 ``||u_i|| <= 1``   ``umax``       each robot's input bound (Euclidean ball)
 =================  =============  ==========================================================
 
-PPC law (decision for NOTES 1): the sign is ``+``,
+PPC law (docs/decisions.md §1): the sign is ``+``,
 
 .. math:: \\hat u(x, t) = \\sum_i \\beta_i\\, S_i(\\xi_i(x, t))\\, g(x)^T
           \\frac{\\partial \\tilde\\rho^{\\psi_i}}{\\partial x}, \\qquad
@@ -26,7 +26,7 @@ because ``S >= 0`` and ``xi`` grows as ``rho`` falls, only ``+`` climbs the grad
 ``rho``. ``tilde rho`` is the smooth conjunction of the predicates of ``psi_i`` (equal to the
 predicate for a single one). The law never sees the drift ``f``.
 
-Input bound (NOTES 7): each robot's total command ``u_hat_i + k_t,i`` is projected onto the
+Input bound (docs/decisions.md §7): each robot's total command ``u_hat_i + k_t,i`` is projected onto the
 ball ``||u_i||_2 <= umax_i``.
 
 The kernels below work on one rollout and a range of robots ``[r_lo, r_hi)``, so that one

@@ -37,7 +37,7 @@ def time_to_reach(x, u, *, rho_psi, dt, rho_min, subtask: int = 1):
     """First time (s) at which ``rho^{psi_j}`` reaches ``min(rho_min, max_t rho^{psi_j}(t))``.
 
     ``subtask`` is the 1-based index ``j``. The result is a multiple of ``dt``, so it is
-    piecewise constant in the policy parameters (NOTES 10).
+    piecewise constant in the policy parameters (docs/decisions.md §10).
     """
     r = np.asarray(rho_psi)[..., subtask - 1]
     level = np.minimum(rho_min, np.max(r, axis=-1, keepdims=True))

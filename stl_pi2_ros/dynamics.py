@@ -15,7 +15,7 @@ paper          code           meaning
 ``dt``         ``dt``         seconds per Euler step
 =============  =============  ==============================================================
 
-Decision (NOTES 5): the noise is a velocity disturbance, added inside the bracket, so each step
+Decision (docs/decisions.md §5): the noise is a velocity disturbance, added inside the bracket, so each step
 moves a robot by ``dt * w`` with ``w ~ N(0, sigma_w^2 I)``. The paper's ``Sigma_w = 0.2 I``,
 "20% of the input bound", is read as a standard deviation of 0.2 m/s (a covariance cannot be a
 fraction of a velocity bound); the file key is ``process_noise.std``.

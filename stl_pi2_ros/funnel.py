@@ -30,7 +30,7 @@ the scalar equation ``(e^{kappa (1 - xi_c)} - 1) / kappa = (B - beta) xi_c / bet
 ``kappa``. Its left side rises from ``1 - xi_c`` (``kappa -> 0``) to infinity, so a root
 ``kappa > 0`` exists if and only if ``B > beta / xi_c``; it is found with ``scipy.optimize.brentq``.
 
-Decision (NOTES 4 and 12): beyond the lower edge (``xi > 1``) ``S`` is held at ``B``, so the law
+Decision (docs/decisions.md §4 and §12): beyond the lower edge (``xi > 1``) ``S`` is held at ``B``, so the law
 stays finite when exploration leaves the funnel; below zero it is 0.
 """
 

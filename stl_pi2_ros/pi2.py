@@ -20,20 +20,20 @@ paper                  code            meaning
 ``alpha^(k)``          ``alpha``       Nesterov sequence, ``alpha^(0) = 1``
 =====================  ==============  ========================================================
 
-Decisions (see NOTES.md)
+Decisions (docs/decisions.md)
 ------------------------
-* Weights (NOTES 2): ``w_i ∝ exp(-h (J_i - J_min) / (J_eps - J_min))``, so the best sample
+* Weights (§2): ``w_i ∝ exp(-h (J_i - J_min) / (J_eps - J_min))``, so the best sample
   gets the largest weight. If ``J_eps == J_min`` (ties, common with the time cost), the
   denominator falls back to ``J_max - J_min``; if all finite costs are equal the weights are
   uniform.
-* NaN policy: a sample whose objective is NaN or infinite gets weight 0 and a ``RuntimeWarning``
+* NaN policy (§15): a sample whose objective is NaN or infinite gets weight 0 and a ``RuntimeWarning``
   names its indices; if no sample is finite, ``ValueError`` is raised.
-* Sampling (NOTES 3): samples are drawn around ``theta_hat`` with the *current* covariance
+* Sampling (§3): samples are drawn around ``theta_hat`` with the *current* covariance
   ``C_t^(k-1)`` (``sample_cov='current'``). ``'initial'`` samples with ``C_t^(0)`` as
   Algorithm 1 literally writes, which makes the adaptation dead code (and ends worse).
 * Covariance centre: ``cov_center='new'`` (default) centres the update on the new mean
   ``theta^(k)``; ``'old'`` on the point the samples were drawn around (``theta_hat^(k-1)``).
-* Nesterov: ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) / alpha^(k)``
+* Nesterov (§13): ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) / alpha^(k)``
   with ``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``. With ``nesterov=False``,
   ``theta_hat = theta``.
 * Adaptive restart (``nesterov_restart``, off in the paper): when the mean policy's objective

@@ -7,7 +7,7 @@ steps give ``T + 1`` samples) and inputs ``u`` of shape ``(B, T, m)``:
           x_{t+1} = x_t + \\Delta t\\,(f(x_t) + u_t + w_t)
 
 Three entry points share one set of per-rollout ``numba`` kernels, so that every execution
-path applies the same functions in the same order and gives the same bits (NOTES 14):
+path applies the same functions in the same order and gives the same bits (docs/decisions.md §14):
 
 * ``Model.rollout``: all ``B`` rollouts and ``T`` steps fused in one parallel kernel (the
   one-process runner);

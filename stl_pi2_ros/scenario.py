@@ -32,7 +32,7 @@ Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside
 ``distance``), ``centroid`` (``robot``, ``others: [j, ...]``, ``op: within|outside``,
 ``radius``), ``halfplane`` (``robot``, ``normal: [a_x, a_y]``, ``offset``: ``a . p >= offset``).
 Funnel values may be the string ``rho_min``. If ``t_c`` is left out it is the outer deadline
-``b`` of an eventually-formula and the horizon otherwise (NOTES 11).
+``b`` of an eventually-formula and the horizon otherwise (docs/decisions.md §11).
 """
 
 from __future__ import annotations

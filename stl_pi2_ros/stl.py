@@ -35,7 +35,7 @@ Every predicate is affine in one 2-vector built from the robots' positions,
 * ``linear``: ``h = a . v - r`` with ``c = 0`` (a half-plane; with a unit ``a`` it is the signed
   distance to the boundary line).
 
-Decisions (see NOTES.md)
+Decisions (docs/decisions.md §8)
 ------------------------
 * Evaluation uses the exact min/max robustness. The smooth conjunction
   ``-ln sum_j exp(-rho_j)`` is used only by the PPC base law (``Conjunction.smooth``), both for

@@ -36,7 +36,7 @@ PAIR = one_subtask([{"type": "pair", "robots": [1, 2], "op": "at_least", "distan
 @settings(max_examples=200, deadline=None)
 @given(data=st.data())
 def test_one_small_ppc_step_raises_rho_inside_the_funnel(sc, data):
-    """NOTES 1: with u = +eps g^T drho/dx and f = 0, rho^psi rises whenever 0 < xi <= 1."""
+    """docs/decisions.md §1: with u = +eps g^T drho/dx and f = 0, rho^psi rises whenever 0 < xi <= 1."""
     x = np.array(data.draw(st.lists(st.floats(-4, 4), min_size=sc.n, max_size=sc.n)))
     t = data.draw(st.integers(0, sc.T - 1))
     s = sc.subtasks[0]

@@ -39,7 +39,7 @@ def test_transform_paper_example_conditions():
     h = 1e-7
     assert (S(0.6 + h) - S(0.6)) / h == pytest.approx(0.2 / 0.6, rel=1e-5)
     assert (S(0.6) - S(0.6 - h)) / h == pytest.approx(0.2 / 0.6, rel=1e-5)
-    # outside [0, 1]: 0 below, held at B above (NOTES 4, 12)
+    # outside [0, 1]: 0 below, held at B above (docs/decisions.md §4, §12)
     assert S(-3.0) == 0.0
     assert S(1.5) == pytest.approx(2.0) and S(1e6) == pytest.approx(2.0)
     # the closed forms of alpha and m

@@ -23,7 +23,7 @@ def test_fused_rollout_matches_loop_reference(consensus, law):
 
 @pytest.mark.slow
 def test_full_horizon_matches_reference_within_closed_loop_tolerance(consensus):
-    # NOTES 14: summation order differences grow to ~1e-3 over 1000 steps
+    # docs/decisions.md §14: summation order differences grow to ~1e-3 over 1000 steps
     x, u = consensus.rollout()
     xr, ur = reference.rollout(consensus, np.zeros((consensus.T, consensus.m)))
     np.testing.assert_allclose(x[0], xr, atol=2e-2)
@@ -67,7 +67,7 @@ def test_input_bound_holds_everywhere(consensus):
 
 
 def test_base_law_alone_calibration_point(consensus):
-    """NOTES 12: the choices of this package give rho = -2.376, C = 4.951 (paper: -2.39, 4.87)."""
+    """docs/decisions.md §12: the choices of this package give rho = -2.376, C = 4.951 (paper: -2.39, 4.87)."""
     x, u = consensus.rollout()
     assert float(consensus.task.robustness(x)[0]) == pytest.approx(-2.376, abs=1e-3)
     assert float(consensus.cost(x, u)[0]) == pytest.approx(4.951, abs=1e-3)
