@@ -8,7 +8,9 @@
     controller node per robot and a learner node that records episodes to MCAP; the same method
     runs in one process with the stl-pi2 command line.
   </description>
-  <maintainer email="peter.hansen@stl-pi2-ros.org">Peter Hansen</maintainer>
+  <!-- a team, not a person; the address is a placeholder under the reserved example.com
+       domain (catkin_pkg needs a well-formed e-mail): see README, "Package metadata" -->
+  <maintainer email="stl-pi2-ros-maintainers@example.com">stl_pi2_ros maintainers</maintainer>
   <license>Apache-2.0</license>
 
   <buildtool_depend>ament_python</buildtool_depend>
@@ -29,7 +31,7 @@
   <exec_depend>python3-numpy</exec_depend>
   <exec_depend>python3-scipy</exec_depend>
   <exec_depend>python3-numba</exec_depend>
-  <exec_depend>python3-yaml</exec_depend>
+  <exec_depend>python3-ruamel.yaml</exec_depend>
   <exec_depend>python3-matplotlib</exec_depend>
   <exec_depend>python3-tqdm</exec_depend>
   <exec_depend>mcap-ros2-support</exec_depend>
@@ -37,6 +39,7 @@
 
   <test_depend>python3-pytest</test_depend>
   <test_depend>python3-hypothesis</test_depend>
+  <test_depend>python3-yaml</test_depend>
 
   <export>
     <build_type>ament_python</build_type>

@@ -22,7 +22,7 @@ setup(
         "numpy>=1.24",
         "scipy>=1.10",
         "numba>=0.58",
-        "PyYAML>=6.0",
+        "ruamel.yaml>=0.17.21",
         "mcap>=1.1",
         "mcap-ros2-support>=0.5",
         "rosbags>=0.10.4",
@@ -31,10 +31,12 @@ setup(
         "tqdm>=4.60",
         "threadpoolctl>=3.1",
     ],
-    extras_require={"test": ["pytest>=7", "hypothesis>=6.80"]},
+    extras_require={"test": ["pytest>=7", "hypothesis>=6.80", "PyYAML>=6.0"]},
     zip_safe=True,
-    maintainer="Peter Hansen",
-    maintainer_email="peter.hansen@stl-pi2-ros.org",
+    # a team, not a person; the address is a placeholder under the reserved example.com domain
+    # (catkin_pkg needs a well-formed e-mail), see README "Package metadata"
+    maintainer="stl_pi2_ros maintainers",
+    maintainer_email="stl-pi2-ros-maintainers@example.com",
     description="PPC-guided PI^2 policy improvement for signal temporal logic tasks, "
                 "as ROS 2 Jazzy nodes and a one-process CLI",
     license="Apache-2.0",

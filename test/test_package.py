@@ -1,0 +1,53 @@
+"""Package metadata: a team as maintainer, a placeholder address, honest dependencies."""
+
+import ast
+import xml.etree.ElementTree as ET
+
+import pytest
+
+TEAM = "stl_pi2_ros maintainers"
+
+
+def _setup_keywords(root):
+    tree = ast.parse((root / "setup.py").read_text())
+    call = next(n for n in ast.walk(tree) if isinstance(n, ast.Call)
+                and getattr(n.func, "id", "") == "setup")
+    return {k.arg: k.value for k in call.keywords}
+
+
+def test_maintainer_is_the_team_with_an_example_com_address(config_dir):
+    root = config_dir.parent
+    m = ET.parse(root / "package.xml").getroot().find("maintainer")
+    assert m.text == TEAM and m.get("email").endswith("@example.com")
+    kw = _setup_keywords(root)
+    assert kw["maintainer"].value == TEAM
+    assert kw["maintainer_email"].value == m.get("email")
+    assert "example.com" in (root / "README.md").read_text()
+
+
+def test_catkin_pkg_accepts_the_manifest(config_dir):
+    package = pytest.importorskip("catkin_pkg.package")
+    p = package.parse_package(str(config_dir.parent / "package.xml"))
+    p.validate()
+    assert [m.name for m in p.maintainers] == [TEAM]
+    assert "python3-ruamel.yaml" in [d.name for d in p.exec_depends]
+
+
+def test_decision_citations_exist(config_dir):
+    """Every ``docs/decisions.md §n`` cited in code, configs and tests is an entry there."""
+    import re
+
+    root = config_dir.parent
+    text = (root / "docs" / "decisions.md").read_text()
+    entries = set(re.findall(r"^## §(\d+) ", text, flags=re.M))
+    assert entries == {str(i) for i in range(1, len(entries) + 1)}
+    cited = set()
+    for folder in ("stl_pi2_ros", "config", "test", "launch"):
+        for f in (root / folder).rglob("*"):
+            if f.suffix in (".py", ".yaml"):
+                body = f.read_text()
+                assert f.name == "test_package.py" or "NOTES " not in body, f
+                for m in re.finditer(r"decisions\.md((?:,? ?(?:and )?§\d+)+)", body):
+                    cited |= set(re.findall(r"§(\d+)", m.group(1)))
+                cited |= set(re.findall(r"^\* \w[\w ]* \(§(\d+)\)", body, flags=re.M))
+    assert cited and cited <= entries, sorted(cited - entries)
