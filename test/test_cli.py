@@ -5,7 +5,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -73,19 +72,42 @@ def test_check_and_errors(config_dir, tmp_path, capsys):
         main(["train", "--base-law", "pid"])
 
 
+# The real CLI in a child process that tells the parent, on stdout, when each history entry has
+# been recorded: the parent signals on that event instead of polling the run directory.
+TRAIN_CHILD = r"""
+import sys
+from stl_pi2_ros import cli, runlog
+
+on_entry = runlog.RunRecorder.on_entry
+
+def announce(self, trainer, batch, x, u, entry):
+    on_entry(self, trainer, batch, x, u, entry)
+    print("RECORDED", entry["iteration"], flush=True)
+
+runlog.RunRecorder.on_entry = announce
+sys.exit(cli.main(sys.argv[1:]))
+"""
+
+
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
 def test_interrupted_training_keeps_what_was_recorded(config_dir, tmp_path, sig):
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "stl_pi2_ros.cli", "train", str(config_dir / "consensus.yaml"),
+        [sys.executable, "-c", TRAIN_CHILD, "train", str(config_dir / "consensus.yaml"),
          "--iterations", "400", "--samples", "20", "--record-every", "1", "--out", str(out),
-         "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
-    deadline = time.monotonic() + 120
-    while time.monotonic() < deadline and len(list((out / "episodes").glob("*.mcap"))) < 3:
-        time.sleep(0.2)
-    proc.send_signal(sig)
-    proc.communicate(timeout=60)
-    assert proc.returncode != 0
+         "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        for line in proc.stdout:                # iterations 0, 1 and 2 are recorded
+            if line.split() == ["RECORDED", "2"]:
+                break
+        else:
+            pytest.fail(f"the child ended early: {proc.stderr.read()}")
+        proc.send_signal(sig)
+        proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == (130 if sig == signal.SIGINT else 143)
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "interrupted"
     assert len(summary["history"]) >= 3

@@ -6,7 +6,6 @@ names it; bad parameters must be refused with a reason.
 """
 
 import json
-import os
 import time
 
 import pytest
@@ -38,8 +37,9 @@ SEED = 3
 
 
 def _domain_id() -> int:
-    """A DDS domain of this test process, so that parallel runs do not see each other."""
-    return int(os.environ.get("STL_PI2_TEST_DOMAIN", 100 + os.getpid() % 100))
+    """A DDS domain of this test process that no concurrent test process holds."""
+    from ros_domain import domain_id
+    return domain_id()
 
 
 @pytest.fixture

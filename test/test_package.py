@@ -51,3 +51,21 @@ def test_decision_citations_exist(config_dir):
                     cited |= set(re.findall(r"§(\d+)", m.group(1)))
                 cited |= set(re.findall(r"^\* \w[\w ]* \(§(\d+)\)", body, flags=re.M))
     assert cited and cited <= entries, sorted(cited - entries)
+
+
+def test_test_domains_are_exclusive_between_processes(monkeypatch):
+    """Two processes never hold the same DDS domain (test/ros_domain.py)."""
+    monkeypatch.delenv("STL_PI2_TEST_DOMAIN", raising=False)
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from ros_domain import domain_id
+
+    env = dict(os.environ)
+    env["PYTHONPATH"] = str(Path(__file__).parent)
+    mine = domain_id()
+    other = subprocess.run([sys.executable, "-c", "import ros_domain; print(ros_domain.domain_id())"],
+                           env=env, capture_output=True, text=True, check=True)
+    assert mine == domain_id() and int(other.stdout) != mine

@@ -9,7 +9,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -378,7 +377,7 @@ def test_stamps_integer_no_drift():
 
 # ----------------------------------------------------------------------------- interruption
 CHILD = r"""
-import sys, time
+import itertools, sys
 import numpy as np
 from stl_pi2_ros.recording import Disc, Scene, EpisodeWriter, install_sigterm_handler
 install_sigterm_handler()
@@ -386,12 +385,11 @@ scene = Scene(("robot1", "robot2", "robot3"), (Disc((1.0, 1.0), 0.5, "goal", "g"
               ("a", "b", "c"), "a & b & c")
 rng = np.random.default_rng(0)
 with EpisodeWriter(sys.argv[1], scene, {"iteration": 0}, dt=0.1, path_stride=5) as w:
-    for k in range(10_000):
+    for k in itertools.count():            # until the signal: it lands mid-step, mostly
         w.write_step(k, rng.normal(size=6), rng.normal(size=6), rng.normal(size=3),
                      rng.normal(size=3), np.ones(3))
         if k == 20:
             print("READY", flush=True)
-        time.sleep(0.002)
 print("NOT INTERRUPTED", flush=True)
 """
 
@@ -403,9 +401,8 @@ def test_interrupted_writer_leaves_readable_file(tmp_path, typestore, sig):
     proc = subprocess.Popen([sys.executable, "-c", CHILD, str(path)], cwd=REPO, env=env,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        line = proc.stdout.readline()
+        line = proc.stdout.readline()          # the event: 21 steps are written
         assert line.strip() == "READY", proc.stderr.read()
-        time.sleep(0.05)
         proc.send_signal(sig)
         out, err = proc.communicate(timeout=20)
     finally:
@@ -423,7 +420,7 @@ def test_interrupted_writer_leaves_readable_file(tmp_path, typestore, sig):
         for _, ch, _, _ in reader.iter_decoded_messages():
             counts[ch.topic] = counts.get(ch.topic, 0) + 1
     n = counts["/robot1/pose"]
-    assert 21 <= n < 10_000
+    assert n >= 21
     for topic in ("/robot2/pose", "/robot3/pose", "/stl/robustness", "/stl/phi3/funnel",
                   "/robot1/cmd_vel", "/robot3/cmd_vel"):
         assert counts[topic] == n, topic     # signals deferred: only whole steps
