@@ -6,6 +6,7 @@ each other's nodes. Here a process takes the first id whose lock file it can loc
 construction; ``STL_PI2_TEST_DOMAIN`` sets the id explicitly.
 """
 
+import atexit
 import fcntl
 import os
 import tempfile
@@ -32,6 +33,7 @@ def domain_id() -> int:
                 f.close()
                 continue
             _held = (d, f)                 # the open file keeps the lock for our lifetime
+            atexit.register(f.close)
             break
         else:
             raise RuntimeError(f"every test DDS domain in {DOMAINS} is held by another process")

@@ -216,7 +216,11 @@ def test_subtask_weights_must_sum_to_one(config_dir, tmp_path):
 from hypothesis import HealthCheck, given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
-SHIPPED = ["consensus.yaml", "navigation.yaml", "navigation_noisy.yaml"]
+from conftest import ROOT  # noqa: E402
+
+#: The shipped scenario files' texts, read once (a strategy must not depend on outside state).
+SHIPPED = {name: (ROOT / "config" / name).read_text()
+           for name in ("consensus.yaml", "navigation.yaml", "navigation_noisy.yaml")}
 
 _scalars = st.one_of(
     st.none(), st.booleans(), st.integers(-10 ** 30, 10 ** 30),
@@ -238,10 +242,10 @@ def _paths(d, prefix=()):
 @st.composite
 def _mutated(draw):
     import ruamel.yaml
-    name = draw(st.sampled_from(SHIPPED))
+
     from stl_pi2_ros.yaml12 import load
-    from conftest import ROOT
-    text = (ROOT / "config" / name).read_text()
+    name = draw(st.sampled_from(sorted(SHIPPED)))
+    text = SHIPPED[name]
     how = draw(st.sampled_from(["replace", "delete", "add", "text"]))
     if how == "text":                           # damage the text itself
         i = draw(st.integers(0, len(text)))
