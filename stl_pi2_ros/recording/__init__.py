@@ -50,7 +50,7 @@ topic                  type                                published at         
 /<robot>/cmd_vel       geometry_msgs/msg/TwistStamped      k = 0..T-1                stream
 /<robot>/path          nav_msgs/msg/Path                   k % path_stride == 0, T   stream
 /stl/robustness        std_msgs/msg/Float64MultiArray      k = 0..T                  stream
-/stl/phi<i>/funnel     geometry_msgs/msg/Vector3Stamped    k = 0..T  (i = 1..M)      stream
+/stl/<subtask>/funnel  geometry_msgs/msg/Vector3Stamped    k = 0..T  (i = 1..M)      stream
 /samples/<robot>       nav_msgs/msg/Path                   t = 0, N messages         stream
 =====================  ==================================  ========================  =======
 
@@ -58,6 +58,8 @@ QoS *stream*: RELIABLE, VOLATILE, KEEP_LAST depth 10; *latched*: RELIABLE,
 TRANSIENT_LOCAL, KEEP_LAST depth 1; both with liveliness AUTOMATIC and
 infinite deadline, lifespan and liveliness lease duration.
 
+* ``/<robot>/pose`` and ``/<robot>/path`` follow ``display`` (shared with the simulator
+  node's live topics):
 * ``/<robot>/pose``: position ``(x, y, 0)``; orientation is the yaw of the
   robot's command ``u_k`` (heading along the commanded velocity), held from
   the previous step when ``|u_k| < 1e-12`` or at ``k = T`` (no command);
@@ -69,8 +71,9 @@ infinite deadline, lifespan and liveliness lease duration.
   ``path_max_poses + 1`` poses).
 * ``/stl/robustness``: ``data = rho_psi(t_k)`` (``M`` values), layout with one
   dimension labelled ``'subtask'``.
-* ``/stl/phi<i>/funnel`` (``i = 1..M``): ``vector.x = rho_psi_i``,
-  ``vector.y = gamma_i``, ``vector.z = rho_max_i``.
+* ``/stl/<subtask>/funnel`` (``i = 1..M``, ``<subtask>`` the ``Scene.subtask_names``
+  entry, ``phi<i>`` by default): ``vector.x = rho_psi_i``, ``vector.y = gamma_i``,
+  ``vector.z = rho_max_i``.
 * ``/samples/<robot>``: one Path per sampled rollout ``j`` (MCAP
   ``sequence = j``), header stamp ``0``; its poses carry the stamps of the
   sample times :func:`sample_indices` ``(T, sample_stride)`` (every
@@ -83,6 +86,8 @@ infinite deadline, lifespan and liveliness lease duration.
 * ``/episode/info``: JSON ``{"format", "dt", "metadata", "scene"}``; the same
   content is also written as the MCAP metadata record ``'episode'`` (string
   values: ``format``, ``dt``, and ``metadata`` / ``scene`` as JSON).
+* The MCAP metadata record ``'rosbag2'`` holds ``{"ROS_DISTRO": "jazzy"}``, as rosbag2
+  Jazzy's MCAP storage writes it (``ros2 bag info`` shows it as the ROS distro).
 * ``/scene`` is written when the first step arrives (it needs the start
   positions), or at close if no step was written; log time 0 either way.
 
