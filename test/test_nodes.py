@@ -308,3 +308,20 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
     finally:
         for n in (sim, learner, ctrl):
             n.destroy_node()
+
+
+def test_learner_takes_the_method_from_the_scenario_unless_given(context, config_dir, tmp_path):
+    """One source of truth (issue 9): only explicit parameters differ from the scenario."""
+    learner = LearnerNode(context=context, parameter_overrides=[
+        P("scenario", str(config_dir / "navigation_noisy.yaml")), P("out_dir", str(tmp_path)),
+        P("samples", 6)])
+    try:
+        assert learner.trainer.K == 50 and learner.trainer.config.samples == 6
+        assert learner.recorder.every == 10                         # the scenario's recording
+        settings = json.loads((tmp_path / "summary.json").read_text())["settings"]
+        assert settings["samples"] == {"value": 6, "from": "parameter"}
+        assert settings["iterations"] == {"value": 50, "from": "scenario"}
+        assert settings["record_every"] == {"value": 10, "from": "scenario"}
+        assert settings["seed"] == {"value": 0, "from": "default"}
+    finally:
+        learner.destroy_node()
