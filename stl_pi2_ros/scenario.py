@@ -14,7 +14,8 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
     process_noise: {std: 0.0}           # velocity noise std (m/s), a number or one per robot
     rho_min: 0.02                       # required robustness
     task:                               # the conjunction of temporal formulas
-      - temporal: "F[0,7] G[0,inf]"     # G[a,b] | F[a,b] | F[a,b] G[c,d], seconds, inf allowed
+      - name: phi1                      # optional, distinct; phi<i> (1-based) where not given
+        temporal: "F[0,7] G[0,inf]"     # G[a,b] | F[a,b] | F[a,b] G[c,d], seconds, inf allowed
         psi:                            # conjunction of predicates
           - {type: point, robot: 1, op: within, center: [2.0, 4.2], radius: 0.1}
         funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: rho_min, t_c: 7.0}
@@ -31,7 +32,9 @@ Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside
 ``center``, ``radius``), ``pair`` (``robots: [i, j]``, ``op: at_most|at_least``,
 ``distance``), ``centroid`` (``robot``, ``others: [j, ...]``, ``op: within|outside``,
 ``radius``), ``halfplane`` (``robot``, ``normal: [a_x, a_y]``, ``offset``: ``a . p >= offset``).
-Funnel values may be the string ``rho_min``. If ``t_c`` is left out it is the outer deadline
+Files are read with YAML 1.2 rules (``yaml12``: ``2e-7`` is a number, ``yes`` a string).
+Every number must be finite; a disc's radius must be > 0 (``checks.radius``, the rule the
+recorder's ``Disc`` uses). Funnel values may be the string ``rho_min``. If ``t_c`` is left out it is the outer deadline
 ``b`` of an eventually-formula and the horizon otherwise (docs/decisions.md §11).
 """
 
