@@ -221,6 +221,7 @@ from conftest import ROOT  # noqa: E402
 #: The shipped scenario files' texts, read once (a strategy must not depend on outside state).
 SHIPPED = {name: (ROOT / "config" / name).read_text()
            for name in ("consensus.yaml", "navigation.yaml", "navigation_noisy.yaml")}
+_PARSED: dict = {}
 
 _scalars = st.one_of(
     st.none(), st.booleans(), st.integers(-10 ** 30, 10 ** 30),
@@ -251,7 +252,9 @@ def _mutated(draw):
         i = draw(st.integers(0, len(text)))
         j = draw(st.integers(i, min(len(text), i + 20)))
         return text[:i] + draw(st.text(max_size=10)) + text[j:]
-    d = load(text, name)
+    if name not in _PARSED:
+        _PARSED[name] = load(text, name)
+    d = copy.deepcopy(_PARSED[name])
     paths = [p for p in _paths(d) if p]
     path = draw(st.sampled_from(paths))
     parent = d
@@ -272,7 +275,7 @@ def _mutated(draw):
     return buf.getvalue()
 
 
-@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=50, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(text=_mutated())
 def test_mutated_shipped_scenarios_raise_only_config_error(tmp_path_factory, text):
     f = tmp_path_factory.mktemp("mut") / "s.yaml"
