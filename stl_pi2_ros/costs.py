@@ -37,7 +37,7 @@ def time_to_reach(x, u, *, rho_psi, dt, rho_min, subtask: int = 1):
     """First time (s) at which ``rho^{psi_j}`` reaches ``min(rho_min, max_t rho^{psi_j}(t))``.
 
     ``subtask`` is the 1-based index ``j``. The result is a multiple of ``dt``, so it is
-    piecewise constant in the policy parameters (NOTES 10).
+    piecewise constant in the policy parameters (docs/decisions.md §10).
     """
     r = np.asarray(rho_psi)[..., subtask - 1]
     level = np.minimum(rho_min, np.max(r, axis=-1, keepdims=True))
@@ -60,7 +60,7 @@ def make_cost(spec: dict, n_subtasks: int):
         raise ConfigError(f"cost = {spec!r}: expected a mapping with a 'name' key, one of "
                           f"{sorted(COSTS)}")
     name = spec["name"]
-    if name not in COSTS:
+    if not isinstance(name, str) or name not in COSTS:
         raise ConfigError(f"cost.name = {name!r}: expected one of {sorted(COSTS)}")
     allowed = COSTS[name][1]
     params = dict(allowed)

@@ -35,6 +35,7 @@ try:                                 # optional: rosdep has no key for it, pip i
 except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
+from . import memory
 from .adapt import Adaptation
 from .costtogo import step_objective
 from .pi2 import PI2, penalty
@@ -141,6 +142,12 @@ class Trainer:
     seed : int
     **pi2_overrides
         Replace fields of the scenario's ``PI2Config`` (e.g. ``iterations``, ``samples``).
+
+    Raises
+    ------
+    ConfigError
+        For a bad override, or a run whose arrays would not fit in the memory available
+        (``memory.check``), before anything large is allocated.
     """
 
     def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0, **pi2_overrides):
@@ -148,6 +155,8 @@ class Trainer:
         self.law = scenario.law(base_law)
         self.seed = int(seed)
         self.config = scenario.pi2.with_overrides(**pi2_overrides)
+        memory.check(memory.estimate(scenario.T, scenario.n, len(scenario.subtasks),
+                                     self.config.samples, noise=scenario.has_noise))
         self.pi2 = make_pi2(scenario, self.config, self.seed)
         #: lam_schedule dual and funnel_adapt; ``self.scenario`` is the funnel in use
         self.adaptation = Adaptation(scenario, self.config)

@@ -14,7 +14,7 @@ commands of that step (``Twist`` fields ``linear.x, linear.y, angular.z`` per ro
   False here). The axle starts where its look-ahead point (``look_ahead`` ahead) is the
   scenario's initial position.
 
-Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (NOTES 5), drawn from the
+Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.md §5), drawn from the
 generator given, one ``(n,)`` draw per step.
 
 ``CommandBarrier`` is the lockstep: the plant waits for every robot's command stamped with the

@@ -112,7 +112,7 @@ def body_to_world(vx: float, vy: float, yaw: float) -> tuple[float, float]:
 
 def unicycle_step(x: float, y: float, yaw: float, v: float, w: float, dt: float,
                   noise=(0.0, 0.0)) -> tuple[float, float, float]:
-    """One Euler step of the unicycle with a velocity disturbance on the axle (NOTES 5).
+    """One Euler step of the unicycle with a velocity disturbance on the axle (docs/decisions.md §5).
 
     .. math:: q_{t+1} = q_t + \\Delta t\\,(v (\\cos\\theta_t, \\sin\\theta_t) + w_t), \\qquad
               \\theta_{t+1} = \\theta_t + \\Delta t\\,\\omega

@@ -48,7 +48,7 @@ def config_dir() -> Path:
         return Path("config")
 
 
-#: The paper's reported numbers (NOTES.md; the captions of Figs. 2, 4 and 6).
+#: The paper's reported numbers (the captions of Figs. 2, 4 and 6; docs/decisions.md).
 PAPER = {
     "navigation": {"cost": 4.50, "rho": 0.046},
     "noise": {"lin": {"cost_mean": 4.697, "cost_std": 0.229, "rho_mean": 0.104, "rho_std": 0.070},
