@@ -12,9 +12,17 @@ Batch ``K + 1`` is the final mean alone.
 
 Randomness: parameter samples come from ``SeedSequence(seed, spawn_key=(0,))`` with
 ``cov_structure: full``, and robot ``r``'s (0-based) from ``SeedSequence(seed, spawn_key=(3, r))``
-with ``per_robot``; the noise of batch ``k`` from ``SeedSequence(seed, spawn_key=(1, k))``, so any
-process that knows the seed and the batch index draws the same noise (the simulator node does)
-and any process that knows the seed and its robot draws the same samples (a robot's controller).
+with ``per_robot``; the noise of row ``i`` of batch ``k`` from
+``SeedSequence(seed, spawn_key=(1, k, i))``, so any process that knows the seed, the batch index
+and its rows draws the same noise (a simulator holding any shard of the batch does) and any
+process that knows the seed and its robot draws the same samples (a robot's controller).
+
+Where the samples live (``learning``): ``'central'`` (the paper, ``stl-pi2 train``): this
+trainer's ``PI2`` draws and updates every robot's parameters. ``'robots'``: each robot's
+controller owns its exploration block (``decentral.RobotLearner``) and the trainer only scores
+the batch and computes the weights and the restart flag (``Trainer.update``); it implies
+``cov_structure: per_robot`` and its ``pi2`` is a ``decentral.GatheredPI2`` that holds what the
+robots report. Both give the same numbers given the same samples.
 
 History entry ``k`` (``k = 0..K``) describes ``theta^(k)``: its noise-free ``cost``,
 ``robustness`` and ``subtask_robustness``, the ``lam`` of the iteration that produced it (0 for
@@ -35,6 +43,7 @@ try:                                 # optional: rosdep has no key for it, pip i
 except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
+from .errors import ConfigError
 from .pi2 import PI2, penalty
 from .scenario import Scenario
 
@@ -74,9 +83,40 @@ def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
     return PI2(theta0, config, sampler_rng(seed))
 
 
-def noise_rng(seed: int, batch_index: int) -> np.random.Generator:
-    """Generator of the process noise of batch ``batch_index`` of a run seeded with ``seed``."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index)))
+def noise_rng(seed: int, batch_index: int, row: int = 0) -> np.random.Generator:
+    """Generator of the process noise of row ``row`` of batch ``batch_index`` of a run."""
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index, row)))
+
+
+#: Settings of ``learning``.
+LEARNING = ("central", "robots")
+
+
+def learning_config(config, learning: str, explicit_cov_structure: str | None = None):
+    """The ``PI2Config`` a run with ``learning`` uses: ``'robots'`` implies ``per_robot``.
+
+    Parameters
+    ----------
+    config : PI2Config
+    learning : {'central', 'robots'}
+    explicit_cov_structure : str or None
+        The ``cov_structure`` the user wrote (scenario file or ``--set``), None if unset.
+
+    Raises
+    ------
+    ConfigError
+        For another ``learning``, or ``learning: robots`` with an explicit ``full``.
+    """
+    if learning not in LEARNING:
+        raise ConfigError(f"learning = {learning!r}: expected one of {list(LEARNING)}")
+    if learning == "central":
+        return config
+    if explicit_cov_structure not in (None, "per_robot"):
+        raise ConfigError(
+            f"learning = 'robots' needs pi2.cov_structure = 'per_robot' (each robot owns its "
+            f"covariance block), but pi2.cov_structure = {explicit_cov_structure!r} was set "
+            f"explicitly; remove it or set it to 'per_robot'")
+    return config.with_overrides(cov_structure="per_robot")
 
 
 @dataclass(eq=False)
@@ -96,22 +136,37 @@ class Batch:
     """
 
     index: int
-    theta: np.ndarray
-    kff: np.ndarray
+    theta: np.ndarray | None
+    kff: np.ndarray | None
     n_samples: int
     lam: float
+    #: number of rollouts when ``theta`` is None (``learning: robots``: the robots hold it)
+    rows: int = 0
 
     @property
     def size(self) -> int:
-        return self.theta.shape[0]
+        return self.theta.shape[0] if self.theta is not None else self.rows
+
+
+def rows_noise(scenario: Scenario, seed: int, index: int, n_samples: int, lo: int,
+               hi: int) -> np.ndarray | None:
+    """Process noise ``(hi - lo, T, n)`` of rows ``lo..hi-1`` of batch ``index``.
+
+    Rows ``0..n_samples-1`` are noisy, each from its own stream ``noise_rng(seed, index, row)``,
+    so the noise of a row does not depend on how the batch is split across simulators; the
+    other rows (the mean) are noise-free. None without noise, or when no row is noisy.
+    """
+    if not scenario.has_noise or min(hi, n_samples) <= lo:
+        return None
+    w = np.zeros((hi - lo, scenario.T, scenario.n))
+    for row in range(lo, min(hi, n_samples)):
+        w[row - lo] = scenario.noise(1, noise_rng(seed, index, row))[0]
+    return w
 
 
 def batch_noise(scenario: Scenario, seed: int, batch: Batch) -> np.ndarray | None:
     """The process noise of a batch, ``(B, T, n)``, zero on the mean row; None without noise."""
-    if not scenario.has_noise or batch.n_samples == 0:
-        return None
-    w = scenario.noise(batch.n_samples, noise_rng(seed, batch.index))
-    return np.concatenate([w, np.zeros((batch.size - batch.n_samples,) + w.shape[1:])])
+    return rows_noise(scenario, seed, batch.index, batch.n_samples, 0, batch.size)
 
 
 @dataclass
@@ -128,6 +183,29 @@ class TrainResult:
     pi2_config: object = None
 
 
+@dataclass(eq=False)
+class Scores:
+    """What the trainer makes of a simulated batch: per-rollout cost and robustness."""
+
+    C: np.ndarray             #: cost ``(B,)``
+    rho: np.ndarray           #: robustness ``(B,)``
+    sub: np.ndarray           #: subtask robustness ``(B, number of subtasks)``
+
+
+@dataclass(eq=False)
+class Update:
+    """What every exploration block needs to update itself after a batch of samples.
+
+    ``w (N,)`` are the sample weights and ``restart`` the adaptive-restart decision of the
+    iteration ``batch`` (1..K); ``lam`` is its penalty weight (for the record).
+    """
+
+    batch: int
+    w: np.ndarray
+    restart: bool
+    lam: float
+
+
 class Trainer:
     """Ask/tell driver of a whole training run (see the module docstring).
 
@@ -137,16 +215,33 @@ class Trainer:
     base_law : str or None
         'ppc', 'lin' or 'none'; None uses the scenario's.
     seed : int
+    learning : {'central', 'robots'}
+        ``'robots'``: the samples live on the robots; ``ask`` returns batches without
+        ``theta`` and ``tell`` only computes the ``Update`` (``self.update``), which the robots
+        apply; ``self.pi2`` is a ``decentral.GatheredPI2`` the caller fills with what the
+        robots report (``gather``).
+    explicit_cov_structure : str or None
+        The ``cov_structure`` the user set explicitly (see ``learning_config``).
     **pi2_overrides
         Replace fields of the scenario's ``PI2Config`` (e.g. ``iterations``, ``samples``).
     """
 
-    def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0, **pi2_overrides):
+    def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0,
+                 learning: str = "central", explicit_cov_structure: str | None = None,
+                 **pi2_overrides):
         self.scenario = scenario
         self.law = scenario.law(base_law)
         self.seed = int(seed)
-        self.config = scenario.pi2.with_overrides(**pi2_overrides)
-        self.pi2 = make_pi2(scenario, self.config, self.seed)
+        config = scenario.pi2.with_overrides(**pi2_overrides)
+        if explicit_cov_structure is None and pi2_overrides.get("cov_structure") is not None:
+            explicit_cov_structure = pi2_overrides["cov_structure"]
+        self.config = learning_config(config, learning, explicit_cov_structure)
+        self.learning = learning
+        if learning == "robots":
+            from .decentral import GatheredPI2
+            self.pi2 = GatheredPI2(scenario, self.config)
+        else:
+            self.pi2 = make_pi2(scenario, self.config, self.seed)
         self.history: list[dict] = []
         self.next_index = 1
         self._t0 = time.perf_counter()
@@ -156,76 +251,101 @@ class Trainer:
         self.entry_samples: tuple[np.ndarray, np.ndarray] | None = None
         self.trajectory: tuple[np.ndarray, np.ndarray] | None = None
         self.entry_theta: np.ndarray = self.pi2.theta.copy()
+        #: the ``Update`` of the latest told batch of samples (None after the final batch)
+        self.update: Update | None = None
 
     @property
     def K(self) -> int:
         return self.config.iterations
 
     @property
+    def remote(self) -> bool:
+        """Whether the robots hold the samples (``learning: robots``)."""
+        return self.learning == "robots"
+
+    @property
     def done(self) -> bool:
         return self.next_index > self.K + 1
 
     def ask(self) -> Batch:
-        """The next batch to simulate."""
+        """The next batch to simulate (without ``theta`` when the robots hold it)."""
         if self.done:
             raise RuntimeError("training is finished; no batch left to ask for")
         k = self.next_index
         if k == 1:
             self._t0 = time.perf_counter()      # wall_s counts from the first batch
+        N = self.config.samples if k <= self.K else 0
+        lam = self.pi2.lam if k <= self.K else 0.0
+        if self.remote:
+            return Batch(index=k, theta=None, kff=None, n_samples=N, lam=lam, rows=N + 1)
         mean = self.pi2.theta[None]
-        if k <= self.K:
-            lam = self.pi2.lam
-            samples = self.pi2.ask()
-            theta = np.concatenate([samples, mean])
-            n = samples.shape[0]
-        else:
-            lam, theta, n = 0.0, mean.copy(), 0
-        return Batch(index=k, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=n, lam=lam)
+        theta = np.concatenate([self.pi2.ask(), mean]) if N else mean.copy()
+        return Batch(index=k, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=N, lam=lam)
+
+    def score(self, x: np.ndarray, u: np.ndarray) -> Scores:
+        """Cost and robustness of every rollout of ``x (B, T+1, n)``, ``u (B, T, m)``."""
+        s = self.scenario
+        rho_psi = s.task.psi_robustness(x)
+        sub = s.task.subtask_robustness(rho_psi=rho_psi)
+        return Scores(C=s.cost(x, u, rho_psi=rho_psi), rho=sub.min(axis=-1), sub=sub)
+
+    def objective(self, batch: Batch, scores: Scores) -> np.ndarray:
+        """``J = C + P^lam(rho)`` of the batch's samples, ``(N,)``."""
+        N = batch.n_samples
+        return scores.C[:N] + penalty(scores.rho[:N], self.scenario.rho_min, batch.lam)
+
+    def restart_now(self, lam: float) -> bool:
+        """Adaptive restart: the mean's objective (scored with ``lam``) rose over the last entry."""
+        if not (self.config.nesterov and self.config.nesterov_restart and len(self.history) > 1):
+            return False
+        rho_min = self.scenario.rho_min
+        j = lambda h: h["cost"] + float(penalty(h["robustness"], rho_min, lam))  # noqa: E731
+        return j(self.history[-1]) > j(self.history[-2])
 
     def tell(self, batch: Batch, x: np.ndarray, u: np.ndarray) -> dict:
         """Take the simulated ``x (B, T+1, n)`` and ``u (B, T, m)`` of ``batch``.
 
-        Returns the history entry completed by this batch (that of ``theta^(k-1)``).
+        Scores the batch, completes the history entry of its mean row (that of
+        ``theta^(k-1)``, returned), and for a batch of samples computes the weights and the
+        restart decision (``self.update``) and, with ``learning: central``, updates the PI^2
+        state; with ``learning: robots`` the robots apply ``self.update`` themselves.
         """
         if batch.index != self.next_index:
             raise ValueError(f"told batch {batch.index}, expected batch {self.next_index}")
-        if x.shape != (batch.size, self.scenario.T + 1, self.scenario.n) or u.shape != batch.kff.shape:
-            raise ValueError(f"batch {batch.index}: got x {x.shape} and u {u.shape}")
         s = self.scenario
-        rho_psi = s.task.psi_robustness(x)
-        sub = s.task.subtask_robustness(rho_psi=rho_psi)
-        rho = sub.min(axis=-1)
-        C = s.cost(x, u, rho_psi=rho_psi)
-
-        k = batch.index
-        entry = {"iteration": k - 1, "cost": float(C[-1]), "robustness": float(rho[-1]),
-                 "subtask_robustness": sub[-1].tolist()}
+        B = batch.size
+        if x.shape != (B, s.T + 1, s.n) or u.shape != (B, s.T, s.m):
+            raise ValueError(f"batch {batch.index}: got x {x.shape} and u {u.shape}")
+        sc = self.score(x, u)
+        entry = {"iteration": batch.index - 1, "cost": float(sc.C[-1]),
+                 "robustness": float(sc.rho[-1]), "subtask_robustness": sc.sub[-1].tolist()}
         entry.update(self._pending or {"lam": 0.0})
         entry["wall_s"] = time.perf_counter() - self._t0
         self.history.append(entry)
         self.trajectory = (x[-1].copy(), u[-1].copy())
         #: theta of the latest history entry (the mean row of this batch)
-        self.entry_theta = batch.theta[-1].copy()
+        self.entry_theta = (batch.theta[-1] if batch.theta is not None else self.pi2.theta).copy()
         self._pending = None
         self.entry_samples = self.last_samples
         self.last_samples = None
+        self.update = None
 
         if batch.n_samples:
             N = batch.n_samples
-            J = C[:N] + penalty(rho[:N], s.rho_min, batch.lam)
-            restart = False
-            if self.config.nesterov and self.config.nesterov_restart and len(self.history) > 1:
-                prev, cur = self.history[-2], self.history[-1]
-                j = lambda h: h["cost"] + float(penalty(h["robustness"], s.rho_min, batch.lam))
-                restart = j(cur) > j(prev)
-            w = self.pi2.tell(batch.theta[:N], J, restart=restart)
+            J = self.objective(batch, sc)
+            restart = self.restart_now(batch.lam)
+            w = self.pi2.weigh(J)
+            self.update = Update(batch=batch.index, w=w, restart=restart, lam=float(batch.lam))
+            self.pi2.tell_weights(None if batch.theta is None else batch.theta[:N], w,
+                                  restart=restart)
             self.last_samples = (x[:N], u[:N])
+            C, rho = sc.C[:N], sc.rho[:N]
             self._pending = {
                 "lam": float(batch.lam),
                 "J_mean": float(np.mean(J)), "J_min": float(np.min(J)), "J_max": float(np.max(J)),
-                "C_mean": float(np.mean(C[:N])), "C_std": float(np.std(C[:N])),
-                "rho_mean": float(np.mean(rho[:N])), "rho_std": float(np.std(rho[:N])),
-                "satisfied_frac": float(np.mean(rho[:N] >= s.rho_min)),
+                "C_mean": float(np.mean(C)), "C_std": float(np.std(C)),
+                "rho_mean": float(np.mean(rho)), "rho_std": float(np.std(rho)),
+                "satisfied_frac": float(np.mean(rho >= s.rho_min)),
                 "w_max": float(np.max(w)), "ess": float(1.0 / np.sum(w * w)),
                 "restart": bool(restart),
             }

@@ -48,7 +48,8 @@ def test_batch_layout_and_noise(navigation_noisy):
     w = batch_noise(navigation_noisy, 1, b)
     assert w.shape == (7, navigation_noisy.T, 2)
     np.testing.assert_array_equal(w[-1], 0.0)                   # the mean row is noise-free
-    np.testing.assert_array_equal(w[:6], navigation_noisy.noise(6, noise_rng(1, 1)))
+    for row in range(6):                                        # each row its own stream
+        np.testing.assert_array_equal(w[row], navigation_noisy.noise(1, noise_rng(1, 1, row))[0])
     with pytest.raises(ValueError, match="expected batch 1"):
         tr.tell(type(b)(2, b.theta, b.kff, 6, b.lam), *navigation_noisy.rollout(b.theta))
 
