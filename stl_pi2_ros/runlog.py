@@ -68,11 +68,16 @@ class RunRecorder:
     record_every : int or None
         Record iteration 0, 1, every ``record_every``-th and the last; None uses the
         scenario's ``recording.every``; ``-1`` records nothing.
+    extra : dict, optional
+        More top-level entries of ``summary.json`` (the node graph adds ``learning`` and
+        ``shards``).
     """
 
-    def __init__(self, run_dir, trainer, *, record_every: int | None = None):
+    def __init__(self, run_dir, trainer, *, record_every: int | None = None,
+                 extra: dict | None = None):
         self.run_dir = Path(run_dir)
         self.trainer = trainer
+        self.extra = dict(extra or {})
         s = trainer.scenario
         self.scene = scene_of(s)
         self.every = s.record_every if record_every is None else record_every
@@ -135,7 +140,8 @@ class RunRecorder:
         final = None if last is None else {
             "iteration": last["iteration"], "cost": last["cost"],
             "robustness": last["robustness"], "subtask_robustness": last["subtask_robustness"]}
-        return {"status": status, "scenario": s.name, "scenario_file": s.source, "stl": s.stl,
+        return {"status": status, **self.extra, "scenario": s.name, "scenario_file": s.source,
+                "stl": s.stl,
                 "subtasks": [st.formula.text for st in s.subtasks],
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
                 "cost_name": s.cost_name, "package_version": __version__,

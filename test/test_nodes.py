@@ -8,6 +8,7 @@ names it; bad parameters must be refused with a reason.
 import json
 import os
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -30,8 +31,8 @@ from stl_pi2_ros.nodes.common import LOCKSTEP_QOS, decode, to_msg  # noqa: E402
 from stl_pi2_ros.nodes.controller import ControllerNode  # noqa: E402
 from stl_pi2_ros.nodes.learner import LearnerNode  # noqa: E402
 from stl_pi2_ros.nodes.simulator import SimulatorNode  # noqa: E402
-from stl_pi2_ros.protocol import (LABELS_COMMAND, LABELS_STATE, TOPIC_STATE,  # noqa: E402
-                                  TOPIC_STATUS, pack)
+from stl_pi2_ros.protocol import (TOPIC_STATE, TOPIC_STATUS, Command, State,  # noqa: E402
+                                  encode)
 from stl_pi2_ros.recording import read_episode  # noqa: E402
 
 SEED = 3
@@ -60,23 +61,30 @@ class Graph:
     """Simulator, one controller per robot and the learner in one executor."""
 
     def __init__(self, context, config_dir, out_dir, *, scenario="consensus.yaml",
-                 robots=None, learner=(), simulator=()):
+                 robots=None, learner=(), simulator=(), shards=1, learning="central"):
         path = str(config_dir / scenario)
         self.context = context
         self.scenario = stl_pi2_ros.load_scenario(path)
         self.executor = SingleThreadedExecutor(context=context)
         self.nodes = []
-        self.sim = self.add(SimulatorNode(context=context, parameter_overrides=[
-            P("scenario", path), *simulator]))
-        self.controllers = {}
-        for robot in self.scenario.robots if robots is None else robots:
-            self.controllers[robot] = self.add(ControllerNode(
-                context=context, namespace=robot,
-                parameter_overrides=[P("scenario", path), P("use_sim_time", True)]))
+        self.sims, self.shard_controllers = [], []
+        for k in range(shards):
+            ns = f"/shard_{k}" if shards > 1 else ""
+            self.sims.append(self.add(SimulatorNode(
+                context=context, namespace=ns or "/",
+                parameter_overrides=[P("scenario", path), P("publish_clock", k == 0),
+                                     *simulator])))
+            ctrls = {}
+            for robot in self.scenario.robots if robots is None else robots:
+                ctrls[robot] = self.add(ControllerNode(
+                    context=context, namespace=f"{ns}/{robot}",
+                    parameter_overrides=[P("scenario", path), P("use_sim_time", True)]))
+            self.shard_controllers.append(ctrls)
+        self.sim, self.controllers = self.sims[0], self.shard_controllers[0]
         self.learner = self.add(LearnerNode(context=context, parameter_overrides=[
             P("scenario", path), P("seed", SEED), P("out_dir", str(out_dir)),
             P("use_sim_time", True), P("batch_timeout", 60.0), P("startup_timeout", 10.0),
-            *learner]))
+            P("learning", learning), P("shards", shards), *learner]))
 
     def add(self, node):
         self.nodes.append(node)
@@ -187,29 +195,25 @@ def test_stale_duplicate_and_foreign_messages_are_dropped(make_graph):
     state_pub = node.create_publisher(Float64MultiArray, TOPIC_STATE, LOCKSTEP_QOS)
     sent = {"commands": 0, "states": 0}
 
-    def garbage(h, B):
+    def garbage(B):
         return np.full((B, 2), 1e3)
 
     def on_state(msg):
-        h, x = decode(msg)
+        h, x = decode(State, msg)
         if h.batch == 1 and h.step == 5 and not sent["commands"]:
             B = x.shape[0]
-            for header in (h._replace(run=h.run + 1), h._replace(step=4)):   # foreign, stale
-                dims, flat = pack(header.run, header.batch, header.step, garbage(h, B),
-                                  LABELS_COMMAND, aux=(0, h.aux1))
-                pub.publish(to_msg(dims, flat))
+            mine = Command(run=h.run, batch=h.batch, epoch=h.epoch, step=h.step, robot=0)
+            for header in (replace(mine, run=h.run + 1), replace(mine, step=4)):  # foreign, stale
+                pub.publish(to_msg(*encode(header, garbage(B))))
                 sent["commands"] += 1
-            dims, flat = pack(h.run, h.batch, 2, x * 0 + 1e3, LABELS_STATE,  # a stale state
-                              aux=(h.aux0, h.aux1))
-            state_pub.publish(to_msg(dims, flat))
+            stale = replace(h, step=2)                                      # a stale state
+            state_pub.publish(to_msg(*encode(stale, x * 0 + 1e3)))
             sent["states"] += 1
 
     def on_command(msg):
-        h, u = decode(msg)
+        h, u = decode(Command, msg)
         if h.batch == 1 and h.step == 5 and u[0, 0] != 1e3 and sent["commands"] == 2:
-            dims, flat = pack(h.run, h.batch, h.step, garbage(h, u.shape[0]), LABELS_COMMAND,
-                              aux=(h.aux0, h.aux1))
-            pub.publish(to_msg(dims, flat))       # a second answer of robot1 (duplicate/stale)
+            pub.publish(to_msg(*encode(h, garbage(u.shape[0]))))  # robot1 again (duplicate)
             sent["commands"] += 1
 
     node.create_subscription(Float64MultiArray, TOPIC_STATE, on_state, LOCKSTEP_QOS)

@@ -1,85 +1,138 @@
-"""The node graph's protocol without ROS: encoding, barrier, controller state, bookkeeping."""
+"""The node graph's messages without ROS: named headers, their encoding and their checks."""
 
 import math
+from dataclasses import fields
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stl_pi2_ros import load_scenario
-from stl_pi2_ros.control_laws import LAW_PPC
-from stl_pi2_ros.protocol import (PREAMBLE, BatchBook, BatchSpec, ControllerState, Header,
-                                  ProtocolError, StepBarrier, Watchdog, dims_of, pack,
-                                  pack_spec, read_spec, scenario_fingerprint, split_trajectory,
-                                  trajectory_payload, unpack)
-from stl_pi2_ros.runner import Batch, batch_noise
+from stl_pi2_ros.protocol import (HEADERS, BatchSpec, BlockReport, Command, Feedforward,
+                                  ProtocolError, RobotUpdate, State, Trajectory, block_payload,
+                                  check_seed, check_spec, check_update, decode, dims_of, encode,
+                                  fingerprint_refusal, scenario_fingerprint, split_block,
+                                  split_trajectory, trajectory_payload)
 
-ROBOTS = ("robot1", "robot2", "robot3")
-
-
-def h(run=7, batch=1, step=0, aux0=0.0, aux1=1.0):
-    return Header(run, batch, step, float(aux0), float(aux1))
-
-
-# ----- pack / unpack -------------------------------------------------------------------------
-def test_pack_layout_and_round_trip():
-    payload = np.arange(24, dtype=float).reshape(3, 4, 2) * 0.5
-    dims, flat = pack(123456789, 4, 17, payload, ("rollout", "step", "input"), aux=(1.0, 2.5))
-    assert dims == (("rollout", 3, 24), ("step", 4, 8), ("input", 2, 2))
-    assert flat.dtype == np.float64 and flat.shape == (PREAMBLE + 24,)
-    assert list(flat[:PREAMBLE]) == [123456789, 4, 17, 1.0, 2.5]
-    assert np.array_equal(flat[PREAMBLE:], payload.ravel())
-    header, view = unpack(flat, PREAMBLE, dims)
-    assert header == Header(123456789, 4, 17, 1.0, 2.5)
-    assert isinstance(header.run, int) and isinstance(header.step, int)
-    assert view.shape == (3, 4, 2) and np.array_equal(view, payload)
-    assert np.shares_memory(view, flat)              # a view, no copy
+EXAMPLES = [
+    (BatchSpec(run=99, batch=3, attempt=1, first_row=51, size=50, n_samples=100,
+               seed=2 ** 40 + 1, fingerprint=2 ** 32 - 1), None),
+    (Feedforward(run=2 ** 31 - 1, batch=4, robot=2, first_row=0, law_code=1, gain=0.5,
+                 fingerprint=12345), np.arange(24.0).reshape(3, 4, 2)),
+    (RobotUpdate(run=5, batch=2, attempt=0, first_row=3, size=4, batch_size=7, draws=6,
+                 updates=1, restart=True, lam=141.4, law_code=1, gain=1.0, seed=7,
+                 fingerprint=99), np.full(6, 1 / 6)),
+    (State(run=5, batch=2, epoch=3, step=999, sim_time=12.34), np.ones((3, 6))),
+    (Command(run=5, batch=2, epoch=3, step=999, robot=1), np.ones((3, 2))),
+    (Trajectory(run=5, batch=2, attempt=1, first_row=51, steps=4), np.ones((2, 9, 6))),
+    (BlockReport(run=5, batch=2, updates=1, robot=0), np.ones((4, 6))),
+]
 
 
-def test_pack_largest_run_id_is_exact():
-    dims, flat = pack(2 ** 31 - 1, 2 ** 31 - 2, 0, np.zeros(1), ("x",))
-    assert unpack(flat, PREAMBLE, dims)[0][:2] == (2 ** 31 - 1, 2 ** 31 - 2)
+# ----- encode / decode -----------------------------------------------------------------------
+@pytest.mark.parametrize("header, payload", EXAMPLES)
+def test_every_header_round_trips(header, payload):
+    dims, flat, offset = encode(header, payload)
+    cls = type(header)
+    assert offset == 1 + len(fields(cls)) == cls.offset()
+    assert flat[0] == cls.KIND
+    assert [d[0] for d in dims] == list(cls.LABELS)
+    got, view = decode(cls, flat, offset, dims)
+    assert got == header
+    for f in fields(cls):                                   # the right Python types back
+        assert type(getattr(got, f.name)).__name__ == f.type
+    want = np.zeros(0) if payload is None else payload
+    assert view.shape == want.shape and np.array_equal(view, want)
+    assert np.shares_memory(view, flat) or view.size == 0   # a view, no copy
 
 
-def test_unpack_honours_a_larger_data_offset():
-    dims = dims_of((2,), ("x",))
-    flat = np.array([1, 2, 3, 0, 0, -9, -9, 5.0, 6.0])
-    header, view = unpack(flat, 7, dims)
-    assert header.step == 3 and list(view) == [5.0, 6.0]
+def test_header_values_are_in_the_documented_order():
+    dims, flat, offset = encode(State(run=5, batch=2, epoch=3, step=7, sim_time=0.07),
+                                np.arange(6.0).reshape(1, 6))
+    assert list(flat[:offset]) == [4, 5, 2, 3, 7, 0.07] and offset == 6
+    assert dims == (("rollout", 1, 6), ("state", 6, 6))
+    assert list(flat[offset:]) == list(range(6))
 
 
-@pytest.mark.parametrize("flat, offset, why", [
-    (np.array([1, 2, 3, 0, 0, 1.0]), 4, "data_offset"),
-    (np.array([1, 2, 3, 0, 0, 1.0]), 5, "values"),                 # payload of 2 wanted
-    (np.array([1.5, 2, 3, 0, 0, 1.0, 2.0]), 5, "run"),
-    (np.array([1, math.nan, 3, 0, 0, 1.0, 2.0]), 5, "batch"),
-    (np.array([1, 2, math.inf, 0, 0, 1.0, 2.0]), 5, "step"),
+def test_kinds_are_distinct():
+    assert len({cls.KIND for cls in HEADERS}) == len(HEADERS)
+
+
+@given(run=st.integers(0, 2 ** 31 - 1), batch=st.integers(0, 2 ** 31 - 1),
+       epoch=st.integers(0, 2 ** 40), step=st.integers(0, 10 ** 6),
+       robot=st.integers(0, 100))
+@settings(max_examples=50, deadline=None)
+def test_command_round_trips_exactly(run, batch, epoch, step, robot):
+    h = Command(run=run, batch=batch, epoch=epoch, step=step, robot=robot)
+    dims, flat, offset = encode(h, np.zeros((2, 2)))
+    assert decode(Command, flat, offset, dims)[0] == h
+
+
+def _state():
+    dims, flat, offset = encode(State(run=5, batch=2, epoch=3, step=7, sim_time=0.07),
+                                np.zeros((2, 6)))
+    return flat, offset, dims
+
+
+def test_a_message_of_another_kind_is_rejected():
+    dims, flat, offset = encode(Command(5, 2, 3, 7, 1), np.zeros((2, 2)))
+    with pytest.raises(ProtocolError, match="a Command message, expected a State message"):
+        decode(State, flat, offset, dims)
+    with pytest.raises(ProtocolError, match="kind 42.0"):
+        decode(State, np.array([42.0, 1, 2]), 6, dims)
+    with pytest.raises(ProtocolError, match="an empty message"):
+        decode(State, np.zeros(0), 6, dims)
+
+
+@pytest.mark.parametrize("mutate, why", [
+    (lambda f, o, d: (f, o - 1, d), "data_offset = 5, expected 6"),
+    (lambda f, o, d: (f[:-1], o, d), "values"),
+    (lambda f, o, d: (f, o, (("x", 2, 12), d[1])), "labels"),
+    (lambda f, o, d: (np.concatenate([f[:1], [1.5], f[2:]]), o, d), "run = 1.5"),
+    (lambda f, o, d: (np.concatenate([f[:2], [math.nan], f[3:]]), o, d), "batch"),
+    (lambda f, o, d: (np.concatenate([f[:3], [math.inf], f[4:]]), o, d), "epoch"),
 ])
-def test_unpack_rejects_bad_messages(flat, offset, why):
+def test_malformed_messages_are_rejected(mutate, why):
     with pytest.raises(ProtocolError, match=why):
-        unpack(flat, offset, dims_of((2,), ("x",)))
+        decode(State, *mutate(*_state()))
 
 
-def test_pack_needs_one_label_per_axis():
-    with pytest.raises(ProtocolError):
-        pack(1, 1, 0, np.zeros((2, 3)), ("rollout",))
+def test_a_bool_field_must_be_zero_or_one():
+    header, payload = EXAMPLES[2]
+    dims, flat, offset = encode(header, payload)
+    flat[9] = 2.0                                           # restart
+    with pytest.raises(ProtocolError, match="restart"):
+        decode(RobotUpdate, flat, offset, dims)
 
 
-def test_spec_round_trip_and_checks():
-    spec = BatchSpec(run=99, batch=3, attempt=1, size=101, n_samples=100, seed=2 ** 40 + 1,
-                     fingerprint=2 ** 32 - 1)
-    dims, flat = pack_spec(spec)
-    got = read_spec(*unpack(flat, PREAMBLE, dims))
-    assert got == spec and got.key == (99, 3, 1)
-    dims, flat = pack_spec(spec._replace(n_samples=102))
-    with pytest.raises(ProtocolError, match="n_samples"):
-        read_spec(*unpack(flat, PREAMBLE, dims))
+def test_encode_needs_one_label_per_axis():
+    with pytest.raises(ProtocolError, match="labels"):
+        encode(Command(1, 1, 1, 0, 0), np.zeros((2, 3, 1)))
+    assert dims_of((3, 4, 2), ("a", "b", "c")) == (("a", 3, 24), ("b", 4, 8), ("c", 2, 2))
+
+
+# ----- checks --------------------------------------------------------------------------------
+def test_spec_and_update_checks():
+    spec = EXAMPLES[0][0]
+    assert check_spec(spec) is spec and spec.key == (99, 3, 1)
+    from dataclasses import replace
+    for bad in (dict(size=0), dict(first_row=-1), dict(n_samples=-1), dict(attempt=-1)):
+        with pytest.raises(ProtocolError, match="batch spec"):
+            check_spec(replace(spec, **bad))
     with pytest.raises(ProtocolError, match="2\\^53"):
-        pack_spec(spec._replace(seed=2 ** 53))
-    with pytest.raises(ProtocolError, match="seed, fingerprint"):
-        read_spec(Header(1, 1, 0, 2.0, 1.0), np.zeros(3))
+        check_seed(2 ** 53)
+    assert check_seed(2 ** 53 - 1) == 2 ** 53 - 1
+    up, w = EXAMPLES[2]
+    assert check_update(up, w) is up
+    for bad in (dict(draws=8), dict(size=5), dict(first_row=-1), dict(batch_size=0)):
+        with pytest.raises(ProtocolError, match="rows"):
+            check_update(replace(up, **bad), w)
+    with pytest.raises(ProtocolError, match="finite"):
+        check_update(up, np.array([0.5, math.nan]))
 
 
-def test_trajectory_payload_round_trip():
+def test_trajectory_and_block_payloads_round_trip():
     rng = np.random.default_rng(0)
     x, u = rng.standard_normal((4, 6, 2)), rng.standard_normal((4, 5, 2))
     payload = trajectory_payload(x, u)
@@ -89,6 +142,11 @@ def test_trajectory_payload_round_trip():
     assert x2.flags.c_contiguous and u2.flags.c_contiguous
     with pytest.raises(ProtocolError):
         split_trajectory(payload, 4)
+    theta, cov = rng.standard_normal((5, 2)), rng.standard_normal((5, 2, 2))
+    t2, c2 = split_block(block_payload(theta, cov), 5)
+    assert np.array_equal(t2, theta) and np.array_equal(c2, cov)
+    with pytest.raises(ProtocolError, match="block"):
+        split_block(np.zeros((4, 6)), 5)
 
 
 def test_fingerprint_identifies_the_scenario(config_dir):
@@ -100,276 +158,17 @@ def test_fingerprint_identifies_the_scenario(config_dir):
     assert a not in others and len(others) == 2
 
 
-# ----- StepBarrier ---------------------------------------------------------------------------
-def command(r, value, B=3):
-    return np.full((B, 2), float(value)) + np.arange(B)[:, None] * 0.1
+def test_fingerprint_covers_the_pi2_settings(config_dir, tmp_path):
+    text = (config_dir / "navigation.yaml").read_text()
+    assert "cov_init" in text
+    other = tmp_path / "navigation.yaml"
+    other.write_text(text.replace("cov_init: 2.0e-3", "cov_init: 3.0e-3"))
+    assert other.read_text() != text
+    assert (scenario_fingerprint(load_scenario(other))
+            != scenario_fingerprint(load_scenario(config_dir / "navigation.yaml")))
 
 
-def test_barrier_completes_when_every_robot_answered_and_assembles_in_robot_order():
-    b = StepBarrier(ROBOTS)
-    b.start(run=7, batch=1, epoch=1, B=3)
-    assert b.missing == ROBOTS
-    assert b.offer(2, h(aux0=2), command(2, 30)) == "accepted"
-    assert b.missing == ("robot1", "robot2")
-    assert b.offer(0, h(aux0=0), command(0, 10)) == "accepted"
-    assert b.missing == ("robot2",)
-    with pytest.raises(RuntimeError, match="robot2"):
-        b.assemble()
-    assert b.offer(1, h(aux0=1), command(1, 20)) == "complete"
-    assert b.missing == ()
-    u = b.assemble()
-    expected = np.concatenate([command(0, 10), command(1, 20), command(2, 30)], axis=1)
-    assert np.array_equal(u, expected)
-    assert sum(b.counts.values()) == 0
-
-
-def test_barrier_drops_duplicate_stale_foreign_unexpected_and_malformed():
-    b = StepBarrier(ROBOTS)
-    assert b.offer(0, h(aux0=0), command(0, 1)) == "foreign"          # nothing started yet
-    b.start(run=7, batch=2, epoch=3, B=3)
-    b.offer(0, h(batch=2, aux0=0, aux1=3), command(0, 10))
-    b.advance()                                                        # now step 1
-    b.offer(0, h(batch=2, step=1, aux0=0, aux1=3), command(0, 11))
-    verdicts = [
-        b.offer(0, h(batch=2, step=1, aux0=0, aux1=3), command(0, 666)),     # robot1 again
-        b.offer(1, h(batch=2, step=0, aux0=1, aux1=3), command(1, 666)),     # earlier step
-        b.offer(1, h(batch=2, step=1, aux0=1, aux1=2), command(1, 666)),     # earlier epoch
-        b.offer(1, h(batch=1, step=1, aux0=1, aux1=3), command(1, 666)),     # earlier batch
-        b.offer(1, h(run=8, batch=2, step=1, aux0=1, aux1=3), command(1, 666)),  # other run
-        b.offer(1, h(batch=2, step=2, aux0=1, aux1=3), command(1, 666)),     # a later step
-        b.offer(1, h(batch=3, step=0, aux0=1, aux1=3), command(1, 666)),     # a later batch
-        b.offer(1, h(batch=2, step=1, aux0=2, aux1=3), command(1, 666)),     # says robot 3
-        b.offer(1, h(batch=2, step=1, aux0=1, aux1=3), command(1, 666, B=4)),  # wrong B
-        b.offer(1, h(batch=2, step=1, aux0=1, aux1=math.nan), command(1, 666)),  # NaN epoch
-    ]
-    assert verdicts == ["duplicate", "stale", "stale", "stale", "foreign", "unexpected",
-                        "unexpected", "malformed", "malformed", "malformed"]
-    assert b.counts == {"stale": 3, "duplicate": 1, "foreign": 2, "unexpected": 2,
-                        "malformed": 3}
-    assert b.missing == ("robot2", "robot3")                      # none of them was taken
-    assert np.all(b.u[:, :2] == command(0, 11))                   # nor mixed in
-    assert b.offer(1, h(batch=2, step=1, aux0=1, aux1=3), command(1, 21)) == "accepted"
-    assert b.offer(2, h(batch=2, step=1, aux0=2, aux1=3), command(2, 31)) == "complete"
-    assert np.array_equal(b.assemble()[:, 2:4], command(1, 21))
-    b.stop()
-    assert b.offer(2, h(batch=2, step=1, aux0=2, aux1=3), command(2, 1)) == "stale"
-
-
-def test_barrier_rejects_a_robot_index_out_of_range():
-    b = StepBarrier(ROBOTS)
-    b.start(1, 1, 1, 2)
-    with pytest.raises(IndexError):
-        b.offer(3, h(run=1), np.zeros((2, 2)))
-
-
-# ----- ControllerState -----------------------------------------------------------------------
-def state(run=7, batch=1, step=0, epoch=1, B=3, value=0.0):
-    return Header(run, batch, step, 0.01 * step, float(epoch)), np.full((B, 6), value)
-
-
-def ff(run=7, batch=1, law=LAW_PPC, gain=1.0):
-    return Header(run, batch, 0, float(law), gain), object()
-
-
-def test_controller_buffers_a_state_that_arrives_before_its_feedforward():
-    c = ControllerState(T=10)
-    hs, x = state(value=1.0)
-    assert c.offer_state(hs, x) == "pending"
-    x[:] = -5.0                                        # the message buffer is reused
-    hf, payload = ff(law=2, gain=0.5)
-    got = c.set_feedforward(hf, payload, size=3)
-    assert got is not None and got.header == hs and np.all(got.x == 1.0)
-    assert c.feedforward is payload and c.law == 2 and c.gain == 0.5
-    assert c.offer_state(hs, x) == "duplicate"         # it was answered
-    assert c.pending is None
-
-
-def test_controller_keeps_a_pending_state_of_a_new_run_until_its_feedforward():
-    c = ControllerState(T=10)
-    c.set_feedforward(*ff(run=7, batch=5), size=3)
-    hs, x = state(run=8, batch=1)                      # a restarted learner's first state
-    assert c.offer_state(hs, x) == "pending"
-    assert c.set_feedforward(*ff(run=8, batch=1), size=3).header == hs
-    assert sum(c.counts.values()) == 0
-
-
-def test_controller_drops_stale_duplicate_foreign_and_malformed_states():
-    c = ControllerState(T=10)
-    c.set_feedforward(*ff(batch=2), size=3)
-    assert c.offer_state(*state(batch=2, step=0)) == "ready"
-    assert c.offer_state(*state(batch=2, step=1)) == "ready"
-    assert c.offer_state(*state(batch=2, step=1)) == "duplicate"
-    assert c.offer_state(*state(batch=2, step=0)) == "stale"
-    assert c.offer_state(*state(batch=1, step=5)) == "stale"
-    assert c.offer_state(*state(batch=2, step=10)) == "malformed"       # step >= T
-    assert c.offer_state(*state(batch=2, step=2, B=4)) == "malformed"   # B differs
-    # another run: held (it might be a restarted learner) until the live run shows it is not
-    assert c.offer_state(*state(run=99, batch=2, step=2)) == "pending"
-    assert c.offer_state(*state(batch=2, step=2)) == "ready"
-    assert c.pending is None
-    # a retry of the batch: new epoch, step 0 again
-    assert c.offer_state(*state(batch=2, step=0, epoch=2)) == "ready"
-    assert c.offer_state(*state(batch=2, step=3, epoch=1)) == "stale"   # the aborted try
-    assert c.counts == {"stale": 3, "duplicate": 1, "foreign": 1, "unexpected": 0,
-                        "malformed": 2}
-
-
-def test_controller_ignores_an_older_feedforward_and_replaces_older_pending_states():
-    c = ControllerState(T=10)
-    c.set_feedforward(*ff(batch=3), size=3)
-    hf_old, old = ff(batch=2)
-    assert c.set_feedforward(hf_old, old, size=3) is None
-    assert c.ff_key == (7, 3) and c.feedforward is not old and c.counts["stale"] == 1
-    # two states of batch 4 before its feedforward: the older one is replaced (stale)
-    assert c.offer_state(*state(batch=4, step=0)) == "pending"
-    assert c.offer_state(*state(batch=4, step=0, epoch=2)) == "pending"
-    assert c.offer_state(*state(batch=4, step=0)) == "stale"        # older than the held one
-    got = c.set_feedforward(*ff(batch=4), size=3)
-    assert got.header.aux1 == 2.0 and c.counts["stale"] == 3
-
-
-def test_controller_follows_a_learner_restarted_with_the_same_run_id():
-    c = ControllerState(T=10)
-    c.set_feedforward(*ff(run=7, batch=30), size=3)
-    assert c.offer_state(*state(run=7, batch=30, step=9, epoch=40)) == "ready"
-    # the learner restarts with the fixed run id 7: batch 1 again, the simulator kept its epoch
-    hs, x = state(run=7, batch=1, step=0, epoch=41)
-    # a state that overtakes the new feedforward looks like a late one of batch 1 and is
-    # dropped (the simulator times out and the learner retries the batch) ...
-    assert c.offer_state(hs, x) == "stale"
-    # ... but the feedforward of batch 1 starts the run again
-    assert c.set_feedforward(*ff(run=7, batch=1), size=3) is None
-    assert c.ff_key == (7, 1)
-    assert c.offer_state(hs, x) == "ready"
-    assert c.offer_state(hs, x) == "duplicate"
-    # and also when the simulator restarted too (epoch 1 again)
-    c2 = ControllerState(T=10)
-    c2.set_feedforward(*ff(run=7, batch=30), size=3)
-    assert c2.offer_state(*state(run=7, batch=30, step=0, epoch=5)) == "ready"
-    c2.set_feedforward(*ff(run=7, batch=1), size=3)
-    assert c2.offer_state(*state(run=7, batch=1, step=0, epoch=1)) == "ready"
-    # a batch older than the held one, other than 1, is still stale
-    assert c2.set_feedforward(*ff(run=7, batch=1), size=3) is None
-    c2.set_feedforward(*ff(run=7, batch=3), size=3)
-    assert c2.set_feedforward(*ff(run=7, batch=2), size=3) is None and c2.ff_key == (7, 3)
-
-
-def test_controller_drops_a_pending_state_that_its_feedforward_shows_foreign():
-    c = ControllerState(T=10)
-    assert c.offer_state(*state(run=5)) == "pending"
-    assert c.set_feedforward(*ff(run=7), size=3) is None
-    assert c.pending is None and c.counts["foreign"] == 1
-
-
-# ----- Watchdog ------------------------------------------------------------------------------
-def test_watchdog_on_an_injected_clock():
-    now = [100.0]
-    w = Watchdog(1.0, clock=lambda: now[0])
-    assert not w.armed and not w.expired() and w.remaining() == math.inf
-    w.arm()
-    now[0] = 100.999
-    assert not w.expired() and w.remaining() == pytest.approx(0.001)
-    now[0] = 101.0
-    assert w.expired() and w.remaining() == 0.0
-    w.kick()
-    now[0] = 101.5
-    assert not w.expired()
-    w.timeout = 0.25
-    w.kick()
-    now[0] = 101.76
-    assert w.expired()
-    w.disarm()
-    assert not w.expired()
-
-
-# ----- BatchBook -----------------------------------------------------------------------------
-def test_batch_book_counts_retries_and_matches_the_current_try():
-    book = BatchBook(run=42, max_retries=2)
-    book.begin(batch=3, size=9)
-    T = 100
-    assert book.identity() == (42, 3, 0) and book.tries == 1
-    assert book.expects(Header(42, 3, T, 9.0, 0.0), T)
-    for bad in (Header(41, 3, T, 9.0, 0.0), Header(42, 2, T, 9.0, 0.0),
-                Header(42, 3, T - 1, 9.0, 0.0), Header(42, 3, T, 8.0, 0.0),
-                Header(42, 3, T, 9.0, 1.0)):
-        assert not book.expects(bad, T)
-    assert book.fail("step timeout: robot3") is True
-    assert book.identity() == (42, 3, 1)
-    assert not book.expects(Header(42, 3, T, 9.0, 0.0), T)     # the first try's, too late
-    assert book.expects(Header(42, 3, T, 9.0, 1.0), T)
-    assert book.matches_event({"run": 42, "batch": 3, "attempt": 1, "event": "timeout"})
-    assert not book.matches_event({"run": 42, "batch": 3, "attempt": 0})
-    assert not book.matches_event({"run": 42, "batch": 3})
-    assert not book.matches_event({"run": "x", "batch": 3, "attempt": 1})
-    assert book.fail("again") is True and book.tries == 3
-    assert book.fail("and again") is False and book.tries == 3
-    assert "try 1: step timeout: robot3" in book.summary() and "try 3: and again" in \
-        book.summary()
-    book.begin(batch=4, size=9)
-    assert book.identity() == (42, 4, 0) and book.failures == []
-
-
-def test_batch_book_without_retries():
-    book = BatchBook(run=1, max_retries=0)
-    book.begin(1, 2)
-    assert book.fail("x") is False
-    with pytest.raises(ValueError):
-        BatchBook(run=1, max_retries=-1)
-
-
-# ----- the whole lockstep, without ROS ---------------------------------------------------------
-@pytest.mark.parametrize("name", ["consensus.yaml", "navigation_noisy.yaml"])
-def test_lockstep_through_the_protocol_equals_the_rollout(config_dir, name):
-    """Messages packed and unpacked, a barrier, one ControllerState per robot, the kernels:
-    the bits of ``Model.rollout``, also with stray messages thrown in."""
-    s = load_scenario(config_dir / name)
-    m, T, n, R = s.model, s.T, s.n, s.R
-    rng = np.random.default_rng(1)
-    B = 4
-    kff = np.cumsum(rng.normal(0, 0.02, (B, T, n)), axis=1)
-    batch = Batch(index=2, theta=np.empty((B, 0, 0)), kff=kff, n_samples=B - 1, lam=1.0)
-    noise = batch_noise(s, 5, batch)
-    ref_x, ref_u = m.rollout(kff, noise, LAW_PPC, 1.0)
-
-    def through(payload, labels, run, b, t, aux):
-        dims, flat = pack(run, b, t, payload, labels, aux)
-        return unpack(flat.copy(), PREAMBLE, dims)
-
-    run, epoch = 1234, 1
-    ctrl = [ControllerState(T) for _ in range(R)]
-    barrier = StepBarrier(s.robots)
-    barrier.start(run, 2, epoch, B)
-    x = np.broadcast_to(m.x0, (B, n)).copy()
-    xs, us = [x], []
-    for t in range(T):
-        hs, xv = through(x, ("rollout", "state"), run, 2, t, (t * s.dt, epoch))
-        for r in range(R):
-            if t == 0:      # the state first, then the feedforward: answered from the buffer
-                assert ctrl[r].offer_state(hs, xv) == "pending"
-                full = np.zeros((T, B, n))
-                full[:, :, 2 * r:2 * r + 2] = kff[:, :, 2 * r:2 * r + 2].transpose(1, 0, 2)
-                hf, _ = through(kff[:, :, 2 * r:2 * r + 2], ("rollout", "step", "input"),
-                                run, 2, 0, (LAW_PPC, 1.0))
-                answer = ctrl[r].set_feedforward(hf, full, B)
-                hx, xx = answer.header, answer.x
-            else:
-                assert ctrl[r].offer_state(hs, xv) == "ready"
-                hx, xx = hs, xv
-            c = ctrl[r]
-            u_r = m.commands(xx, hx.step, c.feedforward[hx.step], c.law, c.gain,
-                             robots=(r, r + 1))
-            hc, uc = through(u_r, ("rollout", "input"), hx.run, hx.batch, hx.step,
-                             (r, hx.aux1))
-            if t == 7 and r == 0:   # a stray copy with other values, and a foreign one
-                assert barrier.offer(r, hc._replace(run=1), uc * 0 + 9) == "foreign"
-            verdict = barrier.offer(r, hc, uc)
-            assert verdict == ("complete" if r == R - 1 else "accepted")
-            if t == 7 and r == 0:
-                assert barrier.offer(r, hc, uc * 0 + 9) == "duplicate"
-        u = barrier.assemble()
-        x = m.integrate(x, u, None if noise is None else noise[:, t])
-        barrier.advance()
-        xs.append(x)
-        us.append(u)
-    assert np.array_equal(np.stack(xs, axis=1), ref_x)
-    assert np.array_equal(np.stack(us, axis=1), ref_u)
+def test_a_refusal_names_both_files():
+    msg = fingerprint_refusal("feedforward of run 5", 1, 2, "/a/mine.yaml", "/b/theirs.yaml")
+    assert "/a/mine.yaml" in msg and "/b/theirs.yaml" in msg and "1" in msg and "2" in msg
+    assert "unknown" in fingerprint_refusal("x", 1, 2, "/a/mine.yaml", None)

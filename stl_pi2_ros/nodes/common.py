@@ -1,8 +1,9 @@
-"""What the three nodes share: QoS profiles, message conversion, checked parameters.
+"""What the three nodes share: QoS profiles, message conversion, checked parameters,
+namespaces of shards, and the executor they spin in.
 
-The protocol itself (preamble, payloads, barrier, bookkeeping) is ``stl_pi2_ros.protocol``
-and has no rclpy in it; this module only converts its plain arrays to and from
-``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy plumbing.
+The protocol itself (headers, payloads) is ``stl_pi2_ros.protocol`` and its rules
+``stl_pi2_ros.lockstep``, without rclpy; this module only converts encoded headers and payloads
+to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy plumbing.
 """
 
 from __future__ import annotations
@@ -22,7 +23,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from .. import load_scenario
 from ..errors import ConfigError
-from ..protocol import PREAMBLE, Header, ProtocolError, unpack
+from ..protocol import ProtocolError
+from ..protocol import decode as decode_flat
 
 PACKAGE = "stl_pi2_ros"
 
@@ -96,8 +98,8 @@ def _dim_list(dims: tuple) -> list:
     return got
 
 
-def to_msg(dims: tuple, flat: np.ndarray, msg: Float64MultiArray | None = None):
-    """A ``Float64MultiArray`` of ``protocol.pack``'s output (reusing ``msg`` if given).
+def to_msg(dims: tuple, flat: np.ndarray, offset: int, msg: Float64MultiArray | None = None):
+    """A ``Float64MultiArray`` of ``protocol.encode``'s output (reusing ``msg`` if given).
 
     ``data`` is set from an ``array.array('d')`` filled from the array's buffer (one memcpy,
     like ``array.array('d', flat.tobytes())`` without the intermediate bytes); assigning a
@@ -106,21 +108,73 @@ def to_msg(dims: tuple, flat: np.ndarray, msg: Float64MultiArray | None = None):
     if msg is None:
         msg = Float64MultiArray()
     msg.layout.dim = _dim_list(dims)
-    msg.layout.data_offset = PREAMBLE
+    msg.layout.data_offset = offset
     data = array.array("d")
     data.frombytes(np.ascontiguousarray(flat, dtype=np.float64).data.cast("B"))
     msg.data = data
     return msg
 
 
-def from_msg(msg: Float64MultiArray) -> tuple[Header, np.ndarray]:
-    """``(Header, payload view)`` of a received message; the view shares ``msg.data``.
+def from_msg(cls, msg: Float64MultiArray):
+    """``(header, payload view)`` of a received message that should carry a ``cls`` header;
+    the view shares ``msg.data``.
 
     Raises ``protocol.ProtocolError`` for a message that does not follow the protocol.
     """
     flat = np.frombuffer(msg.data, dtype=np.float64)
     dims = [(d.label, d.size, d.stride) for d in msg.layout.dim]
-    return unpack(flat, msg.layout.data_offset, dims)
+    return decode_flat(cls, flat, msg.layout.data_offset, dims)
+
+
+def decode(cls, msg):
+    """``from_msg`` that returns ``(None, reason)`` for a message that does not follow it."""
+    try:
+        return from_msg(cls, msg)
+    except ProtocolError as e:
+        return None, str(e)
+
+
+# ----- namespaces and shards -----------------------------------------------------------------
+def shard_of(namespace: str, robot: str | None = None) -> str:
+    """The shard prefix of a node's namespace: ``''`` or ``/shard_k``.
+
+    A simulator in ``/shard_1`` has the prefix ``/shard_1``; a controller in
+    ``/shard_1/robot2`` (its robot the last part) too; one in ``/robot2`` has none.
+    """
+    ns = namespace.rstrip("/")
+    if robot is not None and ns.split("/")[-1] == robot:
+        ns = ns[: -len(robot) - 1]
+    return ns
+
+
+# ----- executors -----------------------------------------------------------------------------
+#: Values of every node's ``executor`` parameter; the first is the default.
+EXECUTORS = ("events", "single")
+
+
+def make_executor(kind: str, context=None, logger=None):
+    """The executor a node spins in: ``'events'`` (``rclpy.experimental.EventsExecutor``,
+    where this rclpy has it; else the single-threaded one, with a warning) or ``'single'``."""
+    from rclpy.executors import SingleThreadedExecutor
+    if kind == "events":
+        try:
+            from rclpy.experimental import EventsExecutor
+            return EventsExecutor(context=context)
+        except ImportError:
+            if logger is not None:
+                logger.warning("executor = 'events': this rclpy has no "
+                               "rclpy.experimental.EventsExecutor; using the "
+                               "SingleThreadedExecutor")
+    return SingleThreadedExecutor(context=context)
+
+
+def declare_executor(params: "CheckedParameters") -> str:
+    """Declare the read-only ``executor`` parameter every node has."""
+    return params.declare(
+        "executor", EXECUTORS[0], f"Executor the node spins in when run as a process: "
+        f"{' or '.join(EXECUTORS)} (events: rclpy.experimental.EventsExecutor, falling back to "
+        f"the SingleThreadedExecutor where absent)",
+        check=lambda v: None if v in EXECUTORS else f"expected one of {list(EXECUTORS)}")
 
 
 # ----- scenarios -----------------------------------------------------------------------------
@@ -286,25 +340,21 @@ def spin_node(name: str, factory, args=None) -> int:
         report_refusal(name, e)
         rclpy.try_shutdown()
         return 2
+    executor = make_executor(node.get_parameter("executor").value, logger=node.get_logger())
     try:
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-def decode(msg) -> tuple[Header, np.ndarray] | None:
-    """``from_msg`` that returns None for a message that does not follow the protocol."""
-    try:
-        return from_msg(msg)
-    except ProtocolError:
-        return None
-
-
-__all__ = ["spin_node", "declare_scenario", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
+__all__ = ["spin_node", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
+           "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",
            "resolve_scenario", "ScenarioCache", "CheckedParameters", "positive", "at_least",

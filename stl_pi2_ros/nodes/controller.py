@@ -1,35 +1,57 @@
-"""The controller node of one robot: base law plus learned feedforward, for a whole batch.
+"""The controller node of one robot: base law plus feedforward, for a whole batch.
 
-It holds the feedforward ``k_t`` of its robot for every rollout of the current batch (from
-``/<robot>/feedforward``, latched) and answers each state ``x_t`` on ``/sim/state`` with its
-saturated command
+It answers each state ``x_t`` on ``P/sim/state`` with its robot's saturated command
 
 .. math:: u_{r,t} = \\mathrm{sat}(\\hat u_r(x_t, t) + k_{r,t})
 
-for all ``B`` rollouts at once (``Model.commands``) on ``/<robot>/command``. The display
-rollout's command (the last row, the mean policy) also goes out as ``/<robot>/cmd_vel``,
-stamped with the state's sim time. Which states are answered, buffered or dropped is decided
-by ``protocol.ControllerState``.
+for all ``B`` rollouts of its shard at once (``Model.commands``) on ``P/<robot>/command``.
+The feedforward ``k_{r,t}`` of every rollout comes either
+
+* from the learner (``learning: central``): ``P/<robot>/feedforward``, latched; or
+* from the robot itself (``learning: robots``): on ``P/learner/update`` the learner sends
+  the weights of the previous batch and what to draw; the node's ``decentral.RobotLearner``
+  updates the robot's own exploration block, draws its samples and forms
+  ``k = cumsum(theta)``, and the node reports the block (``theta``, ``cov``) on
+  ``P/<robot>/block`` for the learner's records.
+
+``P`` is the shard prefix (empty, or ``/shard_k`` when the node runs in ``/shard_k/<robot>``).
+A message computed for another scenario (its fingerprint) is refused with a message naming
+both scenario files, also as a ``refused`` event on ``P/<robot>/status``. The display
+rollout's command (the last row) also goes out as ``P/<robot>/cmd_vel``, stamped with the
+state's sim time. Which states are answered, buffered or dropped is decided by
+``lockstep.ControllerState``.
 """
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
 from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
-from std_msgs.msg import Float64MultiArray
+from std_msgs.msg import Float64MultiArray, String
 
 from ..control_laws import LAW_CODES
+from ..decentral import RobotLearner, SyncError
+from ..lockstep import ControllerState
 from ..protocol import (
     FRAME,
-    LABELS_COMMAND,
+    TOPIC_RUN,
     TOPIC_STATE,
-    ControllerState,
-    Header,
-    pack,
+    TOPIC_UPDATE,
+    BlockReport,
+    Command,
+    Feedforward,
+    ProtocolError,
+    RobotUpdate,
+    State,
+    block_payload,
+    check_update,
+    encode,
+    fingerprint_refusal,
     robot_topic,
+    scenario_fingerprint,
 )
 from .common import (
     EVENTS_QOS,
@@ -37,10 +59,12 @@ from .common import (
     LOCKSTEP_QOS,
     CheckedParameters,
     at_least,
+    declare_executor,
     declare_scenario,
     decode,
     quiet_publisher,
     quiet_subscription,
+    shard_of,
     sim_ns,
     spin_node,
     stamp,
@@ -53,8 +77,9 @@ _LAWS = {code: name for name, code in LAW_CODES.items()}
 class ControllerNode(Node):
     """See the module docstring. Keyword arguments go to ``rclpy.node.Node``.
 
-    Attributes for inspection (and tests): ``robot``, ``index``, ``state``
-    (the ``ControllerState``, with its drop ``counts``), ``answered`` (commands sent).
+    Attributes for inspection (and tests): ``robot``, ``index``, ``prefix``, ``state``
+    (the ``ControllerState``, with its drop ``counts``), ``answered`` (commands sent),
+    ``learner`` (the ``RobotLearner`` once ``learning: robots`` started), ``refused``.
     """
 
     def __init__(self, node_name: str = "controller", **kwargs):
@@ -68,101 +93,177 @@ class ControllerNode(Node):
     def _setup(self) -> None:
         params = CheckedParameters(self)
         _, self.scenario = declare_scenario(params)
+        declare_executor(params)
         robots = list(self.scenario.robots)
-        from_ns = self.get_namespace().strip("/")
+        from_ns = self.get_namespace().rstrip("/").split("/")[-1]
 
         def check_robot(value):
             name = value or from_ns
             if name in robots:
                 return None
             if not value:
-                return (f"no robot given and the namespace {self.get_namespace()!r} is not one "
-                        f"of the scenario's robots {robots}")
+                return (f"no robot given and the namespace {self.get_namespace()!r} does not "
+                        f"end in one of the scenario's robots {robots}")
             return f"not one of the robots {robots} of scenario {self.scenario.name}"
 
         self.robot = params.declare(
             "robot", "", "Name of the robot this controller drives (one of the scenario's "
-            "robots); empty: the node's namespace", check=check_robot) or from_ns
+            "robots); empty: the last part of the node's namespace", check=check_robot) or from_ns
         self.display_every = params.declare(
-            "display_every", 10, "Publish /<robot>/cmd_vel of the display rollout every this "
+            "display_every", 10, "Publish P/<robot>/cmd_vel of the display rollout every this "
             "many steps (0: never)", read_only=False, check=at_least(0),
             apply=lambda v: setattr(self, "display_every", v))
 
         s = self.scenario
         self.index = s.robot_index(self.robot)
+        self.prefix = shard_of(self.get_namespace(), self.robot)
         self.model = s.model
         self.T, self.n = s.T, s.n
+        self.fingerprint = scenario_fingerprint(s)
         self.state = ControllerState(self.T)
         self.answered = 0
+        self.refused = 0
+        self.learner: RobotLearner | None = None
+        self._announced: dict = {}
         r = self.index
         self._robots = (r, r + 1)
         x0 = np.ascontiguousarray(self.model.x0[None])     # load (or compile) the kernel now,
         self.model.commands(x0, 0, np.zeros_like(x0), s.base_law.code, s.base_law.gain,
                             robots=self._robots)          # not within the first step's timeout
         pub, sub = quiet_publisher, quiet_subscription
-        self._cmd_pub = pub(self, Float64MultiArray, robot_topic(self.robot, "command"),
+        P, name = self.prefix, self.robot
+        self._cmd_pub = pub(self, Float64MultiArray, robot_topic(name, "command", P),
                             LOCKSTEP_QOS)
-        self._vel_pub = pub(self, TwistStamped, robot_topic(self.robot, "cmd_vel"), EVENTS_QOS)
-        sub(self, Float64MultiArray, robot_topic(self.robot, "feedforward"),
-            self._on_feedforward, LATCHED_QOS)
-        sub(self, Float64MultiArray, TOPIC_STATE, self._on_state, LOCKSTEP_QOS)
+        self._block_pub = pub(self, Float64MultiArray, robot_topic(name, "block", P),
+                              LATCHED_QOS)
+        self._status_pub = pub(self, String, robot_topic(name, "status", P), EVENTS_QOS)
+        self._vel_pub = pub(self, TwistStamped, robot_topic(name, "cmd_vel", P), EVENTS_QOS)
+        sub(self, Float64MultiArray, robot_topic(name, "feedforward", P), self._on_feedforward,
+            LATCHED_QOS)
+        sub(self, Float64MultiArray, P + TOPIC_UPDATE, self._on_update, LATCHED_QOS)
+        sub(self, Float64MultiArray, P + TOPIC_STATE, self._on_state, LOCKSTEP_QOS)
+        sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
         self._cmd_msg = Float64MultiArray()
         self._vel = TwistStamped()
         self._vel.header.frame_id = FRAME
-        self.get_logger().info(f"{self.robot} (robot {r + 1} of {s.R}) of scenario {s.name}: "
-                               f"waiting for {robot_topic(self.robot, 'feedforward')}")
+        self.get_logger().info(
+            f"{name} (robot {r + 1} of {s.R}) of scenario {s.name}"
+            f"{' in shard ' + P if P else ''}: waiting for {robot_topic(name, 'feedforward', P)}"
+            f" or {P + TOPIC_UPDATE}")
 
-    # ----- callbacks -------------------------------------------------------------------------
+    # ----- checks ----------------------------------------------------------------------------
+    def _on_run(self, msg) -> None:
+        try:
+            self._announced = dict(json.loads(msg.data))
+        except (ValueError, TypeError):
+            pass
+
+    def _refuse(self, h, what: str, reason: str) -> None:
+        self.refused += 1
+        self.state.counts["malformed"] += 1
+        self.get_logger().error(f"refusing {what}: {reason}")
+        self._status_pub.publish(String(data=json.dumps(
+            {"event": "refused", "robot": self.robot, "run": h.run, "batch": h.batch,
+             "reason": f"{self.robot}: {reason}"})))
+
+    def _same_scenario(self, h, what: str) -> bool:
+        if h.fingerprint == self.fingerprint:
+            return True
+        theirs = self._announced.get("scenario_file") \
+            if self._announced.get("run") == h.run else None
+        self._refuse(h, what, fingerprint_refusal(what, h.fingerprint, self.fingerprint,
+                                                  str(self.scenario.source), theirs))
+        return False
+
+    def _law_ok(self, h, what: str) -> bool:
+        if h.law_code not in _LAWS:
+            self._refuse(h, what, f"law code {h.law_code}, expected one of {sorted(_LAWS)}")
+        elif not (math.isfinite(h.gain) and h.gain >= 0):
+            self._refuse(h, what, f"gain {h.gain!r}, expected a finite number >= 0")
+        else:
+            return True
+        return False
+
+    # ----- feedforward: from the learner, or from the robot's own learner --------------------
     def _on_feedforward(self, msg) -> None:
-        got = decode(msg)
-        reason = "not a protocol message"
-        if got is not None:
-            h, kff = got
-            B = kff.shape[0] if kff.ndim == 3 else 0
-            if kff.shape != (B, self.T, 2) or B < 1:
-                reason = f"payload of shape {kff.shape}, expected (B, {self.T}, 2)"
-            elif h.aux0 not in _LAWS:
-                reason = f"law code {h.aux0!r}, expected one of {sorted(_LAWS)}"
-            elif not (math.isfinite(h.aux1) and h.aux1 >= 0):
-                reason = f"gain {h.aux1!r}, expected a finite number >= 0"
-            else:
-                reason = None
-        if reason is not None:
+        h, kff = decode(Feedforward, msg)
+        if h is None:
             self.state.counts["malformed"] += 1
-            self.get_logger().error(f"ignoring a feedforward: {reason}")
+            self.get_logger().error(f"ignoring a feedforward: {kff}")
             return
+        what = f"the feedforward of run {h.run} batch {h.batch}"
+        B = kff.shape[0]
+        if h.robot != self.index or kff.shape != (B, self.T, 2) or B < 1:
+            self.state.counts["malformed"] += 1
+            self.get_logger().error(f"ignoring {what}: robot {h.robot} (I am {self.index}), "
+                                    f"payload {kff.shape}, expected (B, {self.T}, 2)")
+            return
+        if not (self._same_scenario(h, what) and self._law_ok(h, what)):
+            return
+        self._hold(h, kff)
+
+    def _on_update(self, msg) -> None:
+        h, w = decode(RobotUpdate, msg)
+        try:
+            if h is None:
+                raise ProtocolError(w)
+            check_update(h, w)
+        except ProtocolError as e:
+            self.state.counts["malformed"] += 1
+            self.get_logger().error(f"ignoring an update: {e}")
+            return
+        what = f"the update of run {h.run} batch {h.batch}"
+        if not (self._same_scenario(h, what) and self._law_ok(h, what)):
+            return
+        if self.learner is None:
+            config = self.scenario.pi2.with_overrides(cov_structure="per_robot")
+            self.learner = RobotLearner(self.T, self.index, config)
+        try:
+            self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size, h.updates,
+                                 w if w.size else None, h.restart)
+        except SyncError as e:
+            self._refuse(h, what, str(e))
+            return
+        updates, theta, cov = self.learner.report()
+        report = BlockReport(run=h.run, batch=h.batch, updates=updates, robot=self.index)
+        self._block_pub.publish(to_msg(*encode(report, block_payload(theta, cov))))
+        self._hold(h, self.learner.kff[h.first_row:h.first_row + h.size])
+
+    def _hold(self, h, kff: np.ndarray) -> None:
+        """Keep ``kff (B, T, 2)`` as the feedforward of ``(h.run, h.batch)``."""
+        B = kff.shape[0]
         r = self.index
         full = np.zeros((self.T, B, self.n))           # (T, B, n): full[t] is contiguous
         full[:, :, 2 * r:2 * r + 2] = kff.transpose(1, 0, 2)
         pending = self.state.set_feedforward(h, full, B)
         self.get_logger().debug(f"feedforward of run {h.run} batch {h.batch}: {B} rollouts, "
-                                f"law {_LAWS[h.aux0]}")
+                                f"law {_LAWS[h.law_code]}")
         if pending is not None:
             self._answer(pending.header, pending.x)
 
+    # ----- the lockstep ----------------------------------------------------------------------
     def _on_state(self, msg) -> None:
-        got = decode(msg)
-        if got is None or got[1].ndim != 2 or got[1].shape[1] != self.n:
+        h, x = decode(State, msg)
+        if h is None or x.ndim != 2 or x.shape[1] != self.n:
             self.state.counts["malformed"] += 1
             return
-        h, x = got
         verdict = self.state.offer_state(h, x)
         if verdict == "ready":
             self._answer(h, x)
         elif verdict != "pending":
             self.get_logger().debug(f"dropped a {verdict} state: run {h.run} batch {h.batch} "
-                                    f"step {h.step} epoch {h.aux1:g}")
+                                    f"step {h.step} epoch {h.epoch}")
 
-    def _answer(self, h: Header, x: np.ndarray) -> None:
+    def _answer(self, h: State, x: np.ndarray) -> None:
         st = self.state
         u = self.model.commands(x, h.step, st.feedforward[h.step], st.law, st.gain,
                                 robots=self._robots)
-        dims, flat = pack(h.run, h.batch, h.step, u, LABELS_COMMAND, aux=(self.index, h.aux1))
-        self._cmd_pub.publish(to_msg(dims, flat, self._cmd_msg))
+        header = Command(run=h.run, batch=h.batch, epoch=h.epoch, step=h.step, robot=self.index)
+        self._cmd_pub.publish(to_msg(*encode(header, u), self._cmd_msg))
         self.answered += 1
         if self.display_every and h.step % self.display_every == 0:
             v = self._vel
-            v.header.stamp = stamp(sim_ns(h.aux0))
+            v.header.stamp = stamp(sim_ns(h.sim_time))
             v.twist.linear.x = float(u[-1, 0])
             v.twist.linear.y = float(u[-1, 1])
             self._vel_pub.publish(v)

@@ -1,18 +1,24 @@
-"""The simulator node: integrates all rollouts of a batch in lockstep with the controllers.
+"""The simulator node: integrates its rollouts of a batch in lockstep with the controllers.
 
-For a batch it publishes ``x_t`` of every rollout on ``/sim/state``, waits until every
-robot's controller has answered with its command on ``/<robot>/command`` (a
-``protocol.StepBarrier``), integrates one step with ``Model.integrate`` and publishes
+For a batch it publishes ``x_t`` of every rollout on ``P/sim/state``, waits until every
+robot's controller has answered with its command on ``P/<robot>/command`` (a
+``lockstep.StepBarrier``), integrates one step with ``Model.integrate`` and publishes
 ``x_{t+1}`` straight from the callback that completed step ``t``. After step ``T`` it
-publishes the whole batch on ``/sim/trajectory``. Applied in this order the kernels give the
+publishes the whole batch on ``P/sim/trajectory``. Applied in this order the kernels give the
 same bits as ``Model.rollout``, so a training through the graph equals ``stl-pi2 train``.
 
-It owns sim time: ``/clock`` advances by ``dt`` per step, over all batches, never backwards;
-its own timeouts run on wall time. It also publishes the display rollout (the batch's last
-row: the noise-free mean policy) as ``/<robot>/pose`` and ``/<robot>/path``.
+``P`` is the node's namespace (empty, or ``/shard_k`` for one of several shards): a shard
+simulates the rows ``first_row..first_row+size-1`` of the batch that its ``BatchSpec`` names,
+each row with its own noise stream (``runner.rows_noise``).
 
-Services: ``/simulator/run_batch`` (``std_srvs/Trigger``) starts the batch whose spec came
-last on ``/learner/batch``; ``/simulator/reset`` aborts a running batch.
+It owns sim time: ``/clock`` (``publish_clock``; one shard publishes it) advances by ``dt``
+per step, over all batches, never backwards; its own timeouts run on wall time. It also
+publishes the display rollout (its last row: with one shard, or on the last shard, the
+noise-free mean policy) as ``P/<robot>/pose`` and ``P/<robot>/path``. A batch spec of another
+scenario is refused with a message naming both scenario files.
+
+Services: ``P/simulator/run_batch`` (``std_srvs/Trigger``) starts the batch whose spec came
+last on ``P/learner/batch``; ``P/simulator/reset`` aborts a running batch.
 """
 
 from __future__ import annotations
@@ -29,27 +35,29 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
+from ..lockstep import StepBarrier, Watchdog
 from ..protocol import (
     FRAME,
-    LABELS_STATE,
-    LABELS_TRAJECTORY,
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
     TOPIC_BATCH,
     TOPIC_CLOCK,
+    TOPIC_RUN,
     TOPIC_STATE,
     TOPIC_STATUS,
     TOPIC_TRAJECTORY,
     BatchSpec,
+    Command,
     ProtocolError,
-    StepBarrier,
-    Watchdog,
-    pack,
-    read_spec,
+    State,
+    Trajectory,
+    check_spec,
+    encode,
+    fingerprint_refusal,
     robot_topic,
     scenario_fingerprint,
 )
-from ..runner import Batch, batch_noise
+from ..runner import rows_noise
 from .common import (
     CLOCK_QOS,
     EVENTS_QOS,
@@ -58,11 +66,13 @@ from .common import (
     TRAJECTORY_QOS,
     CheckedParameters,
     at_least,
+    declare_executor,
     declare_scenario,
     decode,
     positive,
     quiet_publisher,
     quiet_subscription,
+    shard_of,
     sim_ns,
     spin_node,
     stamp,
@@ -93,6 +103,10 @@ class SimulatorNode(Node):
     def _setup(self) -> None:
         params = CheckedParameters(self)
         _, self.scenario = declare_scenario(params)
+        declare_executor(params)
+        self.publish_clock = params.declare(
+            "publish_clock", True, "Publish /clock (sim time); with several shards one of them "
+            "does")
         self.watchdog = Watchdog(5.0)
         params.declare("step_timeout", 5.0,
                        "Wall seconds to wait for every robot's command of a step before the "
@@ -115,6 +129,7 @@ class SimulatorNode(Node):
         self.robots = s.robots
         self.R, self.T, self.n, self.dt = s.R, s.T, s.n, s.dt
         self.fingerprint = scenario_fingerprint(s)
+        self.prefix = P = shard_of(self.get_namespace())
         x0 = np.ascontiguousarray(self.model.x0[None])     # load (or compile) the kernel now
         self.model.integrate(x0, np.zeros_like(x0), np.zeros_like(x0))
         self.barrier = StepBarrier(self.robots)
@@ -128,28 +143,33 @@ class SimulatorNode(Node):
         self._global_step = 0
         self._waiting = False
         self._attempt = 0
+        self._first_row = 0
+        self._announced: dict = {}
 
         pub, sub = quiet_publisher, quiet_subscription
-        self._clock_pub = pub(self, ClockMsg, TOPIC_CLOCK, CLOCK_QOS)
-        self._state_pub = pub(self, Float64MultiArray, TOPIC_STATE, LOCKSTEP_QOS)
-        self._traj_pub = pub(self, Float64MultiArray, TOPIC_TRAJECTORY, TRAJECTORY_QOS)
-        self._status_pub = pub(self, String, TOPIC_STATUS, EVENTS_QOS)
-        self._pose_pubs = [pub(self, PoseStamped, robot_topic(r, "pose"), EVENTS_QOS)
+        self._clock_pub = pub(self, ClockMsg, TOPIC_CLOCK, CLOCK_QOS) \
+            if self.publish_clock else None
+        self._state_pub = pub(self, Float64MultiArray, P + TOPIC_STATE, LOCKSTEP_QOS)
+        self._traj_pub = pub(self, Float64MultiArray, P + TOPIC_TRAJECTORY, TRAJECTORY_QOS)
+        self._status_pub = pub(self, String, P + TOPIC_STATUS, EVENTS_QOS)
+        self._pose_pubs = [pub(self, PoseStamped, robot_topic(r, "pose", P), EVENTS_QOS)
                            for r in self.robots]
-        self._path_pubs = [pub(self, Path, robot_topic(r, "path"), LATCHED_QOS)
+        self._path_pubs = [pub(self, Path, robot_topic(r, "path", P), LATCHED_QOS)
                            for r in self.robots]
-        sub(self, Float64MultiArray, TOPIC_BATCH, self._on_spec, LATCHED_QOS)
-        self._cmd_subs = [sub(self, Float64MultiArray, robot_topic(name, "command"),
+        sub(self, Float64MultiArray, P + TOPIC_BATCH, self._on_spec, LATCHED_QOS)
+        sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
+        self._cmd_subs = [sub(self, Float64MultiArray, robot_topic(name, "command", P),
                               lambda msg, r=r: self._on_command(r, msg), LOCKSTEP_QOS)
                           for r, name in enumerate(self.robots)]
-        self.create_service(Trigger, SERVICE_RUN_BATCH, self._on_run_batch)
-        self.create_service(Trigger, SERVICE_RESET, self._on_reset)
+        self.create_service(Trigger, P + SERVICE_RUN_BATCH, self._on_run_batch)
+        self.create_service(Trigger, P + SERVICE_RESET, self._on_reset)
         self._timer = self.create_timer(TICK, self._on_tick, clock=steady_clock(),
                                         autostart=False)
         self._state_msg = Float64MultiArray()
         self.get_logger().info(
             f"scenario {s.name}: robots {list(self.robots)}, T={self.T} steps of "
-            f"{self.dt} s; waiting for batches on {TOPIC_BATCH} and {SERVICE_RUN_BATCH}")
+            f"{self.dt} s; waiting for batches on {P + TOPIC_BATCH} and "
+            f"{P + SERVICE_RUN_BATCH}")
 
     # ----- events ----------------------------------------------------------------------------
     def _event(self, event: str, **fields) -> dict:
@@ -163,21 +183,30 @@ class SimulatorNode(Node):
         return d
 
     # ----- batch specs and services ----------------------------------------------------------
-    def _on_spec(self, msg) -> None:
-        got = decode(msg)
+    def _on_run(self, msg) -> None:
         try:
-            if got is None:
-                raise ProtocolError("not a protocol message")
-            spec = read_spec(*got)
+            self._announced = dict(json.loads(msg.data))
+        except (ValueError, TypeError):
+            pass
+
+    def _on_spec(self, msg) -> None:
+        spec, why = decode(BatchSpec, msg)
+        try:
+            if spec is None:
+                raise ProtocolError(why)
+            check_spec(spec)
         except ProtocolError as e:
             self.spec_drops += 1
-            self.get_logger().error(f"ignoring a malformed batch spec on {TOPIC_BATCH}: {e}")
+            self.get_logger().error(f"ignoring a malformed batch spec on "
+                                    f"{self.prefix + TOPIC_BATCH}: {e}")
             return
         if spec.fingerprint != self.fingerprint:
             self.spec_drops += 1
-            reason = (f"batch spec of run {spec.run} batch {spec.batch} is for another scenario "
-                      f"(fingerprint {spec.fingerprint}, mine {self.fingerprint} for "
-                      f"{self.scenario.name}); start every node with the same scenario file")
+            theirs = self._announced.get("scenario_file") \
+                if self._announced.get("run") == spec.run else None
+            reason = fingerprint_refusal(f"the batch spec of run {spec.run} batch {spec.batch}",
+                                         spec.fingerprint, self.fingerprint,
+                                         str(self.scenario.source), theirs)
             self.get_logger().error(reason)
             self._status_pub.publish(String(data=json.dumps(
                 {"event": "refused", "run": spec.run, "batch": spec.batch,
@@ -222,10 +251,10 @@ class SimulatorNode(Node):
         self._consumed = spec.key
         self.epoch += 1
         self._attempt = spec.attempt
+        self._first_row = spec.first_row
         B = spec.size
-        like = Batch(index=spec.batch, theta=np.empty((B, 0, 0)), kff=np.empty((B, 0, 0)),
-                     n_samples=spec.n_samples, lam=0.0)
-        self._noise = batch_noise(self.scenario, spec.seed, like)
+        self._noise = rows_noise(self.scenario, spec.seed, spec.batch, spec.n_samples,
+                                 spec.first_row, spec.first_row + B)
         self._traj = np.empty((B, 2 * self.T + 1, self.n))
         self._x = np.ascontiguousarray(np.broadcast_to(self.model.x0, (B, self.n)))
         self._traj[:, 0] = self._x
@@ -238,7 +267,8 @@ class SimulatorNode(Node):
         self._t_start = time.perf_counter()
         self.watchdog.arm()
         self._timer.reset()
-        self._event("batch_started", B=B, n_samples=spec.n_samples, T=self.T)
+        self._event("batch_started", B=B, first_row=spec.first_row, n_samples=spec.n_samples,
+                    T=self.T)
         self._publish_clock()
         self._waiting = not self._connected()
         if self._waiting:
@@ -292,19 +322,18 @@ class SimulatorNode(Node):
         self._timer.cancel()
 
     def _on_command(self, r: int, msg) -> None:
-        got = decode(msg)
-        if got is None:
+        header, u_r = decode(Command, msg)
+        if header is None:
             self.barrier.counts["malformed"] += 1
-            self.get_logger().debug(f"dropped a malformed command of {self.robots[r]}")
+            self.get_logger().debug(f"dropped a malformed command of {self.robots[r]}: {u_r}")
             return
-        header, u_r = got
         verdict = self.barrier.offer(r, header, u_r)
         if verdict == "complete":
             self._step()
         elif verdict != "accepted":
             self.get_logger().debug(
                 f"dropped a {verdict} command of {self.robots[r]}: run {header.run} batch "
-                f"{header.batch} step {header.step} epoch {header.aux1:g}")
+                f"{header.batch} step {header.step} epoch {header.epoch}")
 
     def _step(self) -> None:
         b = self.barrier
@@ -337,9 +366,9 @@ class SimulatorNode(Node):
         self._abort()
         self._publish_clock()
         wall = time.perf_counter() - self._t_start
-        dims, flat = pack(run, batch, self.T, self._traj, LABELS_TRAJECTORY,
-                          aux=(B, attempt))
-        self._traj_pub.publish(to_msg(dims, flat))
+        header = Trajectory(run=run, batch=batch, attempt=attempt, first_row=self._first_row,
+                            steps=self.T)
+        self._traj_pub.publish(to_msg(*encode(header, self._traj)))
         self._event("batch_finished", B=B, T=self.T, wall_s=wall,
                     step_ms=1e3 * wall / self.T, dropped=dict(self.dropped))
 
@@ -349,12 +378,13 @@ class SimulatorNode(Node):
 
     def _publish_state(self) -> None:
         b = self.barrier
-        dims, flat = pack(b.run, b.batch, b.step, self._x, LABELS_STATE,
-                          aux=(self._global_step * self.dt, b.epoch))
-        self._state_pub.publish(to_msg(dims, flat, self._state_msg))
+        header = State(run=b.run, batch=b.batch, epoch=b.epoch, step=b.step,
+                       sim_time=self._global_step * self.dt)
+        self._state_pub.publish(to_msg(*encode(header, self._x), self._state_msg))
 
     def _publish_clock(self) -> None:
-        self._clock_pub.publish(ClockMsg(clock=stamp(self._sim_ns())))
+        if self._clock_pub is not None:
+            self._clock_pub.publish(ClockMsg(clock=stamp(self._sim_ns())))
 
     def _display(self, t: int, x: np.ndarray, u: np.ndarray | None, step: int) -> None:
         """Pose (and path) of the display rollout at step ``t``, as in a recorded episode.

@@ -1,0 +1,450 @@
+"""The learner's state machine, without rclpy: the training loop of ``runner.run`` driven by
+messages, with retries, timeouts on an injected clock, shards and learning on the robots.
+
+It runs exactly ::
+
+    while not trainer.done:
+        batch = trainer.ask()
+        x, u = <the simulators and the controllers simulate batch>
+        trainer.tell(batch, x, u)           # + recording, progress
+
+where the middle line is one or more *tries* of the batch. The learner node is a thin adapter:
+it turns ROS messages, service replies and a timer into the ``on_*`` calls below, and performs
+what the machine asks through its ``io`` (``LearnerIO``: publish, call a service, record, log).
+
+States (``status``)::
+
+    waiting ──peers connected──► running ──batch done──► running (next batch) ...
+       │                          │  ▲                        │
+       │ startup_timeout          │  └─reset replies─ retrying │ last batch
+       ▼                          ▼ a try failed              ▼
+     failed ◄──── no try left ── retrying              finished ──deploy──► deploying
+
+A try of batch ``k``: ``io.send`` publishes the spec (and the feedforward, or with
+``learning: robots`` the ``RobotUpdate``) of every non-empty shard; with ``robots`` the
+machine first *gathers* every controller's ``BlockReport`` (the robots' ``theta`` and ``cov``
+after ``k - 1`` updates, for ``theta.npz`` and the recordings; once per batch); then it calls
+every shard's ``run_batch`` (a refusal is asked again after ``RECALL_DELAY``) and assembles
+the shards' trajectories (``shards.ShardAssembly``). A try fails on a simulator's step
+timeout, a malformed trajectory, or no result within ``batch_timeout``; it is retried after
+every shard's ``reset`` replied, up to ``max_retries`` times, then the run ``failed``. A
+simulator or controller that refuses the scenario fails the run at once.
+
+Recording an entry needs the ``theta`` after the batch's update: with ``robots`` that is known
+only from the next batch's gathering, so the entry is recorded then (the last entry at once).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Protocol
+
+import numpy as np
+
+from .lockstep import BatchBook
+from .runner import Batch, Trainer, single_threaded_blas
+from .shards import ShardAssembly, split_rows
+
+#: Wait before asking a simulator again after it refused to start a batch (seconds).
+RECALL_DELAY = 0.05
+
+#: The values of ``LearnerMachine.status``.
+STATUSES = ("waiting", "running", "retrying", "deploying", "finished", "failed", "interrupted")
+
+
+class LearnerIO(Protocol):
+    """What the machine asks of its adapter (the learner node, or a test double)."""
+
+    def peers_missing(self) -> list[str]: ...
+    def send(self, job: "Try") -> None: ...
+    def call_run(self, shard: int, ident: tuple) -> None: ...
+    def call_reset(self, shard: int, ident: tuple) -> None: ...
+    def record(self, batch: Batch, x: np.ndarray, u: np.ndarray, entry: dict) -> None: ...
+    def progress(self, entry: dict, batch: Batch, tries: int, wall_s: float) -> None: ...
+    def deployment(self, index: int, x: np.ndarray, u: np.ndarray) -> None: ...
+    def close(self, status: str) -> None: ...
+    def log(self, level: str, text: str) -> None: ...
+
+
+@dataclass(eq=False)
+class Try:
+    """One try of a batch: what ``io.send`` publishes, and what comes back.
+
+    ``bounds[k]`` are shard ``k``'s rows ``(lo, hi)``; ``shards`` the non-empty ones.
+    ``updates`` (``robots``) is the count of updates the robots must have applied once they
+    applied ``update`` (the weights of the previous batch, or None), ``draws`` the samples each
+    robot draws.
+    """
+
+    batch: Batch
+    attempt: int
+    bounds: list
+    shards: list
+    pieces: ShardAssembly
+    updates: int = 0
+    draws: int = 0
+    update: object = None
+
+    @property
+    def ident(self) -> tuple[int, int]:
+        return (self.batch.index, self.attempt)
+
+
+@dataclass
+class _Gather:
+    """Block reports awaited from every (shard, robot) of a batch's non-empty shards."""
+
+    batch: int
+    updates: int
+    want: set
+    got: dict = field(default_factory=dict)
+
+
+class LearnerMachine:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    trainer : runner.Trainer
+        ``learning`` (``'central'`` or ``'robots'``) is the trainer's.
+    io : LearnerIO
+    run : int
+        Run id.
+    shards : int
+        Simulators ``S`` the batches are split across.
+    clock : callable
+        Seconds (``time.monotonic``; a test passes its own).
+    startup_timeout, batch_timeout : float
+        Seconds.
+    max_retries : int
+    deploy : bool
+        After training, keep running the final mean policy (one noisy rollout at a time).
+    deploy_pause : float
+        Seconds between two deployment rollouts.
+    """
+
+    def __init__(self, trainer: Trainer, io: LearnerIO, *, run: int, shards: int = 1,
+                 clock: Callable[[], float] = time.monotonic, startup_timeout: float = 30.0,
+                 batch_timeout: float = 120.0, max_retries: int = 2, deploy: bool = False,
+                 deploy_pause: float = 1.0):
+        if shards < 1:
+            raise ValueError(f"shards = {shards}: expected >= 1")
+        self.trainer = trainer
+        self.io = io
+        self.run = int(run)
+        self.S = int(shards)
+        self.R = trainer.scenario.R
+        self.T = trainer.scenario.T
+        self.clock = clock
+        self.startup_timeout = float(startup_timeout)
+        self.batch_timeout = float(batch_timeout)
+        self.book = BatchBook(self.run, max_retries)
+        self.deploy = bool(deploy)
+        self.deploy_pause = float(deploy_pause)
+        self.status = "waiting"
+        self.phase = "idle"          # idle | gathering | calling | running | resetting | pause
+        self.error: str | None = None
+        self.job: Try | None = None
+        self.deployed = 0
+        self.ignored = 0             # trajectories and reports of another run, batch or try
+        self._t0 = clock()
+        self._t_batch = self._t0
+        self._deadline = math.inf
+        self._recall: dict[int, float] = {}
+        self._started: set[int] = set()
+        self._resets: set[int] = set()
+        self._gather: _Gather | None = None
+        self._gathered_batch: int | None = None
+        self._deferred: tuple | None = None
+        self._resume_at = 0.0
+        self._refusal = ""
+
+    # ----- state ---------------------------------------------------------------------------
+    @property
+    def robots_mode(self) -> bool:
+        return self.trainer.remote
+
+    @property
+    def done(self) -> bool:
+        return self.status in ("finished", "failed", "interrupted")
+
+    @property
+    def max_retries(self) -> int:
+        return self.book.max_retries
+
+    @max_retries.setter
+    def max_retries(self, value: int) -> None:
+        self.book.max_retries = int(value)
+
+    # ----- the clock -----------------------------------------------------------------------
+    def tick(self) -> None:
+        """Call periodically: startup, deadlines, re-calls and deployment pauses."""
+        if self.done:
+            return
+        now = self.clock()
+        if self.status == "waiting":
+            missing = self.io.peers_missing()
+            if not missing:
+                self.status = "running"
+                self.io.log("info", "simulators and controllers connected: training")
+                self._next_batch()
+            elif now - self._t0 > self.startup_timeout:
+                self.fail(f"startup timeout after {self.startup_timeout} s: "
+                          + "; ".join(missing))
+            return
+        if self.phase in ("gathering", "calling", "running", "resetting") and now > self._deadline:
+            self._try_failed(self._timeout_reason())
+            return
+        if self.phase == "calling":
+            for shard, at in list(self._recall.items()):
+                if now >= at:
+                    del self._recall[shard]
+                    self.io.call_run(shard, self._ident())
+        elif self.phase == "pause" and now >= self._resume_at:
+            self._next_deployment()
+
+    def _timeout_reason(self) -> str:
+        why = f"no result within batch_timeout = {self.batch_timeout} s"
+        if self.phase == "gathering" and self._gather is not None:
+            missing = sorted(self._gather.want - set(self._gather.got))
+            names = ", ".join(f"{self.trainer.scenario.robots[r]}"
+                              + (f" (shard {k})" if self.S > 1 else "") for k, r in missing)
+            return f"{why}: no block report from {names}"
+        if self.phase == "calling" and self._refusal:
+            return f"{why} (a simulator said: {self._refusal})"
+        if self.phase == "running" and self.job is not None:
+            late = self.job.pieces.missing
+            if self.S > 1:
+                return f"{why}: no trajectory from shard(s) {late}"
+        return why
+
+    # ----- batches -------------------------------------------------------------------------
+    def _ident(self) -> tuple:
+        return (self.run,) + self.job.ident
+
+    def _next_batch(self) -> None:
+        with single_threaded_blas():
+            batch = self.trainer.ask()
+        self._begin(batch)
+
+    def _begin(self, batch: Batch) -> None:
+        self.book.begin(batch.index, batch.size)
+        self._t_batch = self.clock()
+        self._new_try(batch, 0)
+
+    def _new_try(self, batch: Batch, attempt: int) -> None:
+        bounds = split_rows(batch.size, self.S)
+        shards = [k for k, (lo, hi) in enumerate(bounds) if hi > lo]
+        tr = self.trainer
+        job = Try(batch=batch, attempt=attempt, bounds=bounds, shards=shards,
+                  pieces=ShardAssembly(bounds))
+        if self.robots_mode:
+            job.updates = tr.pi2.k
+            job.draws = batch.n_samples if batch.index <= tr.K else 0
+            job.update = tr.update if tr.update is not None and \
+                tr.update.batch == batch.index - 1 else None
+        self.job = job
+        self._deadline = self.clock() + self.batch_timeout
+        self._refusal = ""
+        self._started, self._recall = set(), {}
+        self.io.send(job)
+        if self.robots_mode and self._gathered_batch != batch.index:
+            self.phase = "gathering"
+            self._gather = _Gather(batch.index, job.updates,
+                                   {(k, r) for k in shards for r in range(self.R)})
+        else:
+            self._call_all()
+
+    def _call_all(self) -> None:
+        self.phase = "calling"
+        for shard in self.job.shards:
+            self.io.call_run(shard, self._ident())
+
+    # ----- inputs from the graph -----------------------------------------------------------
+    def on_run_reply(self, shard: int, ident: tuple, ok: bool, message: str = "") -> None:
+        """A simulator's ``run_batch`` reply (``ok``: it started the batch)."""
+        if self.done or self.job is None or ident != self._ident() or self.phase != "calling":
+            return
+        if ok:
+            self._started.add(shard)
+            if self._started >= set(self.job.shards):
+                self.phase = "running"
+            return
+        self._refusal = message
+        self._recall[shard] = self.clock() + RECALL_DELAY
+
+    def on_block(self, shard: int, header, theta: np.ndarray, cov: np.ndarray) -> None:
+        """A controller's ``BlockReport`` (header with run, batch, updates, robot)."""
+        g = self._gather
+        if (self.done or g is None or self.phase != "gathering" or header.run != self.run
+                or header.batch != g.batch or not 0 <= header.robot < self.R):
+            self.ignored += 1
+            return
+        if header.updates != g.updates:
+            self.fail(f"{self.trainer.scenario.robots[header.robot]} reports "
+                      f"{header.updates} update(s) for batch {g.batch}, expected {g.updates}")
+            return
+        key = (shard, header.robot)
+        if key not in g.want:
+            self.ignored += 1
+            return
+        g.got[key] = (theta, cov)
+        if g.got.keys() < g.want:
+            return
+        for r in range(self.R):                  # every shard's copy of robot r must agree
+            copies = [g.got[(k, r)] for k in self.job.shards]
+            theta0, cov0 = copies[0]
+            if any(not (np.array_equal(t, theta0) and np.array_equal(c, cov0))
+                   for t, c in copies[1:]):
+                self.fail(f"the controllers of {self.trainer.scenario.robots[r]} in different "
+                          f"shards disagree about its theta after {g.updates} updates")
+                return
+            self.trainer.pi2.gather(r, g.updates, theta0, cov0)
+        self._gather = None
+        self._gathered_batch = g.batch
+        if self._deferred is not None:
+            deferred, self._deferred = self._deferred, None
+            if not self._record(*deferred):
+                return
+        self._call_all()
+
+    def on_sim_event(self, shard: int, event: dict) -> None:
+        """A simulator's status event (a dict from its JSON)."""
+        if self.done or not isinstance(event, dict) or not self.book.matches_event(event):
+            return
+        kind = event.get("event")
+        where = f" (shard {shard})" if self.S > 1 else ""
+        if kind == "timeout" and self.phase in ("calling", "running"):
+            self._try_failed(f"simulator step timeout{where} at step {event.get('step')}: "
+                             f"{event.get('reason', 'missing ' + str(event.get('missing')))}")
+        elif kind == "refused":
+            self.fail(f"the simulator{where} refused batch {self.book.batch}: "
+                      f"{event.get('reason')}")
+
+    def on_refusal(self, who: str, reason: str) -> None:
+        """A controller refused (another scenario, or it lost its exploration state)."""
+        self.fail(f"{who} refused: {reason}")
+
+    def on_trajectory(self, shard: int, header, x: np.ndarray, u: np.ndarray) -> None:
+        """Shard ``shard``'s rows of the batch (header with run, batch, attempt, first_row)."""
+        job = self.job
+        if (self.done or job is None or not self.book.expects(header, self.T)
+                or self.phase not in ("calling", "running")):
+            self.ignored += 1
+            return
+        verdict = job.pieces.offer(shard, header.first_row, x, u)
+        if verdict == "malformed":
+            lo, hi = job.bounds[shard] if 0 <= shard < self.S else (None, None)
+            self._try_failed(f"shard {shard} sent rows {header.first_row}..+{x.shape[0]}, "
+                             f"expected {lo}..{hi}")
+            return
+        if verdict != "complete":
+            return
+        x, u = job.pieces.assemble()
+        self.phase = "idle"
+        if self.status == "deploying":
+            self.io.deployment(self.deployed, x, u)
+            self.phase, self._resume_at = "pause", self.clock() + self.deploy_pause
+            return
+        self._told(job.batch, x, u)
+
+    # ----- results -------------------------------------------------------------------------
+    def _told(self, batch: Batch, x: np.ndarray, u: np.ndarray) -> None:
+        tr = self.trainer
+        try:
+            with single_threaded_blas():     # no spinning BLAS threads beside the lockstep
+                entry = tr.tell(batch, x, u)
+        except Exception as e:  # noqa: BLE001 - stop the run cleanly, whatever went wrong
+            self.fail(f"batch {batch.index}: {type(e).__name__}: {e}")
+            return
+        self.io.progress(entry, batch, self.book.tries, self.clock() - self._t_batch)
+        if self.robots_mode and tr.pi2.k > min(tr.pi2.reported):
+            self._deferred = (batch, x, u, entry)      # needs the robots' theta after it
+        elif not self._record(batch, x, u, entry):
+            return
+        if tr.done:
+            self._finish()
+        else:
+            self._next_batch()
+
+    def _record(self, batch, x, u, entry) -> bool:
+        try:
+            with single_threaded_blas():
+                self.io.record(batch, x, u, entry)
+        except Exception as e:  # noqa: BLE001
+            self.fail(f"recording iteration {entry['iteration']}: {type(e).__name__}: {e}")
+            return False
+        return True
+
+    def _finish(self) -> None:
+        self.io.close("finished")
+        last = self.trainer.history[-1]
+        self.io.log("info", f"training finished: cost {last['cost']:.4f}, robustness "
+                            f"{last['robustness']:.4f} (rho_min {self.trainer.scenario.rho_min})")
+        if self.deploy:
+            self.status = "deploying"
+            self._next_deployment()
+        else:
+            self.status = "finished"
+            self.phase = "idle"
+
+    # ----- failures ------------------------------------------------------------------------
+    def _try_failed(self, reason: str) -> None:
+        self.phase, self._recall = "idle", {}
+        if self.status == "deploying":
+            self.io.log("warning", f"deployment rollout {self.deployed} failed: {reason}")
+            self.phase, self._resume_at = "pause", self.clock() + self.deploy_pause
+            return
+        batch = self.book.batch
+        if not self.book.fail(reason):
+            self.fail(f"batch {batch} failed {self.book.tries} time(s), giving up "
+                      f"(max_retries = {self.book.max_retries}): {self.book.summary()}")
+            return
+        self.io.log("warning", f"batch {batch} try {self.book.attempt} failed: {reason}; "
+                               f"retry {self.book.attempt} of {self.book.max_retries}")
+        self.status, self.phase = "retrying", "resetting"
+        self._deadline = self.clock() + self.batch_timeout
+        self._resets = set()
+        self.job.attempt = self.book.attempt             # the identity the replies carry
+        for shard in self.job.shards:
+            self.io.call_reset(shard, self._ident())
+
+    def on_reset_reply(self, shard: int, ident: tuple) -> None:
+        """A simulator's ``reset`` reply."""
+        if self.done or self.phase != "resetting" or self.job is None or ident != self._ident():
+            return
+        self._resets.add(shard)
+        if self._resets >= set(self.job.shards):
+            self.status = "running"
+            self._new_try(self.job.batch, self.book.attempt)
+
+    def fail(self, reason: str) -> None:
+        """Stop the run as ``failed`` (idempotent)."""
+        if self.done:
+            return
+        self.error = reason
+        self.status, self.phase = "failed", "idle"
+        self.io.log("error", f"run {self.run} stops: {reason}")
+        self.io.close("failed")
+
+    def interrupt(self) -> None:
+        """Stop the run as ``interrupted`` (Ctrl-C, shutdown); keeps a finished run's status."""
+        if self.done or self.status == "deploying":
+            return
+        self.status, self.phase = "interrupted", "idle"
+        self.io.close("interrupted")
+
+    # ----- deployment ----------------------------------------------------------------------
+    def _next_deployment(self) -> None:
+        tr = self.trainer
+        self.deployed += 1
+        index = tr.K + 1 + self.deployed
+        if self.robots_mode:
+            batch = Batch(index=index, theta=None, kff=None, n_samples=1, lam=0.0, rows=1)
+        else:
+            theta = tr.pi2.theta[None].copy()
+            batch = Batch(index=index, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=1,
+                          lam=0.0)
+        self._begin(batch)
