@@ -13,11 +13,19 @@ them), side by side:
    ``batch_finished`` events on ``/sim/status``); the training wall time is from the first
    ``batch_started`` to the learner's exit, recording included.
 
+Both for every configuration asked for: ``S`` shards (S simulators, each with its own
+controllers and its share of the rows; the floor likewise), each node spinning in the
+``single`` (``SingleThreadedExecutor``) or the ``events`` (``rclpy.experimental.EventsExecutor``,
+falling back to ``single`` where this rclpy lacks it) executor, and ``central`` or ``robots``
+learning. It ends with a Markdown table: floor, graph, their ratio, training wall time.
+
 Run (after ``source /opt/ros/jazzy/setup.bash``, or a workspace's ``install/setup.bash``)::
 
-    python benchmarks/bench_graph.py [--scenario consensus.yaml] [--iterations 50]
-                                     [--samples 100] [--floor-steps 2000] [--floor-repeat 3]
-                                     [--out DIR] [--controller-param display_every:=0 ...]
+    python benchmarks/bench_graph.py [--scenario consensus.yaml] [-K 50] [-N 100]
+                                     [-S 1,2] [--executor single,events]
+                                     [--learning central,robots] [--floor-steps 2000]
+                                     [--floor-repeat 3] [--domain ID] [--out DIR]
+                                     [--controller-param display_every:=0 ...]
 
 Without rclpy it prints why and exits 0.
 """
@@ -41,34 +49,41 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 # ----- the bare protocol (child processes) ---------------------------------------------------
+def _executor(kind):
+    from stl_pi2_ros.nodes.common import make_executor
+    return make_executor(kind)
+
+
 def _floor_sim(args) -> None:
     import numpy as np
     import rclpy
     from rclpy.node import Node
+    from rclpy.task import Future
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     from stl_pi2_ros.nodes.common import LOCKSTEP_QOS
 
     rclpy.init()
-    node = Node("floor_simulator")
+    node = Node("floor_simulator", namespace=args.prefix or "/")
     R, B, n = args.robots, args.batch, 2 * args.robots
-    pub = node.create_publisher(Float64MultiArray, "/floor/state", LOCKSTEP_QOS)
-    state = np.zeros(5 + B * n)
+    pub = node.create_publisher(Float64MultiArray, "floor/state", LOCKSTEP_QOS)
+    state = np.zeros(6 + B * n)              # a header as long as protocol.State's
     msg = Float64MultiArray()
-    msg.layout.data_offset = 5
+    msg.layout.data_offset = 6
     msg.layout.dim = [MultiArrayDimension(label="rollout", size=B, stride=B * n),
                       MultiArrayDimension(label="state", size=n, stride=n)]
-    got = {"step": 0, "answers": 0, "t0": 0.0, "done": False}
+    got = {"step": 0, "answers": 0, "t0": 0.0}
+    done = Future()
 
     def publish(step):
-        state[2] = step
+        state[4] = step
         data = array.array("d")
         data.frombytes(state.data.cast("B"))
         msg.data = data
         pub.publish(msg)
 
     def on_command(m):
-        if int(m.data[2]) != got["step"]:
+        if int(m.data[4]) != got["step"]:
             return
         got["answers"] += 1
         if got["answers"] == R:
@@ -78,19 +93,23 @@ def _floor_sim(args) -> None:
                 wall = time.perf_counter() - got["t0"]
                 print(json.dumps({"steps": args.steps, "wall_s": wall,
                                   "step_ms": 1e3 * wall / args.steps}), flush=True)
-                got["done"] = True
+                done.set_result(True)
             else:
                 publish(got["step"])
 
-    subs = [node.create_subscription(Float64MultiArray, f"/floor/command{r}", on_command,
+    subs = [node.create_subscription(Float64MultiArray, f"floor/command{r}", on_command,
                                      LOCKSTEP_QOS) for r in range(R)]
     while not (pub.get_subscription_count() >= R and all(s.get_publisher_count() for s in subs)):
-        rclpy.spin_once(node, timeout_sec=0.05)
+        time.sleep(0.05)
     time.sleep(0.5)
+    executor = _executor(args.executor)
+    executor.add_node(node)
+    # all shards start together: wait for the wall-clock second the parent named
+    time.sleep(max(0.0, args.start_at - time.time()))
     got["t0"] = time.perf_counter()
     publish(0)
-    while not got["done"]:
-        rclpy.spin_once(node, timeout_sec=1.0)
+    executor.spin_until_future_complete(done)
+    executor.shutdown()
     node.destroy_node()
     rclpy.try_shutdown()
 
@@ -105,29 +124,32 @@ def _floor_controller(args) -> None:
     from stl_pi2_ros.nodes.common import LOCKSTEP_QOS
 
     rclpy.init()
-    node = Node(f"floor_controller{args.index}")
+    node = Node(f"floor_controller{args.index}", namespace=args.prefix or "/")
     B = args.batch
-    pub = node.create_publisher(Float64MultiArray, f"/floor/command{args.index}", LOCKSTEP_QOS)
-    out = np.zeros(5 + 2 * B)
+    pub = node.create_publisher(Float64MultiArray, f"floor/command{args.index}", LOCKSTEP_QOS)
+    out = np.zeros(6 + 2 * B)
     msg = Float64MultiArray()
-    msg.layout.data_offset = 5
+    msg.layout.data_offset = 6
     msg.layout.dim = [MultiArrayDimension(label="rollout", size=B, stride=2 * B),
                       MultiArrayDimension(label="input", size=2, stride=2)]
 
     def on_state(m):
         x = np.frombuffer(m.data, np.float64)
-        out[2] = x[2]
+        out[4] = x[4]
         data = array.array("d")
         data.frombytes(out.data.cast("B"))
         msg.data = data
         pub.publish(msg)
 
-    node.create_subscription(Float64MultiArray, "/floor/state", on_state, LOCKSTEP_QOS)
+    node.create_subscription(Float64MultiArray, "floor/state", on_state, LOCKSTEP_QOS)
+    executor = _executor(args.executor)
     try:
-        rclpy.spin(node)
+        executor.add_node(node)
+        executor.spin()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
 
@@ -153,23 +175,37 @@ def _stop(procs) -> None:
             p.wait()
 
 
-def measure_floor(robots: int, batch: int, steps: int, domain: int) -> dict:
+def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: str = "single",
+                  shards: int = 1) -> dict:
+    """The bare protocol of ``shards`` simulators (each with ``robots`` controllers and its
+    share of ``batch`` rows) at once; the step time is the slowest shard's."""
+    from stl_pi2_ros.shards import split_rows
+
     env = _env(domain)
     me = [sys.executable, str(Path(__file__).resolve())]
-    common = ["--robots", str(robots), "--batch", str(batch), "--floor-steps", str(steps)]
-    ctrls = [subprocess.Popen(me + ["--role", "floor-controller", "--index", str(r)] + common,
-                              env=env, stdout=subprocess.DEVNULL)
-             for r in range(robots)]
+    procs, sims = [], []
+    start_at = time.time() + 3.0 + 0.5 * shards * robots
     try:
-        out = subprocess.run(me + ["--role", "floor-sim"] + common, env=env, check=True,
-                             capture_output=True, text=True, timeout=600).stdout
+        for k, (lo, hi) in enumerate(split_rows(batch, shards)):
+            common = ["--robots", str(robots), "--batch", str(hi - lo), "--floor-steps",
+                      str(steps), "--prefix", f"/floor{k}", "--executor", executor,
+                      "--start-at", str(start_at)]
+            procs += [subprocess.Popen(me + ["--role", "floor-controller", "--index", str(r)]
+                                       + common, env=env, stdout=subprocess.DEVNULL)
+                      for r in range(robots)]
+            sims.append(subprocess.Popen(me + ["--role", "floor-sim"] + common, env=env,
+                                         stdout=subprocess.PIPE, text=True))
+        outs = [json.loads(p.communicate(timeout=600)[0].strip().splitlines()[-1])
+                for p in sims]
     finally:
-        _stop(ctrls)
-    return json.loads(out.strip().splitlines()[-1])
+        _stop(procs + sims)
+    return max(outs, key=lambda o: o["step_ms"])
 
 
 def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_dir: Path,
-                  domain: int, extra: dict | None = None) -> dict:
+                  domain: int, extra: dict | None = None, *, shards: int = 1,
+                  executor: str = "events", learning: str = "central") -> dict:
+    """A whole training through the graph: one process per node, as ``ros2 launch`` runs it."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
@@ -177,6 +213,7 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
     from stl_pi2_ros import load_scenario
     from stl_pi2_ros.nodes.common import EVENTS_QOS, resolve_scenario
     from stl_pi2_ros.protocol import TOPIC_STATUS
+    from stl_pi2_ros.shards import shard_prefix
 
     path = str(resolve_scenario(scenario))
     robots = load_scenario(path).robots
@@ -187,70 +224,139 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
         return [a for kv in extra.get(role, []) for a in ("-p", kv)]
 
     py = [sys.executable, "-m"]
-    sim_cmd = py + ["stl_pi2_ros.nodes.simulator", "--ros-args", "-p", f"scenario:={path}",
-                    "-p", "step_timeout:=30.0"] + more("simulator")
-    ctrl_cmds = [py + ["stl_pi2_ros.nodes.controller", "--ros-args", "-r", f"__ns:=/{r}",
+    ex = ["-p", f"executor:={executor}"]
+    cmds = []
+    for k in range(shards):
+        P = shard_prefix(k, shards)
+        cmds.append(py + ["stl_pi2_ros.nodes.simulator", "--ros-args", "-r",
+                          f"__ns:={P or '/'}", "-p", f"scenario:={path}", "-p",
+                          "step_timeout:=30.0", "-p", f"publish_clock:={str(k == 0).lower()}"]
+                    + ex + more("simulator"))
+        cmds += [py + ["stl_pi2_ros.nodes.controller", "--ros-args", "-r", f"__ns:={P}/{r}",
                        "-r", "__node:=controller", "-p", f"scenario:={path}",
-                       "-p", "use_sim_time:=true"] + more("controller") for r in robots]
+                       "-p", "use_sim_time:=true"] + ex + more("controller") for r in robots]
     learner_cmd = py + ["stl_pi2_ros.nodes.learner", "--ros-args", "-p", f"scenario:={path}",
                         "-p", "use_sim_time:=true", "-p", f"iterations:={iterations}",
                         "-p", f"samples:={samples}", "-p", f"seed:={seed}",
-                        "-p", f"out_dir:={out_dir}", "-p", "batch_timeout:=600.0"
-                        ] + more("learner")
+                        "-p", f"out_dir:={out_dir}", "-p", "batch_timeout:=600.0",
+                        "-p", f"shards:={shards}", "-p", f"learning:={learning}",
+                        "-p", "startup_timeout:=120.0"] + ex + more("learner")
 
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("bench_observer", context=ctx)
     events = []
-    node.create_subscription(String, TOPIC_STATUS, lambda m: events.append(
-        (time.perf_counter(), json.loads(m.data))), EVENTS_QOS)
-    executor = SingleThreadedExecutor(context=ctx)
-    executor.add_node(node)
+    for k in range(shards):
+        node.create_subscription(String, shard_prefix(k, shards) + TOPIC_STATUS,
+                                 lambda m, k=k: events.append(
+                                     (time.perf_counter(), k, json.loads(m.data))), EVENTS_QOS)
+    spinner = SingleThreadedExecutor(context=ctx)
+    spinner.add_node(node)
     t_launch = time.perf_counter()
-    procs = [subprocess.Popen(sim_cmd, env=env, stderr=subprocess.DEVNULL)]
-    procs += [subprocess.Popen(c, env=env, stderr=subprocess.DEVNULL) for c in ctrl_cmds]
+    procs = [subprocess.Popen(c, env=env, stderr=subprocess.DEVNULL) for c in cmds]
     learner = subprocess.Popen(learner_cmd, env=env, stderr=subprocess.PIPE, text=True)
     procs.append(learner)
     try:
         while learner.poll() is None:
-            executor.spin_once(timeout_sec=0.1)
+            spinner.spin_once(timeout_sec=0.1)
         t_end = time.perf_counter()
         for _ in range(10):                       # the last events
-            executor.spin_once(timeout_sec=0.05)
+            spinner.spin_once(timeout_sec=0.05)
     finally:
         _stop(procs)
-        executor.shutdown()
+        spinner.shutdown()
         node.destroy_node()
         ctx.try_shutdown()
     err = learner.stderr.read()
     if learner.returncode != 0:
         raise RuntimeError(f"the learner exited with {learner.returncode}:\n{err[-3000:]}")
-    started = [t for t, e in events if e["event"] == "batch_started"]
-    finished = [e for _, e in events if e["event"] == "batch_finished"]
+    started = [t for t, _, e in events if e["event"] == "batch_started"]
+    finished = [e for _, _, e in events if e["event"] == "batch_finished"]
     summary = json.loads((out_dir / "summary.json").read_text())
-    train = [e["step_ms"] for e in finished if e["B"] > 1]
-    return {"robots": len(robots), "batches": len(finished), "T": finished[0]["T"],
-            "B": finished[0]["B"], "step_ms_median": statistics.median(train),
+    by_batch: dict = {}
+    for e in finished:                             # a batch's step time: its slowest shard's
+        if e["batch"] <= iterations:
+            by_batch[e["batch"]] = max(by_batch.get(e["batch"], 0.0), e["step_ms"])
+    train = list(by_batch.values())
+    return {"robots": len(robots), "batches": len({e["batch"] for e in finished}),
+            "T": finished[0]["T"], "step_ms_median": statistics.median(train),
             "step_ms_min": min(train), "step_ms_max": max(train),
-            "step_ms_final_B1": finished[-1]["step_ms"],
-            "lockstep_s": sum(e["wall_s"] for e in finished),
             "training_s": t_end - started[0], "startup_s": started[0] - t_launch,
             "status": summary["status"], "episodes": len(summary["episodes"]),
+            "learning": summary.get("learning"), "shards": summary.get("shards"),
             "final_cost": summary["final"]["cost"],
             "final_robustness": summary["final"]["robustness"]}
+
+
+def bandwidth(R: int, T: int, n: int, N: int, S: int = 1) -> list[tuple]:
+    """Bytes per batch of ``B = N + 1`` rollouts on each topic, ``(topic, central, robots)``:
+    float64 payloads plus their headers, each message counted once per subscriber (DDS sends
+    a copy to every matched reader on another host). ``S`` shards carry the same rows in all."""
+    from stl_pi2_ros.protocol import (BatchSpec, BlockReport, Command, Feedforward,
+                                      RobotUpdate, State, Trajectory)
+    B, f = N + 1, 8
+    hdr = {cls: cls.offset() * f for cls in (BatchSpec, BlockReport, Command, Feedforward,
+                                             RobotUpdate, State, Trajectory)}
+    ff = R * (B * T * 2 * f + S * hdr[Feedforward])
+    update = S * R * (N * f + hdr[RobotUpdate])          # every controller reads it
+    block = S * R * (T * 6 * f + hdr[BlockReport])
+    spec = S * hdr[BatchSpec]
+    state = T * R * (B * n * f + S * hdr[State])        # x_t to every controller
+    command = T * R * (B * 2 * f + S * hdr[Command])
+    traj = B * (2 * T + 1) * n * f + S * hdr[Trajectory]
+    return [("P/<robot>/feedforward (learner -> controllers)", ff, 0),
+            ("P/learner/update (learner -> controllers)", 0, update),
+            ("P/<robot>/block (controllers -> learner)", 0, block),
+            ("P/learner/batch (learner -> simulator)", spec, spec),
+            ("P/sim/state (simulator -> controllers, T steps)", state, state),
+            ("P/<robot>/command (controllers -> simulator, T steps)", command, command),
+            ("P/sim/trajectory (simulator -> learner)", traj, traj)]
+
+
+def print_bandwidth(R: int, T: int, n: int, N: int) -> None:
+    rows = bandwidth(R, T, n, N)
+    mb = lambda b: f"{b / 1e6:.3f} MB" if b >= 1e5 else (f"{b / 1e3:.1f} kB" if b else "-")  # noqa: E731
+    print(f"bandwidth per batch (R = {R}, T = {T}, B = {N + 1}, float64, headers included):")
+    print("| topic | learning: central | learning: robots |")
+    print("| --- | --- | --- |")
+    for topic, c, r in rows:
+        print(f"| `{topic}` | {mb(c)} | {mb(r)} |")
+    c_total, r_total = sum(r[1] for r in rows), sum(r[2] for r in rows)
+    robots = rows[:3]                 # feedforward, update, block: learner <-> controllers
+    print(f"| total | {mb(c_total)} | {mb(r_total)} |")
+    print(f"| between the learner and the robots' controllers | "
+          f"{mb(sum(r[1] for r in robots))} | {mb(sum(r[2] for r in robots))} |")
+
+
+def _load() -> str:
+    try:
+        one, five, _ = os.getloadavg()
+        return f"load average {one:.2f} (1 min), {five:.2f} (5 min)"
+    except OSError:
+        return "load average unknown"
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scenario", default="consensus.yaml")
-    ap.add_argument("--iterations", type=int, default=50)
-    ap.add_argument("--samples", type=int, default=100)
+    ap.add_argument("--iterations", "-K", type=int, default=50)
+    ap.add_argument("--samples", "-N", type=int, default=100)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shards", "-S", default="1,2",
+                    help="comma-separated shard counts to measure (default 1,2)")
+    ap.add_argument("--executor", default="single,events",
+                    help="comma-separated executors to measure: single, events")
+    ap.add_argument("--learning", default="central",
+                    help="comma-separated learning modes to measure: central, robots")
     ap.add_argument("--floor-steps", type=int, default=2000)
     ap.add_argument("--floor-repeat", type=int, default=3,
-                    help="floor measurements (the median is the floor)")
+                    help="floor measurements per configuration (the median is the floor)")
+    ap.add_argument("--domain", type=int, default=None,
+                    help="ROS_DOMAIN_ID of the runs (default: a random one in 150..229)")
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
     ap.add_argument("--skip-graph", action="store_true", help="only the floor")
+    ap.add_argument("--bandwidth", action="store_true",
+                    help="only print the bytes per batch of each topic (needs no ROS)")
     for role in ("simulator", "controller", "learner"):
         ap.add_argument(f"--{role}-param", action="append", default=[], metavar="NAME:=VALUE",
                         help=f"extra parameter of the {role} node(s), e.g. "
@@ -259,7 +365,15 @@ def main(argv=None) -> int:
     ap.add_argument("--index", type=int, default=0, help=argparse.SUPPRESS)
     ap.add_argument("--robots", type=int, default=3, help=argparse.SUPPRESS)
     ap.add_argument("--batch", type=int, default=101, help=argparse.SUPPRESS)
+    ap.add_argument("--prefix", default="", help=argparse.SUPPRESS)
+    ap.add_argument("--start-at", type=float, default=0.0, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.bandwidth:
+        from stl_pi2_ros import load_scenario
+        path = Path(args.scenario)
+        s = load_scenario(path if path.is_file() else ROOT / "config" / args.scenario)
+        print_bandwidth(s.R, s.T, s.n, args.samples)
+        return 0
     try:
         import rclpy  # noqa: F401
         import std_msgs.msg  # noqa: F401
@@ -278,37 +392,62 @@ def main(argv=None) -> int:
     from stl_pi2_ros import load_scenario
     from stl_pi2_ros.nodes.common import resolve_scenario
 
+    try:
+        from rclpy.experimental import EventsExecutor  # noqa: F401
+        has_events = True
+    except ImportError:
+        has_events = False
     s = load_scenario(resolve_scenario(args.scenario))
-    domain = random.randrange(150, 230)
+    domain = args.domain if args.domain is not None else random.randrange(150, 230)
     B = args.samples + 1
+    shard_counts = [int(v) for v in args.shards.split(",")]
+    executors = args.executor.split(",")
+    learnings = args.learning.split(",")
     print(f"scenario {s.name}: {s.R} robots, T = {s.T} steps, B = {B} rollouts "
-          f"(K = {args.iterations}, N = {args.samples}); {os.cpu_count()} CPUs; "
-          f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'default')}; one process per node")
-    runs = sorted(measure_floor(s.R, B, args.floor_steps, domain)["step_ms"]
-                  for _ in range(max(1, args.floor_repeat)))
-    floor = {"step_ms": statistics.median(runs), "steps": args.floor_steps}
-    print(f"bare-protocol floor: {floor['step_ms']:.3f} ms per step, median of {len(runs)} "
-          f"runs of {floor['steps']} steps (min {runs[0]:.3f}, max {runs[-1]:.3f}); "
-          f"1 simulator + {s.R} controllers, B = {B}")
-    if args.skip_graph:
-        return 0
-    with tempfile.TemporaryDirectory() as tmp:
-        out = Path(args.out) if args.out else Path(tmp) / "run"
-        g = measure_graph(args.scenario, args.iterations, args.samples, args.seed, out, domain,
-                          {"simulator": args.simulator_param,
-                           "controller": args.controller_param,
-                           "learner": args.learner_param})
-    steps = g["batches"] * g["T"]
-    print(f"graph lockstep: {g['step_ms_median']:.3f} ms per step median over the training "
-          f"batches (min {g['step_ms_min']:.3f}, max {g['step_ms_max']:.3f}; final batch "
-          f"with B = 1: {g['step_ms_final_B1']:.3f}); ratio to the floor "
-          f"{g['step_ms_median'] / floor['step_ms']:.2f}")
-    print(f"training through the graph: {g['training_s']:.1f} s wall for {g['batches']} "
-          f"batches ({steps} steps; lockstep {g['lockstep_s']:.1f} s, learner and recording "
-          f"{g['training_s'] - g['lockstep_s']:.1f} s; startup {g['startup_s']:.1f} s before); "
-          f"floor x steps = {floor['step_ms'] * steps / 1e3:.1f} s")
-    print(f"result: {g['status']}, {g['episodes']} episodes, cost {g['final_cost']:.4f}, "
-          f"robustness {g['final_robustness']:.4f}")
+          f"(K = {args.iterations}, N = {args.samples}); {os.cpu_count()} CPUs, {_load()}; "
+          f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'default')}; one process per node; "
+          f"EventsExecutor {'present' if has_events else 'absent: events falls back to single'}")
+    rows = []
+    for S in shard_counts:
+        for ex in executors:
+            runs = sorted(measure_floor(s.R, B, args.floor_steps, domain, ex, S)["step_ms"]
+                          for _ in range(max(1, args.floor_repeat)))
+            floor = statistics.median(runs)
+            print(f"floor S={S} executor={ex}: {floor:.3f} ms per step (median of {len(runs)} "
+                  f"runs of {args.floor_steps} steps, min {runs[0]:.3f}, max {runs[-1]:.3f})",
+                  flush=True)
+            for learning in learnings:
+                row = {"S": S, "executor": ex, "learning": learning, "floor": floor}
+                if not args.skip_graph:
+                    with tempfile.TemporaryDirectory() as tmp:
+                        out = Path(args.out) / f"S{S}-{ex}-{learning}" if args.out \
+                            else Path(tmp) / "run"
+                        g = measure_graph(args.scenario, args.iterations, args.samples,
+                                          args.seed, out, domain,
+                                          {"simulator": args.simulator_param,
+                                           "controller": args.controller_param,
+                                           "learner": args.learner_param},
+                                          shards=S, executor=ex, learning=learning)
+                    row.update(g)
+                    print(f"graph S={S} executor={ex} learning={learning}: "
+                          f"{g['step_ms_median']:.3f} ms per step (median; min "
+                          f"{g['step_ms_min']:.3f}, max {g['step_ms_max']:.3f}), training "
+                          f"{g['training_s']:.1f} s, {g['status']}, cost {g['final_cost']:.4f},"
+                          f" robustness {g['final_robustness']:.4f}", flush=True)
+                rows.append(row)
+    print()
+    print(f"| S | executor | learning | floor ms/step | graph ms/step | graph / floor | "
+          f"training s (K = {args.iterations}, N = {args.samples}) | final C, rho |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+    for r in rows:
+        if "step_ms_median" in r:
+            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | "
+                  f"{r['step_ms_median']:.3f} | {r['step_ms_median'] / r['floor']:.2f} | "
+                  f"{r['training_s']:.1f} | {r['final_cost']:.4f}, "
+                  f"{r['final_robustness']:.4f} |")
+        else:
+            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | | | | |")
+    print(f"\n{_load()} at the end")
     return 0
 
 

@@ -6,7 +6,14 @@
 #
 # `scenario` is a path or a file name in the package's config/ directory; every node must load
 # the same one. Doubles are written with a decimal point (rclpy does not turn 5 into 5.0).
-simulator:
+# Every node: the executor it spins in (events: rclpy.experimental.EventsExecutor, where the
+# rclpy has it; single: the SingleThreadedExecutor).
+/**:
+  ros__parameters:
+    executor: events
+
+# One simulator, or one per shard (/shard_0/simulator, ...).
+/**/simulator:
   ros__parameters:
     scenario: consensus.yaml
     step_timeout: 5.0          # wall seconds for every robot's command of one step
@@ -24,6 +31,8 @@ simulator:
 
 learner:
   ros__parameters:
+    learning: central          # central | robots (each controller learns its robot's part)
+    shards: 1                  # simulators the batch is split across (/shard_0, ...)
     scenario: consensus.yaml
     use_sim_time: true
     seed: 0

@@ -5,7 +5,14 @@
 #   ros2 run stl_pi2_ros learner    --ros-args --params-file navigation_params.yaml
 #
 # Use scenario: navigation_noisy.yaml for the noisy variant. Doubles are written as 1.0.
-simulator:
+# Every node: the executor it spins in (events: rclpy.experimental.EventsExecutor, where the
+# rclpy has it; single: the SingleThreadedExecutor).
+/**:
+  ros__parameters:
+    executor: events
+
+# One simulator, or one per shard (/shard_0/simulator, ...).
+/**/simulator:
   ros__parameters:
     scenario: navigation.yaml
     step_timeout: 5.0
@@ -21,6 +28,8 @@ simulator:
 
 learner:
   ros__parameters:
+    learning: central          # central | robots (each controller learns its robot's part)
+    shards: 1                  # simulators the batch is split across (/shard_0, ...)
     scenario: navigation.yaml
     use_sim_time: true
     seed: 0

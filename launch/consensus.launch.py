@@ -2,10 +2,15 @@
 
     ros2 launch stl_pi2_ros consensus.launch.py [seed:=1] [iterations:=50] [samples:=100]
         [base_law:=ppc|lin|none] [out_dir:=runs/mine] [deploy:=true]
+        [learning:=central|robots] [shards:=1] [executor:=events|single]
         [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml]
 
 The robots are read from the scenario file when the launch runs, so a scenario with other
-robots needs no other launch file. Controllers and the learner run on sim time (the
+robots needs no other launch file. ``shards:=S`` starts S simulators, each with its own
+controllers, in the namespaces ``/shard_0 .. /shard_{S-1}`` (``S = 1``: no namespace), and the
+learner splits every batch across them; ``learning:=robots`` lets every controller learn its
+own robot's part (the learner sends only the sample weights). Every node is one process, as
+``ros2 run stl_pi2_ros <node> --ros-args ...`` would start it. Controllers and the learner run on sim time (the
 simulator's /clock). Arguments left empty keep the value of the params file. When the
 learner exits (training finished or failed) the whole launch shuts down, unless it deploys.
 ``navigation.launch.py`` is this file with the navigation defaults.
@@ -30,6 +35,15 @@ LEARNER_ARGS = {
     "base_law": (str, "base law: ppc, lin or none"),
     "out_dir": (str, "run directory (default runs/<scenario>-<law>-s<seed>)"),
     "deploy": (bool, "true: keep running the final policy after training"),
+    "learning": (str, "central (the learner samples) or robots (each controller learns its "
+                      "robot's part)"),
+}
+
+#: Launch arguments of the graph itself (not of one node).
+GRAPH_ARGS = {
+    "shards": ("1", "simulators S, each with its own controllers, in /shard_0 .. /shard_{S-1}"),
+    "executor": ("", "executor of every node: events or single (empty: the params file's, "
+                     "else events)"),
 }
 
 
@@ -75,18 +89,32 @@ def _graph(context):
     scenario = resolve(LaunchConfiguration("scenario").perform(context), share)
     params_file = resolve(LaunchConfiguration("params_file").perform(context), share)
     common = {"scenario": scenario}
-    learner = {"scenario": scenario, "use_sim_time": True}
+    executor = LaunchConfiguration("executor").perform(context)
+    if executor:
+        common["executor"] = executor
+    text = LaunchConfiguration("shards").perform(context)
+    try:
+        shards = int(text)
+    except ValueError:
+        shards = 0
+    if shards < 1:
+        raise RuntimeError(f"shards:={text!r}: expected an integer >= 1")
+    learner = {**common, "use_sim_time": True, "shards": shards}
     for name, (kind, _) in LEARNER_ARGS.items():
         text = LaunchConfiguration(name).perform(context)
         if text != "":
             learner[name] = _convert(kind, text)
-    nodes = [Node(package=PACKAGE, executable="simulator", name="simulator", output="screen",
-                  parameters=[params_file, common])]
-    for robot in robots_of(scenario):
-        nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
-                          namespace=robot, output="screen",
-                          parameters=[params_file, {**common, "robot": robot,
-                                                    "use_sim_time": True}]))
+    nodes = []
+    for k in range(shards):
+        ns = f"/shard_{k}" if shards > 1 else ""
+        nodes.append(Node(package=PACKAGE, executable="simulator", name="simulator",
+                          namespace=ns or None, output="screen",
+                          parameters=[params_file, {**common, "publish_clock": k == 0}]))
+        for robot in robots_of(scenario):
+            nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
+                              namespace=f"{ns}/{robot}", output="screen",
+                              parameters=[params_file, {**common, "robot": robot,
+                                                        "use_sim_time": True}]))
     nodes.append(Node(package=PACKAGE, executable="learner", name="learner", output="screen",
                       parameters=[params_file, learner],
                       on_exit=Shutdown(reason="the learner has exited")))
@@ -104,6 +132,8 @@ def graph_launch_description(scenario: str, params_file: str) -> LaunchDescripti
     args += [DeclareLaunchArgument(name, default_value="", description=f"{text} "
                                    "(empty: from the params file)")
              for name, (_, text) in LEARNER_ARGS.items()]
+    args += [DeclareLaunchArgument(name, default_value=default, description=text)
+             for name, (default, text) in GRAPH_ARGS.items()]
     return LaunchDescription(args + [OpaqueFunction(function=_graph)])
 
 

@@ -22,7 +22,7 @@ nodes_common = pytest.importorskip("stl_pi2_ros.nodes.common")
 
 from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
 from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: E402
-                              InvalidParameterValueException)
+                              InvalidParameterValueException, ParameterException)
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
@@ -312,3 +312,84 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
     finally:
         for n in (sim, learner, ctrl):
             n.destroy_node()
+
+
+# ----- (5) learning on the robots, shards ------------------------------------------------------
+def test_learning_on_the_robots_equals_train_with_per_robot_covariances(make_graph, tmp_path):
+    g = make_graph(learning="robots", learner=[P("iterations", 2), P("samples", 8)])
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    reference = stl_pi2_ros.train(g.scenario, seed=SEED, iterations=2, samples=8,
+                                  cov_structure="per_robot")
+    assert_same_training(g.learner.trainer.result(), reference)
+    run = tmp_path / "run"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["learning"] == "robots" and summary["shards"] == 1
+    assert summary["pi2"]["cov_structure"] == "per_robot"
+    saved = np.load(run / "theta.npz")
+    np.testing.assert_array_equal(saved["theta"], reference.theta)
+    assert int(saved["updates"]) == 2
+    for c in g.controllers.values():           # each robot holds its own part of theta
+        cols = slice(2 * c.index, 2 * c.index + 2)
+        np.testing.assert_array_equal(c.learner.block.theta, reference.theta[:, cols])
+
+
+@pytest.mark.parametrize("scenario, learning", [("navigation_noisy.yaml", "central"),
+                                                ("consensus.yaml", "robots")])
+def test_two_shards_give_the_training_of_one(make_graph, tmp_path, scenario, learning):
+    g = make_graph(scenario=scenario, shards=2, learning=learning,
+                   learner=[P("iterations", 2), P("samples", 7)])
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    reference = stl_pi2_ros.train(
+        g.scenario, seed=SEED, iterations=2, samples=7,
+        cov_structure="per_robot" if learning == "robots" else None)
+    assert_same_training(g.learner.trainer.result(), reference)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["shards"] == 2 and summary["learning"] == learning
+    # both simulators worked: rows 0..3 on shard 0 and 4..7 on shard 1 of every training batch
+    assert all(s.epoch == 2 for s in g.sims[1:]) and g.sims[0].epoch == 3
+
+
+def test_a_controller_lost_on_a_shard_with_learning_on_the_robots(make_graph, tmp_path):
+    g = make_graph(shards=2, learning="robots",
+                   learner=[P("iterations", 3), P("samples", 8), P("max_retries", 1)],
+                   simulator=[P("step_timeout", 0.5)])
+    g.spin_until(lambda: len(g.learner.trainer.history) >= 1, timeout=120)
+    g.remove(g.shard_controllers[1].pop("robot3"))
+    g.spin_until(lambda: g.learner.done, timeout=60)
+    learner = g.learner
+    assert learner.status == "failed"
+    assert "robot3" in learner.error and "giving up" in learner.error
+    assert "shard 1" in learner.error
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["episodes"]
+    for name in summary["episodes"]:
+        read_episode(tmp_path / "run" / "episodes" / name)
+
+
+def test_a_controller_of_another_scenario_refuses_naming_both_files(context, config_dir,
+                                                                     tmp_path):
+    g = Graph(context, config_dir, tmp_path / "run", robots=["robot2", "robot3"],
+              learner=[P("iterations", 1), P("samples", 4)])
+    try:
+        other = g.add(ControllerNode(context=context, namespace="robot1", parameter_overrides=[
+            P("scenario", str(config_dir / "navigation.yaml"))]))
+        g.spin_until(lambda: g.learner.done, timeout=60)
+        assert g.learner.status == "failed"
+        err = g.learner.error
+        assert "robot1 refused" in err and "navigation.yaml" in err and "consensus.yaml" in err
+        assert other.refused >= 1 and other.answered == 0
+    finally:
+        g.close()
+
+
+def test_learning_robots_refuses_an_explicit_full_covariance(context, tmp_path, config_dir):
+    text = (config_dir / "consensus.yaml").read_text()
+    assert "cov_structure" not in text
+    path = tmp_path / "full.yaml"
+    path.write_text(text.replace("pi2:", "pi2:\n  cov_structure: full", 1))
+    with pytest.raises(ParameterException) as info:
+        LearnerNode(context=context, parameter_overrides=[
+            P("scenario", str(path)), P("learning", "robots"), P("out_dir", str(tmp_path))])
+    assert "cov_structure" in str(info.value) and "explicitly" in str(info.value)
