@@ -4,7 +4,7 @@ Two measurements, each with one process per node on this machine (as ``ros2 laun
 them), side by side:
 
 1. **bare-protocol floor**: a simulator and one controller per robot that only exchange the
-   lockstep messages (``Float64MultiArray`` with the same preamble and payload sizes, the
+   lockstep messages (``Float64MultiArray`` with the same header and payload sizes, the
    next state published from the callback that completes a step), with no maths and no
    checks. This is what any Python node graph of this shape costs per step.
 2. **the graph**: this package's ``simulator``, controllers and ``learner`` running a whole

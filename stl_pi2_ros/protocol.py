@@ -94,6 +94,7 @@ class ProtocolError(ValueError):
 
 # ----- headers -------------------------------------------------------------------------------
 _TYPES = {"int": int, "float": float, "bool": bool}
+# a header field is a float64 on the wire: integers are exact below 2^53
 
 
 @dataclass(frozen=True)
@@ -243,6 +244,19 @@ def dims_of(shape: Sequence[int], labels: Sequence[str]) -> tuple:
                  for lab, size, stride in zip(labels, shape, reversed(strides)))
 
 
+_DIMS: dict = {}
+
+
+def _dims_cached(shape: tuple, labels: tuple) -> tuple:
+    key = (shape, labels)
+    got = _DIMS.get(key)
+    if got is None:
+        got = dims_of(shape, labels)
+        if len(_DIMS) < 1024:
+            _DIMS[key] = got
+    return got
+
+
 def encode(header: Header, payload=None):
     """Encode a header and its payload.
 
@@ -262,30 +276,41 @@ def encode(header: Header, payload=None):
         ``layout.data_offset``.
     """
     cls = type(header)
-    payload = np.zeros(0) if payload is None else np.asarray(payload, dtype=np.float64)
+    payload = _EMPTY if payload is None else np.asarray(payload, dtype=np.float64)
     if len(cls.LABELS) != payload.ndim:
         raise ProtocolError(f"{cls.__name__}: {len(cls.LABELS)} labels {list(cls.LABELS)} for "
                             f"a payload of shape {payload.shape}")
     layout = cls.layout()
     off = 1 + len(layout)
     flat = np.empty(off + payload.size)
-    flat[0] = cls.KIND
-    for i, (name, _) in enumerate(layout, start=1):
-        flat[i] = getattr(header, name)
+    flat[:off] = [cls.KIND] + [getattr(header, name) for name, _ in layout]
     flat[off:].reshape(payload.shape)[...] = payload
-    return dims_of(payload.shape, cls.LABELS), flat, off
+    return _dims_cached(payload.shape, cls.LABELS), flat, off
 
 
-def _value(v: float, kind: type, what: str):
-    if kind is float:
-        return float(v)
-    if not (math.isfinite(v) and v == int(v)):
-        raise ProtocolError(f"header {what} = {float(v)!r} is not an integer")
-    if kind is bool:
-        if v not in (0.0, 1.0):
-            raise ProtocolError(f"header {what} = {float(v)!r} is not 0 or 1")
-        return bool(v)
-    return int(v)
+_EMPTY = np.zeros(0)
+
+
+def _convert(values: list, layout) -> list:
+    """The header values as the fields' Python types; ``ProtocolError`` if not integral."""
+    out = []
+    for v, (name, kind) in zip(values, layout):
+        if kind is float:
+            out.append(v)
+            continue
+        try:
+            iv = int(v)
+        except (ValueError, OverflowError):
+            iv = None
+        if iv is None or iv != v:
+            raise ProtocolError(f"header {name} = {float(v)!r} is not an integer")
+        if kind is bool:
+            if iv not in (0, 1):
+                raise ProtocolError(f"header {name} = {float(v)!r} is not 0 or 1")
+            out.append(bool(iv))
+        else:
+            out.append(iv)
+    return out
 
 
 def kind_of(flat) -> str:
@@ -329,7 +354,7 @@ def decode(cls: type[Header], flat, data_offset: int, dims: Sequence[tuple]):
     if data_offset != off:
         raise ProtocolError(f"{cls.__name__}: data_offset = {data_offset}, expected {off} "
                             f"(kind and {', '.join(n for n, _ in layout)})")
-    labels = tuple(str(d[0]) for d in dims)
+    labels = tuple(d[0] for d in dims)
     if labels != cls.LABELS:
         raise ProtocolError(f"{cls.__name__}: payload labels {list(labels)}, expected "
                             f"{list(cls.LABELS)}")
@@ -338,9 +363,8 @@ def decode(cls: type[Header], flat, data_offset: int, dims: Sequence[tuple]):
     if flat.shape[0] < off + size:
         raise ProtocolError(f"{cls.__name__}: {flat.shape[0]} values for a header of {off} "
                             f"and a payload of shape {shape}")
-    values = {name: _value(flat[i], kind, name)
-              for i, (name, kind) in enumerate(layout, start=1)}
-    return cls(**values), flat[off:off + size].reshape(shape)
+    header = cls(*_convert(flat[1:off].tolist(), layout))
+    return header, flat[off:off + size].reshape(shape)
 
 
 # ----- checks of particular messages ---------------------------------------------------------
