@@ -1,6 +1,6 @@
 """Fidelity: the paper's reported numbers beside this implementation's.
 
-    python benchmarks/bench_fidelity.py [--seeds 5] [--runs 30]
+    python benchmarks/bench_fidelity.py [--seeds 5] [--runs 30] [--noisy-only]
 
 Prints a Markdown table (the README's fidelity table comes from this script). Every row
 states its settings; "same budget" means the scenario's own K and N.
@@ -33,6 +33,7 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=5)
     ap.add_argument("--runs", type=int, default=30)
+    ap.add_argument("--noisy-only", action="store_true", help="only the noisy navigation rows")
     a = ap.parse_args()
     seeds = range(a.seeds)
     t0 = time.perf_counter()
@@ -40,6 +41,10 @@ def main():
     nav = load_scenario(ROOT / "config" / "navigation.yaml")
     noisy = load_scenario(ROOT / "config" / "navigation_noisy.yaml")
     rows = []
+    if a.noisy_only:
+        noisy_rows(noisy, seeds, a, rows)
+        print_rows(rows, t0)
+        return
 
     x, u = cons.rollout()
     rows.append(("three robots, PPC, theta = 0 (base law alone)", "rho = -2.39, C = 4.87",
@@ -69,24 +74,41 @@ def main():
         paper = "C = 4.50 s, rho = 0.046" if law == "ppc" else "(Fig. 3: slower convergence)"
         rows.append((f"simple navigation, {law.upper()}, no noise, seeds 0-{a.seeds - 1}", paper,
                      f"C = {fmt(C, 2)} s; rho = {fmt(rho, 4)}"))
+    noisy_rows(noisy, seeds, a, rows)
+    print_rows(rows, t0)
+    print("\nthree robots, final theta of seeds 0-%d:" % (a.seeds - 1))
+    for n in notes:
+        print("  " + n)
+
+
+def noisy_rows(noisy, seeds, a, rows):
+    """Seed 0 as the paper reports one training; then the per-seed spreads over all seeds."""
     paper_noisy = {"lin": "C = 4.697 ± 0.229, rho = 0.104 ± 0.070",
                    "ppc": "C = 4.553 ± 0.256, rho = 0.054 ± 0.018"}
     for law in ("lin", "ppc"):
-        r = train(noisy, base_law=law, seed=0)
-        ev = evaluate(noisy, r.theta, base_law=law, runs=a.runs, seed=0)
+        evs = []
+        for k in seeds:
+            r = train(noisy, base_law=law, seed=k)
+            evs.append(evaluate(noisy, r.theta, base_law=law, runs=a.runs, seed=0))
+        ev = evs[0]
         rows.append((f"simple navigation, noise, {law.upper()}, seed 0, {a.runs} noisy runs",
                      paper_noisy[law],
                      f"C = {ev['cost_mean']:.3f} ± {ev['cost_std']:.3f}, "
                      f"rho = {ev['robustness_mean']:.3f} ± {ev['robustness_std']:.3f}"))
+        rows.append((f"simple navigation, noise, {law.upper()}, seeds 0-{len(evs) - 1}, "
+                     f"{a.runs} noisy runs each: mean C, mean rho, and rho's spread per seed",
+                     paper_noisy[law],
+                     f"C = {fmt([e['cost_mean'] for e in evs])}; "
+                     f"rho = {fmt([e['robustness_mean'] for e in evs])}; "
+                     f"spread of rho {fmt([e['robustness_std'] for e in evs])}"))
 
+
+def print_rows(rows, t0):
     print("| case | paper | this implementation |")
     print("| --- | --- | --- |")
     for r in rows:
         print(f"| {r[0]} | {r[1]} | {r[2]} |")
     print(f"\n(mean ± std [min, max] over seeds; {time.perf_counter() - t0:.0f} s in all)")
-    print("\nthree robots, final theta of seeds 0-%d:" % (a.seeds - 1))
-    for n in notes:
-        print("  " + n)
 
 
 if __name__ == "__main__":

@@ -98,6 +98,10 @@ def _dim_list(dims: tuple) -> list:
     return got
 
 
+#: the layout last written into each reused message (by id: nodes keep theirs for life)
+_LAYOUT_OF: dict[int, tuple] = {}
+
+
 def to_msg(dims: tuple, flat: np.ndarray, offset: int, msg: Float64MultiArray | None = None):
     """A ``Float64MultiArray`` of ``protocol.encode``'s output (reusing ``msg`` if given).
 
@@ -107,8 +111,13 @@ def to_msg(dims: tuple, flat: np.ndarray, offset: int, msg: Float64MultiArray | 
     """
     if msg is None:
         msg = Float64MultiArray()
-    msg.layout.dim = _dim_list(dims)
-    msg.layout.data_offset = offset
+        msg.layout.dim = _dim_list(dims)
+        msg.layout.data_offset = offset
+    elif (_LAYOUT_OF.get(id(msg)) != (dims, offset)     # a reused message keeps its layout
+          or msg.layout.data_offset != offset):       # (a new one at an old address: reset)
+        msg.layout.dim = _dim_list(dims)
+        msg.layout.data_offset = offset
+        _LAYOUT_OF[id(msg)] = (dims, offset)
     data = array.array("d")
     data.frombytes(np.ascontiguousarray(flat, dtype=np.float64).data.cast("B"))
     msg.data = data
