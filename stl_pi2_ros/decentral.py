@@ -184,6 +184,11 @@ class GatheredPI2:
         self.reported[robot] = int(updates)
 
     @property
+    def theta_updates(self) -> int:
+        """Updates behind ``theta`` and ``cov`` (what every robot has reported)."""
+        return min(self.reported)
+
+    @property
     def theta(self) -> np.ndarray:
         return self._theta.copy()
 

@@ -118,6 +118,8 @@ class LearnerMachine:
         Seconds (``time.monotonic``; a test passes its own).
     startup_timeout, batch_timeout : float
         Seconds.
+    report_timeout : float
+        Seconds to wait for every controller's block report (``robots``).
     max_retries : int
     deploy : bool
         After training, keep running the final mean policy (one noisy rollout at a time).
@@ -128,7 +130,7 @@ class LearnerMachine:
     def __init__(self, trainer: Trainer, io: LearnerIO, *, run: int, shards: int = 1,
                  clock: Callable[[], float] = time.monotonic, startup_timeout: float = 30.0,
                  batch_timeout: float = 120.0, max_retries: int = 2, deploy: bool = False,
-                 deploy_pause: float = 1.0):
+                 deploy_pause: float = 1.0, report_timeout: float = 5.0):
         if shards < 1:
             raise ValueError(f"shards = {shards}: expected >= 1")
         self.trainer = trainer
@@ -140,6 +142,8 @@ class LearnerMachine:
         self.clock = clock
         self.startup_timeout = float(startup_timeout)
         self.batch_timeout = float(batch_timeout)
+        self.report_timeout = float(report_timeout)
+        self._report_deadline = math.inf
         self.book = BatchBook(self.run, max_retries)
         self.deploy = bool(deploy)
         self.deploy_pause = float(deploy_pause)
@@ -197,6 +201,10 @@ class LearnerMachine:
         if self.phase in ("gathering", "calling", "running", "resetting") and now > self._deadline:
             self._try_failed(self._timeout_reason())
             return
+        if self.phase == "gathering" and now > self._report_deadline:
+            self._try_failed(self._missing_reports(f"within report_timeout = "
+                                                   f"{self.report_timeout} s"))
+            return
         if self.phase == "calling":
             for shard, at in list(self._recall.items()):
                 if now >= at:
@@ -205,13 +213,17 @@ class LearnerMachine:
         elif self.phase == "pause" and now >= self._resume_at:
             self._next_deployment()
 
+    def _missing_reports(self, when: str) -> str:
+        missing = sorted(self._gather.want - set(self._gather.got))
+        names = ", ".join(f"{self.trainer.scenario.robots[r]}"
+                          + (f" (shard {k})" if self.S > 1 else "") for k, r in missing)
+        return f"no block report from {names} {when}"
+
     def _timeout_reason(self) -> str:
         why = f"no result within batch_timeout = {self.batch_timeout} s"
         if self.phase == "gathering" and self._gather is not None:
-            missing = sorted(self._gather.want - set(self._gather.got))
-            names = ", ".join(f"{self.trainer.scenario.robots[r]}"
-                              + (f" (shard {k})" if self.S > 1 else "") for k, r in missing)
-            return f"{why}: no block report from {names}"
+            return self._missing_reports(f"(no result within batch_timeout = "
+                                         f"{self.batch_timeout} s)")
         if self.phase == "calling" and self._refusal:
             return f"{why} (a simulator said: {self._refusal})"
         if self.phase == "running" and self.job is not None:
@@ -252,6 +264,7 @@ class LearnerMachine:
         self.io.send(job)
         if self.robots_mode and self._gathered_batch != batch.index:
             self.phase = "gathering"
+            self._report_deadline = self.clock() + self.report_timeout
             self._gather = _Gather(batch.index, job.updates,
                                    {(k, r) for k in shards for r in range(self.R)})
         else:
@@ -427,13 +440,26 @@ class LearnerMachine:
         self.error = reason
         self.status, self.phase = "failed", "idle"
         self.io.log("error", f"run {self.run} stops: {reason}")
+        self._flush_deferred()
         self.io.close("failed")
+
+    def _flush_deferred(self) -> None:
+        """Record an entry still waiting for the robots' reports with what is known (its
+        episode is complete; ``theta.npz`` then holds the last reported ``theta``)."""
+        if self._deferred is not None:
+            deferred, self._deferred = self._deferred, None
+            try:
+                self.io.record(*deferred)
+            except Exception as e:  # noqa: BLE001 - the run is stopping anyway
+                self.io.log("error", f"recording iteration {deferred[3]['iteration']}: "
+                                     f"{type(e).__name__}: {e}")
 
     def interrupt(self) -> None:
         """Stop the run as ``interrupted`` (Ctrl-C, shutdown); keeps a finished run's status."""
         if self.done or self.status == "deploying":
             return
         self.status, self.phase = "interrupted", "idle"
+        self._flush_deferred()
         self.io.close("interrupted")
 
     # ----- deployment ----------------------------------------------------------------------

@@ -125,12 +125,14 @@ class RunRecorder:
     def _write_theta(self) -> None:
         """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
         and the PI^2 state after it: ``theta_next`` (the newest mean, not yet rolled out) and
-        ``cov``."""
+        ``cov`` after ``updates`` updates (with ``learning: robots``, what the robots last
+        reported)."""
         tr = self.trainer
         tmp = self.run_dir / "theta.tmp.npz"
         np.savez(tmp, theta=tr.entry_theta,
                  iteration=tr.history[-1]["iteration"] if tr.history else 0,
-                 theta_next=tr.pi2.theta, cov=tr.pi2.cov, updates=tr.pi2.k)
+                 theta_next=tr.pi2.theta, cov=tr.pi2.cov,
+                 updates=getattr(tr.pi2, "theta_updates", tr.pi2.k))
         os.replace(tmp, self.run_dir / "theta.npz")
 
     def summary(self, status: str) -> dict:

@@ -267,6 +267,13 @@ def test_gathering_names_the_robot_whose_report_is_missing(consensus):
     graph.dead = {1}
     drive(graph, clock, lambda: m.done, steps=10, dt=6.0)
     assert m.status == "failed" and "no block report from robot2" in m.error
+    graph, m, clock = make(consensus, S=2, learning="robots", max_retries=1, **KW)
+    drive(graph, clock, lambda: m.phase == "running")          # batch 1 runs
+    graph.dead = {2}                                            # robot3 reports no more
+    drive(graph, clock, lambda: m.done, steps=1000, dt=0.02)     # report_timeout, not 10 s
+    assert clock.t < 100.0 + 15.0
+    assert ("no block report from robot3 (shard 0), robot3 (shard 1) within report_timeout"
+            in m.error) and "try 2" in m.error
 
 
 def test_a_refusing_simulator_or_controller_fails_the_run_at_once(consensus):
@@ -309,3 +316,13 @@ def test_interrupt_while_training(consensus):
     m.tick()
     m.interrupt()
     assert m.status == "interrupted" and m.done and graph.closed == ["interrupted"]
+
+
+def test_a_failed_run_on_the_robots_still_records_the_entry_it_completed(consensus):
+    graph, m, clock = make(consensus, learning="robots", max_retries=0, **KW)
+    drive(graph, clock, lambda: m.phase == "running")           # batch 1 runs
+    graph.dead = {0}                                            # robot1 reports no more
+    drive(graph, clock, lambda: m.done, steps=1000)
+    assert m.status == "failed" and "robot1" in m.error
+    assert [r[0] for r in graph.recorded] == [0]                # iteration 0's episode
+    assert graph.closed == ["failed"]

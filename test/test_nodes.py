@@ -353,7 +353,8 @@ def test_two_shards_give_the_training_of_one(make_graph, tmp_path, scenario, lea
 
 def test_a_controller_lost_on_a_shard_with_learning_on_the_robots(make_graph, tmp_path):
     g = make_graph(shards=2, learning="robots",
-                   learner=[P("iterations", 3), P("samples", 8), P("max_retries", 1)],
+                   learner=[P("iterations", 3), P("samples", 8), P("max_retries", 1),
+                            P("report_timeout", 0.5)],
                    simulator=[P("step_timeout", 0.5)])
     g.spin_until(lambda: len(g.learner.trainer.history) >= 1, timeout=120)
     g.remove(g.shard_controllers[1].pop("robot3"))

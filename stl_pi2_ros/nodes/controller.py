@@ -192,15 +192,16 @@ class ControllerNode(Node):
             self.get_logger().error(f"ignoring a feedforward: {kff}")
             return
         what = f"the feedforward of run {h.run} batch {h.batch}"
+        if not self._same_scenario(h, what):        # first: another scenario has other shapes
+            return
         B = kff.shape[0]
         if h.robot != self.index or kff.shape != (B, self.T, 2) or B < 1:
             self.state.counts["malformed"] += 1
             self.get_logger().error(f"ignoring {what}: robot {h.robot} (I am {self.index}), "
                                     f"payload {kff.shape}, expected (B, {self.T}, 2)")
             return
-        if not (self._same_scenario(h, what) and self._law_ok(h, what)):
-            return
-        self._hold(h, kff)
+        if self._law_ok(h, what):
+            self._hold(h, kff)
 
     def _on_update(self, msg) -> None:
         h, w = decode(RobotUpdate, msg)

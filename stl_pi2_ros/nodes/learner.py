@@ -178,6 +178,10 @@ class LearnerNode(Node):
             "batch_timeout", 120.0, "Wall seconds one try of a batch may take before it is "
             "retried", read_only=False, check=positive,
             apply=lambda v: self._set("batch_timeout", v))
+        p["report_timeout"] = params.declare(
+            "report_timeout", 5.0, "Wall seconds to wait for every controller's block report "
+            "before a batch (learning: robots); then the try fails naming the robots",
+            read_only=False, check=positive, apply=lambda v: self._set("report_timeout", v))
         p["max_retries"] = params.declare(
             "max_retries", 2, "Tries of a failed batch after the first, before the run stops "
             "as failed", read_only=False, check=at_least(0),
@@ -257,7 +261,8 @@ class LearnerNode(Node):
         self.machine = LearnerMachine(
             self.trainer, self, run=self.run_id, shards=self.S, clock=time.monotonic,
             startup_timeout=p["startup_timeout"], batch_timeout=p["batch_timeout"],
-            max_retries=p["max_retries"], deploy=p["deploy"], deploy_pause=p["deploy_pause"])
+            max_retries=p["max_retries"], deploy=p["deploy"], deploy_pause=p["deploy_pause"],
+            report_timeout=p["report_timeout"])
         self._timer = self.create_timer(TICK, self._on_tick, clock=steady_clock())
         self.get_logger().info(
             f"run {self.run_id}: scenario {s.name}, base law {law.kind}, seed "
@@ -433,7 +438,16 @@ class LearnerNode(Node):
                 self.get_logger().info(f"wrote {self.run_dir}")
 
     def log(self, level: str, text: str) -> None:
-        getattr(self.get_logger(), level)(text)
+        # one call site per severity: rclpy's logger refuses to change it at one call site
+        logger = self.get_logger()
+        if level == "error":
+            logger.error(text)
+        elif level == "warning":
+            logger.warning(text)
+        elif level == "debug":
+            logger.debug(text)
+        else:
+            logger.info(text)
 
     def close_run(self, status: str = "interrupted") -> None:
         """On shutdown: an unfinished run is closed as ``interrupted``."""
