@@ -6,15 +6,14 @@
 #
 # `scenario` is a path or a file name in the package's config/ directory; every node must load
 # the same one. Doubles are written with a decimal point (rclpy does not turn 5 into 5.0).
-# Every node: the executor it spins in (events: rclpy.experimental.EventsExecutor, where the
-# rclpy has it; single: the SingleThreadedExecutor).
-/**:
-  ros__parameters:
-    executor: events
+# Every node has `executor`: events (rclpy.experimental.EventsExecutor, where the rclpy has it)
+# or single (the SingleThreadedExecutor). No /** section here: rcl applies a file's wildcard
+# entries before its node entries, so one would also outrank the launch file's overrides.
 
 # One simulator, or one per shard (/shard_0/simulator, ...).
 /**/simulator:
   ros__parameters:
+    executor: events
     scenario: consensus.yaml
     step_timeout: 5.0          # wall seconds for every robot's command of one step
     clock_every: 10            # publish /clock every 10 steps (0.1 s of sim time)
@@ -25,12 +24,14 @@
 # the robot is taken from the namespace unless `robot` is set.
 /**/controller:
   ros__parameters:
+    executor: events
     scenario: consensus.yaml
     use_sim_time: true
     display_every: 10          # /<robot>/cmd_vel of the display rollout every 10 steps
 
 learner:
   ros__parameters:
+    executor: events
     learning: central          # central | robots (each controller learns its robot's part)
     shards: 1                  # simulators the batch is split across (/shard_0, ...)
     scenario: consensus.yaml

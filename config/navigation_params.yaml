@@ -5,15 +5,14 @@
 #   ros2 run stl_pi2_ros learner    --ros-args --params-file navigation_params.yaml
 #
 # Use scenario: navigation_noisy.yaml for the noisy variant. Doubles are written as 1.0.
-# Every node: the executor it spins in (events: rclpy.experimental.EventsExecutor, where the
-# rclpy has it; single: the SingleThreadedExecutor).
-/**:
-  ros__parameters:
-    executor: events
+# Every node has `executor`: events (rclpy.experimental.EventsExecutor, where the rclpy has it)
+# or single (the SingleThreadedExecutor). No /** section here: rcl applies a file's wildcard
+# entries before its node entries, so one would also outrank the launch file's overrides.
 
 # One simulator, or one per shard (/shard_0/simulator, ...).
 /**/simulator:
   ros__parameters:
+    executor: events
     scenario: navigation.yaml
     step_timeout: 5.0
     clock_every: 1             # dt = 0.05 s: /clock every step
@@ -22,12 +21,14 @@
 
 /**/controller:
   ros__parameters:
+    executor: events
     scenario: navigation.yaml
     use_sim_time: true
     display_every: 1
 
 learner:
   ros__parameters:
+    executor: events
     learning: central          # central | robots (each controller learns its robot's part)
     shards: 1                  # simulators the batch is split across (/shard_0, ...)
     scenario: navigation.yaml

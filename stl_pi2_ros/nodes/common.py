@@ -177,6 +177,19 @@ def make_executor(kind: str, context=None, logger=None):
     return SingleThreadedExecutor(context=context)
 
 
+def spin_while(executor, context, go_on: Callable[[], bool], period: float = 0.25) -> None:
+    """Spin ``executor`` while ``go_on()`` and the context is up.
+
+    In short waits rather than ``executor.spin()``: rclpy 7.1.11's EventsExecutor sometimes
+    sleeps through the shutdown that SIGINT triggers (seen: a controller left waiting in the
+    C++ event queue for minutes), so the loop looks at the context at least every
+    ``period`` seconds. A waiting ``spin_once`` returns as soon as an event arrives, so the
+    lockstep does not wait for the period.
+    """
+    while go_on() and context.ok():
+        executor.spin_once(timeout_sec=period)
+
+
 def declare_executor(params: "CheckedParameters") -> str:
     """Declare the read-only ``executor`` parameter every node has."""
     return params.declare(
@@ -352,7 +365,7 @@ def spin_node(name: str, factory, args=None) -> int:
     executor = make_executor(node.get_parameter("executor").value, logger=node.get_logger())
     try:
         executor.add_node(node)
-        executor.spin()
+        spin_while(executor, node.context, lambda: True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -362,7 +375,7 @@ def spin_node(name: str, factory, args=None) -> int:
     return 0
 
 
-__all__ = ["spin_node", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
+__all__ = ["spin_node", "spin_while", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",

@@ -80,6 +80,7 @@ from .common import (
     make_executor,
     positive,
     report_refusal,
+    spin_while,
     steady_clock,
     to_msg,
 )
@@ -467,7 +468,7 @@ def main(args=None) -> int:
     executor = make_executor(node.get_parameter("executor").value, logger=node.get_logger())
     try:
         executor.add_node(node)
-        executor.spin_until_future_complete(node.finished)
+        spin_while(executor, node.context, lambda: not node.finished.done())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
