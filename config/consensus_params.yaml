@@ -11,8 +11,14 @@
 # PI^2 setting) is the scenario file's; the learner's seed, iterations, samples, base_law and
 # record_every differ from it only when given explicitly (a launch argument, -p, or a line
 # added here), and the run's summary.json says where each setting came from.
-simulator:
+# Every node has `executor`: events (rclpy.experimental.EventsExecutor, where the rclpy has it)
+# or single (the SingleThreadedExecutor). No /** section here: rcl applies a file's wildcard
+# entries before its node entries, so one would also outrank the launch file's overrides.
+
+# One simulator, or one per shard (/shard_0/simulator, ...).
+/**/simulator:
   ros__parameters:
+    executor: events
     scenario: consensus.yaml
     step_timeout: 5.0          # wall seconds for every robot's command of one step
     clock_every: 10            # publish /clock every 10 steps (0.1 s of sim time)
@@ -23,12 +29,16 @@ simulator:
 # the robot is taken from the namespace unless `robot` is set.
 /**/controller:
   ros__parameters:
+    executor: events
     scenario: consensus.yaml
     use_sim_time: true
     display_every: 10          # /<robot>/cmd_vel of the display rollout every 10 steps
 
 learner:
   ros__parameters:
+    executor: events
+    learning: central          # central | robots (each controller learns its robot's part)
+    shards: 1                  # simulators the batch is split across (/shard_0, ...)
     scenario: consensus.yaml
     use_sim_time: true
     out_dir: ""                # empty: runs/consensus-ppc-s0

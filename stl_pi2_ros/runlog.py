@@ -85,12 +85,16 @@ class RunRecorder:
         Where each explicitly given setting came from (``{"iterations": "--iterations"}``,
         ``{"samples": "parameter"}``); every other setting is the scenario's. Written to
         ``summary.json`` under ``settings`` (see ``settings``).
+    extra : dict, optional
+        More top-level entries of ``summary.json`` (the node graph adds ``learning`` and
+        ``shards``).
     """
 
     def __init__(self, run_dir, trainer, *, record_every: int | None = None,
-                 sources: dict | None = None):
+                 sources: dict | None = None, extra: dict | None = None):
         self.run_dir = Path(run_dir)
         self.trainer = trainer
+        self.extra = dict(extra or {})
         s = trainer.scenario
         self.scene = scene_of(s)
         self.every = s.record_every if record_every is None else record_every
@@ -134,12 +138,14 @@ class RunRecorder:
     def _write_theta(self) -> None:
         """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
         and the PI^2 state after it: ``theta_next`` (the newest mean, not yet rolled out) and
-        ``cov``."""
+        ``cov`` after ``updates`` updates (with ``learning: robots``, what the robots last
+        reported)."""
         tr = self.trainer
         tmp = self.run_dir / "theta.tmp.npz"
         np.savez(tmp, theta=tr.entry_theta,
                  iteration=tr.history[-1]["iteration"] if tr.history else 0,
-                 theta_next=tr.pi2.theta, cov=tr.pi2.cov, updates=tr.pi2.k)
+                 theta_next=tr.pi2.theta, cov=tr.pi2.cov,
+                 updates=getattr(tr.pi2, "theta_updates", tr.pi2.k))
         os.replace(tmp, self.run_dir / "theta.npz")
 
     def settings(self) -> dict:
@@ -163,7 +169,8 @@ class RunRecorder:
         final = None if last is None else {
             "iteration": last["iteration"], "cost": last["cost"],
             "robustness": last["robustness"], "subtask_robustness": last["subtask_robustness"]}
-        return {"status": status, "scenario": s.name, "scenario_file": s.source, "stl": s.stl,
+        return {"status": status, **self.extra, "scenario": s.name, "scenario_file": s.source,
+                "stl": s.stl,
                 "subtasks": [st.formula.text for st in s.subtasks],
                 "subtask_names": list(s.subtask_names),
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,

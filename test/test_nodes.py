@@ -7,6 +7,7 @@ names it; bad parameters must be refused with a reason.
 
 import json
 import time
+from dataclasses import replace
 
 import pytest
 
@@ -20,7 +21,7 @@ nodes_common = pytest.importorskip("stl_pi2_ros.nodes.common")
 
 from geometry_msgs.msg import PoseStamped, TwistStamped  # noqa: E402
 from rclpy.exceptions import (InvalidParameterTypeException,  # noqa: E402
-                              InvalidParameterValueException)
+                              InvalidParameterValueException, ParameterException)
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String  # noqa: E402
 
@@ -29,8 +30,8 @@ from stl_pi2_ros.nodes.common import LOCKSTEP_QOS, decode, to_msg  # noqa: E402
 from stl_pi2_ros.nodes.controller import ControllerNode  # noqa: E402
 from stl_pi2_ros.nodes.learner import LearnerNode  # noqa: E402
 from stl_pi2_ros.nodes.simulator import SimulatorNode  # noqa: E402
-from stl_pi2_ros.protocol import (LABELS_COMMAND, LABELS_STATE, TOPIC_STATE,  # noqa: E402
-                                  TOPIC_STATUS, pack)
+from stl_pi2_ros.protocol import (TOPIC_STATE, TOPIC_STATUS, Command, State,  # noqa: E402
+                                  encode)
 from stl_pi2_ros.recording import read_episode  # noqa: E402
 
 SEED = 3
@@ -60,23 +61,30 @@ class Graph:
     """Simulator, one controller per robot and the learner in one executor."""
 
     def __init__(self, context, config_dir, out_dir, *, scenario="consensus.yaml",
-                 robots=None, learner=(), simulator=()):
+                 robots=None, learner=(), simulator=(), shards=1, learning="central"):
         path = str(config_dir / scenario)
         self.context = context
         self.scenario = stl_pi2_ros.load_scenario(path)
         self.executor = SingleThreadedExecutor(context=context)
         self.nodes = []
-        self.sim = self.add(SimulatorNode(context=context, parameter_overrides=[
-            P("scenario", path), *simulator]))
-        self.controllers = {}
-        for robot in self.scenario.robots if robots is None else robots:
-            self.controllers[robot] = self.add(ControllerNode(
-                context=context, namespace=robot,
-                parameter_overrides=[P("scenario", path), P("use_sim_time", True)]))
+        self.sims, self.shard_controllers = [], []
+        for k in range(shards):
+            ns = f"/shard_{k}" if shards > 1 else ""
+            self.sims.append(self.add(SimulatorNode(
+                context=context, namespace=ns or "/",
+                parameter_overrides=[P("scenario", path), P("publish_clock", k == 0),
+                                     *simulator])))
+            ctrls = {}
+            for robot in self.scenario.robots if robots is None else robots:
+                ctrls[robot] = self.add(ControllerNode(
+                    context=context, namespace=f"{ns}/{robot}",
+                    parameter_overrides=[P("scenario", path), P("use_sim_time", True)]))
+            self.shard_controllers.append(ctrls)
+        self.sim, self.controllers = self.sims[0], self.shard_controllers[0]
         self.learner = self.add(LearnerNode(context=context, parameter_overrides=[
             P("scenario", path), P("seed", SEED), P("out_dir", str(out_dir)),
             P("use_sim_time", True), P("batch_timeout", 60.0), P("startup_timeout", 10.0),
-            *learner]))
+            P("learning", learning), P("shards", shards), *learner]))
 
     def add(self, node):
         self.nodes.append(node)
@@ -187,29 +195,25 @@ def test_stale_duplicate_and_foreign_messages_are_dropped(make_graph):
     state_pub = node.create_publisher(Float64MultiArray, TOPIC_STATE, LOCKSTEP_QOS)
     sent = {"commands": 0, "states": 0}
 
-    def garbage(h, B):
+    def garbage(B):
         return np.full((B, 2), 1e3)
 
     def on_state(msg):
-        h, x = decode(msg)
+        h, x = decode(State, msg)
         if h.batch == 1 and h.step == 5 and not sent["commands"]:
             B = x.shape[0]
-            for header in (h._replace(run=h.run + 1), h._replace(step=4)):   # foreign, stale
-                dims, flat = pack(header.run, header.batch, header.step, garbage(h, B),
-                                  LABELS_COMMAND, aux=(0, h.aux1))
-                pub.publish(to_msg(dims, flat))
+            mine = Command(run=h.run, batch=h.batch, epoch=h.epoch, step=h.step, robot=0)
+            for header in (replace(mine, run=h.run + 1), replace(mine, step=4)):  # foreign, stale
+                pub.publish(to_msg(*encode(header, garbage(B))))
                 sent["commands"] += 1
-            dims, flat = pack(h.run, h.batch, 2, x * 0 + 1e3, LABELS_STATE,  # a stale state
-                              aux=(h.aux0, h.aux1))
-            state_pub.publish(to_msg(dims, flat))
+            stale = replace(h, step=2)                                      # a stale state
+            state_pub.publish(to_msg(*encode(stale, x * 0 + 1e3)))
             sent["states"] += 1
 
     def on_command(msg):
-        h, u = decode(msg)
+        h, u = decode(Command, msg)
         if h.batch == 1 and h.step == 5 and u[0, 0] != 1e3 and sent["commands"] == 2:
-            dims, flat = pack(h.run, h.batch, h.step, garbage(h, u.shape[0]), LABELS_COMMAND,
-                              aux=(h.aux0, h.aux1))
-            pub.publish(to_msg(dims, flat))       # a second answer of robot1 (duplicate/stale)
+            pub.publish(to_msg(*encode(h, garbage(u.shape[0]))))  # robot1 again (duplicate)
             sent["commands"] += 1
 
     node.create_subscription(Float64MultiArray, TOPIC_STATE, on_state, LOCKSTEP_QOS)
@@ -325,3 +329,85 @@ def test_learner_takes_the_method_from_the_scenario_unless_given(context, config
         assert settings["seed"] == {"value": 0, "from": "default"}
     finally:
         learner.destroy_node()
+
+
+# ----- (5) learning on the robots, shards ------------------------------------------------------
+def test_learning_on_the_robots_equals_train_with_per_robot_covariances(make_graph, tmp_path):
+    g = make_graph(learning="robots", learner=[P("iterations", 2), P("samples", 8)])
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    reference = stl_pi2_ros.train(g.scenario, seed=SEED, iterations=2, samples=8,
+                                  cov_structure="per_robot")
+    assert_same_training(g.learner.trainer.result(), reference)
+    run = tmp_path / "run"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["learning"] == "robots" and summary["shards"] == 1
+    assert summary["pi2"]["cov_structure"] == "per_robot"
+    saved = np.load(run / "theta.npz")
+    np.testing.assert_array_equal(saved["theta"], reference.theta)
+    assert int(saved["updates"]) == 2
+    for c in g.controllers.values():           # each robot holds its own part of theta
+        cols = slice(2 * c.index, 2 * c.index + 2)
+        np.testing.assert_array_equal(c.learner.block.theta, reference.theta[:, cols])
+
+
+@pytest.mark.parametrize("scenario, learning", [("navigation_noisy.yaml", "central"),
+                                                ("consensus.yaml", "robots")])
+def test_two_shards_give_the_training_of_one(make_graph, tmp_path, scenario, learning):
+    g = make_graph(scenario=scenario, shards=2, learning=learning,
+                   learner=[P("iterations", 2), P("samples", 7)])
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    reference = stl_pi2_ros.train(
+        g.scenario, seed=SEED, iterations=2, samples=7,
+        cov_structure="per_robot" if learning == "robots" else None)
+    assert_same_training(g.learner.trainer.result(), reference)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["shards"] == 2 and summary["learning"] == learning
+    # both simulators worked: rows 0..3 on shard 0 and 4..7 on shard 1 of every training batch
+    assert all(s.epoch == 2 for s in g.sims[1:]) and g.sims[0].epoch == 3
+
+
+def test_a_controller_lost_on_a_shard_with_learning_on_the_robots(make_graph, tmp_path):
+    g = make_graph(shards=2, learning="robots",
+                   learner=[P("iterations", 3), P("samples", 8), P("max_retries", 1),
+                            P("report_timeout", 0.5)],
+                   simulator=[P("step_timeout", 0.5)])
+    g.spin_until(lambda: len(g.learner.trainer.history) >= 1, timeout=120)
+    g.remove(g.shard_controllers[1].pop("robot3"))
+    g.spin_until(lambda: g.learner.done, timeout=60)
+    learner = g.learner
+    assert learner.status == "failed"
+    assert "robot3" in learner.error and "giving up" in learner.error
+    assert "shard 1" in learner.error
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert summary["status"] == "failed" and summary["episodes"]
+    for name in summary["episodes"]:
+        read_episode(tmp_path / "run" / "episodes" / name)
+
+
+def test_a_controller_of_another_scenario_refuses_naming_both_files(context, config_dir,
+                                                                     tmp_path):
+    g = Graph(context, config_dir, tmp_path / "run", robots=["robot2", "robot3"],
+              learner=[P("iterations", 1), P("samples", 4)])
+    try:
+        other = g.add(ControllerNode(context=context, namespace="robot1", parameter_overrides=[
+            P("scenario", str(config_dir / "navigation.yaml"))]))
+        g.spin_until(lambda: g.learner.done, timeout=60)
+        assert g.learner.status == "failed"
+        err = g.learner.error
+        assert "robot1 refused" in err and "navigation.yaml" in err and "consensus.yaml" in err
+        assert other.refused >= 1 and other.answered == 0
+    finally:
+        g.close()
+
+
+def test_learning_robots_refuses_an_explicit_full_covariance(context, tmp_path, config_dir):
+    text = (config_dir / "consensus.yaml").read_text()
+    assert "cov_structure" not in text
+    path = tmp_path / "full.yaml"
+    path.write_text(text.replace("pi2:", "pi2:\n  cov_structure: full", 1))
+    with pytest.raises(ParameterException) as info:
+        LearnerNode(context=context, parameter_overrides=[
+            P("scenario", str(path)), P("learning", "robots"), P("out_dir", str(tmp_path))])
+    assert "cov_structure" in str(info.value) and "explicitly" in str(info.value)
