@@ -288,44 +288,10 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
             "final_robustness": summary["final"]["robustness"]}
 
 
-def bandwidth(R: int, T: int, n: int, N: int, S: int = 1) -> list[tuple]:
-    """Bytes per batch of ``B = N + 1`` rollouts on each topic, ``(topic, central, robots)``:
-    float64 payloads plus their headers, each message counted once per subscriber (DDS sends
-    a copy to every matched reader on another host). ``S`` shards carry the same rows in all."""
-    from stl_pi2_ros.protocol import (BatchSpec, BlockReport, Command, Feedforward,
-                                      RobotUpdate, State, Trajectory)
-    B, f = N + 1, 8
-    hdr = {cls: cls.offset() * f for cls in (BatchSpec, BlockReport, Command, Feedforward,
-                                             RobotUpdate, State, Trajectory)}
-    ff = R * (B * T * 2 * f + S * hdr[Feedforward])
-    update = S * R * (N * f + hdr[RobotUpdate])          # every controller reads it
-    block = S * R * (T * 6 * f + hdr[BlockReport])
-    spec = S * hdr[BatchSpec]
-    state = T * R * (B * n * f + S * hdr[State])        # x_t to every controller
-    command = T * R * (B * 2 * f + S * hdr[Command])
-    traj = B * (2 * T + 1) * n * f + S * hdr[Trajectory]
-    return [("P/<robot>/feedforward (learner -> controllers)", ff, 0),
-            ("P/learner/update (learner -> controllers)", 0, update),
-            ("P/<robot>/block (controllers -> learner)", 0, block),
-            ("P/learner/batch (learner -> simulator)", spec, spec),
-            ("P/sim/state (simulator -> controllers, T steps)", state, state),
-            ("P/<robot>/command (controllers -> simulator, T steps)", command, command),
-            ("P/sim/trajectory (simulator -> learner)", traj, traj)]
-
-
-def print_bandwidth(R: int, T: int, n: int, N: int) -> None:
-    rows = bandwidth(R, T, n, N)
-    mb = lambda b: f"{b / 1e6:.3f} MB" if b >= 1e5 else (f"{b / 1e3:.1f} kB" if b else "-")  # noqa: E731
-    print(f"bandwidth per batch (R = {R}, T = {T}, B = {N + 1}, float64, headers included):")
-    print("| topic | learning: central | learning: robots |")
-    print("| --- | --- | --- |")
-    for topic, c, r in rows:
-        print(f"| `{topic}` | {mb(c)} | {mb(r)} |")
-    c_total, r_total = sum(r[1] for r in rows), sum(r[2] for r in rows)
-    robots = rows[:3]                 # feedforward, update, block: learner <-> controllers
-    print(f"| total | {mb(c_total)} | {mb(r_total)} |")
-    print(f"| between the learner and the robots' controllers | "
-          f"{mb(sum(r[1] for r in robots))} | {mb(sum(r[2] for r in robots))} |")
+def print_bandwidth(R: int, T: int, N: int) -> None:
+    """The traffic of both modes, from the protocol's own messages (``stl_pi2_ros.bandwidth``)."""
+    from stl_pi2_ros.bandwidth import report
+    print(report(N=N, T=T, R=R))
 
 
 def _load() -> str:
@@ -372,7 +338,7 @@ def main(argv=None) -> int:
         from stl_pi2_ros import load_scenario
         path = Path(args.scenario)
         s = load_scenario(path if path.is_file() else ROOT / "config" / args.scenario)
-        print_bandwidth(s.R, s.T, s.n, args.samples)
+        print_bandwidth(s.R, s.T, args.samples)
         return 0
     try:
         import rclpy  # noqa: F401

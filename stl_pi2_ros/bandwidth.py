@@ -1,7 +1,7 @@
 """What the node graph sends over the network: bytes per step, per batch and per training.
 
 The sizes are those of the messages themselves: each payload is encoded with the protocol's
-own encoder (``protocol.pack``, ``protocol.pack_spec``) and serialised to CDR with the Jazzy
+own encoder (``protocol.encode`` of each topic's header) and serialised to CDR with the Jazzy
 message definitions (``rosbags``' typestore, the library the recorder uses), so the figures
 follow the protocol when it changes. Nothing here needs ROS.
 
@@ -83,7 +83,7 @@ def multiarray_bytes(dims, flat) -> int:
     Parameters
     ----------
     dims, flat
-        What ``protocol.pack`` returns: ``(label, size, stride)`` per payload axis and the
+        What ``protocol.encode`` returns (without the offset): ``(label, size, stride)`` per payload axis and the
         whole ``data`` array (preamble and payload).
     """
     ts = _typestore()
@@ -106,40 +106,42 @@ def clock_bytes() -> int:
 
 
 def state_message(B: int, n: int):
-    """``/sim/state``: ``x_t`` of every rollout, ``(B, n)``."""
-    return protocol.pack(1, 1, 0, np.zeros((B, n)), protocol.LABELS_STATE, aux=(0.0, 1.0))
+    """``P/sim/state``: ``x_t`` of every rollout, ``(B, n)``."""
+    return protocol.encode(protocol.State(1, 1, 1, 0, 0.0), np.zeros((B, n)))[:2]
 
 
 def command_message(B: int):
-    """``/<robot>/command``: one robot's command ``u_{r,t}``, ``(B, 2)``."""
-    return protocol.pack(1, 1, 0, np.zeros((B, 2)), protocol.LABELS_COMMAND, aux=(0.0, 1.0))
+    """``P/<robot>/command``: one robot's command ``u_{r,t}``, ``(B, 2)``."""
+    return protocol.encode(protocol.Command(1, 1, 1, 0, 0), np.zeros((B, 2)))[:2]
 
 
 def feedforward_message(B: int, T: int):
-    """``/<robot>/feedforward``: one robot's ``k_t`` for every rollout, ``(B, T, 2)``."""
-    return protocol.pack(1, 1, 0, np.zeros((B, T, 2)), protocol.LABELS_FEEDFORWARD,
-                         aux=(0.0, 1.0))
+    """``P/<robot>/feedforward`` (central): one robot's ``k_t`` for every rollout, ``(B, T, 2)``."""
+    return protocol.encode(protocol.Feedforward(1, 1, 0, 0, 1, 1.0, 0),
+                           np.zeros((B, T, 2)))[:2]
 
 
 def spec_message(B: int):
-    """``/learner/batch``: the batch spec."""
-    return protocol.pack_spec(protocol.BatchSpec(1, 1, 0, B, B - 1, 0, 0))
+    """``P/learner/batch``: the batch spec (a header alone)."""
+    return protocol.encode(protocol.BatchSpec(1, 1, 0, 0, B, B - 1, 0, 0))[:2]
 
 
 def trajectory_message(B: int, T: int, n: int):
-    """``/sim/trajectory``: ``[x; u]`` of every rollout, ``(B, 2T + 1, n)``."""
+    """``P/sim/trajectory``: ``[x; u]`` of every rollout, ``(B, 2T + 1, n)``."""
     payload = protocol.trajectory_payload(np.zeros((B, T + 1, n)), np.zeros((B, T, n)))
-    return protocol.pack(1, 1, T, payload, protocol.LABELS_TRAJECTORY, aux=(B, 0.0))
+    return protocol.encode(protocol.Trajectory(1, 1, 0, 0, T), payload)[:2]
 
 
-def weights_message(N: int):
-    """``robots`` mode: the iteration's ``N`` PI^2 weights, lambda in ``aux0`` (modelled)."""
-    return protocol.pack(1, 1, 0, np.zeros(N), ("sample",), aux=(1.0, 0.0))
+def update_message(N: int):
+    """``P/learner/update`` (robots): the iteration's ``N`` PI^2 weights."""
+    h = protocol.RobotUpdate(1, 1, 0, 0, N + 1, N + 1, 1, 0, False, 1.0, 1, 1.0, 0, 0)
+    return protocol.encode(h, np.zeros(N))[:2]
 
 
-def theta_message(T: int):
-    """``robots`` mode: one robot's learned ``theta (T, 2)``, gathered once at the end."""
-    return protocol.pack(1, 1, 0, np.zeros((T, 2)), ("step", "input"))
+def block_message(T: int):
+    """``P/<robot>/block`` (robots): one robot's ``theta (T, 2)`` and ``cov (T, 2, 2)``."""
+    payload = protocol.block_payload(np.zeros((T, 2)), np.zeros((T, 2, 2)))
+    return protocol.encode(protocol.BlockReport(1, 1, 0, 0), payload)[:2]
 
 
 # ----- flows ------------------------------------------------------------------------------------
@@ -196,10 +198,12 @@ def flows(mode: str, N: int, T: int, R: int, clock_every: int = CLOCK_EVERY) -> 
                         "each controller", R, 1, "batch",
                         multiarray_bytes(*feedforward_message(B, T))))
     else:
-        out.append(Flow("weights", "learner", "each controller", R, 1, "batch",
-                        multiarray_bytes(*weights_message(N))))
-        out.append(Flow("theta", "each controller", "learner", R, 1, "run",
-                        multiarray_bytes(*theta_message(T))))
+        # the learner's word (the N weights) to every controller, and every robot's block
+        # (theta and covariance) back before the next batch
+        out.append(Flow(protocol.TOPIC_UPDATE, "learner", "each controller", R, 1, "batch",
+                        multiarray_bytes(*update_message(N))))
+        out.append(Flow(protocol.robot_topic("<robot>", "block"), "each controller", "learner",
+                        R, 1, "batch", multiarray_bytes(*block_message(T))))
     return out
 
 

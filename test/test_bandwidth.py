@@ -31,21 +31,24 @@ def cdr_multiarray(labels, values):
 
 def test_the_state_message_at_the_papers_sizes_by_hand():
     # B = 101 rollouts, n = 6: dims "rollout" (4+8, then size, stride) ends at 24, "state"
-    # (4+6 -> 34, pad 36, +8) at 44, data_offset 48, length 52, pad 56, (5 + 606) * 8 = 4888
-    assert bw.multiarray_bytes(*bw.state_message(101, 6)) == 4 + 56 + 8 * (5 + 606) == 4948
-    assert bw.multiarray_bytes(*bw.command_message(101)) == 4 + 56 + 8 * (5 + 202) == 1716
+    # (4+6 -> 34, pad 36, +8) at 44, data_offset 48, length 52, pad 56; the header is kind
+    # plus run, batch, epoch, step, sim_time (6 values), then 606 states: (6 + 606) * 8 = 4896
+    assert bw.multiarray_bytes(*bw.state_message(101, 6)) == 4 + 56 + 8 * (6 + 606) == 4956
+    # kind, run, batch, epoch, step, robot, then 202 commands
+    assert bw.multiarray_bytes(*bw.command_message(101)) == 4 + 56 + 8 * (6 + 202) == 1724
 
 
 def test_one_step_and_one_batch_of_the_central_mode_by_hand():
     # per step: the state to each of the 3 controllers, each command back
     fl = bw.flows("central", N=100, T=1000, R=3)
-    assert bw.step_bytes(fl) == 3 * 4948 + 3 * 1716 == 19992
+    assert bw.step_bytes(fl) == 3 * 4956 + 3 * 1724 == 20040
     # per batch: 1000 steps, 102 clocks to 4 nodes, the spec, the trajectory (101, 2001, 6)
     # and 3 feedforwards (101, 1000, 2) of 3 labels ("rollout", "step", "input")
-    trajectory = cdr_multiarray(("rollout", "x_then_u", "state"), 5 + 101 * 2001 * 6)
-    feedforward = cdr_multiarray(("rollout", "step", "input"), 5 + 101 * 1000 * 2)
-    assert feedforward == 1616116
-    expected = 1000 * 19992 + 4 * 102 * 12 + cdr_multiarray(("spec",), 7) + trajectory \
+    # headers: trajectory kind + 5 fields, feedforward kind + 7, spec kind + 8 (no payload)
+    trajectory = cdr_multiarray(("rollout", "x_then_u", "state"), 6 + 101 * 2001 * 6)
+    feedforward = cdr_multiarray(("rollout", "step", "input"), 8 + 101 * 1000 * 2)
+    assert feedforward == 1616140
+    expected = 1000 * 20040 + 4 * 102 * 12 + cdr_multiarray(("none",), 9) + trajectory \
         + 3 * feedforward
     assert bw.batch_bytes(fl) == expected
 
@@ -53,21 +56,22 @@ def test_one_step_and_one_batch_of_the_central_mode_by_hand():
 def test_the_robots_mode_replaces_the_feedforward_by_the_weights():
     N, T, R = 20, 50, 2
     central, robots = bw.flows("central", N, T, R), bw.flows("robots", N, T, R)
-    ff = cdr_multiarray(("rollout", "step", "input"), 5 + (N + 1) * T * 2)
-    w = cdr_multiarray(("sample",), 5 + N)
-    assert bw.batch_bytes(central) - bw.batch_bytes(robots) == R * (ff - w)
+    ff = cdr_multiarray(("rollout", "step", "input"), 8 + (N + 1) * T * 2)
+    w = cdr_multiarray(("sample",), 15 + N)                    # kind + 14 fields, N weights
+    block = cdr_multiarray(("step", "theta_then_cov"), 5 + 6 * T)   # theta (T, 2), cov (T, 4)
+    assert bw.batch_bytes(central) - bw.batch_bytes(robots) == R * (ff - w - block)
     assert bw.step_bytes(central) == bw.step_bytes(robots)
-    gather = [f for f in robots if f.per == "run"]
-    assert [f.bytes for f in gather] == [R * cdr_multiarray(("step", "input"), 5 + 2 * T)]
 
 
 @settings(max_examples=40, deadline=None)
 @given(shape=st.lists(st.integers(0, 7), min_size=1, max_size=3),
-       labels=st.lists(st.text("abcxyz_", min_size=0, max_size=9), min_size=3, max_size=3))
-def test_serialised_size_equals_the_hand_rule(shape, labels):
-    labels = labels[:len(shape)]
-    dims, flat = protocol.pack(1, 2, 3, np.zeros(shape), labels)
-    assert bw.multiarray_bytes(dims, flat) == cdr_multiarray(labels, flat.size)
+       )
+def test_serialised_size_equals_the_hand_rule(shape):
+    header = {1: protocol.RobotUpdate(1, 2, 0, 0, 1, 1, 0, 0, False, 1.0, 1, 1.0, 0, 0),
+              2: protocol.State(1, 2, 3, 4, 0.5),
+              3: protocol.Trajectory(1, 2, 0, 0, 3)}[len(shape)]
+    dims, flat, _ = protocol.encode(header, np.zeros(shape))
+    assert bw.multiarray_bytes(dims, flat) == cdr_multiarray(type(header).LABELS, flat.size)
 
 
 def test_the_wire_estimate_by_hand():
@@ -95,7 +99,7 @@ def test_a_training_ends_with_the_mean_policy_alone():
     batches = bw.training_flows("central", N=8, T=20, R=2, K=3)
     assert len(batches) == 4
     state = [f.size for f in batches[-1] if f.topic == "/sim/state"]
-    assert state == [cdr_multiarray(("rollout", "state"), 5 + 1 * 4)]      # B = 1, n = 4
+    assert state == [cdr_multiarray(("rollout", "state"), 6 + 1 * 4)]      # B = 1, n = 4
     # the simulator sends 2 states a step and the trajectory per batch; nothing else is its own
     sim = bw.sent_by(batches, "simulator", framing=14)
     assert sim == sum(f.copies * f.count * bw.on_the_wire(f.size, 14)

@@ -10,14 +10,16 @@ from stl_pi2_ros.pi2 import weights
 
 # Recorded with the code before the extensions (commit 5db28d9): seed 1, a short run. An
 # intended change of the arithmetic elsewhere (e.g. a faster update) may move these last bits;
-# then re-record them, and check that the change was meant to do so.
+# then re-record them, and check that the change was meant to do so. navigation_noisy was
+# re-recorded when every rollout got its own noise stream (issue 7: the result must not depend
+# on how the rows are split across simulators), which changes every noisy draw.
 BEFORE = {
     "consensus": ({"iterations": 3, "samples": 8},
                   "0x1.20705e2f7a936p+3", "-0x1.a0b70693f821bp-1", "0x1.286fc069558b7p+0"),
     "navigation": ({"iterations": 3, "samples": 10},
                    "0x1.3333333333334p+2", "0x1.bc3567a1b6ac0p-5", "0x1.237c7301f048ep+0"),
     "navigation_noisy": ({"iterations": 3, "samples": 10, "cov_structure": "per_robot"},
-                         "0x1.4000000000000p+3", "-0x1.b94ff7301eda8p-5", "0x1.6b342057d15eap-1"),
+                         "0x1.399999999999ap+2", "-0x1.35f9f8bc7eb58p-3", "0x1.d6d74edc74a03p-1"),
 }
 
 
