@@ -86,8 +86,9 @@ infinite deadline, lifespan and liveliness lease duration.
 * ``/episode/info``: JSON ``{"format", "dt", "metadata", "scene"}``; the same
   content is also written as the MCAP metadata record ``'episode'`` (string
   values: ``format``, ``dt``, and ``metadata`` / ``scene`` as JSON).
-* The MCAP metadata record ``'rosbag2'`` holds ``{"ROS_DISTRO": "jazzy"}``, as rosbag2
-  Jazzy's MCAP storage writes it (``ros2 bag info`` shows it as the ROS distro).
+* The MCAP metadata record ``'rosbag2'`` holds ``serialized_metadata`` (a version-9
+  ``BagMetadata`` in YAML with ``ros_distro: jazzy``, as rosbag2 Jazzy's MCAP storage writes
+  it) and ``ROS_DISTRO: jazzy`` (``ros2 bag info`` shows it as the ROS distro).
 * ``/scene`` is written when the first step arrives (it needs the start
   positions), or at close if no step was written; log time 0 either way.
 

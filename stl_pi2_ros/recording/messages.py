@@ -16,6 +16,23 @@ from ..errors import ConfigError
 ROS_DISTRO = "jazzy"
 #: Name of the MCAP metadata record in which rosbag2 keeps ``ROS_DISTRO``.
 ROSBAG2_METADATA = "rosbag2"
+#: ``serialized_metadata`` of that record: a ``rosbag2_storage::BagMetadata`` in YAML, version 9
+#: (Jazzy), as rosbag2's MCAP storage writes it on close. Its reader takes the message count,
+#: times, topics and file paths from the MCAP summary and replaces these placeholders, so only
+#: the version, the storage, the (absent) compression and the distro carry information.
+ROSBAG2_SERIALIZED_METADATA = (
+    "version: 9\n"
+    "storage_identifier: mcap\n"
+    "duration:\n  nanoseconds: 0\n"
+    "starting_time:\n  nanoseconds_since_epoch: 0\n"
+    "message_count: 0\n"
+    "topics_with_message_count: []\n"
+    'compression_format: ""\n'
+    'compression_mode: ""\n'
+    "relative_file_paths: []\n"
+    "files: []\n"
+    "custom_data: {}\n"
+    f"ros_distro: {ROS_DISTRO}\n")
 #: Frame of every message.
 FRAME_ID = "world"
 #: ``RMW_DURATION_INFINITE`` as rosbag2 writes it (sec, nsec).

@@ -35,6 +35,7 @@ from .messages import (
     T_VEC3,
     ROS_DISTRO,
     ROSBAG2_METADATA,
+    ROSBAG2_SERIALIZED_METADATA,
     Msgs,
 )
 
@@ -211,8 +212,10 @@ class EpisodeWriter:
                 w.start(profile="ros2", library=_library_string())
                 self._writer = w
                 self._register_channels()
-                # what rosbag2 Jazzy's MCAP storage writes: `ros2 bag info` shows the distro
-                w.add_metadata(ROSBAG2_METADATA, {"ROS_DISTRO": ROS_DISTRO})
+                # what rosbag2 Jazzy's MCAP storage writes (serialized_metadata), plus the
+                # ROS_DISTRO key its reader also accepts: `ros2 bag info` shows the distro
+                w.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": ROSBAG2_SERIALIZED_METADATA,
+                                                  "ROS_DISTRO": ROS_DISTRO})
                 w.add_metadata(
                     "episode",
                     {
