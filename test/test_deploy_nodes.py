@@ -246,3 +246,18 @@ def test_bad_deploy_parameters_are_refused(context, nav_run):
                                  parameter_overrides=[P("run_dir", run_dir), *overrides])
         for w in words:
             assert w in str(info.value)
+
+
+@pytest.mark.parametrize("cls", [DeployControllerNode, MonitorNode, PlantNode])
+def test_every_deploy_node_has_the_executor_parameter_spin_node_reads(context, nav_run, cls):
+    # spin_node() (every node's main) reads `executor`: a node without it dies at startup
+    node = cls(context=context, namespace="robot1",
+               parameter_overrides=[P("run_dir", str(nav_run[0])), P("executor", "single")])
+    try:
+        assert node.get_parameter("executor").value == "single"
+    finally:
+        node.destroy_node()
+    with pytest.raises(InvalidParameterValueException) as info:
+        cls(context=context, namespace="robot1",
+            parameter_overrides=[P("run_dir", str(nav_run[0])), P("executor", "threads")])
+    assert "executor" in str(info.value) and "events" in str(info.value)

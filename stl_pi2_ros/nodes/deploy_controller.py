@@ -20,7 +20,7 @@ from rclpy.node import Node
 from std_msgs.msg import Header
 
 from ..deploy.controller import CMD_FRAMES, CMD_MODES, CommandSettings, ControllerCore
-from .common import CheckedParameters, spin_node, stamp
+from .common import CheckedParameters, declare_executor, spin_node, stamp
 from .deploy_common import (
     CMD_QOS,
     FRAME,
@@ -55,6 +55,7 @@ class DeployControllerNode(Node):
     def _setup(self) -> None:
         params = CheckedParameters(self)
         run = declare_run(params)
+        declare_executor(params)
         s = run.scenario
         robots = list(s.robots)
         from_ns = self.get_namespace().strip("/")

@@ -29,7 +29,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from .common import CheckedParameters, spin_node
+from .common import CheckedParameters, declare_executor, spin_node
 from .deploy_common import (
     SERVICE_START,
     START_QOS,
@@ -69,6 +69,7 @@ class MonitorNode(Node):
     def _setup(self) -> None:
         params = CheckedParameters(self)
         run = declare_run(params)
+        declare_executor(params)
         s = run.scenario
         look_ahead = params.declare(
             "look_ahead", 0.0, "Distance (m) ahead of each pose of the point that the task is "

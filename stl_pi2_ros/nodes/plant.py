@@ -40,7 +40,7 @@ from std_msgs.msg import Header
 from ..deploy.plant import ROBOT_MODELS, CommandBarrier, HeldCommands, PlantCore
 from ..deploy.timing import StepClock, seconds_to_ns
 from ..deploy.unicycle import quaternion_of_yaw
-from .common import CLOCK_QOS, CheckedParameters, spin_node, stamp, steady_clock
+from .common import CLOCK_QOS, CheckedParameters, declare_executor, spin_node, stamp, steady_clock
 from .deploy_common import (
     CMD_QOS,
     FRAME,
@@ -81,6 +81,7 @@ class PlantNode(Node):
     def _setup(self) -> None:
         params = CheckedParameters(self)
         run = declare_run(params)
+        declare_executor(params)
         s = run.scenario
         self.scenario = s
         model = params.declare("robot_model", "holonomic", "holonomic (linear.x/y) or "
