@@ -165,8 +165,20 @@ def test_training_across_namespaces_equals_one_host(netns, config_dir, tmp_path)
     assert ([without(e, "wall_s") for e in summary["history"]]
             == [without(e, "wall_s") for e in expected["history"]]
             == [without(e, "wall_s") for e in reference.history])
-    assert without(summary, "history", "scenario_file") == without(expected, "history",
-                                                                   "scenario_file")
+    # the node graph also says how it learned (the one-process runner has no such choice)
+    assert (summary["learning"], summary["shards"]) == ("central", 1)
+    assert (without(summary, "history", "scenario_file", "learning", "shards", "settings")
+            == without(expected, "history", "scenario_file", "settings"))
+    # the same settings; an explicit one is named by its channel (parameter vs --option)
+    given = {"seed", "iterations", "samples"}
+    assert ({k: v["value"] for k, v in summary["settings"].items()}
+            == {k: v["value"] for k, v in expected["settings"].items()})
+    assert {k: v["from"] for k, v in summary["settings"].items() if k in given} == {
+        k: "parameter" for k in given}
+    assert {k: v["from"] for k, v in expected["settings"].items() if k in given} == {
+        k: f"--{k}" for k in given}
+    assert ({k: v for k, v in summary["settings"].items() if k not in given}
+            == {k: v for k, v in expected["settings"].items() if k not in given})
     logs = tmp_path / "netns" / "logs"
     assert {f.name for f in logs.glob("*.log")} == {
         "simulator.log", "robot1.log", "robot2.log", "robot3.log", "learner.log"}
