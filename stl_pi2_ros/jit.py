@@ -16,8 +16,8 @@ Where the directory lives (``CACHE_DIR``):
 * else ``$XDG_CACHE_HOME/stl_pi2_ros/numba-<hash>`` (``~/.cache``).
 
 Threads: the parallel kernels (``parallel=True``, ``prange``) run on ``numba``'s thread pool
-and honour ``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``; ``limit_threads`` sets both
-numba's and the BLAS thread count in one call.
+and honour ``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``
+(``experiments.sweep.one_thread`` puts them and BLAS on one thread per parallel job).
 """
 
 from __future__ import annotations
@@ -98,19 +98,3 @@ def kernel(fn=None, **options):
             return numba.njit(cache=True, **options)(f)
 
     return wrap if fn is None else wrap(fn)
-
-
-def limit_threads(n: int):
-    """Run the kernels on ``n`` threads and BLAS on one: ``numba.set_num_threads(n)`` plus a
-    process-wide threadpoolctl BLAS limit (when threadpoolctl is installed).
-
-    Call it once per worker process when several trainings share the cores (one training per
-    core: ``limit_threads(1)``). ``n`` must not exceed ``NUMBA_NUM_THREADS`` (the pool size,
-    by default the core count).
-    """
-    numba.set_num_threads(int(n))
-    try:
-        from threadpoolctl import threadpool_limits
-    except ImportError:            # pragma: no cover
-        return
-    threadpool_limits(limits=1, user_api="blas")

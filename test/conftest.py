@@ -29,5 +29,19 @@ def navigation_noisy(config_dir):
     from stl_pi2_ros import load_scenario
     return load_scenario(config_dir / "navigation_noisy.yaml")
 
+@pytest.fixture
+def context():
+    """An rclpy ``Context`` of its own on this process's DDS domain (``ros_domain``)."""
+    import rclpy
+    from ros_domain import domain_id
+
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx, domain_id=domain_id())
+    try:
+        yield ctx
+    finally:
+        ctx.try_shutdown()
+
+
 #: trained run directories for the deployment tests (fixtures nav_run, consensus_run, run_copy)
 pytest_plugins = ["deploy_runs"]

@@ -9,7 +9,6 @@ that stops stops the robot within the timeout; the monitor's final robustness is
 
 import json
 import math
-import os
 import time
 
 import pytest
@@ -33,20 +32,6 @@ from stl_pi2_ros.nodes.plant import PlantNode  # noqa: E402
 
 #: the unicycle settings, as in test_deploy_plant.unicycle_settings (why: see there)
 LOOK_AHEAD, MAX_ANGULAR = 0.1, 4.0
-
-
-def _domain_id() -> int:
-    return int(os.environ.get("STL_PI2_TEST_DOMAIN", 100 + (os.getpid() + 37) % 100))
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=_domain_id())
-    try:
-        yield ctx
-    finally:
-        ctx.try_shutdown()
 
 
 def P(name, value):

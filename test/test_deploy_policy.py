@@ -161,7 +161,9 @@ def test_unicycle_command_against_the_numpy_reference(ux, uy, yaw, l, v_max, w_m
     # one common factor s in (0, 1]: the point moves in the commanded direction, s u
     i = int(np.argmax(np.abs(ref)))
     scale = 1.0 if ref[i] == 0 else float((v, w)[i] / ref[i])
-    assert 0 < scale <= 1 + 1e-12
+    # the reference is numpy's solve, so the ratio carries its rounding (cond(J) eps, up to
+    # ~1e-11 for a short look-ahead); 1e-9 is the tolerance of the comparisons below
+    assert 0 < scale <= 1 + 1e-9
     np.testing.assert_allclose([v, w], scale * ref, rtol=1e-9, atol=1e-12)
     np.testing.assert_allclose(J @ [v, w], scale * np.array([ux, uy]), rtol=1e-9, atol=1e-12)
     if scale < 1 - 1e-9:                           # slowed down only by an active limit

@@ -37,22 +37,6 @@ from stl_pi2_ros.recording import read_episode  # noqa: E402
 SEED = 3
 
 
-def _domain_id() -> int:
-    """A DDS domain of this test process that no concurrent test process holds."""
-    from ros_domain import domain_id
-    return domain_id()
-
-
-@pytest.fixture
-def context():
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=_domain_id())
-    try:
-        yield ctx
-    finally:
-        ctx.try_shutdown()
-
-
 def P(name, value):
     return Parameter(name, value=value)
 
