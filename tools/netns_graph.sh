@@ -110,7 +110,7 @@ else
     command -v ros2 >/dev/null \
         || die "--scenario '$SCENARIO': no such file (and no ros2 on PATH to look in the package's config/)"
     prefix=$(ros2 pkg prefix stl_pi2_ros 2>/dev/null) \
-        || die "ros2 does not find the package stl_pi2_ros: build it and source its install/"
+        || die "--scenario '$SCENARIO': no such file, and ros2 does not find the package stl_pi2_ros to look in its config/ (build it and source its install/)"
     for cand in "$prefix/share/stl_pi2_ros/config/$SCENARIO" \
                 "$prefix/share/stl_pi2_ros/config/$SCENARIO.yaml"; do
         [[ -f $cand ]] && { SCENARIO=$cand; break; }
