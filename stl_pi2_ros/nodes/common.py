@@ -347,6 +347,17 @@ def report_refusal(name: str, exc: Exception) -> None:
     rclpy.logging.get_logger(name).fatal(f"refusing to start: {exc}{hint}")
 
 
+def ignore_further_interrupts() -> None:
+    """Ignore SIGINT from here on: the node is already shutting down.
+
+    A terminal's Ctrl-C and ``ros2 launch`` (or GNU ``timeout``) can each send one SIGINT;
+    the second used to land inside ``destroy_node`` (a traceback, exit -2) or, in the
+    learner, inside the last writes of the run directory.
+    """
+    import signal
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
 def spin_node(name: str, factory, args=None) -> int:
     """``main()`` of a node that spins until shut down, as in the Jazzy demos.
 
@@ -369,13 +380,14 @@ def spin_node(name: str, factory, args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_further_interrupts()
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-__all__ = ["spin_node", "spin_while", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
+__all__ = ["spin_node", "spin_while", "ignore_further_interrupts", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",

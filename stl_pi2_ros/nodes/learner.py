@@ -81,6 +81,7 @@ from .common import (
     declare_executor,
     declare_scenario,
     decode,
+    ignore_further_interrupts,
     make_executor,
     positive,
     report_refusal,
@@ -483,6 +484,7 @@ def main(args=None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        ignore_further_interrupts()
         node.close_run("interrupted")
         executor.shutdown()
         node.destroy_node()
