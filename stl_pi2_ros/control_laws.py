@@ -29,8 +29,10 @@ predicate for a single one). The law never sees the drift ``f``.
 Input bound (docs/decisions.md §7): each robot's total command ``u_hat_i + k_t,i`` is projected onto the
 ball ``||u_i||_2 <= umax_i``.
 
-The kernels below work on one rollout and a range of robots ``[r_lo, r_hi)``, so that one
-controller process per robot applies exactly the arithmetic of the one-process rollout.
+The kernels below work on a block of states held as columns ``(n, L)`` and a range of robots
+``[r_lo, r_hi)``: the one-process rollout passes its rollouts, a controller node its robot and
+the batch of one step, and every state gets the same arithmetic either way (no operation mixes
+columns), so one controller process per robot reproduces the one-process rollout bit for bit.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .jit import kernel
-from .stl import LINEAR, NORM_LE, predicate_v
+from .stl import LINEAR, NORM_LE, predicate_v_cols
 
 LAW_NONE, LAW_PPC, LAW_LIN = 0, 1, 2
 LAW_CODES = {"none": LAW_NONE, "ppc": LAW_PPC, "lin": LAW_LIN}
@@ -73,7 +75,7 @@ class BaseLaw:
         return LAW_CODES[self.kind]
 
 
-@kernel
+@kernel(error_model="numpy")
 def transform_S(xi, beta, xi_c, m, alpha, kappa):
     """Scalar ``S(xi)`` held at ``S(1) = B`` for ``xi > 1`` (see ``funnel``); NaN stays NaN."""
     if xi != xi:
@@ -85,94 +87,118 @@ def transform_S(xi, beta, xi_c, m, alpha, kappa):
     return m + alpha * math.expm1(kappa * xe)
 
 
-@kernel
-def ppc_row(x, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
-            r_lo, r_hi, h, s, dv, out):
-    """PPC command of robots ``[r_lo, r_hi)`` for one state ``x`` at step ``t``.
+@kernel(error_model="numpy")
+def ppc_cols(X, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
+             r_lo, r_hi, h, s, dv0, dv1, vx, vy, rho, c, out):
+    """PPC command of robots ``[r_lo, r_hi)`` for ``L`` states ``X (n, L)`` at step ``t``.
 
-    Writes ``out[2r], out[2r+1]`` for those robots. ``h``, ``s`` (P,) and ``dv`` (P, 2) are
-    scratch arrays.
+    States are columns, so every loop over them is innermost and vectorises (the rollouts
+    are independent; each column gets exactly the arithmetic of one state alone). Writes
+    rows ``2r, 2r+1`` of ``out (n, L)`` for those robots. Scratch: ``h, s, dv0, dv1 (P, L)``
+    (predicate values, softmin weights, gradient of ``v``) and ``vx, vy, rho, c (L,)``.
     """
     M = rho_max.shape[0]
-    for r in range(r_lo, r_hi):
-        out[2 * r] = 0.0
-        out[2 * r + 1] = 0.0
+    L = X.shape[1]
+    for e in range(2 * r_lo, 2 * r_hi):
+        for b in range(L):
+            out[e, b] = 0.0
     for i in range(M):
         j0 = sub_start[i]
         j1 = sub_start[i + 1]
-        hmin = np.inf
         for j in range(j0, j1):
-            vx, vy = predicate_v(x, j, W, C)
+            predicate_v_cols(X, j, W, C, vx, vy)
             k = kind[j]
+            rr = Rr[j]
             if k == LINEAR:
-                h[j] = A[j, 0] * vx + A[j, 1] * vy - Rr[j]
-                dv[j, 0] = A[j, 0]
-                dv[j, 1] = A[j, 1]
+                a0 = A[j, 0]
+                a1 = A[j, 1]
+                for b in range(L):
+                    h[j, b] = a0 * vx[b] + a1 * vy[b] - rr
+                    dv0[j, b] = a0
+                    dv1[j, b] = a1
+            elif k == NORM_LE:
+                for b in range(L):
+                    d = np.sqrt(vx[b] * vx[b] + vy[b] * vy[b])
+                    h[j, b] = rr - d
+                    dv0[j, b] = -(vx[b] / d) if d > 0.0 else -0.0
+                    dv1[j, b] = -(vy[b] / d) if d > 0.0 else -0.0
             else:
-                d = math.sqrt(vx * vx + vy * vy)
-                ux = 0.0
-                uy = 0.0
-                if d > 0.0:
-                    ux = vx / d
-                    uy = vy / d
-                if k == NORM_LE:
-                    h[j] = Rr[j] - d
-                    dv[j, 0] = -ux
-                    dv[j, 1] = -uy
-                else:
-                    h[j] = d - Rr[j]
-                    dv[j, 0] = ux
-                    dv[j, 1] = uy
-            if h[j] < hmin:
-                hmin = h[j]
+                for b in range(L):
+                    d = np.sqrt(vx[b] * vx[b] + vy[b] * vy[b])
+                    h[j, b] = d - rr
+                    dv0[j, b] = vx[b] / d if d > 0.0 else 0.0
+                    dv1[j, b] = vy[b] / d if d > 0.0 else 0.0
         if j1 - j0 == 1:
-            rho = h[j0]
-            s[j0] = 1.0
+            for b in range(L):
+                rho[b] = h[j0, b]
+                s[j0, b] = 1.0
         else:
-            tot = 0.0
+            # smooth min, shifted by the exact min (vx holds it; a NaN h is never taken)
+            for b in range(L):
+                vx[b] = np.inf
+                vy[b] = 0.0
             for j in range(j0, j1):
-                e = math.exp(-(h[j] - hmin))
-                s[j] = e
-                tot += e
-            rho = hmin - math.log(tot)
+                for b in range(L):
+                    if h[j, b] < vx[b]:
+                        vx[b] = h[j, b]
             for j in range(j0, j1):
-                s[j] = s[j] / tot
-        xi = (rho_max[i] - rho) / (rho_max[i] - gamma[t, i])
-        eps = transform_S(xi, tparams[i, 0], tparams[i, 1], tparams[i, 2], tparams[i, 3],
-                          tparams[i, 4])
-        c = mix[i] * eps
-        if c == 0.0:
-            continue
+                for b in range(L):
+                    ex = math.exp(-(h[j, b] - vx[b]))
+                    s[j, b] = ex
+                    vy[b] += ex
+            for b in range(L):
+                rho[b] = vx[b] - math.log(vy[b])
+            for j in range(j0, j1):
+                for b in range(L):
+                    s[j, b] = s[j, b] / vy[b]
+        top = rho_max[i]
+        den = top - gamma[t, i]
+        beta, xi_c, m, alpha, kappa = (tparams[i, 0], tparams[i, 1], tparams[i, 2],
+                                       tparams[i, 3], tparams[i, 4])
+        w_i = mix[i]
+        for b in range(L):
+            c[b] = w_i * transform_S((top - rho[b]) / den, beta, xi_c, m, alpha, kappa)
         for j in range(j0, j1):
-            cj = c * s[j]
             for r in range(r_lo, r_hi):
                 w = W[j, r]
                 if w != 0.0:
-                    out[2 * r] += cj * w * dv[j, 0]
-                    out[2 * r + 1] += cj * w * dv[j, 1]
+                    for b in range(L):
+                        # a subtask with eps = 0 adds nothing (0 * a non-finite gradient
+                        # would be NaN); + 0.0 leaves out as it is, as out is never -0.0
+                        cjw = c[b] * s[j, b] * w
+                        on = c[b] != 0.0
+                        out[2 * r, b] += cjw * dv0[j, b] if on else 0.0
+                        out[2 * r + 1, b] += cjw * dv1[j, b] if on else 0.0
 
 
-@kernel
-def lin_row(x, K, r_lo, r_hi, out):
-    """LIN command ``-K x`` for robots ``[r_lo, r_hi)``."""
-    n = x.shape[0]
+@kernel(error_model="numpy")
+def lin_cols(X, K, r_lo, r_hi, out):
+    """LIN command ``-K x`` for robots ``[r_lo, r_hi)`` of the columns of ``X (n, L)``."""
+    n, L = X.shape
     for e in range(2 * r_lo, 2 * r_hi):
-        acc = 0.0
+        for b in range(L):
+            out[e, b] = 0.0
         for j in range(n):
-            acc += K[e, j] * x[j]
-        out[e] = -acc
+            kj = K[e, j]
+            for b in range(L):
+                out[e, b] += kj * X[j, b]
+        for b in range(L):
+            out[e, b] = -out[e, b]
 
 
-@kernel
-def saturate_add_row(u_hat, kff, umax, r_lo, r_hi, out):
-    """``out_r = proj_{||.|| <= umax_r}(u_hat_r + kff_r)`` for robots ``[r_lo, r_hi)``."""
+@kernel(error_model="numpy")
+def saturate_add_cols(u_hat, kff, umax, r_lo, r_hi, out):
+    """``out_r = proj_{||.|| <= umax_r}(u_hat_r + kff_r)`` for robots ``[r_lo, r_hi)``.
+
+    All arrays ``(n, L)``, one column per state.
+    """
+    L = u_hat.shape[1]
     for r in range(r_lo, r_hi):
-        ux = u_hat[2 * r] + kff[2 * r]
-        uy = u_hat[2 * r + 1] + kff[2 * r + 1]
-        nrm = math.sqrt(ux * ux + uy * uy)
-        if nrm > umax[r]:
-            f = umax[r] / nrm
-            ux = ux * f
-            uy = uy * f
-        out[2 * r] = ux
-        out[2 * r + 1] = uy
+        um = umax[r]
+        for b in range(L):
+            ux = u_hat[2 * r, b] + kff[2 * r, b]
+            uy = u_hat[2 * r + 1, b] + kff[2 * r + 1, b]
+            nrm = np.sqrt(ux * ux + uy * uy)
+            f = um / nrm if nrm > um else 1.0
+            out[2 * r, b] = ux * f if nrm > um else ux
+            out[2 * r + 1, b] = uy * f if nrm > um else uy

@@ -63,18 +63,30 @@ def drift_matrix(n_robots: int, coupling: float, graph) -> np.ndarray:
     return -coupling * np.kron(laplacian(n_robots, graph), np.eye(2))
 
 
-@kernel
-def euler_row(x, u, w, dt, F, has_drift, out):
-    """One Euler step of one rollout: ``out = x + dt (F x + u + w)``; ``w`` may be empty."""
-    n = x.shape[0]
-    has_noise = w.shape[0] == n
+@kernel(error_model="numpy")
+def euler_cols(X, U, Wn, dt, F, has_drift, has_noise, out):
+    """One Euler step of ``L`` states held as columns: ``out = X + dt (F X + U + Wn)``.
+
+    All arrays ``(n, L)``; ``Wn`` is read only ``if has_noise``. ``out`` must not be ``X``.
+    Each column gets the arithmetic of one state alone: the drift is summed over ``j`` in
+    order from 0, then the input and the noise are added.
+    """
+    n, L = X.shape
     for e in range(n):
-        v = u[e]
         if has_drift:
-            acc = 0.0
+            for b in range(L):
+                out[e, b] = 0.0
             for j in range(n):
-                acc += F[e, j] * x[j]
-            v = acc + v
+                f = F[e, j]
+                for b in range(L):
+                    out[e, b] += f * X[j, b]
+            for b in range(L):
+                out[e, b] = out[e, b] + U[e, b]
+        else:
+            for b in range(L):
+                out[e, b] = U[e, b]
         if has_noise:
-            v = v + w[e]
-        out[e] = x[e] + dt * v
+            for b in range(L):
+                out[e, b] = out[e, b] + Wn[e, b]
+        for b in range(L):
+            out[e, b] = X[e, b] + dt * out[e, b]

@@ -468,9 +468,8 @@ class LearnerMachine:
         self.deployed += 1
         index = tr.K + 1 + self.deployed
         if self.robots_mode:
-            batch = Batch(index=index, theta=None, kff=None, n_samples=1, lam=0.0, rows=1)
+            batch = Batch(index=index, theta=None, n_samples=1, lam=0.0, rows=1)
         else:
             theta = tr.pi2.theta[None].copy()
-            batch = Batch(index=index, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=1,
-                          lam=0.0)
+            batch = Batch(index=index, theta=theta, n_samples=1, lam=0.0)
         self._begin(batch)

@@ -6,8 +6,10 @@ steps give ``T + 1`` samples) and inputs ``u`` of shape ``(B, T, m)``:
 .. math:: u_t = \\mathrm{sat}(\\hat u(x_t, t) + k_t), \\qquad
           x_{t+1} = x_t + \\Delta t\\,(f(x_t) + u_t + w_t)
 
-Three entry points share one set of per-rollout ``numba`` kernels, so that every execution
-path applies the same functions in the same order and gives the same bits (docs/decisions.md §14):
+Three entry points share one set of ``numba`` kernels, which hold states as columns
+``(n, L)`` (so the loops over rollouts are innermost and vectorise) and never mix columns, so
+that every execution path applies the same functions in the same order to each state and gives
+the same bits however the rollouts are grouped (docs/decisions.md §14):
 
 * ``Model.rollout``: all ``B`` rollouts and ``T`` steps fused in one parallel kernel (the
   one-process runner);
@@ -21,76 +23,116 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import numba
 from numba import prange
 
-from .control_laws import LAW_LIN, LAW_PPC, lin_row, ppc_row, saturate_add_row
-from .dynamics import euler_row
+from .control_laws import LAW_LIN, LAW_PPC, lin_cols, ppc_cols, saturate_add_cols
+from .dynamics import euler_cols
 from .errors import ShapeError
 from .jit import kernel
 from .stl import FlatPredicates
 
 
-@kernel
-def _command_row(x, t, kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
-                 tparams, mix, umax, r_lo, r_hi, h, s, dv, u_hat, out):
+@kernel(error_model="numpy")
+def _command_cols(X, t, Kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams,
+                  mix, umax, r_lo, r_hi, work, vec, U_hat, out):
+    """Saturated command of robots ``[r_lo, r_hi)`` for the states ``X (n, L)`` at step ``t``.
+
+    ``work (4, P, L)`` and ``vec (4, L)`` are the PPC law's scratch; ``Kff`` is the feedforward
+    ``k_t`` as columns; writes rows ``2r, 2r+1`` of ``out (n, L)``.
+    """
     if law == LAW_PPC:
-        ppc_row(x, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
-                r_lo, r_hi, h, s, dv, u_hat)
+        ppc_cols(X, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
+                 r_lo, r_hi, work[0], work[1], work[2], work[3], vec[0], vec[1], vec[2],
+                 vec[3], U_hat)
     elif law == LAW_LIN:
-        lin_row(x, K, r_lo, r_hi, u_hat)
+        lin_cols(X, K, r_lo, r_hi, U_hat)
     else:
         for e in range(2 * r_lo, 2 * r_hi):
-            u_hat[e] = 0.0
-    saturate_add_row(u_hat, kff, umax, r_lo, r_hi, out)
+            for b in range(X.shape[1]):
+                U_hat[e, b] = 0.0
+    saturate_add_cols(U_hat, Kff, umax, r_lo, r_hi, out)
 
 
-@kernel(parallel=True)
-def _rollout_kernel(x0, kff, noise, dt, F, has_drift, law, K, kind, W, C, Rr, A, sub_start,
-                    gamma, rho_max, tparams, mix, umax, xs, us):
+def _chunks(B: int) -> int:
+    """How many blocks of rollouts a batch is cut into: one per thread, of <= 128 rollouts.
+
+    Any cut gives the same bits (columns never mix); this one keeps every thread busy and a
+    block's scratch in the first-level cache.
+    """
+    return max(1, min(B, numba.get_num_threads()), (B + 127) // 128)
+
+
+@kernel(parallel=True, error_model="numpy")
+def _rollout_kernel(x0, kff, cumulative, noise, nc, dt, F, has_drift, law, K, kind, W, C, Rr,
+                    A, sub_start, gamma, rho_max, tparams, mix, umax, xs, us):
     B, T, n = kff.shape
     P = kind.shape[0]
     nR = W.shape[1]
     has_noise = noise.shape[0] == B
-    empty = np.empty(0)
-    for b in prange(B):
-        h = np.empty(P)
-        s = np.empty(P)
-        dv = np.empty((P, 2))
-        u_hat = np.empty(n)
-        for e in range(n):
-            xs[b, 0, e] = x0[e]
+    for ci in prange(nc):
+        b0 = ci * B // nc
+        L = (ci + 1) * B // nc - b0
+        X = np.empty((n, L))
+        Xn = np.empty((n, L))
+        Kc = np.zeros((n, L))
+        Wc = np.zeros((n, L))
+        U_hat = np.empty((n, L))
+        Uc = np.empty((n, L))
+        work = np.empty((4, P, L))
+        vec = np.empty((4, L))
+        for b in range(L):
+            for e in range(n):
+                X[e, b] = x0[e]
+                xs[b0 + b, 0, e] = x0[e]
         for t in range(T):
-            _command_row(xs[b, t], t, kff[b, t], law, K, kind, W, C, Rr, A, sub_start, gamma,
-                         rho_max, tparams, mix, umax, 0, nR, h, s, dv, u_hat, us[b, t])
-            w = noise[b, t] if has_noise else empty
-            euler_row(xs[b, t], us[b, t], w, dt, F, has_drift, xs[b, t + 1])
+            for b in range(L):
+                for e in range(n):
+                    # ``cumulative``: kff holds theta and k_t = k_(t-1) + theta_t is summed
+                    # here, in the order of np.cumsum
+                    if cumulative:
+                        Kc[e, b] = Kc[e, b] + kff[b0 + b, t, e]
+                    else:
+                        Kc[e, b] = kff[b0 + b, t, e]
+                    if has_noise:
+                        Wc[e, b] = noise[b0 + b, t, e]
+            _command_cols(X, t, Kc, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
+                          tparams, mix, umax, 0, nR, work, vec, U_hat, Uc)
+            euler_cols(X, Uc, Wc, dt, F, has_drift, has_noise, Xn)
+            for b in range(L):
+                for e in range(n):
+                    us[b0 + b, t, e] = Uc[e, b]
+                    xs[b0 + b, t + 1, e] = Xn[e, b]
+            X, Xn = Xn, X
 
 
-@kernel
+@kernel(error_model="numpy")
 def _commands_kernel(x, t, kff, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
                      tparams, mix, umax, r_lo, r_hi, out):
     B, n = x.shape
     P = kind.shape[0]
-    h = np.empty(P)
-    s = np.empty(P)
-    dv = np.empty((P, 2))
-    u_hat = np.empty(n)
-    full = np.empty(n)
+    X = np.ascontiguousarray(x.T)
+    Kc = np.ascontiguousarray(kff.T)
+    U_hat = np.empty((n, B))
+    Uc = np.empty((n, B))
+    _command_cols(X, t, Kc, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams,
+                  mix, umax, r_lo, r_hi, np.empty((4, P, B)), np.empty((4, B)), U_hat, Uc)
     for b in range(B):
-        _command_row(x[b], t, kff[b], law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
-                     tparams, mix, umax, r_lo, r_hi, h, s, dv, u_hat, full)
         for e in range(2 * r_lo, 2 * r_hi):
-            out[b, e - 2 * r_lo] = full[e]
+            out[b, e - 2 * r_lo] = Uc[e, b]
 
 
-@kernel
+@kernel(error_model="numpy")
 def _integrate_kernel(x, u, noise, dt, F, has_drift, out):
-    B = x.shape[0]
+    B, n = x.shape
     has_noise = noise.shape[0] == B
-    empty = np.empty(0)
+    Wc = np.ascontiguousarray(noise.T) if has_noise else np.empty((n, B))
+    Xn = np.empty((n, B))
+    euler_cols(np.ascontiguousarray(x.T), np.ascontiguousarray(u.T), Wc, dt, F, has_drift,
+               has_noise, Xn)
     for b in range(B):
-        w = noise[b] if has_noise else empty
-        euler_row(x[b], u[b], w, dt, F, has_drift, out[b])
+        for e in range(n):
+            out[b, e] = Xn[e, b]
 
 
 @dataclass(frozen=True, eq=False)
@@ -126,13 +168,16 @@ class Model:
         return (law, K, *self.pred.arrays, self.gamma, self.rho_max, self.tparams, self.mix,
                 self.umax)
 
-    def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0):
+    def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0,
+                *, cumulative: bool = False):
         """Simulate ``B`` rollouts.
 
         Parameters
         ----------
         kff : (B, T, n) array
-            Feedforward ``k_t`` of each rollout.
+            Feedforward ``k_t`` of each rollout; with ``cumulative``, its increments ``theta_t``
+            (``k_t = sum_{t' <= t} theta_t'`` is then summed inside the kernel, with the bits of
+            ``np.cumsum(theta, axis=1)``, and no ``(B, T, n)`` feedforward is ever built).
         noise : (B, T, n) array or None
             Velocity noise ``w_t`` (already scaled), or None for none.
         law : int
@@ -155,7 +200,8 @@ class Model:
                 raise ShapeError(f"noise must have shape {kff.shape}, got {noise.shape}")
         xs = np.empty((B, self.T + 1, self.n))
         us = np.empty((B, self.T, self.n))
-        _rollout_kernel(self.x0, kff, noise, self.dt, self.F, self.has_drift,
+        _rollout_kernel(self.x0, kff, bool(cumulative), noise, _chunks(B), self.dt, self.F,
+                        self.has_drift,
                         *self._law_args(law, gain), xs, us)
         return xs, us
 

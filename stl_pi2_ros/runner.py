@@ -35,6 +35,7 @@ from __future__ import annotations
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -136,7 +137,6 @@ class Batch:
     index : int
         1..K for training iterations, K + 1 for the final evaluation.
     theta : (B, T, m) array
-    kff : (B, T, m) array, ``cumsum(theta)`` along time
     n_samples : int
         Rows ``0..n_samples-1`` are samples (noisy); the last row is the mean (noise-free).
     lam : float
@@ -145,7 +145,6 @@ class Batch:
 
     index: int
     theta: np.ndarray | None
-    kff: np.ndarray | None
     n_samples: int
     lam: float
     #: number of rollouts when ``theta`` is None (``learning: robots``: the robots hold it)
@@ -154,6 +153,15 @@ class Batch:
     @property
     def size(self) -> int:
         return self.theta.shape[0] if self.theta is not None else self.rows
+
+    @cached_property
+    def kff(self) -> np.ndarray | None:
+        """Feedforward ``cumsum(theta)`` along time, ``(B, T, m)``; built on first use only.
+
+        The one-process rollout sums it itself (``Model.rollout(..., cumulative=True)``); the
+        central graph's learner sends it to the controllers.
+        """
+        return None if self.theta is None else np.cumsum(self.theta, axis=1)
 
 
 def rows_noise(scenario: Scenario, seed: int, index: int, n_samples: int, lo: int,
@@ -296,10 +304,10 @@ class Trainer:
         N = self.config.samples if k <= self.K else 0
         lam = self.pi2.lam if k <= self.K else 0.0
         if self.remote:
-            return Batch(index=k, theta=None, kff=None, n_samples=N, lam=lam, rows=N + 1)
+            return Batch(index=k, theta=None, n_samples=N, lam=lam, rows=N + 1)
         mean = self.pi2.theta[None]
         theta = np.concatenate([self.pi2.ask(), mean]) if N else mean.copy()
-        return Batch(index=k, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=N, lam=lam)
+        return Batch(index=k, theta=theta, n_samples=N, lam=lam)
 
     def score(self, x: np.ndarray, u: np.ndarray) -> Scores:
         """Cost and robustness of every rollout of ``x (B, T+1, n)``, ``u (B, T, m)``."""
@@ -403,8 +411,8 @@ def run(trainer: Trainer, callback=None) -> TrainResult:
         while not trainer.done:
             batch = trainer.ask()
             s = trainer.scenario                 # funnel_adapt may swap it between batches
-            x, u = s.model.rollout(batch.kff, batch_noise(s, trainer.seed, batch),
-                                   trainer.law.code, trainer.law.gain)
+            x, u = s.model.rollout(batch.theta, batch_noise(s, trainer.seed, batch),
+                                   trainer.law.code, trainer.law.gain, cumulative=True)
             entry = trainer.tell(batch, x, u)
             if callback is not None:
                 callback(trainer, batch, x, u, entry)

@@ -515,6 +515,27 @@ def predicate_v(x, j, W, C):
     return vx, vy
 
 
+@kernel(inline="always", error_model="numpy")
+def predicate_v_cols(X, j, W, C, vx, vy):
+    """``v_j`` of ``L`` states held as columns, ``X (n, L)``, into ``vx, vy (L,)``.
+
+    The arithmetic of ``predicate_v`` (start at ``-c``, add ``w_r p_r`` robot by robot), with
+    the rollouts innermost so that the loops vectorise.
+    """
+    L = X.shape[1]
+    cx = -C[j, 0]
+    cy = -C[j, 1]
+    for b in range(L):
+        vx[b] = cx
+        vy[b] = cy
+    for r in range(W.shape[1]):
+        w = W[j, r]
+        if w != 0.0:
+            for b in range(L):
+                vx[b] += w * X[2 * r, b]
+                vy[b] += w * X[2 * r + 1, b]
+
+
 @kernel
 def predicate_value(x, j, kind, W, C, Rr, A):
     """``h_j(x)`` of one state ``x (n,)``, the same arithmetic as the PPC kernel."""

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stl_pi2_ros.dynamics import drift_matrix, euler_row, laplacian
+from stl_pi2_ros.dynamics import drift_matrix, euler_cols, laplacian
 from stl_pi2_ros.errors import ConfigError
 
 
@@ -30,8 +30,13 @@ def test_drift_is_minus_c_L_kron_I2_and_euler_step():
     np.testing.assert_allclose((F @ x)[:2], -0.1 * (2 * x[:2] - x[2:4] - x[4:]))
     u = np.linspace(-1, 1, 6)
     w = np.full(6, 0.5)
-    out = np.empty(6)
-    euler_row(x, u, w, 0.01, F, True, out)
-    np.testing.assert_allclose(out, x + 0.01 * (F @ x + u + w), rtol=0, atol=1e-15)
-    euler_row(x, u, np.empty(0), 0.01, F, False, out)          # no drift, no noise
-    np.testing.assert_allclose(out, x + 0.01 * u, rtol=0, atol=1e-15)
+    # states as columns: two copies of the same state, the second with u and w reversed
+    X = np.stack([x, x], axis=1)
+    U = np.stack([u, u[::-1]], axis=1)
+    Wn = np.stack([w, -w], axis=1)
+    out = np.empty((6, 2))
+    euler_cols(X, U, Wn, 0.01, F, True, True, out)
+    np.testing.assert_allclose(out[:, 0], x + 0.01 * (F @ x + u + w), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(out[:, 1], x + 0.01 * (F @ x + u[::-1] - w), rtol=0, atol=1e-15)
+    euler_cols(X, U, np.empty((0, 0)), 0.01, F, False, False, out)   # no drift, no noise
+    np.testing.assert_allclose(out[:, 0], x + 0.01 * u, rtol=0, atol=1e-15)

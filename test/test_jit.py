@@ -13,18 +13,20 @@ from stl_pi2_ros import control_laws, dynamics, jit, rollout, stl
 
 PKG = Path(stl_pi2_ros.__file__).resolve().parent
 
-# one PPC command through control_laws.ppc_row, which inlines stl.predicate_v: a linear
+# one PPC command through control_laws.ppc_cols, which inlines stl.predicate_v_cols: a linear
 # predicate h = v_x - 0 at x = 0 gives xi = (1 - h) / 2 = 0.5 and u_x = S(xi) = xi
 PROBE = """
 import numpy as np
 from stl_pi2_ros import control_laws as cl, jit
-out = np.zeros(2)
-cl.ppc_row(np.zeros(2), 0, np.array([2]), np.ones((1, 1)), np.zeros((1, 2)), np.zeros(1),
-           np.array([[1.0, 0.0]]), np.array([0, 1]), np.array([[-1.0]]), np.ones(1),
-           np.array([[1.0, 1.0, 0.0, 0.0, 1.0]]), np.ones(1), 0, 1, np.empty(1), np.empty(1),
-           np.empty((1, 2)), out)
-hits = sum(cl.ppc_row.stats.cache_hits.values())
-print(out[0], hits, jit.CACHE_DIR)
+out = np.zeros((2, 1))
+w = np.empty((1, 1))
+v = np.empty(1)
+cl.ppc_cols(np.zeros((2, 1)), 0, np.array([2]), np.ones((1, 1)), np.zeros((1, 2)), np.zeros(1),
+            np.array([[1.0, 0.0]]), np.array([0, 1]), np.array([[-1.0]]), np.ones(1),
+            np.array([[1.0, 1.0, 0.0, 0.0, 1.0]]), np.ones(1), 0, 1, w, w.copy(), w.copy(),
+            w.copy(), v, v.copy(), v.copy(), v.copy(), out)
+hits = sum(cl.ppc_cols.stats.cache_hits.values())
+print(out[0, 0], hits, jit.CACHE_DIR)
 """
 
 
@@ -62,7 +64,7 @@ def _probe(root: Path):
 
 @pytest.mark.slow
 def test_editing_an_inlined_helper_recompiles_its_callers(tmp_path):
-    """Compile, edit ``stl.predicate_v`` (inlined into ``control_laws.ppc_row``), run again."""
+    """Compile, edit ``stl.predicate_v_cols`` (inlined into ``control_laws.ppc_cols``), run again."""
     shutil.copytree(PKG, tmp_path / "stl_pi2_ros", ignore=shutil.ignore_patterns("__pycache__"))
     value, hits, cache1 = _probe(tmp_path)
     assert (value, hits) == (0.5, 0)
@@ -70,8 +72,8 @@ def test_editing_an_inlined_helper_recompiles_its_callers(tmp_path):
     assert _probe(tmp_path) == (0.5, 1, cache1)               # the cache is used
     stl_py = tmp_path / "stl_pi2_ros" / "stl.py"
     text = stl_py.read_text()
-    assert text.count("vx = -C[j, 0]") == 1
-    stl_py.write_text(text.replace("vx = -C[j, 0]", "vx = 0.5 - C[j, 0]"))
+    assert text.count("cx = -C[j, 0]") == 1
+    stl_py.write_text(text.replace("cx = -C[j, 0]", "cx = 0.5 - C[j, 0]"))
     value, hits, cache2 = _probe(tmp_path)                    # h = 0.5: xi = 0.25
     assert (value, hits) == (0.25, 0) and cache2 != cache1
     assert not cache1.exists()                                # the stale cache is gone

@@ -245,8 +245,8 @@ def test_lockstep_through_the_protocol_equals_the_rollout(config_dir, name):
     m, T, n, R = s.model, s.T, s.n, s.R
     rng = np.random.default_rng(1)
     B = 4
-    kff = np.cumsum(rng.normal(0, 0.02, (B, T, n)), axis=1)
-    batch = Batch(index=2, theta=np.empty((B, 0, 0)), kff=kff, n_samples=B - 1, lam=1.0)
+    batch = Batch(index=2, theta=rng.normal(0, 0.02, (B, T, n)), n_samples=B - 1, lam=1.0)
+    kff = batch.kff
     noise = batch_noise(s, 5, batch)
     ref_x, ref_u = m.rollout(kff, noise, LAW_PPC, 1.0)
 

@@ -48,6 +48,57 @@ def test_stepwise_entry_points_reproduce_the_fused_rollout_bitwise(consensus):
     np.testing.assert_array_equal(x, x_fused)
 
 
+def test_cumulative_feedforward_equals_cumsum_bitwise(consensus):
+    """The kernel's running sum of theta is np.cumsum's, so no (B, T, n) feedforward is needed."""
+    rng = np.random.default_rng(11)
+    theta = rng.normal(scale=0.01, size=(3, consensus.T, consensus.m))
+    noise = rng.normal(scale=0.2, size=theta.shape)
+    x1, u1 = consensus.model.rollout(np.cumsum(theta, axis=1), noise, LAW_PPC)
+    x2, u2 = consensus.model.rollout(theta, noise, LAW_PPC, cumulative=True)
+    np.testing.assert_array_equal(x1, x2)
+    np.testing.assert_array_equal(u1, u2)
+
+
+@pytest.mark.parametrize("threads", [1, 2])
+def test_any_cut_of_the_batch_into_blocks_gives_the_same_bits(consensus, threads, monkeypatch):
+    """Columns never mix: blocks of 1, 7 or all rollouts (vector lanes or not) agree exactly."""
+    import numba
+
+    from stl_pi2_ros import rollout as ro
+
+    rng = np.random.default_rng(12)
+    kff = np.cumsum(rng.normal(scale=0.05, size=(13, consensus.T, consensus.m)), axis=1)
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        runs = []
+        for blocks in (1, 2, 13):
+            monkeypatch.setattr(ro, "_chunks", lambda B, k=blocks: k)
+            runs.append(consensus.model.rollout(kff, None, LAW_PPC))
+    finally:
+        numba.set_num_threads(before)
+    for x, u in runs[1:]:
+        np.testing.assert_array_equal(x, runs[0][0])
+        np.testing.assert_array_equal(u, runs[0][1])
+
+
+def test_non_finite_states_follow_the_scalar_rules(consensus):
+    """NaN and inf in the state: the vectorised law keeps the per-state semantics (a subtask
+    with eps = 0 adds nothing even where its gradient is NaN; NaN stays NaN)."""
+    m = consensus.model
+    x = np.tile(consensus.x0, (4, 1))
+    x[1, 0] = np.nan
+    x[2, 0] = np.inf
+    x[3, 2:4] = 1e308
+    u = m.commands(x, 5, np.zeros_like(x), LAW_PPC)
+    for b in range(4):
+        one = m.commands(x[b:b + 1], 5, np.zeros((1, m.n)), LAW_PPC)
+        np.testing.assert_array_equal(u[b:b + 1], one)
+    ref = reference.saturate(reference.ppc_law(consensus, x[0], 5), consensus.input_bound)
+    np.testing.assert_allclose(u[0], ref, rtol=0, atol=1e-12)
+    assert np.isnan(u[1, :2]).all()
+
+
 def test_batch_rows_are_independent(consensus):
     rng = np.random.default_rng(7)
     kff = np.cumsum(rng.normal(scale=0.01, size=(4, consensus.T, consensus.m)), axis=1)
