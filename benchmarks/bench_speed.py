@@ -10,11 +10,14 @@ import argparse
 import time
 from pathlib import Path
 
+import numba
 import numpy as np
 
 from stl_pi2_ros import load_scenario, train
 from stl_pi2_ros.control_laws import LAW_PPC
 from stl_pi2_ros.dynamics import drift_matrix
+
+import opcount
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -62,8 +65,12 @@ def main():
 
     t_train = best(lambda: train(s, seed=0), args.repeat)
     rng = np.random.default_rng(0)
-    kff = np.cumsum(rng.normal(scale=0.01, size=(101, s.T, s.m)), axis=1)
-    t_roll = best(lambda: s.model.rollout(kff, None, LAW_PPC), max(args.repeat, 5))
+    theta = rng.normal(scale=0.01, size=(101, s.T, s.m))
+    kff = np.cumsum(theta, axis=1)
+    # as in training: the kernel sums theta into the feedforward itself
+    t_roll = best(lambda: s.model.rollout(theta, None, LAW_PPC, cumulative=True),
+                  max(args.repeat, 5))
+    x_roll, _ = s.model.rollout(kff, None, LAW_PPC)
     x, u = s.model.rollout(kff[:100], None, LAW_PPC)
     t_rob = best(lambda: s.task.robustness(x), max(args.repeat, 5))
     t_rob_cost = best(lambda: s.cost(x, u), max(args.repeat, 5))
@@ -76,6 +83,15 @@ def main():
     print(f"training run, K=50 x (N+1)=101 rollouts:     {t_train:8.2f} s   (best of {args.repeat})")
     print(f"one batch of 101 rollouts x 1000 steps:      {1e3 * t_roll:8.1f} ms")
     print(f"rollout throughput:                          {101 * s.T / t_roll / 1e6:8.2f} M rollout-steps/s")
+    ops = opcount.counts(s)
+    taken = opcount.expm1_share(s, x_roll)
+    cores = numba.get_num_threads()
+    bound = opcount.bound_ns(ops, opcount.unit_costs(), taken)
+    print(f"arithmetic per rollout step:                 {ops['flops']:.0f} flops, {ops['div']:.0f} div, "
+          f"{ops['sqrt']:.0f} sqrt, {ops['expm1']:.0f} expm1 ({taken:.1f} taken)")
+    print(f"  its bound on this machine:                 {bound:8.1f} ns per step on one core; a batch "
+          f">= {101 * s.T * bound / cores / 1e6:.2f} ms on {cores} cores; measured "
+          f"{t_roll * 1e9 * cores / (101 * s.T * bound):.1f}x that")
     print(f"robustness of 100 traces x 1001 samples:     {1e3 * t_rob:8.2f} ms"
           f"  ({100 / t_rob:,.0f} traces/s)")
     print(f"robustness + cost of the same 100 traces:    {1e3 * t_rob_cost:8.2f} ms")
