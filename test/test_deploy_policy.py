@@ -160,7 +160,8 @@ def test_unicycle_command_against_the_numpy_reference(ux, uy, yaw, l, v_max, w_m
     assert abs(v) <= v_max * (1 + 1e-12) and abs(w) <= w_max * (1 + 1e-12)
     # one common factor s in (0, 1]: the point moves in the commanded direction, s u
     i = int(np.argmax(np.abs(ref)))
-    scale = 1.0 if ref[i] == 0 else float((v, w)[i] / ref[i])
+    # (a command within rounding of zero is not limited: its ratio to the reference is noise)
+    scale = 1.0 if abs(ref[i]) < 1e-9 else float((v, w)[i] / ref[i])
     # the reference is numpy's solve, so the ratio carries its rounding (cond(J) eps, up to
     # ~1e-11 for a short look-ahead); 1e-9 is the tolerance of the comparisons below
     assert 0 < scale <= 1 + 1e-9
