@@ -8,30 +8,50 @@ from stl_pi2_ros.adapt import dual_lam
 from stl_pi2_ros.costtogo import step_objective
 from stl_pi2_ros.pi2 import weights
 
-# Recorded with the code before the extensions (commit 5db28d9): seed 1, a short run. An
-# intended change of the arithmetic elsewhere (e.g. a faster update) may move these last bits;
-# then re-record them, and check that the change was meant to do so. navigation_noisy was
-# re-recorded when every rollout got its own noise stream (issue 7: the result must not depend
-# on how the rows are split across simulators), which changes every noisy draw.
-BEFORE = {
-    "consensus": ({"iterations": 3, "samples": 8},
-                  "0x1.20705e2f7a936p+3", "-0x1.a0b70693f821bp-1", "0x1.286fc069558b7p+0"),
-    "navigation": ({"iterations": 3, "samples": 10},
-                   "0x1.3333333333334p+2", "0x1.bc3567a1b6ac0p-5", "0x1.237c7301f048ep+0"),
-    "navigation_noisy": ({"iterations": 3, "samples": 10, "cov_structure": "per_robot"},
-                         "0x1.399999999999ap+2", "-0x1.35f9f8bc7eb58p-3", "0x1.d6d74edc74a03p-1"),
+from stl_pi2_ros.pi2 import penalty
+from stl_pi2_ros.runner import Batch, batch_noise, make_pi2, single_threaded_blas
+
+# Short runs of each scenario (seed 1). The bits of a training depend on the machine (OpenBLAS
+# and numpy pick kernels by CPU), so the reference is computed here, not recorded: Algorithm 1
+# written plainly with the package's pieces (sampler, rollout, robustness, cost, weights,
+# update), none of the ideas beyond the paper.
+RUNS = {
+    "consensus": {"iterations": 3, "samples": 8},
+    "navigation": {"iterations": 3, "samples": 10},
+    "navigation_noisy": {"iterations": 3, "samples": 10, "cov_structure": "per_robot"},
 }
 
 
-@pytest.mark.parametrize("name", sorted(BEFORE))
+def plain_training(s, seed, **kw):
+    """``(cost, robustness, theta)`` of the final mean, by the plain loop of Algorithm 1."""
+    config = s.pi2.with_overrides(**kw)
+    pi2 = make_pi2(s, config, seed)
+    law = s.base_law
+    with single_threaded_blas():
+        for k in range(1, config.iterations + 2):
+            N = config.samples if k <= config.iterations else 0
+            lam = pi2.lam if N else 0.0
+            mean = pi2.theta[None]
+            theta = np.concatenate([pi2.ask(), mean]) if N else mean.copy()
+            batch = Batch(index=k, theta=theta, n_samples=N, lam=lam)
+            x, u = s.model.rollout(np.cumsum(theta, axis=1), batch_noise(s, seed, batch),
+                                   law.code, law.gain)
+            C, rho = s.cost(x, u), s.task.robustness(x)
+            if N:
+                pi2.tell(theta[:N], C[:N] + penalty(rho[:N], s.rho_min, lam))
+    return float(C[-1]), float(rho[-1]), pi2.theta
+
+
+@pytest.mark.parametrize("name", sorted(RUNS))
 def test_the_defaults_leave_training_unchanged(name, request):
     s = request.getfixturevalue(name)
-    kw, cost, rho, theta_sq = BEFORE[name]
+    kw = RUNS[name]
+    cost, rho, theta = plain_training(s, 1, **kw)
     # settings of switched-off ideas must not matter either
     for extra in ({}, {"ess_target": 0.7, "lam_step": 3.0, "funnel_step": 0.5, "lam_max": 1e3}):
         r = train(s, seed=1, **kw, **extra)
-        assert (r.final["cost"].hex(), r.final["robustness"].hex(),
-                float(np.sum(r.theta ** 2)).hex()) == (cost, rho, theta_sq)
+        assert (r.final["cost"], r.final["robustness"]) == (cost, rho)
+        np.testing.assert_array_equal(r.theta, theta)
         assert not {"h", "funnel_shift"} & set(r.history[-1])
 
 
