@@ -18,6 +18,10 @@ Where the directory lives (``CACHE_DIR``):
 Threads: the parallel kernels (``parallel=True``, ``prange``) run on ``numba``'s thread pool
 and honour ``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``
 (``experiments.sweep.one_thread`` puts them and BLAS on one thread per parallel job).
+
+``fma(a, b, c)``: ``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``), for kernels that must
+give the bits of a BLAS call, whose kernels accumulate with fused multiply-adds on FMA
+hardware (``pi2``). numba itself never fuses ``a * b + c``.
 """
 
 from __future__ import annotations
@@ -29,7 +33,10 @@ import shutil
 from pathlib import Path
 
 import numba
+from llvmlite import ir
+from numba.core import cgutils, types
 from numba.core import config as _numba_config
+from numba.core.extending import intrinsic
 
 PACKAGE_DIR = Path(__file__).resolve().parent
 
@@ -98,3 +105,20 @@ def kernel(fn=None, **options):
             return numba.njit(cache=True, **options)(f)
 
     return wrap if fn is None else wrap(fn)
+
+
+@intrinsic
+def fma(typingctx, a, b, c):
+    """``a * b + c`` with one rounding, in compiled code (float64 arguments)."""
+    if not all(x == types.float64 for x in (a, b, c)):
+        return None
+    sig = types.float64(types.float64, types.float64, types.float64)
+
+    def codegen(context, builder, signature, args):
+        double = ir.DoubleType()
+        fn = cgutils.get_or_insert_function(builder.module,
+                                            ir.FunctionType(double, [double] * 3),
+                                            "llvm.fma.f64")
+        return builder.call(fn, args)
+
+    return sig, codegen

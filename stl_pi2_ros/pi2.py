@@ -62,8 +62,10 @@ import warnings
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+from numba import prange
 
-from .errors import ConfigError
+from .errors import ConfigError, ShapeError
+from .jit import fma, kernel
 
 
 @dataclass(frozen=True)
@@ -223,12 +225,69 @@ def weights(J, h: float = 10.0, elite: float = 80.0) -> np.ndarray:
     return w / w.sum()
 
 
+def weighted_mean(samples: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """``theta_t = sum_i w_i tilde theta_{t,i}`` (``w (N,)``) or ``sum_i w_{i,t} ...`` (``(N, T)``).
+
+    One numpy call (BLAS for ``w (N,)``: its summation order, so the last bits, depends on the
+    memory layout of ``samples``), shared by ``update`` and ``update_reference``.
+    """
+    if w.ndim == 2:
+        return np.einsum("nt,ntm->tm", w, samples)
+    return np.tensordot(w, samples, axes=1)
+
+
+def update_reference(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None,
+                     cov_min: np.ndarray):
+    """``update`` in plain numpy: the slow, obvious version the kernel is tested against."""
+    theta = weighted_mean(samples, w)
+    sw = np.sqrt(w)[:, :, None] if w.ndim == 2 else np.sqrt(w)[:, None, None]
+    d = samples - (theta if center is None else center)
+    dw = (sw * d).transpose(1, 0, 2)                                  # (T, N, m)
+    cov = cov_min + np.matmul(dw.transpose(0, 2, 1), dw)
+    return theta, cov
+
+
+#: steps per task of the scatter kernel: its sums run along a block of steps at once (vectorised)
+_STEP_BLOCK = 64
+
+
+@kernel(parallel=True)
+def _scatter_kernel(samples, sw, center, cov_min, cov):
+    # cov_t = cov_min_t + sum_i (sw_it d_it)(sw_it d_it)^T, d_it = samples_it - center_t, summed
+    # over i in order with one rounding per term: the bits of update_reference's batched
+    # product (BLAS's kernels accumulate with FMAs); symmetric by construction
+    N, T, m = samples.shape
+    S = _STEP_BLOCK
+    for blk in prange((T + S - 1) // S):
+        t0 = blk * S
+        nt = min(S, T - t0)
+        dw = np.empty((m, S))
+        acc = np.zeros((m, m, S))
+        for i in range(N):
+            for j in range(nt):
+                for a in range(m):
+                    dw[a, j] = sw[i, t0 + j] * (samples[i, t0 + j, a] - center[t0 + j, a])
+            for a in range(m):
+                for b in range(a + 1):
+                    for j in range(nt):
+                        acc[a, b, j] = fma(dw[a, j], dw[b, j], acc[a, b, j])
+        for j in range(nt):
+            t = t0 + j
+            for a in range(m):
+                for b in range(a + 1):
+                    cov[t, a, b] = cov_min[t, a, b] + acc[a, b, j]
+                    cov[t, b, a] = cov_min[t, b, a] + acc[a, b, j]
+
+
 def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_min: np.ndarray):
     """Weighted-average update of the mean and the per-step covariance (Eq. PI2paramUpdate).
 
     .. math:: \\theta_t^{new} = \\sum_i w_i \\tilde\\theta_{t,i}, \\qquad
               C_t^{new} = C_{t,\\min} + \\sum_i w_i (\\tilde\\theta_{t,i} - c_t)
               (\\tilde\\theta_{t,i} - c_t)^T
+
+    The mean is ``weighted_mean``; the scatter a compiled kernel, parallel over the steps,
+    equal to ``update_reference`` (bit for bit where BLAS accumulates with FMAs).
 
     Parameters
     ----------
@@ -244,15 +303,17 @@ def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_mi
     theta : (T, m) array
     cov : (T, m, m) array
     """
-    if w.ndim == 2:
-        theta = np.einsum("nt,ntm->tm", w, samples)
-        sw = np.sqrt(w)[:, :, None]
-    else:
-        theta = np.tensordot(w, samples, axes=1)
-        sw = np.sqrt(w)[:, None, None]
-    d = samples - (theta if center is None else center)
-    dw = (sw * d).transpose(1, 0, 2)                                  # (T, N, m)
-    cov = cov_min + np.matmul(dw.transpose(0, 2, 1), dw)
+    samples = np.asarray(samples, dtype=float)
+    w = np.asarray(w, dtype=float)
+    N, T, m = samples.shape
+    theta = weighted_mean(samples, w)
+    sw = np.sqrt(w)
+    if sw.ndim == 1:
+        sw = np.broadcast_to(sw[:, None], (N, T))
+    c = theta if center is None else np.broadcast_to(np.asarray(center, dtype=float), (T, m))
+    cov = np.empty((T, m, m))
+    _scatter_kernel(samples, sw, c, np.broadcast_to(np.asarray(cov_min, dtype=float), (T, m, m)),
+                    cov)
     return theta, cov
 
 
@@ -261,13 +322,36 @@ def nesterov_alpha(alpha_prev: float) -> float:
     return (1.0 + math.sqrt(4.0 * alpha_prev * alpha_prev + 1.0)) / 2.0
 
 
-def _sqrt_cov(cov: np.ndarray) -> np.ndarray:
-    """A factor ``L`` with ``L L^T = cov`` per step (Cholesky; eigen-decomposition if singular)."""
+def _sqrt_cov(cov: np.ndarray) -> tuple[np.ndarray, bool]:
+    """A factor ``L`` with ``L L^T = cov`` per step, and whether it is lower triangular.
+
+    Cholesky (lower triangular, exact zeros above the diagonal); an eigen-decomposition
+    (full) if some ``cov_t`` is singular.
+    """
     try:
-        return np.linalg.cholesky(cov)
+        return np.linalg.cholesky(cov), True
     except np.linalg.LinAlgError:
         vals, vecs = np.linalg.eigh(cov)
-        return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :]
+        return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :], False
+
+
+@kernel(parallel=True)
+def _sample_kernel(L, lower, z, theta_hat, out, cumsum_out, with_cumsum):
+    # out_it = theta_hat_t + L_t z_it summed over k in order with one rounding per term: the
+    # bits of numpy's batched matmul (BLAS's kernels accumulate with FMAs); the running sum
+    # along t is np.cumsum's. With a lower-triangular L the exact zeros above the diagonal
+    # are skipped: adding +-0 to the sum leaves it as it is
+    N, T, d = z.shape
+    for i in prange(N):
+        for t in range(T):
+            for a in range(d):
+                acc = 0.0
+                for k in range(a + 1 if lower else d):
+                    acc = fma(L[t, a, k], z[i, t, k], acc)
+                v = theta_hat[t, a] + acc
+                out[i, t, a] = v
+                if with_cumsum:
+                    cumsum_out[i, t, a] = v if t == 0 else cumsum_out[i, t - 1, a] + v
 
 
 class Exploration:
@@ -298,13 +382,44 @@ class Exploration:
         self._L0 = np.sqrt(config.cov_init) * np.broadcast_to(np.eye(d), (T, d, d))
         self.cov_min = config.cov_min * np.eye(d)
         self.alpha = 1.0
+        self._z = None                  # buffer of the standard normals, (N, T, d)
 
-    def ask(self, N: int) -> np.ndarray:
-        """``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance."""
+    def ask(self, N: int, *, out: np.ndarray | None = None,
+            cumsum_out: np.ndarray | None = None) -> np.ndarray:
+        """``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance.
+
+        .. math:: \\tilde\\theta_{t,i} = \\hat\\theta_t + L_t z_{t,i}, \\qquad
+                  L_t L_t^T = C_t, \\quad z = \\mathtt{rng.standard\\_normal((N, T, d))}
+
+        Parameters
+        ----------
+        N : int
+        out : (N, T, d) array, optional
+            Where to write the samples (may be a strided view, e.g. columns of a batch).
+        cumsum_out : (N, T, d) array, optional
+            Also write ``cumsum(samples, axis=1)`` there (the feedforward ``k_t``).
+
+        Returns
+        -------
+        (N, T, d) array: ``out`` if given.
+        """
         T, d = self.theta.shape
-        L = self._L0 if self.config.sample_cov == "initial" else _sqrt_cov(self.cov)
-        z = self.rng.standard_normal((N, T, d))
-        return self.theta_hat + np.matmul(L, z.transpose(1, 2, 0)).transpose(2, 0, 1)
+        for name, a in (("out", out), ("cumsum_out", cumsum_out)):
+            if a is not None and a.shape != (N, T, d):
+                raise ShapeError(f"Exploration.ask: {name} has shape {a.shape}, "
+                                 f"expected {(N, T, d)}")
+        if self.config.sample_cov == "initial":
+            L, lower = self._L0, True
+        else:
+            L, lower = _sqrt_cov(self.cov)
+        if self._z is None or self._z.shape[0] != N:
+            self._z = np.empty((N, T, d))
+        z = self.rng.standard_normal(out=self._z)          # the numbers of the shaped call
+        if out is None:
+            out = np.empty((N, T, d))
+        _sample_kernel(L, lower, z, self.theta_hat, out,
+                       out if cumsum_out is None else cumsum_out, cumsum_out is not None)
+        return out
 
     def apply(self, samples: np.ndarray, w: np.ndarray, *, restart: bool = False) -> None:
         """Update mean, covariance and Nesterov point from this block's samples and weights."""
@@ -355,6 +470,10 @@ class PI2:
                 raise ValueError(f"groups {[g.tolist() for g in groups]} must partition the "
                                  f"{m} columns of theta")
         self.groups = groups
+        # each group as a slice where its columns are adjacent and ascending (robot_columns)
+        self._slices = [slice(int(g[0]), int(g[-1]) + 1)
+                        if len(g) and np.array_equal(g, np.arange(g[0], g[-1] + 1)) else None
+                        for g in groups]
         self.blocks = [Exploration(theta0[:, g], config, r) for g, r in zip(groups, rngs)]
         self.restarts = 0
         self.last_h = config.h                       # temperature of the latest weights
@@ -414,14 +533,31 @@ class PI2:
         """Set the next iteration's penalty weight (``lam_schedule: dual``)."""
         self._lam[min(self.k, len(self._lam) - 1)] = float(value)
 
-    def ask(self) -> np.ndarray:
-        """Sample ``N`` parameter sets ``(N, T, m)`` around ``theta_hat``, block by block."""
+    def ask(self, *, out: np.ndarray | None = None,
+            cumsum_out: np.ndarray | None = None) -> np.ndarray:
+        """Sample ``N`` parameter sets ``(N, T, m)`` around ``theta_hat``, block by block.
+
+        ``out`` ``(N, T, m)``: write the samples there; ``cumsum_out`` ``(N, T, m)``: also write
+        their ``cumsum`` along time there (the feedforward of the batch), in the same pass.
+        """
         N = self.config.samples
+        for name, a in (("out", out), ("cumsum_out", cumsum_out)):
+            if a is not None and a.shape != (N,) + self.shape:
+                raise ShapeError(f"PI2.ask: {name} has shape {a.shape}, "
+                                 f"expected {(N,) + self.shape}")
         if len(self.blocks) == 1:
-            return self.blocks[0].ask(N)
-        out = np.empty((N,) + self.shape)
-        for g, b in zip(self.groups, self.blocks):
-            out[:, :, g] = b.ask(N)
+            return self.blocks[0].ask(N, out=out, cumsum_out=cumsum_out)
+        if out is None:
+            out = np.empty((N,) + self.shape)
+        for g, cols, b in zip(self.groups, self._slices, self.blocks):
+            if cols is not None:                    # adjacent columns: write in place
+                b.ask(N, out=out[:, :, cols],
+                      cumsum_out=None if cumsum_out is None else cumsum_out[:, :, cols])
+            else:
+                cs = None if cumsum_out is None else np.empty((N, self.shape[0], len(g)))
+                out[:, :, g] = b.ask(N, cumsum_out=cs)
+                if cs is not None:
+                    cumsum_out[:, :, g] = cs
         return out
 
     def weigh(self, J: np.ndarray) -> np.ndarray:

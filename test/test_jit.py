@@ -9,7 +9,7 @@ import numba
 import pytest
 
 import stl_pi2_ros
-from stl_pi2_ros import control_laws, dynamics, jit, rollout, stl
+from stl_pi2_ros import control_laws, dynamics, jit, pi2, rollout, stl
 
 PKG = Path(stl_pi2_ros.__file__).resolve().parent
 
@@ -33,7 +33,7 @@ def _kernels(module):
 
 
 def test_every_kernel_caches_in_the_hashed_directory():
-    found = [k for m in (stl, control_laws, dynamics, rollout) for k in _kernels(m)]
+    found = [k for m in (stl, control_laws, dynamics, rollout, pi2) for k in _kernels(m)]
     assert len(found) >= 10
     for k in found:
         assert Path(k.stats.cache_path).is_relative_to(jit.CACHE_DIR), k

@@ -2,6 +2,7 @@
 
 import math
 from dataclasses import replace
+from fractions import Fraction
 
 import numpy as np
 import pytest
@@ -9,8 +10,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stl_pi2_ros.errors import ConfigError
-from stl_pi2_ros.pi2 import PI2, PI2Config, nesterov_alpha, penalty, update, weights
+from stl_pi2_ros import pi2 as pi2_module
+from stl_pi2_ros.errors import ConfigError, ShapeError
+from stl_pi2_ros.pi2 import (PI2, Exploration, PI2Config, nesterov_alpha, penalty, update,
+                             update_reference, weights)
 
 
 def test_update_by_hand_on_three_rollouts():
@@ -244,3 +247,173 @@ def test_groups_must_partition_the_columns():
         PI2(np.zeros((2, 4)), cfg, [np.random.default_rng(0)], groups=[[0, 1], [2, 3]])
     with pytest.raises(ConfigError, match="pi2.cov_structure"):
         PI2Config(cov_structure="diag")
+
+
+# --- the compiled sampler and update against their references ---------------------------------
+
+def _fma(a, b, c):
+    """``a * b + c`` rounded once, exactly (rational arithmetic, then one rounding)."""
+    return float(Fraction(a) * Fraction(b) + Fraction(c))
+
+
+def _scatter_by_fma(samples, w, center, cov_min):
+    """The scatter as the kernel sums it: over the samples in order, one rounding per term."""
+    N, T, m = samples.shape
+    w = np.broadcast_to(w[:, None], (N, T)) if w.ndim == 1 else w
+    cov_min = np.broadcast_to(cov_min, (T, m, m))
+    cov = np.empty((T, m, m))
+    for t in range(T):
+        for a in range(m):
+            for b in range(m):
+                acc = 0.0
+                for i in range(N):
+                    s = math.sqrt(w[i, t])
+                    acc = _fma(s * (samples[i, t, a] - center[t, a]),
+                               s * (samples[i, t, b] - center[t, b]), acc)
+                cov[t, a, b] = cov_min[t, a, b] + acc
+    return cov
+
+
+@st.composite
+def update_cases(draw, max_n=7, max_t=5, max_m=4):
+    """Samples, weights (per trajectory or per step), centre (None or given) and floor."""
+    N, T, m = (draw(st.integers(1, max_n)), draw(st.integers(1, max_t)),
+               draw(st.integers(1, max_m)))
+    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    scale = draw(st.sampled_from([1e-3, 1.0, 1e3]))
+    samples = scale * rng.standard_normal((N, T, m))
+    w = rng.uniform(0.0, 1.0, (N, T) if draw(st.booleans()) else (N,)) ** 4
+    w /= w.sum(axis=0)
+    center = scale * rng.standard_normal((T, m)) if draw(st.booleans()) else None
+    B = rng.uniform(0, 1e-3, (T, m, m))
+    cov_min = (draw(st.sampled_from([0.0, 1e-7, 1.0])) * np.eye(m) if draw(st.booleans())
+               else B + B.transpose(0, 2, 1))
+    return samples, w, center, cov_min
+
+
+@settings(max_examples=60, deadline=None)
+@given(update_cases())
+def test_update_kernel_sums_with_one_rounding_per_term(case):
+    samples, w, center, cov_min = case
+    theta, cov = update(samples, w, center, cov_min)
+    np.testing.assert_array_equal(theta, pi2_module.weighted_mean(samples, w))
+    c = theta if center is None else center
+    np.testing.assert_array_equal(cov, _scatter_by_fma(samples, w, c, cov_min))
+
+
+@settings(max_examples=60, deadline=None)
+@given(update_cases(max_n=120, max_t=70, max_m=6))
+def test_update_equals_the_numpy_reference(case):
+    """Full, per-robot (m = 2) and per-step weights; the mean is the same numpy call."""
+    samples, w, center, cov_min = case
+    theta, cov = update(samples, w, center, cov_min)
+    theta_r, cov_r = update_reference(samples, w, center, cov_min)
+    np.testing.assert_array_equal(theta, theta_r)
+    assert cov.shape == cov_r.shape
+    np.testing.assert_allclose(cov, cov_r, rtol=1e-12, atol=1e-12 * np.abs(cov_r).max())
+    np.testing.assert_array_equal(cov, cov.transpose(0, 2, 1))
+
+
+def test_update_does_not_depend_on_the_samples_layout():
+    """A robot's own samples and a strided slice of a batch give the same bits."""
+    rng = np.random.default_rng(4)
+    batch = rng.standard_normal((20, 30, 6))
+    w = rng.uniform(size=20)
+    w /= w.sum()
+    own = np.ascontiguousarray(batch[:, :, 2:4])
+    for center in (None, rng.standard_normal((30, 2))):
+        a = update(own, w, center, np.eye(2))
+        b = update(batch[:, :, 2:4], w, center, np.eye(2))
+        np.testing.assert_array_equal(a[1], b[1])
+
+
+def _sampled_by_fma(L, z, theta_hat):
+    N, T, d = z.shape
+    out = np.empty((N, T, d))
+    for i in range(N):
+        for t in range(T):
+            for a in range(d):
+                acc = 0.0
+                for k in range(d):
+                    acc = _fma(L[t, a, k], z[i, t, k], acc)
+                out[i, t, a] = theta_hat[t, a] + acc
+    return out
+
+
+@st.composite
+def exploration_cases(draw):
+    T, d, N = draw(st.integers(1, 6)), draw(st.integers(1, 6)), draw(st.integers(1, 8))
+    rng = np.random.default_rng(draw(st.integers(0, 2 ** 32 - 1)))
+    A = rng.standard_normal((T, d, d))
+    cov = 1e-3 * A @ A.transpose(0, 2, 1) + 1e-6 * np.eye(d)
+    if draw(st.booleans()):                         # a singular step: the eigh factor
+        cov[0] = 1e-3 * np.outer(A[0, 0], A[0, 0])
+    return N, cov, rng.standard_normal((T, d)), draw(st.integers(0, 2 ** 32 - 1))
+
+
+@settings(max_examples=60, deadline=None)
+@given(exploration_cases())
+def test_samples_are_theta_hat_plus_the_factor_times_the_normals(case):
+    N, cov, theta_hat, seed = case
+    T, d = theta_hat.shape
+    block = Exploration(np.zeros((T, d)), PI2Config(samples=2), np.random.default_rng(seed))
+    block.cov, block.theta_hat = cov, theta_hat
+    cs = np.empty((N, T, d))
+    s = block.ask(N, cumsum_out=cs)
+    z = np.random.default_rng(seed).standard_normal((N, T, d))
+    L, _ = pi2_module._sqrt_cov(cov)
+    np.testing.assert_array_equal(s, _sampled_by_fma(L, z, theta_hat))
+    np.testing.assert_allclose(s, theta_hat + np.einsum("tak,ntk->nta", L, z), rtol=1e-12,
+                               atol=1e-12 * np.abs(s).max())
+    np.testing.assert_array_equal(cs, np.cumsum(s, axis=1))
+    assert s.flags.c_contiguous
+
+
+@settings(max_examples=40, deadline=None)
+@given(exploration_cases())
+def test_skipping_the_zeros_above_the_diagonal_changes_no_bit(case):
+    N, cov, theta_hat, seed = case
+    T, d = theta_hat.shape
+    L = np.linalg.cholesky(cov + 1e-6 * np.eye(d))
+    z = np.random.default_rng(seed).standard_normal((N, T, d))
+    z[:, :, 0] = 0.0                                     # sums that start with zeros
+    out = [np.empty((N, T, d)) for _ in range(2)]
+    for lower, o in zip((True, False), out):
+        pi2_module._sample_kernel(L, lower, z, theta_hat, o, o, False)
+    np.testing.assert_array_equal(out[0], out[1])
+    np.testing.assert_array_equal(np.signbit(out[0]), np.signbit(out[1]))
+
+
+def test_normals_drawn_into_a_buffer_are_those_of_the_shaped_call():
+    a, b = np.random.default_rng(11), np.random.default_rng(11)
+    buf = np.empty((7, 13, 3))
+    b.standard_normal(out=buf)
+    np.testing.assert_array_equal(buf, a.standard_normal((7, 13, 3)))
+    np.testing.assert_array_equal(a.standard_normal(5), b.standard_normal(5))
+
+
+@pytest.mark.parametrize("groups", [None, [[0, 1], [2, 3], [4, 5]], [[0, 3], [1, 2, 4, 5]]])
+def test_ask_writes_samples_and_their_cumsum_where_asked(groups):
+    cfg = PI2Config(samples=9, cov_init=1e-2)
+    n = 1 if groups is None else len(groups)
+
+    def make():
+        rngs = [np.random.default_rng(20 + r) for r in range(n)]
+        opt = PI2(np.zeros((8, 6)), cfg, rngs[0] if groups is None else rngs, groups=groups)
+        s = opt.ask()
+        opt.tell(s, np.sum((s - 0.1) ** 2, axis=(1, 2)))  # a full covariance, theta_hat != 0
+        return opt
+
+    plain, into = make(), make()
+    expected = plain.ask()
+    theta = np.full((10, 8, 6), np.nan)
+    kff = np.full((10, 8, 6), np.nan)
+    got = into.ask(out=theta[:9], cumsum_out=kff[:9])
+    assert got.base is theta or got is theta[:9] or np.shares_memory(got, theta)
+    np.testing.assert_array_equal(theta[:9], expected)
+    np.testing.assert_array_equal(kff[:9], np.cumsum(expected, axis=1))
+    assert np.isnan(theta[9]).all() and np.isnan(kff[9]).all()
+    with pytest.raises(ShapeError, match="out"):
+        into.ask(out=np.empty((9, 8, 5)))
+    with pytest.raises(ShapeError, match="cumsum_out"):
+        into.blocks[0].ask(3, cumsum_out=np.empty((9, 8, 6)))
