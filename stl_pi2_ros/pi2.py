@@ -596,6 +596,8 @@ class PI2:
         if len(self.blocks) == 1:
             self.blocks[0].apply(samples, w, restart=restart)
         else:
-            for g, b in zip(self.groups, self.blocks):
-                b.apply(samples[:, :, g], w, restart=restart)
+            for g, cols, b in zip(self.groups, self._slices, self.blocks):
+                # a slice is a view (apply copies it once); an index array copies in an order
+                # that leaves the indexed axis outermost, and apply would copy it again
+                b.apply(samples[:, :, g if cols is None else cols], w, restart=restart)
         self.k += 1
