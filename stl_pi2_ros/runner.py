@@ -297,9 +297,17 @@ class Trainer:
         lam = self.pi2.lam if k <= self.K else 0.0
         if self.remote:
             return Batch(index=k, theta=None, kff=None, n_samples=N, lam=lam, rows=N + 1)
-        mean = self.pi2.theta[None]
-        theta = np.concatenate([self.pi2.ask(), mean]) if N else mean.copy()
-        return Batch(index=k, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=N, lam=lam)
+        mean = self.pi2.theta
+        if not N:
+            theta = mean[None].copy()
+            return Batch(index=k, theta=theta, kff=np.cumsum(theta, axis=1), n_samples=0, lam=lam)
+        # the sampler writes the samples and their cumsum (the feedforward) in one pass
+        theta = np.empty((N + 1,) + mean.shape)
+        kff = np.empty_like(theta)
+        self.pi2.ask(out=theta[:N], cumsum_out=kff[:N])
+        theta[N] = mean
+        np.cumsum(mean, axis=0, out=kff[N])
+        return Batch(index=k, theta=theta, kff=kff, n_samples=N, lam=lam)
 
     def score(self, x: np.ndarray, u: np.ndarray) -> Scores:
         """Cost and robustness of every rollout of ``x (B, T+1, n)``, ``u (B, T, m)``."""
