@@ -51,6 +51,21 @@ def best(f, repeat):
     return min(ts)
 
 
+def pi2_step(s, cov_structure, iterations=20):
+    """Median time of one PI^2 step (ask + tell, no rollouts) at the scenario's N, T, m."""
+    from stl_pi2_ros.runner import make_pi2, single_threaded_blas
+
+    pi2 = make_pi2(s, s.pi2.with_overrides(cov_structure=cov_structure), seed=0)
+    ts = []
+    with single_threaded_blas():                 # as in a training run
+        for _ in range(iterations + 2):          # the first two: compile or load the cache
+            t0 = time.perf_counter()
+            samples = pi2.ask()
+            pi2.tell(samples, np.sum(samples ** 2, axis=(1, 2)))
+            ts.append(time.perf_counter() - t0)
+    return float(np.median(ts[2:]))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -82,6 +97,9 @@ def main():
     print(f"plain per-step numpy rollout, one batch:     {t_np:8.2f} s  "
           f"(x{t_np / t_roll:.0f} slower; x51 batches = {51 * t_np:.0f} s per training run)")
     print(f"max |x_numpy - x_compiled| after 1000 steps: {np.abs(xn - xf).max():.1e} m")
+    for cs in ("full", "per_robot"):
+        label = f"PI² step (ask + tell, no rollouts), {cs}:"
+        print(f"{label:45s}{1e3 * pi2_step(s, cs):8.2f} ms per iteration (median of 20)")
 
 
 if __name__ == "__main__":

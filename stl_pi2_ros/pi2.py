@@ -51,6 +51,12 @@ Decisions (docs/decisions.md)
   weights ``w (N, T)`` per time step from a cost-to-go (Remark 2); ``temperature: ess`` sets ``h``
   for an ``ess_target`` share of ``N``; ``lam_schedule: dual`` drives ``lam`` by the constraint;
   ``funnel_adapt: shift`` slides the funnels (the ``Trainer`` applies it).
+* Speed: ``Exploration.ask`` (``theta_hat + L z``, optionally with its cumsum, the
+  feedforward) and the covariance of ``update`` are compiled kernels that sum in the order,
+  and with the one rounding per term, of the BLAS products they replace, so seeded runs keep
+  their bits; ``update_reference`` is the plain numpy update they are tested against. The
+  standard normals stay numpy's (``rng.standard_normal(out=...)``, the numbers of the shaped
+  call), the larger part of a step.
 * ``theta`` has one row per applied input, ``T`` rows: ``k_t = sum_{t' <= t} theta_t'``
   for ``t = 0..T-1`` (a ``theta_T`` would act on no input). ``theta^(0) = 0``.
 """
