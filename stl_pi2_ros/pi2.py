@@ -68,7 +68,6 @@ import warnings
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from numba import prange
 
 from .errors import ConfigError, ShapeError
 from .jit import fma, kernel
@@ -253,18 +252,21 @@ def update_reference(samples: np.ndarray, w: np.ndarray, center: np.ndarray | No
     return theta, cov
 
 
-#: steps per task of the scatter kernel: its sums run along a block of steps at once (vectorised)
+#: steps the scatter kernel sums at once: its innermost loop runs along them (vectorised)
 _STEP_BLOCK = 64
 
+# The two kernels are serial: each takes 1-2 ms, and on the shared 2-core machine a parallel
+# version lost more waiting for a descheduled worker thread than it gained (docs: README Speed)
 
-@kernel(parallel=True)
+
+@kernel
 def _scatter_kernel(samples, sw, center, cov_min, cov):
     # cov_t = cov_min_t + sum_i (sw_it d_it)(sw_it d_it)^T, d_it = samples_it - center_t, summed
     # over i in order with one rounding per term: the bits of update_reference's batched
     # product (BLAS's kernels accumulate with FMAs); symmetric by construction
     N, T, m = samples.shape
     S = _STEP_BLOCK
-    for blk in prange((T + S - 1) // S):
+    for blk in range((T + S - 1) // S):
         t0 = blk * S
         nt = min(S, T - t0)
         dw = np.empty((m, S))
@@ -292,7 +294,7 @@ def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_mi
               C_t^{new} = C_{t,\\min} + \\sum_i w_i (\\tilde\\theta_{t,i} - c_t)
               (\\tilde\\theta_{t,i} - c_t)^T
 
-    The mean is ``weighted_mean``; the scatter a compiled kernel, parallel over the steps,
+    The mean is ``weighted_mean``; the scatter a compiled kernel (``_scatter_kernel``),
     equal to ``update_reference`` (bit for bit where BLAS accumulates with FMAs).
 
     Parameters
@@ -341,14 +343,14 @@ def _sqrt_cov(cov: np.ndarray) -> tuple[np.ndarray, bool]:
         return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :], False
 
 
-@kernel(parallel=True)
+@kernel
 def _sample_kernel(L, lower, z, theta_hat, out, cumsum_out, with_cumsum):
     # out_it = theta_hat_t + L_t z_it summed over k in order with one rounding per term: the
     # bits of numpy's batched matmul (BLAS's kernels accumulate with FMAs); the running sum
     # along t is np.cumsum's. With a lower-triangular L the exact zeros above the diagonal
     # are skipped: adding +-0 to the sum leaves it as it is
     N, T, d = z.shape
-    for i in prange(N):
+    for i in range(N):
         for t in range(T):
             for a in range(d):
                 acc = 0.0
