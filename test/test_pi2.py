@@ -409,7 +409,7 @@ def test_ask_writes_samples_and_their_cumsum_where_asked(groups):
     theta = np.full((10, 8, 6), np.nan)
     kff = np.full((10, 8, 6), np.nan)
     got = into.ask(out=theta[:9], cumsum_out=kff[:9])
-    assert got.base is theta or got is theta[:9] or np.shares_memory(got, theta)
+    assert np.shares_memory(got, theta)
     np.testing.assert_array_equal(theta[:9], expected)
     np.testing.assert_array_equal(kff[:9], np.cumsum(expected, axis=1))
     assert np.isnan(theta[9]).all() and np.isnan(kff[9]).all()

@@ -54,6 +54,22 @@ def test_batch_layout_and_noise(navigation_noisy):
         tr.tell(type(b)(2, b.theta, b.kff, 6, b.lam), *navigation_noisy.rollout(b.theta))
 
 
+@pytest.mark.parametrize("cov_structure", ["full", "per_robot"])
+def test_batch_samples_and_feedforward_written_in_one_pass(consensus, cov_structure):
+    """Batch 2 (a moved mean and Nesterov point): the samples are those of PI2.ask, the last
+    row the mean, and kff is np.cumsum of theta bit for bit."""
+    tr = Trainer(consensus, seed=3, iterations=2, samples=5, cov_structure=cov_structure)
+    twin = Trainer(consensus, seed=3, iterations=2, samples=5, cov_structure=cov_structure)
+    for t in (tr, twin):
+        b = t.ask()
+        t.tell(b, *consensus.rollout(b.theta))
+    b = tr.ask()
+    assert np.any(b.theta[-1] != 0.0)
+    np.testing.assert_array_equal(b.theta[:5], twin.pi2.ask())
+    np.testing.assert_array_equal(b.theta[-1], tr.pi2.theta)
+    np.testing.assert_array_equal(b.kff, np.cumsum(b.theta, axis=1))
+
+
 def test_lin_and_none_base_laws_train(navigation):
     for law in ("lin", "none"):
         r = train(navigation, base_law=law, seed=0, iterations=2, samples=8)
