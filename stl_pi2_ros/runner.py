@@ -305,8 +305,14 @@ class Trainer:
         lam = self.pi2.lam if k <= self.K else 0.0
         if self.remote:
             return Batch(index=k, theta=None, n_samples=N, lam=lam, rows=N + 1)
-        mean = self.pi2.theta[None]
-        theta = np.concatenate([self.pi2.ask(), mean]) if N else mean.copy()
+        mean = self.pi2.theta
+        if not N:
+            return Batch(index=k, theta=mean[None].copy(), n_samples=0, lam=lam)
+        # the sampler writes the samples straight into the batch (no concatenation copy); the
+        # rollout kernel sums the feedforward itself (Batch.kff builds it only when asked)
+        theta = np.empty((N + 1,) + mean.shape)
+        self.pi2.ask(out=theta[:N])
+        theta[N] = mean
         return Batch(index=k, theta=theta, n_samples=N, lam=lam)
 
     def score(self, x: np.ndarray, u: np.ndarray) -> Scores:
