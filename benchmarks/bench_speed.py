@@ -51,6 +51,17 @@ def best(f, repeat):
     return min(ts)
 
 
+def median_time(f, repeat):
+    """Median wall time of ``repeat`` calls of ``f`` (after one warm-up call)."""
+    f()
+    ts = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        f()
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
@@ -65,7 +76,9 @@ def main():
     kff = np.cumsum(rng.normal(scale=0.01, size=(101, s.T, s.m)), axis=1)
     t_roll = best(lambda: s.model.rollout(kff, None, LAW_PPC), max(args.repeat, 5))
     x, u = s.model.rollout(kff[:100], None, LAW_PPC)
-    t_rob = best(lambda: s.task.robustness(x), max(args.repeat, 5))
+    t_rob = median_time(lambda: s.task.robustness(x), max(args.repeat, 5) * 20)
+    x1 = x[0].copy()
+    t_rob1 = median_time(lambda: s.task.robustness(x1), max(args.repeat, 5) * 200)
     t_rob_cost = best(lambda: s.cost(x, u), max(args.repeat, 5))
     t_np = best(lambda: numpy_per_step_rollout(s, kff), 1)
     xn, _ = numpy_per_step_rollout(s, kff)
@@ -76,8 +89,10 @@ def main():
     print(f"training run, K=50 x (N+1)=101 rollouts:     {t_train:8.2f} s   (best of {args.repeat})")
     print(f"one batch of 101 rollouts x 1000 steps:      {1e3 * t_roll:8.1f} ms")
     print(f"rollout throughput:                          {101 * s.T / t_roll / 1e6:8.2f} M rollout-steps/s")
-    print(f"robustness of 100 traces x 1001 samples:     {1e3 * t_rob:8.2f} ms"
-          f"  ({100 / t_rob:,.0f} traces/s)")
+    print(f"robustness, batch of 100 traces x 1001:      {1e3 * t_rob:8.2f} ms"
+          f"  ({1e6 * t_rob / 100:.1f} µs/trace, median)")
+    print(f"robustness, one trace alone:                 {1e6 * t_rob1:8.1f} µs"
+          f"  (median)")
     print(f"robustness + cost of the same 100 traces:    {1e3 * t_rob_cost:8.2f} ms")
     print(f"plain per-step numpy rollout, one batch:     {t_np:8.2f} s  "
           f"(x{t_np / t_roll:.0f} slower; x51 batches = {51 * t_np:.0f} s per training run)")

@@ -304,10 +304,8 @@ class Trainer:
     def score(self, x: np.ndarray, u: np.ndarray) -> Scores:
         """Cost and robustness of every rollout of ``x (B, T+1, n)``, ``u (B, T, m)``."""
         s = self.scenario
-        rho_psi = s.task.psi_robustness(x)
-        sub = s.task.subtask_robustness(rho_psi=rho_psi)
-        return Scores(C=s.cost(x, u, rho_psi=rho_psi), rho=sub.min(axis=-1), sub=sub,
-                      rho_psi=rho_psi)
+        rho_psi, sub, rho = s.task.evaluate(x)           # one kernel pass for all three
+        return Scores(C=s.cost(x, u, rho_psi=rho_psi), rho=rho, sub=sub, rho_psi=rho_psi)
 
     def objective(self, batch: Batch, scores: Scores) -> np.ndarray:
         """``J = C + P^lam(rho)`` of the batch's samples, ``(N,)``."""

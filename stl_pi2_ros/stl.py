@@ -47,7 +47,22 @@ Decisions (docs/decisions.md §8)
   (finite-trace semantics: windows are clipped to the trace). A window that starts after the
   horizon is rejected when the task is bound to a horizon.
 * ``F[a,b] G[c,d] psi`` is ``max_{t1 in [a,b]} min_{t2 in [t1+c, t1+d]} rho^psi(t2)``, computed in
-  O(T) with suffix minima (``d = inf``) or the van Herk / Gil-Werman sliding minimum.
+  O(T) with suffix minima (``d = inf``) or a sliding minimum.
+* NaN (a state that never came, a diverged rollout) is never satisfaction: a NaN predicate makes
+  its conjunction NaN, and a NaN anywhere in the samples an operator reads makes the operator
+  NaN (as numpy's ``min``, ``max`` and ``minimum.accumulate`` propagate it).
+
+Two implementations
+-------------------
+``Conjunction.robustness`` and ``Temporal.robustness_from_psi`` are the readable numpy version
+(the van Herk / Gil-Werman ``sliding_min`` for a bounded inner ``G``). ``Task`` evaluates with
+compiled kernels: ``trace_robustness`` takes one trace from the states to ``rho^psi`` (column
+by column, vectorised over time), each subtask's robustness and the task's, and
+``temporal_robustness`` does the temporal part from a given ``rho^psi``; the batch kernels run
+them in parallel over traces, a single trace calls them directly (no thread start). The
+tables they take are built once per task: ``Task.flat`` (the predicates) and ``Task.windows``
+(per subtask its operator code and sample windows). Max and min do not round, so the two
+implementations agree exactly on the same ``rho^psi`` (test_stl checks).
 """
 
 from __future__ import annotations
@@ -65,6 +80,9 @@ from .jit import kernel
 #: predicate kinds, as integer codes used by the compiled kernels
 NORM_LE, NORM_GE, LINEAR = 0, 1, 2
 _KIND_CODE = {"norm_le": NORM_LE, "norm_ge": NORM_GE, "linear": LINEAR}
+#: temporal operators, as integer codes used by the compiled kernels
+OP_G, OP_F, OP_FG = 0, 1, 2
+_OP_CODE = {"G": OP_G, "F": OP_F, "FG": OP_FG}
 
 
 def _num(v: float) -> str:
@@ -407,7 +425,8 @@ def sliding_min(r: np.ndarray, w: int) -> np.ndarray:
 class Task:
     """The conjunction of temporal formulas, ``varphi = phi_1 and ... and phi_M``.
 
-    ``dt`` binds time bounds (seconds) to sample indices.
+    ``dt`` binds time bounds (seconds) to sample indices. Built once: ``flat`` (the predicates
+    as ``FlatPredicates``) and ``windows`` (``window_table``), the tables of the kernels.
     """
 
     subtasks: tuple[Temporal, ...]
@@ -420,7 +439,11 @@ class Task:
             raise ConfigError("a task needs at least one temporal formula")
         for s in self.subtasks:
             s.window(self.dt, self.T)          # rejects windows outside the horizon
-        object.__setattr__(self, "flat", FlatPredicates.of(self))
+        flat = FlatPredicates.of(self)
+        object.__setattr__(self, "flat", flat)
+        object.__setattr__(self, "windows", window_table(self.subtasks, self.dt, self.T))
+        object.__setattr__(self, "_n", 2 * flat.W.shape[1])
+        object.__setattr__(self, "_tables", flat.arrays + (self.windows,))
 
     @property
     def M(self) -> int:
@@ -435,32 +458,100 @@ class Task:
         x = np.asarray(x, dtype=float)
         if x.ndim < 2 or x.shape[-2] != self.T + 1:
             raise ShapeError(f"expected states of shape (..., {self.T + 1}, n), got {x.shape}")
+        if x.shape[-1] != self._n:
+            raise ShapeError(f"expected {self._n} state columns, got {x.shape}")
         return x
+
+    def evaluate(self, x, *, psi: bool = True):
+        """``(rho_psi, subtask robustness, robustness)`` of states ``x (..., T+1, n)`` in one pass.
+
+        Shapes ``(..., T+1, M)``, ``(..., M)`` and ``(...)`` (a NumPy scalar for one trace).
+        ``rho_psi`` is None with ``psi=False``; the kernel then evaluates the predicates only at
+        the samples the temporal operators read.
+        """
+        x = self._check(x)
+        S, M = self.T + 1, self.M
+        if x.ndim == 2:                  # one trace: the serial kernel, no threads to start
+            r = np.empty((S if psi else 0, M))
+            sub = np.empty(M)
+            rho = trace_robustness(np.ascontiguousarray(x), *self._tables, r, sub)
+            return (r if psi else None), sub, np.float64(rho)
+        lead = x.shape[:-2]
+        xb = np.ascontiguousarray(x.reshape((-1,) + x.shape[-2:]))
+        B = xb.shape[0]
+        r = np.empty((B, S if psi else 0, M))
+        sub = np.empty((B, M))
+        rho = np.empty(B)
+        if B == 1:
+            rho[0] = trace_robustness(xb[0], *self._tables, r[0], sub[0])
+        else:
+            _trace_batch(xb, *self._tables, r, sub, rho)
+        return ((r.reshape(lead + (S, M)) if psi else None), sub.reshape(lead + (M,)),
+                rho.reshape(lead))
+
+    def _from_psi(self, rho_psi):
+        """``(subtask robustness, robustness)`` from ``rho_psi (..., T+1, M)``."""
+        r = np.asarray(rho_psi, dtype=float)
+        if r.ndim < 2 or r.shape[-2:] != (self.T + 1, self.M):
+            raise ShapeError(f"expected rho_psi of shape (..., {self.T + 1}, {self.M}), "
+                             f"got {r.shape}")
+        M = self.M
+        if r.ndim == 2:
+            sub = np.empty(M)
+            rho = temporal_robustness(np.ascontiguousarray(r), self.windows, sub)
+            return sub, np.float64(rho)
+        lead = r.shape[:-2]
+        rb = np.ascontiguousarray(r.reshape((-1,) + r.shape[-2:]))
+        B = rb.shape[0]
+        sub = np.empty((B, M))
+        rho = np.empty(B)
+        if B == 1:
+            rho[0] = temporal_robustness(rb[0], self.windows, sub[0])
+        else:
+            _temporal_batch(rb, self.windows, sub, rho)
+        return sub.reshape(lead + (M,)), rho.reshape(lead)
 
     def psi_robustness(self, x) -> np.ndarray:
         """Per-time exact robustness of each subtask's ``psi``: ``(..., T+1, n) -> (..., T+1, M)``.
 
-        Compiled (``_psi_kernel``); ``Conjunction.robustness`` is the readable numpy version.
+        Compiled (``trace_robustness``); ``Conjunction.robustness`` is the readable numpy version.
         """
-        x = self._check(x)
-        f = self.flat
-        if x.shape[-1] != f.W.shape[1] * 2:
-            raise ShapeError(f"expected {f.W.shape[1] * 2} state columns, got {x.shape}")
-        xb = np.ascontiguousarray(x.reshape((-1,) + x.shape[-2:]))
-        out = np.empty(xb.shape[:2] + (self.M,))
-        _psi_kernel(xb, *f.arrays, out)
-        return out.reshape(x.shape[:-1] + (self.M,))
+        return self.evaluate(x)[0]
 
     def subtask_robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
-        """Robustness of each ``phi_i`` at time 0, shape ``(..., M)``."""
-        if rho_psi is None:
-            rho_psi = self.psi_robustness(x)
-        return np.stack([s.robustness_from_psi(rho_psi[..., i], self.dt)
-                         for i, s in enumerate(self.subtasks)], axis=-1)
+        """Robustness of each ``phi_i`` at time 0, shape ``(..., M)``.
+
+        From the states ``x`` or, where the caller has it, from ``rho_psi (..., T+1, M)``.
+        Compiled; ``Temporal.robustness_from_psi`` is the readable numpy version.
+        """
+        if rho_psi is not None:
+            return self._from_psi(rho_psi)[0]
+        return self.evaluate(x, psi=False)[1]
 
     def robustness(self, x=None, *, rho_psi=None) -> np.ndarray:
         """Robustness of the task at time 0, ``min_i rho^{phi_i}``, shape ``(...)``."""
-        return np.min(self.subtask_robustness(x, rho_psi=rho_psi), axis=-1)
+        if rho_psi is not None:
+            return self._from_psi(rho_psi)[1]
+        return self.evaluate(x, psi=False)[2]
+
+
+def window_table(subtasks, dt: float, T: int) -> np.ndarray:
+    """Each subtask's operator and sample windows, as the kernels take them: ``(M, 7)`` int64.
+
+    Row ``i``: ``op`` (``OP_G``, ``OP_F``, ``OP_FG``), ``lo, hi, clo, chi``
+    (``Temporal.window``; ``chi = -1`` for ``inf``), and ``first, last``: the samples the
+    operator reads, ``[lo, hi]`` for ``G`` and ``F``, ``[lo + clo, min(hi + chi, T)]`` for
+    ``FG`` (``T`` for ``chi = -1``).
+    """
+    rows = []
+    for s in subtasks:
+        lo, hi, clo, chi = s.window(dt, T)
+        if s.op == "FG":
+            first, last = lo + clo, (T if chi < 0 else min(hi + chi, T))
+        else:
+            first, last = lo, hi
+        rows.append((_OP_CODE[s.op], lo, hi, clo, chi, first, last))
+    return np.array(rows, dtype=np.int64).reshape(-1, 7)
 
 
 @dataclass(frozen=True, eq=False)
@@ -503,7 +594,8 @@ class FlatPredicates:
 def predicate_v(x, j, W, C):
     """``v_j(x) = sum_r W[j, r] p_r - C[j]`` of one state ``x (n,)`` as ``(v_x, v_y)``.
 
-    Shared by the robustness and the PPC kernels, so both see the same bits.
+    The PPC kernels' ``v``. ``predicate_column`` computes the same sums in the same order for
+    a whole trace, so the law and the robustness see the same bits (test_stl checks).
     """
     vx = -C[j, 0]
     vy = -C[j, 1]
@@ -516,30 +608,263 @@ def predicate_v(x, j, W, C):
 
 
 @kernel
-def predicate_value(x, j, kind, W, C, Rr, A):
-    """``h_j(x)`` of one state ``x (n,)``, the same arithmetic as the PPC kernel."""
-    vx, vy = predicate_v(x, j, W, C)
+def predicate_column(xT, j, kind, W, C, Rr, A, t0, t1, vx, vy, out):
+    """``out[t] = h_j(x_t)`` for ``t = t0..t1`` of one trace ``xT (n, T+1)`` (time last).
+
+    ``predicate_v`` term by term, but each term over the whole column, which the compiler
+    vectorises over time. ``vx``, ``vy`` (T+1,) are scratch.
+    """
+    # the loops index slices from 0: a start the compiler cannot prove non-negative costs a
+    # wraparound check per element and the vector loop
+    L = t1 + 1 - t0
+    ax = vx[t0:t1 + 1]
+    ay = vy[t0:t1 + 1]
+    o = out[t0:t1 + 1]
+    c0 = C[j, 0]
+    c1 = C[j, 1]
+    R = W.shape[1]
+    r0 = 0
+    while r0 < R and W[j, r0] == 0.0:
+        r0 += 1
+    if r0 == R:
+        for t in range(L):
+            ax[t] = -c0
+            ay[t] = -c1
+    else:
+        w = W[j, r0]
+        px = xT[2 * r0][t0:t1 + 1]
+        py = xT[2 * r0 + 1][t0:t1 + 1]
+        for t in range(L):
+            ax[t] = -c0 + w * px[t]
+            ay[t] = -c1 + w * py[t]
+        for r in range(r0 + 1, R):
+            w = W[j, r]
+            if w != 0.0:
+                px = xT[2 * r][t0:t1 + 1]
+                py = xT[2 * r + 1][t0:t1 + 1]
+                for t in range(L):
+                    ax[t] += w * px[t]
+                    ay[t] += w * py[t]
     k = kind[j]
+    rr = Rr[j]
     if k == LINEAR:
-        return A[j, 0] * vx + A[j, 1] * vy - Rr[j]
-    d = np.sqrt(vx * vx + vy * vy)
-    if k == NORM_LE:
-        return Rr[j] - d
-    return d - Rr[j]
+        a0 = A[j, 0]
+        a1 = A[j, 1]
+        for t in range(L):
+            o[t] = a0 * ax[t] + a1 * ay[t] - rr
+    elif k == NORM_LE:
+        for t in range(L):
+            o[t] = rr - np.sqrt(ax[t] * ax[t] + ay[t] * ay[t])
+    else:
+        for t in range(L):
+            o[t] = np.sqrt(ax[t] * ax[t] + ay[t] * ay[t]) - rr
+
+
+@kernel
+def psi_column(xT, i, kind, W, C, Rr, A, sub_start, t0, t1, vx, vy, h, out):
+    """``out[t] = rho^psi_i(x_t) = min_j h_j(x_t)`` for ``t = t0..t1``; ``h`` (T+1,) is scratch."""
+    j0 = sub_start[i]
+    predicate_column(xT, j0, kind, W, C, Rr, A, t0, t1, vx, vy, out)
+    o = out[t0:t1 + 1]
+    hh = h[t0:t1 + 1]
+    for j in range(j0 + 1, sub_start[i + 1]):
+        predicate_column(xT, j, kind, W, C, Rr, A, t0, t1, vx, vy, h)
+        for t in range(t1 + 1 - t0):
+            a = o[t]
+            b = hh[t]
+            # a NaN predicate makes the conjunction NaN wherever it stands: take b when it is
+            # smaller or NaN, and never replace a NaN already taken
+            o[t] = b if (a == a and not b >= a) else a
+
+
+@kernel
+def _window_min(r):
+    # four running minima: the comparisons of one do not wait for the others'
+    m0 = np.inf
+    m1 = np.inf
+    m2 = np.inf
+    m3 = np.inf
+    n = r.shape[0]
+    t = 0
+    while t + 4 <= n:
+        a = r[t]
+        b = r[t + 1]
+        c = r[t + 2]
+        d = r[t + 3]
+        m0 = a if a < m0 else m0
+        m1 = b if b < m1 else m1
+        m2 = c if c < m2 else m2
+        m3 = d if d < m3 else m3
+        t += 4
+    while t < n:
+        a = r[t]
+        m0 = a if a < m0 else m0
+        t += 1
+    m0 = m1 if m1 < m0 else m0
+    m2 = m3 if m3 < m2 else m2
+    return m2 if m2 < m0 else m0
+
+
+@kernel
+def _window_max(r):
+    m0 = -np.inf
+    m1 = -np.inf
+    m2 = -np.inf
+    m3 = -np.inf
+    n = r.shape[0]
+    t = 0
+    while t + 4 <= n:
+        a = r[t]
+        b = r[t + 1]
+        c = r[t + 2]
+        d = r[t + 3]
+        m0 = a if a > m0 else m0
+        m1 = b if b > m1 else m1
+        m2 = c if c > m2 else m2
+        m3 = d if d > m3 else m3
+        t += 4
+    while t < n:
+        a = r[t]
+        m0 = a if a > m0 else m0
+        t += 1
+    m0 = m1 if m1 > m0 else m0
+    m2 = m3 if m3 > m2 else m2
+    return m2 if m2 > m0 else m0
+
+
+@kernel
+def temporal_fold(r, windows, i, q):
+    """``rho^{phi_i}`` at time 0 from the per-time robustness ``r (T+1,)`` of its ``psi``.
+
+    ``windows`` is ``Task.windows``; only ``r[first..last]`` is read. ``q`` (T+1,) int64 is
+    scratch for the sliding minimum (a monotone queue of sample indices).
+    """
+    T = r.shape[0] - 1
+    op = windows[i, 0]
+    lo = windows[i, 1]
+    hi = windows[i, 2]
+    clo = windows[i, 3]
+    chi = windows[i, 4]
+    first = windows[i, 5]
+    u = r[first:windows[i, 6] + 1]       # the samples read, indexed from 0 (t = first + k)
+    nan = False
+    for k in range(u.shape[0]):
+        nan |= u[k] != u[k]
+    if nan:
+        return np.nan
+    if op == OP_G:
+        return _window_min(u)
+    if op == OP_F:
+        return _window_max(u)
+    # F[lo,hi] G[clo,chi]: the max over t1 = lo..last1 of the min over the inner window
+    # [t1 + clo, min(t1 + chi, T)]; instants t1 whose inner window starts after T are dropped.
+    # Here first = lo + clo, so t1 = lo + k has its window from u[k].
+    n1 = min(hi, T - clo) - lo + 1
+    best = -np.inf
+    if chi < 0:
+        # suffix minimum, from the end
+        m = np.inf
+        for k in range(u.shape[0] - 1, -1, -1):
+            v = u[k]
+            m = v if v < m else m
+            if k < n1 and m > best:
+                best = m
+        return best
+    w = chi - clo + 1                    # inner window width
+    L = u.shape[0]
+    head = 0
+    tail = 0
+    nxt = 0                              # the next sample to enter the queue
+    for k in range(n1):
+        end = min(k + w, L)
+        while nxt < end:
+            v = u[nxt]
+            while tail > head and u[q[tail - 1]] >= v:
+                tail -= 1
+            q[tail] = nxt
+            tail += 1
+            nxt += 1
+        while q[head] < k:
+            head += 1
+        m = u[q[head]]
+        if m > best:
+            best = m
+    return best
+
+
+@kernel
+def trace_robustness(x, kind, W, C, Rr, A, sub_start, windows, rho_psi, sub):
+    """One trace ``x (T+1, n)``: ``sub[i] = rho^{phi_i}``; returns ``min_i sub[i]``.
+
+    With ``rho_psi`` of shape ``(T+1, M)`` it also gets every sample's ``rho^psi``; with
+    ``rho_psi`` of shape ``(0, M)`` the predicates are evaluated only at the samples each
+    operator reads.
+    """
+    S, n = x.shape
+    M = windows.shape[0]
+    full = rho_psi.shape[0] == S
+    t_lo = 0
+    t_hi = S - 1
+    if not full:
+        t_lo = S
+        t_hi = 0
+        for i in range(M):
+            t_lo = min(t_lo, windows[i, 5])
+            t_hi = max(t_hi, windows[i, 6])
+    buf = np.empty((n + 3 + M, S))
+    xT = buf[:n]
+    xs = x[t_lo:t_hi + 1]
+    for r in range(n // 2):              # transposed, one robot's (p_x, p_y) at a time
+        px = xT[2 * r][t_lo:t_hi + 1]
+        py = xT[2 * r + 1][t_lo:t_hi + 1]
+        for t in range(xs.shape[0]):
+            px[t] = xs[t, 2 * r]
+            py[t] = xs[t, 2 * r + 1]
+    vx = buf[n]
+    vy = buf[n + 1]
+    h = buf[n + 2]
+    cols = buf[n + 3:]                   # rho^psi, (M, T+1)
+    q = np.empty(S, dtype=np.int64)
+    rho = np.inf
+    for i in range(M):
+        t0 = 0 if full else windows[i, 5]
+        t1 = S - 1 if full else windows[i, 6]
+        psi_column(xT, i, kind, W, C, Rr, A, sub_start, t0, t1, vx, vy, h, cols[i])
+        v = temporal_fold(cols[i], windows, i, q)
+        sub[i] = v
+        if rho == rho and not v >= rho:          # NaN-propagating min, as np.min
+            rho = v
+    if full:
+        for t in range(S):
+            for i in range(M):
+                rho_psi[t, i] = cols[i, t]
+    return rho
+
+
+@kernel
+def temporal_robustness(rho_psi, windows, sub):
+    """One trace's ``rho_psi (T+1, M)``: ``sub[i] = rho^{phi_i}``; returns ``min_i sub[i]``."""
+    M = windows.shape[0]
+    q = np.empty(rho_psi.shape[0], dtype=np.int64)
+    rho = np.inf
+    for i in range(M):
+        v = temporal_fold(rho_psi[:, i], windows, i, q)
+        sub[i] = v
+        if rho == rho and not v >= rho:
+            rho = v
+    return rho
 
 
 @kernel(parallel=True)
-def _psi_kernel(x, kind, W, C, Rr, A, sub_start, out):
-    B, S, _ = x.shape
-    M = sub_start.shape[0] - 1
-    for b in prange(B):
-        for t in range(S):
-            for i in range(M):
-                r = np.inf
-                for j in range(sub_start[i], sub_start[i + 1]):
-                    h = predicate_value(x[b, t], j, kind, W, C, Rr, A)
-                    # a NaN predicate makes the conjunction NaN wherever it stands: take h
-                    # when it is smaller or NaN, and never replace a NaN already taken
-                    if r == r and not h >= r:
-                        r = h
-                out[b, t, i] = r
+def _trace_batch(x, kind, W, C, Rr, A, sub_start, windows, rho_psi, sub, rho):
+    """``trace_robustness`` of every trace of ``x (B, T+1, n)``, in parallel."""
+    for b in prange(x.shape[0]):
+        rho[b] = trace_robustness(x[b], kind, W, C, Rr, A, sub_start, windows, rho_psi[b],
+                                  sub[b])
+
+
+@kernel(parallel=True)
+def _temporal_batch(rho_psi, windows, sub, rho):
+    """``temporal_robustness`` of every trace of ``rho_psi (B, T+1, M)``, in parallel."""
+    for b in prange(rho_psi.shape[0]):
+        rho[b] = temporal_robustness(rho_psi[b], windows, sub[b])

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stl_pi2_ros.errors import ConfigError
+from stl_pi2_ros.control_laws import ppc_row
+from stl_pi2_ros.errors import ConfigError, ShapeError
 from stl_pi2_ros.stl import Conjunction, Predicate, Task, Temporal, sliding_min, smooth_min
 
 R1 = 1
@@ -333,3 +334,170 @@ def test_inner_window_without_samples_is_rejected():
     t = Task((Temporal.parse("F[0,0.35] G[0.05,0.15]", HALF_X),), 0.1, 20)
     r = np.arange(21.0) - 10.0                 # rising: the best t1 is the last, 0.3 s
     assert float(t.robustness(xtrace(r))) == r[3 + 1]
+
+
+# ----- the compiled Task path against the numpy reference ----------------------------------
+@st.composite
+def predicates(draw, R):
+    """Any predicate of the vocabulary on ``R`` robots."""
+    robot = draw(st.integers(0, R - 1))
+    num = st.floats(-2, 2, allow_nan=False)
+    radius = st.floats(0, 1.5, allow_nan=False)
+    shapes = ["point", "halfplane"] + (["pair", "centroid"] if R > 1 else [])
+    shape = draw(st.sampled_from(shapes))
+    flag = draw(st.booleans())
+    if shape == "point":
+        return Predicate.near_point(robot, (draw(num), draw(num)), draw(radius), R, within=flag)
+    if shape == "halfplane":
+        normal = draw(st.tuples(num, num).filter(lambda a: a != (0.0, 0.0)))
+        return Predicate.halfplane(robot, normal, draw(num), R)
+    other = draw(st.integers(0, R - 1).filter(lambda o: o != robot))
+    if shape == "pair":
+        return Predicate.pair_distance(robot, other, draw(radius), R, at_most=flag)
+    others = sorted({other} | set(draw(st.lists(st.integers(0, R - 1), max_size=2))) - {robot})
+    return Predicate.near_centroid(robot, others, draw(radius), R, within=flag)
+
+
+@st.composite
+def temporal_specs(draw, T):
+    """``G``, ``F`` or ``FG`` on sample-index bounds (``dt = 1``): finite or ``inf`` ends,
+    outer windows past the horizon (clipped), inner windows that run off the end."""
+    op = draw(st.sampled_from(["G", "F", "FG"]))
+    a = draw(st.integers(0, T))
+    b = draw(st.one_of(st.just(math.inf), st.integers(a, a + 4), st.integers(a, T + 6)))
+    if op != "FG":
+        return f"{op}[{a},{fmt(b)}]"
+    c = draw(st.integers(0, min(3, T - a)) | st.integers(0, T - a))
+    d = draw(st.one_of(st.just(math.inf), st.integers(c, c + 4), st.integers(c, c + T)))
+    return f"F[{a},{fmt(b)}] G[{c},{fmt(d)}]"
+
+
+@st.composite
+def signals(draw, shape, scale=3.0):
+    """Distinct values (hypothesis' arrays repeat one fill value, where off-by-one windows
+    would agree), or small integers with ties."""
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
+    if draw(st.booleans()):
+        return rng.uniform(-scale, scale, shape)
+    return rng.integers(-3, 4, shape).astype(float)
+
+
+@st.composite
+def tasks_and_traces(draw):
+    """A random task (1 to 4 subtasks, 1 to 3 predicates each, 1 to 3 robots) and a batch of
+    traces with a few NaN coordinates."""
+    R = draw(st.integers(1, 3))
+    T = draw(st.integers(1, 30))
+    subs = tuple(Temporal.parse(draw(temporal_specs(T)),
+                                Conjunction(tuple(draw(st.lists(predicates(R), min_size=1,
+                                                                max_size=3)))))
+                 for _ in range(draw(st.integers(1, 4))))
+    task = Task(subs, 1.0, T)
+    B = draw(st.integers(1, 4))
+    x = draw(signals((B, T + 1, 2 * R)))
+    for b, t, k in draw(st.lists(st.tuples(st.integers(0, B - 1), st.integers(0, T),
+                                           st.integers(0, 2 * R - 1)), max_size=3)):
+        x[b, t, k] = np.nan
+    return task, x
+
+
+def reference_subtasks(task, rho_psi):
+    """``Temporal.robustness_from_psi`` of every subtask, ``(..., M)``."""
+    return np.stack([s.robustness_from_psi(rho_psi[..., i], task.dt)
+                     for i, s in enumerate(task.subtasks)], axis=-1)
+
+
+@settings(max_examples=150, deadline=None)
+@given(tasks_and_traces())
+def test_compiled_task_equals_numpy_reference(tx):
+    task, x = tx
+    # numpy's predicates (einsum over all robots) differ in the last bits, and a NaN of a
+    # robot a predicate does not name reaches it there (0 * NaN); the kernels read only the
+    # named robots, as the PPC law does (test_psi_robustness_has_the_bits_of_the_ppc_law)
+    clean = np.where(np.isnan(x), 0.0, x)
+    slow = np.stack([s.psi.robustness(clean) for s in task.subtasks], axis=-1)
+    np.testing.assert_allclose(task.psi_robustness(clean), slow, rtol=0, atol=1e-12)
+    rp = task.psi_robustness(x)
+    sub = task.subtask_robustness(x)
+    np.testing.assert_array_equal(sub, reference_subtasks(task, rp))  # min/max: exact
+    rho = task.robustness(x)
+    np.testing.assert_array_equal(rho, np.min(sub, axis=-1))
+    np.testing.assert_array_equal(task.subtask_robustness(rho_psi=rp), sub)
+    np.testing.assert_array_equal(task.robustness(rho_psi=rp), rho)
+    r_all, sub_all, rho_all = task.evaluate(x)
+    for got, want in ((r_all, rp), (sub_all, sub), (rho_all, rho)):
+        np.testing.assert_array_equal(got, want)
+    assert task.evaluate(x, psi=False)[0] is None
+    for b in range(x.shape[0]):                  # one trace alone: the serial kernels
+        r1, sub1, rho1 = task.evaluate(x[b])
+        assert r1.shape == rp.shape[1:] and sub1.shape == (task.M,) and np.shape(rho1) == ()
+        np.testing.assert_array_equal(r1, rp[b])
+        np.testing.assert_array_equal(sub1, sub[b])
+        np.testing.assert_array_equal(task.subtask_robustness(x[b]), sub[b])
+        np.testing.assert_array_equal(task.subtask_robustness(rho_psi=rp[b]), sub[b])
+        np.testing.assert_array_equal(rho1, rho[b])
+        np.testing.assert_array_equal(task.robustness(x[b]), rho[b])
+        np.testing.assert_array_equal(task.robustness(rho_psi=rp[b]), rho[b])
+
+
+@settings(max_examples=150, deadline=None)
+@given(tasks_and_traces(), st.data())
+def test_compiled_temporal_operators_equal_numpy_on_any_rho_psi(tx, data):
+    """From ``rho_psi`` directly, with infinities and NaN anywhere (a NaN in the samples an
+    operator reads makes it NaN, as numpy's min, max and minimum.accumulate do)."""
+    task, x = tx
+    shape = (x.shape[0], task.T + 1, task.M)
+    r = data.draw(signals(shape, scale=5.0))
+    index = st.tuples(*(st.integers(0, n - 1) for n in shape))
+    for v in (np.inf, -np.inf, np.nan):
+        for idx in data.draw(st.lists(index, max_size=3)):
+            r[idx] = v
+    ref = reference_subtasks(task, r)
+    np.testing.assert_array_equal(task.subtask_robustness(rho_psi=r), ref)
+    np.testing.assert_array_equal(task.robustness(rho_psi=r), np.min(ref, axis=-1))
+    np.testing.assert_array_equal(task.subtask_robustness(rho_psi=r[0]), ref[0])
+    np.testing.assert_array_equal(task.subtask_robustness(rho_psi=r[None]), ref[None])
+
+
+@settings(max_examples=50, deadline=None)
+@given(tasks_and_traces())
+def test_psi_robustness_has_the_bits_of_the_ppc_law(tx):
+    """The PPC kernel's ``h_j`` (through ``predicate_v``) and the robustness kernel's column
+    arithmetic agree to the last bit, so the law acts on the robustness that is evaluated."""
+    task, x = tx
+    f = task.flat
+    P, M = f.kind.shape[0], task.M
+    h = np.empty(P)
+    scratch = (np.empty(P), np.empty((P, 2)), np.zeros(x.shape[-1]))
+    rp = task.psi_robustness(x)
+    for b in range(x.shape[0]):
+        for t in range(task.T + 1):
+            ppc_row(x[b, t], 0, *f.arrays, np.zeros((1, M)), np.ones(M), np.ones((M, 5)),
+                    np.zeros(M), 0, task.n_robots or f.W.shape[1], h, *scratch)
+            want = [np.min(h[f.sub_start[i]:f.sub_start[i + 1]]) for i in range(M)]
+            np.testing.assert_array_equal(rp[b, t], want)
+
+
+def test_the_compiled_path_by_hand():
+    """A trace of the half-plane x >= 0 (rho_psi = x): every operator once, clipped windows."""
+    r = [3.0, -1.0, 2.0, 5.0, 0.5, 4.0]                    # T = 5
+    specs = {"G[1,3]": -1.0, "F[4,9]": 4.0, "F[0,1] G[2,inf]": 0.5, "F[2,5] G[1,2]": 4.0,
+             "F[0,0] G[0,1]": -1.0}
+    task = Task(tuple(Temporal.parse(s, HALF_X) for s in specs), 1.0, 5)
+    np.testing.assert_array_equal(task.subtask_robustness(xtrace(r)), list(specs.values()))
+    assert task.robustness(xtrace(r)) == -1.0
+    x = xtrace(r)
+    x[5, 0] = np.nan                      # read by F[4,9], F[0,1] G[2,inf], F[2,5] G[1,2]
+    sub = task.subtask_robustness(x)
+    np.testing.assert_array_equal(np.isnan(sub), [False, True, True, True, False])
+    assert np.isnan(task.robustness(x))
+
+
+def test_rho_psi_of_the_wrong_shape_is_rejected():
+    task = Task((Temporal.parse("G[0,inf]", HALF_X),), 1.0, 5)
+    with pytest.raises(ShapeError, match="rho_psi"):
+        task.subtask_robustness(rho_psi=np.zeros((5, 1)))
+    with pytest.raises(ShapeError, match="rho_psi"):
+        task.robustness(rho_psi=np.zeros((6, 2)))
+    with pytest.raises(ShapeError, match="columns"):
+        task.robustness(np.zeros((6, 3)))
