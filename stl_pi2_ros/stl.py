@@ -844,11 +844,15 @@ def trace_robustness(x, kind, W, C, Rr, A, sub_start, windows, rho_psi, sub):
 @kernel
 def temporal_robustness(rho_psi, windows, sub):
     """One trace's ``rho_psi (T+1, M)``: ``sub[i] = rho^{phi_i}``; returns ``min_i sub[i]``."""
-    M = windows.shape[0]
-    q = np.empty(rho_psi.shape[0], dtype=np.int64)
+    S, M = rho_psi.shape
+    col = np.empty(S)
+    q = np.empty(S, dtype=np.int64)
     rho = np.inf
     for i in range(M):
-        v = temporal_fold(rho_psi[:, i], windows, i, q)
+        # a contiguous copy: the fold reads it faster, and it is compiled for one layout only
+        for t in range(S):
+            col[t] = rho_psi[t, i]
+        v = temporal_fold(col, windows, i, q)
         sub[i] = v
         if rho == rho and not v >= rho:
             rho = v
