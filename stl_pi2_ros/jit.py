@@ -2,7 +2,7 @@
 
 numba's ``cache=True`` keys a cached kernel on the source file *that defines it* (its
 modification time and size). A kernel compiles its callees into itself, so when a helper in
-another module changes (``stl.predicate_v``, inlined by the PPC and rollout kernels) the
+another module changes (``stl.predicate_v_cols``, inlined by the PPC and rollout kernels) the
 caller's cache entry still looks valid and numba loads stale machine code. ``kernel`` puts the
 cache of every kernel of this package in a directory named after a hash of the sources of all
 modules that hold kernels, so any edit of any of them selects a fresh, empty cache directory

@@ -49,7 +49,7 @@ def test_source_hash_changes_with_any_kernel_module(tmp_path):
     (copy / "cli.py").write_text((copy / "cli.py").read_text() + "\n# not a kernel module\n")
     assert jit.source_hash(copy) == before
     stl_py = copy / "stl.py"
-    stl_py.write_text(stl_py.read_text().replace("vx = -C[j, 0]", "vx = 0.5 - C[j, 0]"))
+    stl_py.write_text(stl_py.read_text().replace("cx = -C[j, 0]", "cx = 0.5 - C[j, 0]"))
     assert jit.source_hash(copy) != before
 
 
