@@ -20,7 +20,7 @@ the same bits however the rollouts are grouped (docs/decisions.md §14):
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import numba
@@ -154,6 +154,9 @@ class Model:
     rho_max: np.ndarray
     tparams: np.ndarray
     mix: np.ndarray
+    #: the kernels' argument tuple per ``(law, gain)``, built once (a controller node asks for
+    #: it at every step)
+    _law_cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def n(self) -> int:
@@ -164,9 +167,14 @@ class Model:
         return self.pred.W.shape[1]
 
     def _law_args(self, law: int, gain: float):
-        K = gain * np.eye(self.n)
-        return (law, K, *self.pred.arrays, self.gamma, self.rho_max, self.tparams, self.mix,
-                self.umax)
+        key = (int(law), float(gain))
+        args = self._law_cache.get(key)
+        if args is None:
+            K = gain * np.eye(self.n)
+            args = (law, K, *self.pred.arrays, self.gamma, self.rho_max, self.tparams,
+                    self.mix, self.umax)
+            self._law_cache[key] = args
+        return args
 
     def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0,
                 *, cumulative: bool = False):

@@ -171,6 +171,18 @@ def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_pat
     assert last.header.frame_id == "world" and abs(q.z ** 2 + q.w ** 2 - 1.0) < 1e-12
 
 
+def test_an_unwatched_batch_builds_no_display_messages(make_graph):
+    """Without a subscriber on the poses, paths and cmd_vel, the lockstep builds none of them
+    (they cost the simulator ~10 % of a step), and the training is the same."""
+    g = make_graph(learner=[P("iterations", 1), P("samples", 4)])
+    g.spin_until(lambda: g.learner.done, timeout=240)
+    assert g.learner.status == "finished", g.learner.error
+    assert not g.sim._watched and all(not poses for poses in g.sim._track.poses)
+    assert not any(c._vel_watched for c in g.controllers.values())
+    reference = stl_pi2_ros.train(g.scenario, seed=SEED, iterations=1, samples=4)
+    assert_same_training(g.learner.trainer.result(), reference)
+
+
 # ----- (2) stray messages are dropped ---------------------------------------------------------
 def test_stale_duplicate_and_foreign_messages_are_dropped(make_graph):
     g = make_graph(learner=[P("iterations", 1), P("samples", 8)])

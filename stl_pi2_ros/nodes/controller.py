@@ -138,6 +138,7 @@ class ControllerNode(Node):
                               LATCHED_QOS)
         self._status_pub = pub(self, String, robot_topic(name, "status", P), EVENTS_QOS)
         self._vel_pub = pub(self, TwistStamped, robot_topic(name, "cmd_vel", P), EVENTS_QOS)
+        self._vel_watched = False
         sub(self, Float64MultiArray, robot_topic(name, "feedforward", P), self._on_feedforward,
             LATCHED_QOS)
         sub(self, Float64MultiArray, P + TOPIC_UPDATE, self._on_update, LATCHED_QOS)
@@ -236,6 +237,8 @@ class ControllerNode(Node):
         r = self.index
         full = np.zeros((self.T, B, self.n))           # (T, B, n): full[t] is contiguous
         full[:, :, 2 * r:2 * r + 2] = kff.transpose(1, 0, 2)
+        # the display rollout's cmd_vel only for a batch that someone watches
+        self._vel_watched = self._vel_pub.get_subscription_count() > 0
         pending = self.state.set_feedforward(h, full, B)
         self.get_logger().debug(f"feedforward of run {h.run} batch {h.batch}: {B} rollouts, "
                                 f"law {_LAWS[h.law_code]}")
@@ -262,7 +265,7 @@ class ControllerNode(Node):
         header = Command(run=h.run, batch=h.batch, epoch=h.epoch, step=h.step, robot=self.index)
         self._cmd_pub.publish(to_msg(*encode(header, u), self._cmd_msg))
         self.answered += 1
-        if self.display_every and h.step % self.display_every == 0:
+        if self._vel_watched and self.display_every and h.step % self.display_every == 0:
             v = self._vel
             v.header.stamp = stamp(sim_ns(h.sim_time))
             v.twist.linear.x = float(u[-1, 0])

@@ -158,6 +158,7 @@ class SimulatorNode(Node):
         self._path_pubs = [pub(self, Path, robot_topic(r, "path", P), EVENTS_QOS)
                            for r in self.robots]
         self._track = DisplayTrack(self.R)
+        self._watched = False                         # someone subscribes to poses or paths
         self._pose_msgs: list[dict] = [{} for _ in self.robots]   # index in _track -> msg
         sub(self, Float64MultiArray, P + TOPIC_BATCH, self._on_spec, LATCHED_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
@@ -265,6 +266,10 @@ class SimulatorNode(Node):
             self._global_step += 1          # one idle step between batches: stamps stay unique
         self._track.reset()
         self._pose_msgs = [{} for _ in self.robots]
+        # poses and paths are built only for a batch that someone watches (RViz, Foxglove, a
+        # bag): building them costs the lockstep ~10 % of the simulator's time per step
+        self._watched = any(pub.get_subscription_count() > 0
+                            for pub in self._pose_pubs + self._path_pubs)
         self.barrier.start(spec.run, spec.batch, self.epoch, B)
         self.running = True
         self._t_start = time.perf_counter()
@@ -395,8 +400,11 @@ class SimulatorNode(Node):
         ``x`` is its state ``x_t (n,)``, stamped with the sim time of global step ``step``;
         ``u`` its command ``u_t (n,)`` (None at ``t = T``). Every step goes into the
         ``DisplayTrack`` (the heading follows every command); poses are published every
-        ``display_every`` steps, paths every ``path_every`` steps, both at ``t = T``.
+        ``display_every`` steps, paths every ``path_every`` steps, both at ``t = T``; nothing
+        in a batch that had no subscriber on any pose or path topic when it started.
         """
+        if not self._watched:
+            return
         end = t == self.T
         poses = self._track.add(sim_ns(step * self.dt), x, u)
         if due(t, self.display_every, end):
