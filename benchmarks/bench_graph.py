@@ -272,6 +272,11 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
         raise RuntimeError(f"the learner exited with {learner.returncode}:\n{err[-3000:]}")
     started = [t for t, _, e in events if e["event"] == "batch_started"]
     finished = [e for _, _, e in events if e["event"] == "batch_finished"]
+    # between batches: from shard 0's batch_finished to its next batch_started (the learner
+    # receives the trajectory, scores, records, samples, sends the next batch)
+    t_fin = [t for t, k, e in events if e["event"] == "batch_finished" and k == 0]
+    t_sta = [t for t, k, e in events if e["event"] == "batch_started" and k == 0]
+    gaps = [s - f for f, s in zip(t_fin, t_sta[1:])]
     summary = json.loads((out_dir / "summary.json").read_text())
     by_batch: dict = {}
     for e in finished:                             # a batch's step time: its slowest shard's
@@ -282,6 +287,8 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
             "T": finished[0]["T"], "step_ms_median": statistics.median(train),
             "step_ms_min": min(train), "step_ms_max": max(train),
             "training_s": t_end - started[0], "startup_s": started[0] - t_launch,
+            "gap_s_median": statistics.median(gaps) if gaps else 0.0,
+            "gap_s_max": max(gaps) if gaps else 0.0,
             "status": summary["status"], "episodes": len(summary["episodes"]),
             "learning": summary.get("learning"), "shards": summary.get("shards"),
             "final_cost": summary["final"]["cost"],
@@ -399,20 +406,23 @@ def main(argv=None) -> int:
                           f"{g['step_ms_median']:.3f} ms per step (median; min "
                           f"{g['step_ms_min']:.3f}, max {g['step_ms_max']:.3f}), training "
                           f"{g['training_s']:.1f} s, {g['status']}, cost {g['final_cost']:.4f},"
-                          f" robustness {g['final_robustness']:.4f}", flush=True)
+                          f" robustness {g['final_robustness']:.4f}; between batches "
+                          f"{g['gap_s_median']:.2f} s (median; max {g['gap_s_max']:.2f})",
+                          flush=True)
                 rows.append(row)
     print()
     print(f"| S | executor | learning | floor ms/step | graph ms/step | graph / floor | "
-          f"training s (K = {args.iterations}, N = {args.samples}) | final C, rho |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- |")
+          f"between batches s | training s (K = {args.iterations}, N = {args.samples}) | "
+          f"final C, rho |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         if "step_ms_median" in r:
             print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | "
                   f"{r['step_ms_median']:.3f} | {r['step_ms_median'] / r['floor']:.2f} | "
-                  f"{r['training_s']:.1f} | {r['final_cost']:.4f}, "
+                  f"{r['gap_s_median']:.2f} | {r['training_s']:.1f} | {r['final_cost']:.4f}, "
                   f"{r['final_robustness']:.4f} |")
         else:
-            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | | | | |")
+            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | | | | | |")
     print(f"\n{_load()} at the end")
     return 0
 
