@@ -11,7 +11,8 @@ the ``mcap`` Python reader and ``rosbags`` all read without a
 Modules
 -------
 ``episode`` (the data model: ``Disc``, ``Scene``, ``Episode``; the recording policy and file
-naming), ``messages`` (message types, QoS metadata, message builders), ``display`` (poses with
+naming), ``messages`` (message types, QoS metadata, message builders), ``cdr`` (the CDR bytes
+of the per-step and bulky messages, written from arrays), ``display`` (poses with
 heading and decimated paths, shared with the simulator node), ``writer``, ``reader`` and
 ``inspection`` (``stl-pi2 inspect``). Signal handling is ``stl_pi2_ros.signals``.
 

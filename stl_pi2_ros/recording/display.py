@@ -13,8 +13,8 @@ of the simulator node, so that both show the same thing:
 * poses and paths are published every ``pose_every`` / ``path_every`` steps and at the last
   one (``due``), as a stream (RELIABLE, VOLATILE, KEEP_LAST 10), never latched.
 
-Messages are built by the caller (rosbags objects in the writer, rclpy messages in the node)
-from the plain ``Pose2D`` records kept here.
+Messages are built by the caller (CDR bytes, ``cdr``, in the writer; rclpy messages in the
+node) from the plain ``Pose2D`` records kept here.
 """
 
 from __future__ import annotations

@@ -2,6 +2,9 @@
 
 Messages are ``rosbags`` Jazzy typestore objects, serialised to CDR by ``rosbags``; the bytes
 equal rclpy's (``test_recording.test_cdr_bytes_match_rclpy``). No ROS installation is needed.
+The writer builds objects only for the messages written once (``/episode/info``, ``/scene``);
+every other message it writes as bytes (``cdr``), equal to rosbags' of the objects built here
+(the reference, ``test/reference_recording.py``).
 """
 
 from __future__ import annotations

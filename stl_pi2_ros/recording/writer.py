@@ -15,14 +15,15 @@ import numpy as np
 
 from ..errors import ConfigError, RecordingError, ShapeError
 from ..signals import deferred_signals
+from . import cdr
 from .display import DisplayTrack, due
 from .episode import FORMAT, Episode, Scene, _as_int, sample_indices, stamp_ns
 from .messages import (
     DISC_HEIGHT,
     DISC_RGBA,
+    FRAME_ID,
     MARKER_CYLINDER,
     MARKER_LINE_LIST,
-    MARKER_LINE_STRIP,
     MARKER_TEXT_VIEW_FACING,
     QOS_LATCHED,
     QOS_STREAM,
@@ -171,7 +172,9 @@ class EpisodeWriter:
         self._samples_written = False
         self._seq: dict[int, int] = {}
         self._track = DisplayTrack(scene.n_robots, path_max_poses)
-        self._pose_msgs: list[list[Any]] = [[] for _ in scene.robot_names]   # of _track.poses
+        # _track.poses as arrays, for the paths: stamp of step k, and (x, y, qz, qw) of robot i
+        self._pose_t = np.zeros(0, dtype=np.int64)
+        self._pose_v = np.zeros((0, scene.n_robots, 4))
         self._last_path_k = -1
         self._x0: np.ndarray | None = None
 
@@ -277,11 +280,15 @@ class EpisodeWriter:
         self._channel = channel
 
     def _add(self, cid: int, t_ns: int, msg: Any, typename: str) -> None:
-        data = self._m.ts.serialize_cdr(msg, typename)
+        """Write a rosbags message object (the messages written once: info, scene)."""
+        self._add_cdr(cid, t_ns, bytes(self._m.ts.serialize_cdr(msg, typename)))
+
+    def _add_cdr(self, cid: int, t_ns: int, data: bytes) -> None:
+        """Write a serialised message (``cdr``) on channel ``cid`` at ``t_ns``."""
         seq = self._seq[cid]
         self._seq[cid] = seq + 1
         self._writer.add_message(
-            channel_id=cid, log_time=t_ns, data=bytes(data), publish_time=t_ns, sequence=seq
+            channel_id=cid, log_time=t_ns, data=data, publish_time=t_ns, sequence=seq
         )
 
     def _check_open(self) -> None:
@@ -361,34 +368,29 @@ class EpisodeWriter:
         rho_k = _vec(rho_k, (mm,), "rho_k")
         gamma_k = _vec(gamma_k, (mm,), "gamma_k")
         rho_max = _vec(rho_max, (mm,), "rho_max")
-        m = self._m
         t = stamp_ns(k, self.dt)
         with self._guard():
             if not self._scene_written:
                 self._x0 = x_k.copy()
                 self._write_scene()
+            if k == len(self._pose_t):                          # grow the path arrays
+                cap = max(16, 2 * k)
+                t_new, v_new = np.zeros(cap, dtype=np.int64), np.zeros((cap,) + self._pose_v.shape[1:])
+                t_new[:k], v_new[:k] = self._pose_t, self._pose_v
+                self._pose_t, self._pose_v = t_new, v_new
+            self._pose_t[k] = t
             for i, p in enumerate(self._track.add(t, x_k, u_k)):
-                pose = m.pose(p)
-                self._pose_msgs[i].append(pose)
-                self._add(self._ch_pose[i], t, pose, T_POSE)
+                _, _, qz, qw = p.quaternion
+                self._pose_v[k, i] = (p.x, p.y, qz, qw)
+                self._add_cdr(self._ch_pose[i], t, cdr.pose_stamped_cdr(t, FRAME_ID, p.x, p.y, qz, qw))
             if u_k is not None:
+                uu = u_k.tolist()
                 for i in range(self.scene.n_robots):
-                    msg = m.TwistStamped(
-                        header=m.header(t),
-                        twist=m.Twist(
-                            linear=m.Vector3(x=float(u_k[2 * i]), y=float(u_k[2 * i + 1]), z=0.0),
-                            angular=m.Vector3(x=0.0, y=0.0, z=0.0),
-                        ),
-                    )
-                    self._add(self._ch_cmd[i], t, msg, T_TWIST)
-            layout = m.Layout(dim=[m.Dim(label="subtask", size=mm, stride=mm)], data_offset=0)
-            self._add(self._ch_rob, t, m.F64A(layout=layout, data=rho_k.copy()), T_F64A)
-            for i in range(mm):
-                msg = m.Vector3Stamped(
-                    header=m.header(t),
-                    vector=m.Vector3(x=float(rho_k[i]), y=float(gamma_k[i]), z=float(rho_max[i])),
-                )
-                self._add(self._ch_funnel[i], t, msg, T_VEC3)
+                    self._add_cdr(self._ch_cmd[i], t, cdr.twist_stamped_cdr(
+                        t, FRAME_ID, (uu[2 * i], uu[2 * i + 1], 0.0), (0.0, 0.0, 0.0)))
+            self._add_cdr(self._ch_rob, t, cdr.float64_multiarray_cdr([("subtask", mm, mm)], 0, rho_k))
+            for i, (r, g, rm) in enumerate(zip(rho_k.tolist(), gamma_k.tolist(), rho_max.tolist())):
+                self._add_cdr(self._ch_funnel[i], t, cdr.vector3_stamped_cdr(t, FRAME_ID, r, g, rm))
             self._next_k = k + 1
             if due(k, self.path_stride):
                 self._write_paths()
@@ -397,9 +399,9 @@ class EpisodeWriter:
         k = self._next_k - 1
         t = stamp_ns(k, self.dt)
         for i in range(self.scene.n_robots):
-            poses = self._pose_msgs[i]
-            sel = [poses[j] for j in self._track.path_indices(i)]
-            self._add(self._ch_path[i], t, self._m.Path(header=self._m.header(t), poses=sel), T_PATH)
+            sel = np.asarray(self._track.path_indices(i), dtype=np.intp)
+            x, y, qz, qw = self._pose_v[sel, i].T
+            self._add_cdr(self._ch_path[i], t, cdr.path_cdr(t, FRAME_ID, self._pose_t[sel], x, y, qz, qw))
         self._last_path_k = k
 
     def write_samples(self, samples_x: Any, *, stride: int = 1) -> None:
@@ -420,28 +422,27 @@ class EpisodeWriter:
         if s.ndim != 3 or s.shape[2] != n or s.shape[1] < 1:
             raise ShapeError(f"samples_x must have shape (N, T+1, {n}), got {s.shape}")
         idx = sample_indices(s.shape[1] - 1, stride)
-        stamps = [stamp_ns(int(k), self.dt) for k in idx]
-        m = self._m
+        stamps = np.array([stamp_ns(int(k), self.dt) for k in idx], dtype=np.int64)
+        N, R, K = s.shape[0], self.scene.n_robots, len(idx)
+        px = s[:, idx, 0::2].transpose(0, 2, 1)                # (N, R, K): rollout j, robot i
+        py = s[:, idx, 1::2].transpose(0, 2, 1)
         with self._guard():
-            for j in range(s.shape[0]):
-                for i in range(self.scene.n_robots):
-                    poses = [
-                        m.pose_stamped(tk, s[j, k, 2 * i], s[j, k, 2 * i + 1], None)
-                        for tk, k in zip(stamps, idx)
-                    ]
-                    self._add(self._ch_samples[i], 0, m.Path(header=m.header(0), poses=poses), T_PATH)
+            # rollout j's path of robot i is row j R + i, identity orientation
+            rows = cdr.paths_cdr(0, FRAME_ID, stamps, px.reshape(N * R, K), py.reshape(N * R, K))
+            for j in range(N):
+                for i in range(R):
+                    self._add_cdr(self._ch_samples[i], 0, rows[j * R + i].tobytes())
             # the whole cloud in one latched message: a 3D panel shows only the latest message
-            # of a topic, so the per-rollout Paths above would show one rollout at a time
-            strips = []
-            for i in range(self.scene.n_robots):
-                for j in range(s.shape[0]):
-                    pts = [m.Point(x=float(s[j, k, 2 * i]), y=float(s[j, k, 2 * i + 1]), z=0.0)
-                           for k in idx]
-                    strips.append(m.marker(f"samples/{self.scene.robot_names[i]}", j, MARKER_LINE_STRIP,
-                                           scale=(0.01, 0.0, 0.0), rgba=(0.5, 0.5, 0.5, 0.35),
-                                           points=pts))
+            # of a topic, so the per-rollout Paths above would show one rollout at a time;
+            # marker (robot i, rollout j) in robot-major order, namespace samples/<robot>, id j
+            names = self.scene.robot_names
+            strips = cdr.line_strips_cdr(
+                FRAME_ID, [f"samples/{names[i]}" for i in range(R) for _ in range(N)],
+                [j for _ in range(R) for j in range(N)],
+                px.transpose(1, 0, 2).reshape(R * N, K), py.transpose(1, 0, 2).reshape(R * N, K),
+                0.01, (0.5, 0.5, 0.5, 0.35))
             ch = self._channel("/scene/samples", T_MARKERS, QOS_LATCHED)
-            self._add(ch, 0, m.MarkerArray(markers=strips), T_MARKERS)
+            self._add_cdr(ch, 0, strips)
             self._samples_written = True
 
     def close(self) -> None:
