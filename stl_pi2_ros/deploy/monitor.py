@@ -90,8 +90,8 @@ class OnlineMonitor:
         return self._r[:self.filled].copy()
 
     def _update_rho_psi(self) -> None:
-        # numpy per new sample (Conjunction.robustness): the compiled Task kernel is parallel,
-        # and starting its threads for one sample costs milliseconds
+        # numpy per new sample (Conjunction.robustness): the compiled Task pass evaluates
+        # whole traces of T + 1 samples, and the monitor adds one sample at a time
         new = slice(self._r_filled, self.filled)
         if new.start < new.stop:
             xs = self.x[new]
