@@ -93,8 +93,9 @@ def main():
     rng = np.random.default_rng(0)
     theta = rng.normal(scale=0.01, size=(101, s.T, s.m))
     kff = np.cumsum(theta, axis=1)
-    # as in training: the kernel sums theta into the feedforward itself
-    t_roll = best(lambda: s.model.rollout(theta, None, LAW_PPC, cumulative=True),
+    # as in training: the kernel sums theta into the feedforward itself, into reused buffers
+    out = (np.empty((101, s.T + 1, s.n)), np.empty((101, s.T, s.n)))
+    t_roll = best(lambda: s.model.rollout(theta, None, LAW_PPC, cumulative=True, out=out),
                   max(args.repeat, 5))
     x_roll, _ = s.model.rollout(kff, None, LAW_PPC)
     x, u = s.model.rollout(kff[:100], None, LAW_PPC)

@@ -177,7 +177,7 @@ class Model:
         return args
 
     def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0,
-                *, cumulative: bool = False):
+                *, cumulative: bool = False, out: tuple[np.ndarray, np.ndarray] | None = None):
         """Simulate ``B`` rollouts.
 
         Parameters
@@ -190,6 +190,10 @@ class Model:
             Velocity noise ``w_t`` (already scaled), or None for none.
         law : int
             ``control_laws.LAW_*`` code.
+        out : ((B, T+1, n), (B, T, n)) C-contiguous float arrays, optional
+            Where to write ``x`` and ``u`` (and return them). A fresh ``(B, T+1, n)`` array costs
+            its first touch of every page, about a third of a three-robot batch; a training
+            loop that reuses its buffers does not pay it (``runner.RolloutBuffers``).
 
         Returns
         -------
@@ -206,8 +210,16 @@ class Model:
             noise = np.ascontiguousarray(noise, dtype=float)
             if noise.shape != kff.shape:
                 raise ShapeError(f"noise must have shape {kff.shape}, got {noise.shape}")
-        xs = np.empty((B, self.T + 1, self.n))
-        us = np.empty((B, self.T, self.n))
+        if out is None:
+            xs = np.empty((B, self.T + 1, self.n))
+            us = np.empty((B, self.T, self.n))
+        else:
+            xs, us = out
+            for a, shape in ((xs, (B, self.T + 1, self.n)), (us, (B, self.T, self.n))):
+                if (not isinstance(a, np.ndarray) or a.shape != shape or a.dtype != np.float64
+                        or not a.flags.c_contiguous or not a.flags.writeable):
+                    raise ShapeError(f"out arrays must be writeable C-contiguous float64 of "
+                                     f"shapes {(B, self.T + 1, self.n)} and {(B, self.T, self.n)}")
         _rollout_kernel(self.x0, kff, bool(cumulative), noise, _chunks(B), self.dt, self.F,
                         self.has_drift,
                         *self._law_args(law, gain), xs, us)

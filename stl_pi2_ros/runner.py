@@ -406,17 +406,43 @@ class Trainer:
                            self.history, self.trajectory, final, pi2_config=self.config)
 
 
+class RolloutBuffers:
+    """A ring of ``size`` pairs of rollout outputs ``x (B, T+1, n)``, ``u (B, T, n)``.
+
+    ``next(B, T, n)`` hands out the pairs in turn (a new pair where the shape differs), so a
+    batch's ``x, u`` stay untouched while the next ``size - 1`` batches run. The ``Trainer``
+    looks one batch back (``entry_samples``, the previous batch's samples, recorded with the
+    current entry); three pairs leave one batch to spare.
+    """
+
+    def __init__(self, size: int = 3):
+        self.pairs: list[tuple[np.ndarray, np.ndarray] | None] = [None] * size
+        self.i = 0
+
+    def next(self, B: int, T: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        pair = self.pairs[self.i]
+        if pair is None or pair[0].shape != (B, T + 1, n):
+            pair = (np.empty((B, T + 1, n)), np.empty((B, T, n)))
+            self.pairs[self.i] = pair
+        self.i = (self.i + 1) % len(self.pairs)
+        return pair
+
+
 def run(trainer: Trainer, callback=None) -> TrainResult:
     """Drive a ``Trainer`` to the end with the one-process compiled rollout.
 
     ``callback(trainer, batch, x, u, entry)`` runs after each batch (progress, recording).
+    ``x`` and ``u`` live in a ring of three buffers (``RolloutBuffers``): they are overwritten
+    two batches later, so a callback that keeps them copies them.
     """
+    buffers = RolloutBuffers()
     with single_threaded_blas():
         while not trainer.done:
             batch = trainer.ask()
             s = trainer.scenario                 # funnel_adapt may swap it between batches
             x, u = s.model.rollout(batch.theta, batch_noise(s, trainer.seed, batch),
-                                   trainer.law.code, trainer.law.gain, cumulative=True)
+                                   trainer.law.code, trainer.law.gain, cumulative=True,
+                                   out=buffers.next(batch.size, s.T, s.n))
             entry = trainer.tell(batch, x, u)
             if callback is not None:
                 callback(trainer, batch, x, u, entry)
@@ -434,7 +460,8 @@ def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
         None uses the scenario's.
     seed : int
     callback : callable, optional
-        ``callback(trainer, batch, x, u, entry)`` after each batch (progress, recording).
+        ``callback(trainer, batch, x, u, entry)`` after each batch (progress, recording);
+        ``x`` and ``u`` are overwritten two batches later (see ``run``).
     **pi2_overrides
         E.g. ``iterations=2, samples=8``; the names of ``PI2Config`` fields and CLI flags.
 

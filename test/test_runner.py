@@ -4,6 +4,8 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import Trainer, evaluate, train
+from stl_pi2_ros.control_laws import LAW_PPC
+from stl_pi2_ros.errors import ShapeError
 from stl_pi2_ros.runner import batch_noise, noise_rng
 
 
@@ -130,3 +132,41 @@ def test_per_robot_covariance_trains_from_each_robots_stream(consensus):
     assert cov.shape == (s.T, 6, 6) and np.all(cov[:, 0, 2:] == 0) and np.all(cov[:, 2:4, 4:] == 0)
     full = train(s, seed=3, iterations=2, samples=4)
     assert not np.array_equal(r.theta, full.theta)
+
+
+def test_rollout_into_given_buffers_equals_a_fresh_rollout(consensus):
+    rng = np.random.default_rng(4)
+    theta = rng.normal(scale=0.01, size=(3, consensus.T, consensus.m))
+    x0, u0 = consensus.model.rollout(theta, None, LAW_PPC, cumulative=True)
+    out = (np.full(x0.shape, np.nan), np.full(u0.shape, np.nan))
+    x1, u1 = consensus.model.rollout(theta, None, LAW_PPC, cumulative=True, out=out)
+    assert x1 is out[0] and u1 is out[1]
+    np.testing.assert_array_equal(x1, x0)
+    np.testing.assert_array_equal(u1, u0)
+    with pytest.raises(ShapeError, match="out arrays"):
+        consensus.model.rollout(theta, None, LAW_PPC, out=(out[0][:2], out[1][:2]))
+    with pytest.raises(ShapeError, match="out arrays"):
+        consensus.model.rollout(theta, None, LAW_PPC, out=(out[0].astype(np.float32), out[1]))
+
+
+def test_the_buffer_ring_keeps_what_the_trainer_looks_back_at(navigation):
+    """run() reuses three buffer pairs: the entry's samples recorded with batch k (those of
+    batch k - 1) are intact in the callback, and the result equals a loop with fresh arrays."""
+    seen, copies = [], []
+
+    def callback(trainer, batch, x, u, entry):
+        seen.append(x)
+        copies.append(x.copy())
+        if trainer.entry_samples is not None:
+            np.testing.assert_array_equal(trainer.entry_samples[0], copies[-2][:-1])
+
+    r = train(navigation, seed=3, iterations=5, samples=6, callback=callback)
+    assert seen[0] is seen[3] and seen[1] is seen[4] and len({id(x) for x in seen[:3]}) == 3
+    fresh = Trainer(navigation, seed=3, iterations=5, samples=6)
+    while not fresh.done:
+        b = fresh.ask()
+        fresh.tell(b, *navigation.model.rollout(np.cumsum(b.theta, axis=1),
+                                                batch_noise(navigation, 3, b), fresh.law.code,
+                                                fresh.law.gain))
+    np.testing.assert_array_equal(r.theta, fresh.result().theta)
+    assert r.final == fresh.result().final
