@@ -89,8 +89,8 @@ def _rollout_kernel(x0, kff, cumulative, noise, nc, dt, F, has_drift, law, K, ki
             for b in range(L):
                 for e in range(n):
                     # ``cumulative``: kff holds theta and k_t = k_(t-1) + theta_t is summed
-                    # here, in the order of np.cumsum
-                    if cumulative:
+                    # here as np.cumsum does (k_0 = theta_0 itself, so a -0.0 stays -0.0)
+                    if cumulative and t > 0:
                         Kc[e, b] = Kc[e, b] + kff[b0 + b, t, e]
                     else:
                         Kc[e, b] = kff[b0 + b, t, e]

@@ -52,11 +52,13 @@ def test_cumulative_feedforward_equals_cumsum_bitwise(consensus):
     """The kernel's running sum of theta is np.cumsum's, so no (B, T, n) feedforward is needed."""
     rng = np.random.default_rng(11)
     theta = rng.normal(scale=0.01, size=(3, consensus.T, consensus.m))
+    theta[0, :5] = -0.0                         # signed zeros: np.cumsum keeps k_0 = -0.0
     noise = rng.normal(scale=0.2, size=theta.shape)
     x1, u1 = consensus.model.rollout(np.cumsum(theta, axis=1), noise, LAW_PPC)
     x2, u2 = consensus.model.rollout(theta, noise, LAW_PPC, cumulative=True)
     np.testing.assert_array_equal(x1, x2)
     np.testing.assert_array_equal(u1, u2)
+    np.testing.assert_array_equal(np.signbit(u1), np.signbit(u2))
 
 
 @pytest.mark.parametrize("threads", [1, 2])
