@@ -97,7 +97,7 @@ def main():
     out = (np.empty((101, s.T + 1, s.n)), np.empty((101, s.T, s.n)))
     t_roll = best(lambda: s.model.rollout(theta, None, LAW_PPC, cumulative=True, out=out),
                   max(args.repeat, 5))
-    x_roll, _ = s.model.rollout(kff, None, LAW_PPC)
+    x_roll = out[0]                  # the batch's states, for the expm1 share and the check
     x, u = s.model.rollout(kff[:100], None, LAW_PPC)
     t_rob = median_time(lambda: s.task.robustness(x), max(args.repeat, 5) * 20)
     x1 = x[0].copy()
@@ -105,7 +105,6 @@ def main():
     t_rob_cost = best(lambda: s.cost(x, u), max(args.repeat, 5))
     t_np = best(lambda: numpy_per_step_rollout(s, kff), 1)
     xn, _ = numpy_per_step_rollout(s, kff)
-    xf, _ = s.model.rollout(kff, None, LAW_PPC)
 
     print("# three robots, paper settings (K=50, N=100, T=1000 steps, 7 subtasks)")
     print(f"first call (JIT compile or cache load):      {t_compile:8.2f} s")
@@ -128,7 +127,7 @@ def main():
     print(f"robustness + cost of the same 100 traces:    {1e3 * t_rob_cost:8.2f} ms")
     print(f"plain per-step numpy rollout, one batch:     {t_np:8.2f} s  "
           f"(x{t_np / t_roll:.0f} slower; x51 batches = {51 * t_np:.0f} s per training run)")
-    print(f"max |x_numpy - x_compiled| after 1000 steps: {np.abs(xn - xf).max():.1e} m")
+    print(f"max |x_numpy - x_compiled| after 1000 steps: {np.abs(xn - x_roll).max():.1e} m")
     for cs in ("full", "per_robot"):
         label = f"PI² step (ask + tell, no rollouts), {cs}:"
         print(f"{label:45s}{1e3 * pi2_step(s, cs):8.2f} ms per iteration (median of 20)")
