@@ -377,10 +377,13 @@ def test_stamps_integer_no_drift():
 
 # ----------------------------------------------------------------------------- interruption
 CHILD = r"""
-import itertools, sys
+import itertools, sys, threading, time
 import numpy as np
 from stl_pi2_ros.recording import Disc, Scene, EpisodeWriter, install_sigterm_handler
 install_sigterm_handler()
+# another thread that does not block signals, as OpenBLAS's pool or a node's DDS threads: the
+# kernel may hand the signal to it, which a per-thread mask would not hold back
+threading.Thread(target=time.sleep, args=(3600,), daemon=True).start()
 scene = Scene(("robot1", "robot2", "robot3"), (Disc((1.0, 1.0), 0.5, "goal", "g"),), ((0, 1),),
               ("a", "b", "c"), "a & b & c")
 rng = np.random.default_rng(0)

@@ -72,6 +72,7 @@ from ..protocol import (
 from ..runlog import RunRecorder
 from ..runner import LEARNING, Trainer
 from ..shards import shard_prefix
+from ..signals import install_deferrable_sigint
 from .common import (
     EVENTS_QOS,
     LATCHED_QOS,
@@ -470,6 +471,9 @@ class LearnerNode(Node):
 
 
 def main(args=None) -> int:
+    # before rclpy.init, which chains to the handler it finds: a SIGINT waits for the episode
+    # step being written (stl_pi2_ros.signals)
+    install_deferrable_sigint()
     rclpy.init(args=args)
     try:
         node = LearnerNode()

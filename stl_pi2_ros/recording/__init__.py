@@ -97,9 +97,11 @@ Robustness to interruption: :class:`EpisodeWriter` finishes the file (last
 chunk, summary, index) in ``__exit__``/``close`` for any exception including
 ``KeyboardInterrupt`` and ``SystemExit``; SIGINT/SIGTERM are deferred while a
 step is written, so an interrupted file holds only whole steps.  Call
-:func:`install_sigterm_handler` once in the main thread of a CLI or node so
-SIGTERM raises ``SystemExit``.  SIGKILL cannot be handled (the unfinished
-last chunk is lost).
+:func:`install_sigterm_handler` once in the main thread of a CLI so SIGTERM
+raises ``SystemExit`` and both signals can be held back whichever thread the
+kernel hands them to (a node calls ``install_deferrable_sigint`` before
+``rclpy.init``; see ``stl_pi2_ros.signals``).  SIGKILL cannot be handled (the
+unfinished last chunk is lost).
 """
 
 from ..signals import install_sigterm_handler
