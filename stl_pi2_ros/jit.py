@@ -19,6 +19,9 @@ Threads: the parallel kernels (``parallel=True``, ``prange``) run on ``numba``'s
 and honour ``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``
 (``experiments.sweep.one_thread`` puts them and BLAS on one thread per parallel job).
 
+Every kernel releases the GIL (``nogil=True``): the run directory's episodes are written by a
+background thread (``runlog``), which would otherwise wait for each rollout to finish.
+
 ``fma(a, b, c)``: ``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``), for kernels that must
 give the bits of a BLAS call, whose kernels accumulate with fused multiply-adds on FMA
 hardware (``pi2``). numba itself never fuses ``a * b + c``.
@@ -96,10 +99,12 @@ def _cache_dir_set():
 
 
 def kernel(fn=None, **options):
-    """``numba.njit(cache=True, **options)`` with the cache in ``CACHE_DIR``.
+    """``numba.njit(cache=True, nogil=True, **options)`` with the cache in ``CACHE_DIR``.
 
     Use as ``@kernel`` or ``@kernel(parallel=True)``.
     """
+    options.setdefault("nogil", True)
+
     def wrap(f):
         with _cache_dir_set():
             return numba.njit(cache=True, **options)(f)

@@ -5,13 +5,19 @@ Shared by ``stl-pi2 train`` and the learner node, so both leave the same files::
     RUN_DIR/
       scenario.yaml        copy of the scenario file (``stl-pi2 evaluate`` reads it)
       summary.json         rewritten atomically after every iteration; "status" is
-                           "running", "finished" or "interrupted"
+                           "running", "finished", "interrupted" or "failed"
       theta.npz            theta (T, m) of the latest history entry and its iteration, written
                            at every recorded iteration and at the end
       episodes/iter_KKK.mcap   recorded iterations (see ``recording.should_record``)
 
 Episode ``k`` holds the noise-free rollout of ``theta^(k)`` and the sample cloud of the
 iteration that produced it (none for ``k = 0``).
+
+Episodes are written by one background thread, so the training (or the node graph) goes on
+while an episode is compressed: everything an episode needs is copied when it is handed over,
+at most ``max_pending`` wait, and ``close`` waits for all of them before the final
+``summary.json``, which lists only episodes that are complete. A background thread is also
+never cut by a signal (Python raises those in the main thread only).
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from __future__ import annotations
 import json
 import os
 import shutil
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +34,7 @@ import numpy as np
 from . import __version__
 from .recording import Disc, Episode, Scene, episode_path, should_record, write_episode
 from .scenario import Scenario
+from .signals import deferred_signals
 
 
 def scene_of(scenario: Scenario) -> Scene:
@@ -88,18 +97,30 @@ class RunRecorder:
     extra : dict, optional
         More top-level entries of ``summary.json`` (the node graph adds ``learning`` and
         ``shards``).
+    background : bool, optional
+        Write episodes in a background thread (default); False writes them in ``on_entry``.
+    max_pending : int, optional
+        Episodes handed over but not yet written, at most; ``on_entry`` waits beyond that.
     """
 
     def __init__(self, run_dir, trainer, *, record_every: int | None = None,
-                 sources: dict | None = None, extra: dict | None = None):
+                 sources: dict | None = None, extra: dict | None = None,
+                 background: bool = True, max_pending: int = 2):
+        if max_pending < 1:
+            raise ValueError(f"max_pending must be at least 1, got {max_pending}")
         self.run_dir = Path(run_dir)
         self.trainer = trainer
         self.extra = dict(extra or {})
         s = trainer.scenario
         self.scene = scene_of(s)
         self.every = s.record_every if record_every is None else record_every
+        #: the episodes written so far (complete files), in order
         self.episodes: list[Path] = []
         self.sources = dict(sources or {})
+        self.max_pending = int(max_pending)
+        self._writer = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="episode-writer")
+                        if background else None)
+        self._pending: deque[Future] = deque()
         self.run_dir.mkdir(parents=True, exist_ok=True)
         if s.source and Path(s.source).is_file():
             shutil.copyfile(s.source, self.run_dir / "scenario.yaml")
@@ -112,28 +133,61 @@ class RunRecorder:
         return iteration == 1 or should_record(iteration, K, self.every)
 
     def on_entry(self, trainer, batch, x, u, entry) -> None:
-        """Callback of ``train``: record the entry's episode if wanted; rewrite the summary."""
+        """Callback of ``train``: record the entry's episode if wanted; rewrite the summary.
+
+        Raises the error of an episode that failed to be written in the background.
+        """
         k = entry["iteration"]
+        self._collect()
         if self.wants(k):
             self.write_episode(entry, x[-1], u[-1], trainer.entry_samples)
             self._write_theta()
         self._write_summary("running")
 
-    def write_episode(self, entry: dict, x: np.ndarray, u: np.ndarray, samples) -> Path:
-        s = self.trainer.scenario
+    def write_episode(self, entry: dict, x: np.ndarray, u: np.ndarray, samples) -> Future:
+        """Hand one episode over to the writer; the returned future gives its path.
+
+        ``x (T+1, n)``, ``u (T, m)`` and ``samples[0] (N, T+1, n)`` are copied (the one-process
+        runner reuses its buffers); the funnels and the robustness, compiled work, are computed
+        here in the calling thread.
+        """
+        s = self.trainer.scenario                # as of this entry: funnel_adapt swaps it
         meta = {"scenario": s.name, "stl": s.stl, "seed": self.trainer.seed,
                 "iteration": entry["iteration"], "cost": entry["cost"],
                 "robustness": entry["robustness"], "lam": entry["lam"],
                 "base_law": self.trainer.law.kind, "rho_min": s.rho_min,
                 "package_version": __version__, "cost_name": s.cost_name,
-                "subtask_robustness": entry["subtask_robustness"]}
-        ep = episode_of(s, x, u, None if samples is None else samples[0], meta)
+                "subtask_robustness": list(entry["subtask_robustness"])}
+        ep = episode_of(s, np.array(x), np.array(u),
+                        None if samples is None else np.array(samples[0]), meta)
         # about 100 time samples per sample path keeps an episode near 1 MiB (5 MiB at stride 1)
         stride = max(1, s.T // 100)
-        path = write_episode(episode_path(self.run_dir, entry["iteration"]), self.scene, ep,
-                             sample_stride=stride)
-        self.episodes.append(Path(path))
-        return Path(path)
+        path = episode_path(self.run_dir, entry["iteration"])
+        if self._writer is None:
+            future: Future = Future()
+            future.set_result(self._write(path, ep, stride))
+            return future
+        while len(self._pending) >= self.max_pending:
+            self._pending[0].result()            # back-pressure: the oldest one first
+            self._collect()
+        future = self._writer.submit(self._write, path, ep, stride)
+        self._pending.append(future)
+        return future
+
+    def _write(self, path: Path, ep: Episode, stride: int) -> Path:
+        out = Path(write_episode(path, self.scene, ep, sample_stride=stride))
+        self.episodes.append(out)               # only whole files are listed
+        return out
+
+    def _collect(self) -> None:
+        """Forget the written episodes; raise the first error of a failed one."""
+        while self._pending and self._pending[0].done():
+            self._pending.popleft().result()
+
+    def wait(self) -> None:
+        """Wait until every episode handed over is written (raises the first error)."""
+        while self._pending:
+            self._pending.popleft().result()
 
     def _write_theta(self) -> None:
         """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
@@ -182,6 +236,24 @@ class RunRecorder:
         _atomic_json(self.run_dir / "summary.json", self.summary(status))
 
     def close(self, status: str = "finished") -> None:
-        """Write the final ``theta.npz`` and ``summary.json``."""
-        self._write_theta()
-        self._write_summary(status)
+        """Wait for the episodes, then write the final ``theta.npz`` and ``summary.json``.
+
+        A SIGINT or SIGTERM meanwhile is held back until the run directory is complete. An
+        episode that failed is raised after the summary is written (with status ``failed``
+        if the run had finished).
+        """
+        with deferred_signals():
+            error = None
+            try:
+                self.wait()
+            except Exception as e:  # noqa: BLE001 - re-raised below, after the summary
+                error = e
+                self._pending.clear()
+            if self._writer is not None:
+                self._writer.shutdown(wait=True)
+            if error is not None and status == "finished":
+                status = "failed"
+            self._write_theta()
+            self._write_summary(status)
+        if error is not None:
+            raise error

@@ -177,7 +177,9 @@ def test_training_episodes_equal_reference_writer(consensus, tmp_path, monkeypat
 
     monkeypatch.setattr(runlog, "write_episode", both)
     tr = Trainer(consensus, seed=0, iterations=2, samples=12)
-    run(tr, runlog.RunRecorder(tmp_path / "run", tr).on_entry)
+    recorder = runlog.RunRecorder(tmp_path / "run", tr)
+    run(tr, recorder.on_entry)
+    recorder.close()                              # the episodes are written in the background
     assert len(pairs) >= 2
     with_samples = 0
     for a, b in pairs:
