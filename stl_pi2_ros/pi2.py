@@ -68,9 +68,11 @@ import warnings
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
+from numba import prange
 
 from .errors import ConfigError, ShapeError
 from .jit import fma, kernel
+from .normals import Prefetch
 
 
 @dataclass(frozen=True)
@@ -343,14 +345,14 @@ def _sqrt_cov(cov: np.ndarray) -> tuple[np.ndarray, bool]:
         return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :], False
 
 
-@kernel
+@kernel(parallel=True)
 def _sample_kernel(L, lower, z, theta_hat, out):
     # out_it = theta_hat_t + L_t z_it summed over k in order with one rounding per term: the
     # bits of numpy's batched matmul (BLAS's kernels accumulate with FMAs). With a
     # lower-triangular L the exact zeros above the diagonal are skipped: adding +-0 to the
-    # sum leaves it as it is
+    # sum leaves it as it is. Samples are independent: parallel over them, same bits
     N, T, d = z.shape
-    for i in range(N):
+    for i in prange(N):
         for t in range(T):
             for a in range(d):
                 acc = 0.0
@@ -389,7 +391,14 @@ class Exploration:
         self.alpha = 1.0
         self._z = None                  # buffer of the standard normals, (N, T, d)
 
-    def ask(self, N: int, *, out: np.ndarray | None = None) -> np.ndarray:
+    def normals_buffer(self, N: int) -> np.ndarray:
+        """The ``(N, T, d)`` array ``ask`` draws its standard normals into."""
+        if self._z is None or self._z.shape[0] != N:
+            self._z = np.empty((N,) + self.theta.shape)
+        return self._z
+
+    def ask(self, N: int, *, out: np.ndarray | None = None,
+            z: np.ndarray | None = None) -> np.ndarray:
         """``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance.
 
         .. math:: \\tilde\\theta_{t,i} = \\hat\\theta_t + L_t z_{t,i}, \\qquad
@@ -400,6 +409,8 @@ class Exploration:
         N : int
         out : (N, T, d) array, optional
             Where to write the samples (may be a strided view, e.g. columns of a batch).
+        z : (N, T, d) array, optional
+            The standard normals, already drawn from this block's generator (``Prefetch``).
 
         Returns
         -------
@@ -412,9 +423,10 @@ class Exploration:
             L, lower = self._L0, True
         else:
             L, lower = _sqrt_cov(self.cov)
-        if self._z is None or self._z.shape[0] != N:
-            self._z = np.empty((N, T, d))
-        z = self.rng.standard_normal(out=self._z)          # the numbers of the shaped call
+        if z is None:
+            z = self.rng.standard_normal(out=self.normals_buffer(N))  # those of the shaped call
+        elif z.shape != (N, T, d):
+            raise ShapeError(f"Exploration.ask: z has shape {z.shape}, expected {(N, T, d)}")
         if out is None:
             out = np.empty((N, T, d))
         _sample_kernel(L, lower, z, self.theta_hat, out)
@@ -478,6 +490,19 @@ class PI2:
         self.last_h = config.h                       # temperature of the latest weights
         self.k = 0                                   # iterations told so far
         self._lam = config.lam_values()
+        self._prefetching = False
+        self._prefetch: Prefetch | None = None
+
+    def prefetch(self, on: bool = True) -> None:
+        """Draw each ``ask``'s standard normals ahead, in a background thread (``normals``).
+
+        The samples stay exactly what they would be; off (the default) draws them in ``ask``.
+        Turning it off waits for a draw under way.
+        """
+        self._prefetching = bool(on)
+        if not on and self._prefetch is not None:
+            self._prefetch.join()
+            self._prefetch = None
 
     def _gather(self, name: str) -> np.ndarray:
         if len(self.blocks) == 1:
@@ -540,15 +565,23 @@ class PI2:
         N = self.config.samples
         if out is not None and out.shape != (N,) + self.shape:
             raise ShapeError(f"PI2.ask: out has shape {out.shape}, expected {(N,) + self.shape}")
+        ahead, self._prefetch = self._prefetch, None
+        zs = [None if ahead is None else ahead.take(i, b.rng, (N,) + b.theta.shape)
+              for i, b in enumerate(self.blocks)]
         if len(self.blocks) == 1:
-            return self.blocks[0].ask(N, out=out)
-        if out is None:
-            out = np.empty((N,) + self.shape)
-        for g, cols, b in zip(self.groups, self._slices, self.blocks):
-            if cols is not None:                    # adjacent columns: write in place
-                b.ask(N, out=out[:, :, cols])
-            else:
-                out[:, :, g] = b.ask(N)
+            out = self.blocks[0].ask(N, out=out, z=zs[0])
+        else:
+            if out is None:
+                out = np.empty((N,) + self.shape)
+            for g, cols, b, z in zip(self.groups, self._slices, self.blocks, zs):
+                if cols is not None:                    # adjacent columns: write in place
+                    b.ask(N, out=out[:, :, cols], z=z)
+                else:
+                    out[:, :, g] = b.ask(N, z=z)
+        if self._prefetching:                           # the next ask's, while this one is used
+            self._prefetch = Prefetch([b.rng for b in self.blocks],
+                                      [(N,) + b.theta.shape for b in self.blocks],
+                                      out=[b.normals_buffer(N) for b in self.blocks])
         return out
 
     def weigh(self, J: np.ndarray) -> np.ndarray:

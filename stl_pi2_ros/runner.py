@@ -436,16 +436,23 @@ def run(trainer: Trainer, callback=None) -> TrainResult:
     two batches later, so a callback that keeps them copies them.
     """
     buffers = RolloutBuffers()
-    with single_threaded_blas():
-        while not trainer.done:
-            batch = trainer.ask()
-            s = trainer.scenario                 # funnel_adapt may swap it between batches
-            x, u = s.model.rollout(batch.theta, batch_noise(s, trainer.seed, batch),
-                                   trainer.law.code, trainer.law.gain, cumulative=True,
-                                   out=buffers.next(batch.size, s.T, s.n))
-            entry = trainer.tell(batch, x, u)
-            if callback is not None:
-                callback(trainer, batch, x, u, entry)
+    # the next iteration's normals are drawn while this one's rollouts run (the same numbers;
+    # pi2.PI2.prefetch), unless the kernels are held to one thread (one training per core)
+    import numba
+    trainer.pi2.prefetch(numba.get_num_threads() > 1)
+    try:
+        with single_threaded_blas():
+            while not trainer.done:
+                batch = trainer.ask()
+                s = trainer.scenario                 # funnel_adapt may swap it between batches
+                x, u = s.model.rollout(batch.theta, batch_noise(s, trainer.seed, batch),
+                                       trainer.law.code, trainer.law.gain, cumulative=True,
+                                       out=buffers.next(batch.size, s.T, s.n))
+                entry = trainer.tell(batch, x, u)
+                if callback is not None:
+                    callback(trainer, batch, x, u, entry)
+    finally:
+        trainer.pi2.prefetch(False)
     return trainer.result()
 
 
