@@ -168,6 +168,9 @@ class GatheredPI2:
     lam = PI2.lam
     weigh = PI2.weigh
 
+    def prefetch(self, on: bool = True) -> None:
+        """Nothing to draw ahead: the robots sample (``PI2.prefetch``)."""
+
     def tell_weights(self, samples, w: np.ndarray, *, restart: bool = False) -> None:
         """Count an update (``samples`` is None: the robots hold them)."""
         if restart:

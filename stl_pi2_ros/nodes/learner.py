@@ -225,6 +225,9 @@ class LearnerNode(Node):
             raise ParameterException(f"{e} (scenario file {s.source})",
                                      ["learning", "iterations", "samples", "base_law"]) from None
         self.learning, self.S = p["learning"], p["shards"]
+        # the next batch's normals are drawn while the graph runs this one (the same numbers;
+        # with learning:=robots the robots sample and there is nothing to draw)
+        self.trainer.pi2.prefetch(True)
         self.run_id = p["run_id"] or random.SystemRandom().randrange(1, 2 ** 31)
         self.fingerprint = scenario_fingerprint(s)
         self.robots = s.robots
@@ -447,6 +450,7 @@ class LearnerNode(Node):
         """Write the final ``theta.npz`` and ``summary.json`` once (idempotent)."""
         if self.recorder is not None and not self._closed:
             self._closed = True
+            self.trainer.pi2.prefetch(False)
             self.recorder.close(status)
             if status == "finished":
                 self.get_logger().info(f"wrote {self.run_dir}")
