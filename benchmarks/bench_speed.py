@@ -69,6 +69,25 @@ def pi2_step(s, cov_structure, iterations=20):
     return float(np.median(ts[2:]))
 
 
+def training_phases(s, repeat):
+    """Milliseconds per iteration of each phase of the fastest of ``repeat`` trainings, with
+    the normals drawn ahead (``run(prefetch=True)``) and without (the default)."""
+    from stl_pi2_ros.runner import Trainer, run
+
+    out = {}
+    for ahead in (True, False):
+        best_total, best_t = None, None
+        for _ in range(repeat):
+            tr = Trainer(s, seed=0)
+            t = {}
+            run(tr, timings=t, prefetch=ahead)
+            total = sum(t.values())
+            if best_total is None or total < best_total:
+                best_total, best_t = total, t
+        out[ahead] = {k: 1e3 * v / (tr.K + 1) for k, v in best_t.items()}
+    return out
+
+
 def median_time(f, repeat):
     """Median wall time of ``repeat`` calls of ``f`` (after one warm-up call)."""
     f()
@@ -131,6 +150,13 @@ def main():
     for cs in ("full", "per_robot"):
         label = f"PI² step (ask + tell, no rollouts), {cs}:"
         print(f"{label:45s}{1e3 * pi2_step(s, cs):8.2f} ms per iteration (median of 20)")
+    # in a training the next normals are drawn while the rollouts run: ask gets faster, the
+    # rollout slower (they share the cores); tell includes scoring the batch
+    for ahead, ph in training_phases(s, args.repeat).items():
+        label = "in a training, normals drawn ahead:" if ahead else "in a training, normals drawn in ask:"
+        print(f"{label:45s}ask {ph['ask']:5.2f} + rollout {ph['rollout']:5.2f} + tell "
+              f"{ph['tell']:5.2f} = {ph['ask'] + ph['rollout'] + ph['tell']:5.2f} ms per iteration "
+              f"(fastest of {args.repeat})")
 
 
 if __name__ == "__main__":

@@ -13,9 +13,10 @@ thrown away and the generator, never touched, draws as it would have. Either way
 are exactly those of ``rng.standard_normal(out=z)`` in the calling thread.
 
 One prefetch thread per ``PI2`` (the blocks of ``cov_structure: per_robot`` are drawn one
-after another in it), started by ``runner.run`` only when the kernels have more than one
-thread (``numba.get_num_threads()``): a training pinned to one thread
-(``experiments.sweep.one_thread``) stays on one core.
+after another in it), on when ``PI2.prefetch(True)`` was called. The learner node turns it on
+(it idles while the graph runs a batch); ``runner.run`` leaves it off unless asked
+(``prefetch=True``): on two cores the one-process rollouts keep both busy, and the draw only
+moves into their time (measured in the README, *Speed*).
 """
 
 from __future__ import annotations

@@ -428,31 +428,45 @@ class RolloutBuffers:
         return pair
 
 
-def run(trainer: Trainer, callback=None) -> TrainResult:
+def run(trainer: Trainer, callback=None, *, timings: dict | None = None,
+        prefetch: bool = False) -> TrainResult:
     """Drive a ``Trainer`` to the end with the one-process compiled rollout.
 
     ``callback(trainer, batch, x, u, entry)`` runs after each batch (progress, recording).
     ``x`` and ``u`` live in a ring of three buffers (``RolloutBuffers``): they are overwritten
-    two batches later, so a callback that keeps them copies them.
+    two batches later, so a callback that keeps them copies them. ``timings``, a dict, receives
+    the seconds spent in each phase summed over the batches (``ask``, ``rollout``, ``tell``,
+    ``callback``), for the benchmarks. ``prefetch`` draws each iteration's normals during the
+    previous rollouts (``PI2.prefetch``; the same numbers): off by default, as on two cores the
+    draw only takes its time from the rollouts (README, *Speed*).
     """
+    clock = time.perf_counter
+    spent = {"ask": 0.0, "rollout": 0.0, "tell": 0.0, "callback": 0.0}
     buffers = RolloutBuffers()
-    # the next iteration's normals are drawn while this one's rollouts run (the same numbers;
-    # pi2.PI2.prefetch), unless the kernels are held to one thread (one training per core)
-    import numba
-    trainer.pi2.prefetch(numba.get_num_threads() > 1)
+    trainer.pi2.prefetch(prefetch)
     try:
         with single_threaded_blas():
             while not trainer.done:
+                t0 = clock()
                 batch = trainer.ask()
+                t1 = clock()
                 s = trainer.scenario                 # funnel_adapt may swap it between batches
                 x, u = s.model.rollout(batch.theta, batch_noise(s, trainer.seed, batch),
                                        trainer.law.code, trainer.law.gain, cumulative=True,
                                        out=buffers.next(batch.size, s.T, s.n))
+                t2 = clock()
                 entry = trainer.tell(batch, x, u)
+                t3 = clock()
                 if callback is not None:
                     callback(trainer, batch, x, u, entry)
+                spent["ask"] += t1 - t0
+                spent["rollout"] += t2 - t1
+                spent["tell"] += t3 - t2
+                spent["callback"] += clock() - t3
     finally:
         trainer.pi2.prefetch(False)
+        if timings is not None:
+            timings.update(spent)
     return trainer.result()
 
 

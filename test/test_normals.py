@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
-import numba
 import numpy as np
 import pytest
 
-from stl_pi2_ros import runner
 from stl_pi2_ros.normals import Prefetch
 from stl_pi2_ros.pi2 import PI2, PI2Config
 from stl_pi2_ros.runner import Trainer, run
@@ -74,7 +72,7 @@ def test_pi2_samples_are_the_same_with_and_without_prefetch(groups):
     np.testing.assert_array_equal(plain.cov, ahead.cov)
 
 
-def test_run_prefetches_only_with_more_than_one_thread(consensus, monkeypatch):
+def test_run_with_prefetch_trains_the_same_bits(consensus, monkeypatch):
     calls = []
     real = PI2.prefetch
 
@@ -84,14 +82,13 @@ def test_run_prefetches_only_with_more_than_one_thread(consensus, monkeypatch):
 
     monkeypatch.setattr(PI2, "prefetch", spy)
     results = {}
-    before = numba.get_num_threads()
-    try:
-        for threads in (1, 2):
-            numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
-            calls.clear()
-            results[threads] = run(Trainer(consensus, seed=0, iterations=2, samples=6))
-            assert calls == [numba.get_num_threads() > 1, False]
-    finally:
-        numba.set_num_threads(before)
-    np.testing.assert_array_equal(results[1].theta, results[2].theta)
-    assert runner.run is run
+    for ahead in (False, True):
+        calls.clear()
+        timings = {}
+        results[ahead] = run(Trainer(consensus, seed=0, iterations=3, samples=6),
+                             timings=timings, prefetch=ahead)
+        assert calls == [ahead, False]               # on (or not) for the run, off after it
+        assert set(timings) == {"ask", "rollout", "tell", "callback"}
+        assert all(v >= 0.0 for v in timings.values())
+    np.testing.assert_array_equal(results[False].theta, results[True].theta)
+    assert results[False].history[-1]["cost"] == results[True].history[-1]["cost"]
