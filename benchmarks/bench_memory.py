@@ -2,16 +2,29 @@
 
     python benchmarks/bench_memory.py [--iterations 3]
 
-The peak is what ``tracemalloc`` sees numpy allocate during ``train`` (numpy reports its
-array buffers to it); the estimate must not be below it.
+The peak is what ``tracemalloc`` sees numpy allocate during a training that records every
+iteration as ``stl-pi2 train`` does (``runlog.RunRecorder``, episodes written in the
+background; numpy reports its array buffers to it); the estimate must not be below it.
 """
 
 import argparse
+import tempfile
 import tracemalloc
 from pathlib import Path
 
-from stl_pi2_ros import load_scenario, train
+from stl_pi2_ros import Trainer, load_scenario, train
 from stl_pi2_ros.memory import estimate, gib
+from stl_pi2_ros.runlog import RunRecorder
+from stl_pi2_ros.runner import run
+
+
+def recorded_training(s, iterations: int, N: int) -> None:
+    """A training that records every iteration, into a directory removed afterwards."""
+    with tempfile.TemporaryDirectory() as out:
+        tr = Trainer(s, iterations=iterations, samples=N)
+        recorder = RunRecorder(out, tr, record_every=1)
+        run(tr, recorder.on_entry)
+        recorder.close()
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 
@@ -27,7 +40,7 @@ def main() -> None:
         train(s, iterations=1, samples=N)                  # compile outside the measurement
         est = estimate(s.T, s.n, len(s.subtasks), N, noise=s.has_noise).total
         tracemalloc.start()
-        train(s, iterations=args.iterations, samples=N)
+        recorded_training(s, args.iterations, N)
         peak = tracemalloc.get_traced_memory()[1]
         tracemalloc.stop()
         print(f"{name:18} {N:4d} {s.T:5d}  {gib(est):>10} {gib(peak):>14}  {est / peak:5.2f}")

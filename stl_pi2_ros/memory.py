@@ -7,10 +7,15 @@ what                                         shape                       why at 
 ===========================================  ==========================  =====================
 parameters ``theta`` and feedforward ``k_t``  2 x 2 x (B, T, m)           this batch's and the
                                                                          previous one's
-states and inputs ``x``, ``u``                2 x (B, T+1, n) + (B, T, m)  this batch's and the
-                                                                         previous (its samples
-                                                                         are recorded)
-PI^2 sampling (normals, product, samples)     3 x (N, T, m)               inside ``PI2.ask``
+states and inputs ``x``, ``u``                3 x (B, T+1, n) + (B, T, m)  ``runner.RolloutBuffers``:
+                                                                         a ring of three pairs
+PI^2 sampling (the standard normals)          (N, T, m)                   ``PI2.ask`` (the samples
+                                                                         go into ``theta``)
+episodes waiting to be written                2 x ((N, T+1, n)            ``runlog.RunRecorder``:
+                                              + (T+1, n + 2M) + (T, m))   at most two wait
+the episode writer: its chunk (1 MiB, grown  4 MiB + 128 bytes per pose  the one being written
+by doubling) and compressed copy; the sample  of the sample cloud
+cloud's Paths and line strips                 (N R (T // stride + 1))
 process noise (only with noise)               2 x (B, T, n)               drawn, then stacked
 robustness ``rho_psi`` and window minima      (B, T+1, M) + 4 x (B, T+1)  inside ``Trainer.tell``
 covariances ``C_t`` (old and new)             2 x (T, m, m)
@@ -82,8 +87,12 @@ def estimate(T: int, n: int, M: int, N: int, *, noise: bool) -> MemoryEstimate:
     m = n
     terms = {
         "theta and k_t": 4 * B * T * m,
-        "x and u": 2 * (B * (T + 1) * n + B * T * m),
-        "sampling": 3 * N * T * m,
+        "x and u": 3 * (B * (T + 1) * n + B * T * m),
+        "sampling": N * T * m,
+        "episodes": 2 * (N * (T + 1) * n + (T + 1) * (n + 2 * M) + T * m),
+        # in float64 units: 4 MiB, and 128 bytes per pose of the sample cloud at the
+        # recorder's stride (about 100 time samples per path)
+        "episode writer": (4 << 20) // F64 + 16 * N * (n // 2) * (T // max(1, T // 100) + 1),
         "noise": 2 * B * T * n if noise else 0,
         "robustness": B * (T + 1) * (M + 4),
         "covariances": 2 * T * m * m,

@@ -175,7 +175,7 @@ def _bad_inputs(config_dir, tmp_path):
             "task[0].psi[0].radius = 0: expected a number > 0"),
         "horizon too long": (["train", str(_scenario_with(
             config_dir, tmp_path, "horizon: 10.0", "horizon: 100000.0"))] + out,
-            "T = 10000000 steps x m = 6 inputs need about 584.0 GiB"),
+            "T = 10000000 steps x m = 6 inputs need about 678.2 GiB"),
         "elite=abc": (["train", str(config_dir / "consensus.yaml"), "--set", "elite=abc"] + out,
                       "pi2.elite = 'abc': expected a percentage in (0, 100]"),
         "unknown --set key": (["train", str(config_dir / "consensus.yaml"), "--set",
