@@ -68,7 +68,6 @@ import warnings
 from dataclasses import dataclass, fields, replace
 
 import numpy as np
-from numba import prange
 
 from .errors import ConfigError, ShapeError
 from .jit import fma, kernel
@@ -257,8 +256,10 @@ def update_reference(samples: np.ndarray, w: np.ndarray, center: np.ndarray | No
 #: steps the scatter kernel sums at once: its innermost loop runs along them (vectorised)
 _STEP_BLOCK = 64
 
-# The two kernels are serial: each takes 1-2 ms, and on the shared 2-core machine a parallel
-# version lost more waiting for a descheduled worker thread than it gained (docs: README Speed)
+# The two kernels are serial: each takes 1-4 ms, and on the shared 2-core machine a parallel
+# version lost more waiting for a descheduled worker thread than it gained (docs: README Speed;
+# remeasured 2026-12-17 for the sample kernel: a parallel one was 4 % faster alone and no
+# faster in a training, 6 alternating pairs)
 
 
 @kernel
@@ -345,14 +346,14 @@ def _sqrt_cov(cov: np.ndarray) -> tuple[np.ndarray, bool]:
         return vecs * np.sqrt(np.clip(vals, 0.0, None))[..., None, :], False
 
 
-@kernel(parallel=True)
+@kernel
 def _sample_kernel(L, lower, z, theta_hat, out):
     # out_it = theta_hat_t + L_t z_it summed over k in order with one rounding per term: the
     # bits of numpy's batched matmul (BLAS's kernels accumulate with FMAs). With a
     # lower-triangular L the exact zeros above the diagonal are skipped: adding +-0 to the
-    # sum leaves it as it is. Samples are independent: parallel over them, same bits
+    # sum leaves it as it is
     N, T, d = z.shape
-    for i in prange(N):
+    for i in range(N):
         for t in range(T):
             for a in range(d):
                 acc = 0.0
