@@ -118,6 +118,9 @@ def cmd_train(args) -> int:
         status = "finished"
     except KeyboardInterrupt:
         print("\ninterrupted: keeping what was recorded", file=sys.stderr)
+    except Exception:
+        status = "failed"                # an episode that could not be written, say
+        raise
     finally:
         if bar is not None:
             bar.close()

@@ -392,7 +392,12 @@ class LearnerMachine:
         return True
 
     def _finish(self) -> None:
-        self.io.close("finished")
+        try:
+            # waits for the episodes still being written: one that failed surfaces here
+            self.io.close("finished")
+        except Exception as e:  # noqa: BLE001 - the run directory says "failed" already
+            self.fail(f"closing the run directory: {type(e).__name__}: {e}")
+            return
         last = self.trainer.history[-1]
         self.io.log("info", f"training finished: cost {last['cost']:.4f}, robustness "
                             f"{last['robustness']:.4f} (rho_min {self.trainer.scenario.rho_min})")

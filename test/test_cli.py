@@ -244,3 +244,30 @@ def test_subtask_names_reach_output_and_topics(config_dir, tmp_path, capsys):
     assert "/stl/goal/funnel" in text and "/stl/phi2/funnel" in text
     scene, ep = read_episode(out / "episodes" / "iter_001.mcap")
     assert scene.subtask_names == ("goal", "phi2") and not np.isnan(ep.gamma).any()
+
+
+@pytest.mark.parametrize("when", ["during", "at_close"])
+def test_an_episode_that_cannot_be_written_fails_the_run(config_dir, tmp_path, capsys,
+                                                         monkeypatch, when):
+    """A full disk, say: one line on stderr, exit code 2, and the summary says "failed"."""
+    from stl_pi2_ros import runlog
+    real = runlog.write_episode
+    calls = []
+
+    def full_disk(path, scene, ep, **kw):
+        calls.append(path)
+        if when == "during" or len(calls) == 4:          # the last one: the run has finished
+            raise OSError(28, "No space left on device", str(path))
+        return real(path, scene, ep, **kw)
+
+    monkeypatch.setattr(runlog, "write_episode", full_disk)
+    out = tmp_path / "run"
+    code = main(["train", str(config_dir / "consensus.yaml"), "--iterations", "3", "--samples",
+                 "4", "--record-every", "1", "--out", str(out), "--quiet"])
+    assert code == 2
+    assert "No space left on device" in capsys.readouterr().err
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["status"] == "failed"
+    if when == "at_close":
+        assert summary["episodes"] == ["iter_000.mcap", "iter_001.mcap", "iter_002.mcap"]
+        assert len(summary["history"]) == 4

@@ -326,3 +326,20 @@ def test_a_failed_run_on_the_robots_still_records_the_entry_it_completed(consens
     assert m.status == "failed" and "robot1" in m.error
     assert [r[0] for r in graph.recorded] == [0]                # iteration 0's episode
     assert graph.closed == ["failed"]
+
+
+def test_an_episode_that_fails_at_close_fails_the_run(consensus):
+    """The episodes are written in the background: a failure may surface only at close."""
+    graph, m, clock = make(consensus, **KW)
+
+    def close(status):
+        graph.closed.append(status)
+        if status == "finished":
+            raise OSError("disk full")
+
+    graph.close = close
+    drive(graph, clock, lambda: m.done)
+    assert m.status == "failed" and "closing the run directory" in m.error
+    assert "disk full" in m.error
+    assert graph.closed == ["finished", "failed"]
+    assert any(level == "error" and "disk full" in text for level, text in graph.logged)
