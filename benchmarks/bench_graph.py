@@ -24,7 +24,7 @@ Run (after ``source /opt/ros/jazzy/setup.bash``, or a workspace's ``install/setu
     python benchmarks/bench_graph.py [--scenario consensus.yaml] [-K 50] [-N 100]
                                      [-S 1,2] [--executor single,events]
                                      [--learning central,robots] [--floor-steps 2000]
-                                     [--floor-repeat 3] [--domain ID] [--out DIR]
+                                     [--floor-repeat 3] [--floor-stages] [--domain ID] [--out DIR]
                                      [--controller-param display_every:=0 ...]
 
 Without rclpy it prints why and exits 0.
@@ -75,7 +75,21 @@ def _floor_sim(args) -> None:
     got = {"step": 0, "answers": 0, "t0": 0.0}
     done = Future()
 
+    # --floor-with protocol: the nodes' header encoding and decoding (protocol.py, common.py)
+    # in place of the raw slots; maths: also the nodes' Euler step (Model.integrate)
+    staged = args.floor_with != "bare"
+    if staged:
+        from stl_pi2_ros import load_scenario
+        from stl_pi2_ros.nodes.common import decode, to_msg
+        from stl_pi2_ros.protocol import Command, State, encode
+        model = load_scenario(ROOT / "config" / "consensus.yaml").model
+        X, U = np.zeros((B, n)), np.zeros((B, n))
+
     def publish(step):
+        if staged:
+            to_msg(*encode(State(run=1, batch=1, epoch=1, step=step, sim_time=0.0), X), msg)
+            pub.publish(msg)
+            return
         state[4] = step
         data = array.array("d")
         data.frombytes(state.data.cast("B"))
@@ -83,7 +97,14 @@ def _floor_sim(args) -> None:
         pub.publish(msg)
 
     def on_command(m):
-        if int(m.data[4]) != got["step"]:
+        if staged:
+            h, u_r = decode(Command, m)
+            if h is None or h.step != got["step"]:
+                return
+            U[:, 2 * h.robot:2 * h.robot + 2] = u_r
+            if args.floor_with == "maths" and got["answers"] == R - 1:
+                X[...] = model.integrate(X, U, None)
+        elif int(m.data[4]) != got["step"]:
             return
         got["answers"] += 1
         if got["answers"] == R:
@@ -133,7 +154,25 @@ def _floor_controller(args) -> None:
     msg.layout.dim = [MultiArrayDimension(label="rollout", size=B, stride=2 * B),
                       MultiArrayDimension(label="input", size=2, stride=2)]
 
+    staged = args.floor_with != "bare"          # as in _floor_sim; maths: the PPC commands
+    if staged:
+        from stl_pi2_ros import load_scenario
+        from stl_pi2_ros.control_laws import LAW_PPC
+        from stl_pi2_ros.nodes.common import decode, to_msg
+        from stl_pi2_ros.protocol import Command, State, encode
+        sc = load_scenario(ROOT / "config" / "consensus.yaml")
+        kff, r = np.zeros((B, 2 * args.robots)), args.index
+
     def on_state(m):
+        if staged:
+            h, x = decode(State, m)
+            if args.floor_with == "maths":
+                u = sc.model.commands(x, min(h.step, sc.T - 1), kff, LAW_PPC, robots=(r, r + 1))
+            else:
+                u = np.zeros((B, 2))
+            to_msg(*encode(Command(run=1, batch=1, epoch=1, step=h.step, robot=r), u), msg)
+            pub.publish(msg)
+            return
         x = np.frombuffer(m.data, np.float64)
         out[4] = x[4]
         data = array.array("d")
@@ -176,9 +215,10 @@ def _stop(procs) -> None:
 
 
 def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: str = "single",
-                  shards: int = 1) -> dict:
+                  shards: int = 1, floor_with: str = "bare") -> dict:
     """The bare protocol of ``shards`` simulators (each with ``robots`` controllers and its
-    share of ``batch`` rows) at once; the step time is the slowest shard's."""
+    share of ``batch`` rows) at once; the step time is the slowest shard's. ``floor_with``
+    ``protocol`` or ``maths`` adds the nodes' own header coding, then their maths."""
     from stl_pi2_ros.shards import split_rows
 
     env = _env(domain)
@@ -189,7 +229,7 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
         for k, (lo, hi) in enumerate(split_rows(batch, shards)):
             common = ["--robots", str(robots), "--batch", str(hi - lo), "--floor-steps",
                       str(steps), "--prefix", f"/floor{k}", "--executor", executor,
-                      "--start-at", str(start_at)]
+                      "--start-at", str(start_at), "--floor-with", floor_with]
             procs += [subprocess.Popen(me + ["--role", "floor-controller", "--index", str(r)]
                                        + common, env=env, stdout=subprocess.DEVNULL)
                       for r in range(robots)]
@@ -200,6 +240,29 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
     finally:
         _stop(procs + sims)
     return max(outs, key=lambda o: o["step_ms"])
+
+
+#: what the floor's nodes do besides exchanging the lockstep messages (--floor-stages)
+FLOOR_STAGES = ("bare", "protocol", "maths")
+
+
+def print_floor_stages(robots, batch, steps, domain, executor, shards, repeat) -> None:
+    """The floor bare, with the nodes' protocol coding, and with their maths too: each
+    repeat measures the three in turn, so a drift of the machine's speed hits all alike."""
+    runs = {stage: [] for stage in FLOOR_STAGES}
+    for _ in range(repeat):
+        for stage in FLOOR_STAGES:
+            runs[stage].append(measure_floor(robots, batch, steps, domain, executor, shards,
+                                             stage)["step_ms"])
+    bare = statistics.median(runs["bare"])
+    print(f"| floor S={shards} executor={executor} | ms/step (median of {repeat}) | "
+          f"min, max | / bare |")
+    print("| --- | --- | --- | --- |")
+    for stage, label in zip(FLOOR_STAGES, ("bare messages", "+ the nodes' header coding",
+                                           "+ their maths (integrate, PPC commands)")):
+        v = sorted(runs[stage])
+        med = statistics.median(v)
+        print(f"| {label} | {med:.3f} | {v[0]:.3f}, {v[-1]:.3f} | {med / bare:.2f} |")
 
 
 def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_dir: Path,
@@ -328,6 +391,11 @@ def main(argv=None) -> int:
                     help="ROS_DOMAIN_ID of the runs (default: a random one in 150..229)")
     ap.add_argument("--out", default=None, help="run directory (default: a temporary one)")
     ap.add_argument("--skip-graph", action="store_true", help="only the floor")
+    ap.add_argument("--floor-stages", action="store_true",
+                    help="only the floor, three ways, alternating: bare, with the nodes' "
+                         "protocol coding, and with their maths too (where a step goes)")
+    ap.add_argument("--floor-with", default="bare", choices=FLOOR_STAGES,
+                    help=argparse.SUPPRESS)
     ap.add_argument("--bandwidth", action="store_true",
                     help="only print the bytes per batch of each topic (needs no ROS)")
     for role in ("simulator", "controller", "learner"):
@@ -380,6 +448,10 @@ def main(argv=None) -> int:
           f"(K = {args.iterations}, N = {args.samples}); {os.cpu_count()} CPUs, {_load()}; "
           f"RMW {os.environ.get('RMW_IMPLEMENTATION', 'default')}; one process per node; "
           f"EventsExecutor {'present' if has_events else 'absent: events falls back to single'}")
+    if args.floor_stages:
+        print_floor_stages(s.R, B, args.floor_steps, domain, executors[0], shard_counts[0],
+                           max(1, args.floor_repeat))
+        return 0
     rows = []
     for S in shard_counts:
         for ex in executors:
