@@ -27,6 +27,17 @@ from typing import Sequence
 import numpy as np
 
 
+def _same(a, b) -> bool:
+    """Equality of two bit-generator states (dicts that may hold numpy arrays: MT19937,
+    Philox and SFC64 keep theirs in arrays)."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return (isinstance(a, np.ndarray) and isinstance(b, np.ndarray)
+                and a.dtype == b.dtype and np.array_equal(a, b))
+    return type(a) is type(b) and a == b
+
+
 def _copy(rng: np.random.Generator) -> np.random.Generator:
     bg = type(rng.bit_generator)()
     bg.state = rng.bit_generator.state
@@ -72,7 +83,7 @@ class Prefetch:
         """
         self.thread.join()
         if (self.error is not None or rng is not self.rngs[i] or tuple(shape) != self.shapes[i]
-                or rng.bit_generator.state != self.states[i]):
+                or not _same(rng.bit_generator.state, self.states[i])):
             return None
         rng.bit_generator.state = self.copies[i].bit_generator.state
         return self.z[i]

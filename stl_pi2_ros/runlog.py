@@ -25,6 +25,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import warnings
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -151,7 +152,12 @@ class RunRecorder:
         runner reuses its buffers); the funnels and the robustness, compiled work, are computed
         here in the calling thread.
         """
-        s = self.trainer.scenario                # as of this entry: funnel_adapt swaps it
+        if self._writer is not None:
+            while len(self._pending) >= self.max_pending:   # back-pressure, before any copy
+                self._pending.popleft().result()             # the oldest; a failure raises once
+        # the trainer's scenario now: with funnel_adapt, tell has already swapped in the next
+        # batch's funnels (as before the episodes were written in the background)
+        s = self.trainer.scenario
         meta = {"scenario": s.name, "stl": s.stl, "seed": self.trainer.seed,
                 "iteration": entry["iteration"], "cost": entry["cost"],
                 "robustness": entry["robustness"], "lam": entry["lam"],
@@ -167,9 +173,6 @@ class RunRecorder:
             future: Future = Future()
             future.set_result(self._write(path, ep, stride))
             return future
-        while len(self._pending) >= self.max_pending:
-            self._pending[0].result()            # back-pressure: the oldest one first
-            self._collect()
         future = self._writer.submit(self._write, path, ep, stride)
         self._pending.append(future)
         return future
@@ -180,7 +183,8 @@ class RunRecorder:
         return out
 
     def _collect(self) -> None:
-        """Forget the written episodes; raise the first error of a failed one."""
+        """Forget the written episodes; raise the first error of a failed one (once: it is
+        forgotten too)."""
         while self._pending and self._pending[0].done():
             self._pending.popleft().result()
 
@@ -238,22 +242,30 @@ class RunRecorder:
     def close(self, status: str = "finished") -> None:
         """Wait for the episodes, then write the final ``theta.npz`` and ``summary.json``.
 
-        A SIGINT or SIGTERM meanwhile is held back until the run directory is complete. An
-        episode that failed is raised after the summary is written (with status ``failed``
-        if the run had finished).
+        A SIGINT or SIGTERM meanwhile is held back until the run directory is complete (with
+        the handlers of ``signals.install_sigterm_handler``; without them a Ctrl-C still
+        leaves the summary written, then propagates). An episode that failed while the run
+        had ``finished`` turns the status into ``failed`` and is raised after the summary; a
+        run already closing as ``failed`` or ``interrupted`` only warns of it (its cause has
+        been reported).
         """
+        error, given = None, status
         with deferred_signals():
-            error = None
             try:
-                self.wait()
-            except Exception as e:  # noqa: BLE001 - re-raised below, after the summary
-                error = e
-                self._pending.clear()
-            if self._writer is not None:
-                self._writer.shutdown(wait=True)
-            if error is not None and status == "finished":
-                status = "failed"
-            self._write_theta()
-            self._write_summary(status)
+                try:
+                    self.wait()
+                except Exception as e:  # noqa: BLE001 - reported below, after the summary
+                    error = e
+                    self._pending.clear()
+                if self._writer is not None:
+                    self._writer.shutdown(wait=True)
+            finally:
+                if error is not None and status == "finished":
+                    status = "failed"
+                self._write_theta()
+                self._write_summary(status)
         if error is not None:
-            raise error
+            if given == "finished":
+                raise error
+            warnings.warn(f"an episode was not written: {type(error).__name__}: {error}",
+                          RuntimeWarning, stacklevel=2)

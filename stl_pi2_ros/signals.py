@@ -40,6 +40,9 @@ def _handler(signum, frame):
     if _depth:
         _pending.append(signum)
         return
+    # delivered at once: what a block's exit had not yet delivered is moot (the process is
+    # being told to stop either way) and must not linger for an unrelated later block
+    _pending.clear()
     _chained[signum](signum, frame)
 
 
@@ -112,14 +115,18 @@ def deferred_signals() -> Iterator[None]:
         return
     masked = {signal.SIGINT, signal.SIGTERM} - set(_deferrable())
     mask = getattr(signal, "pthread_sigmask", None)
-    old = mask(signal.SIG_BLOCK, masked) if (masked and mask is not None) else None
-    _depth += 1
+    if _depth == 0:
+        _pending.clear()                     # nothing from before this block is delivered by it
+    _depth += 1                              # first: a signal from here on is held
+    old = None
     try:
+        if masked and mask is not None:
+            old = mask(signal.SIG_BLOCK, masked)
         yield
     finally:
-        _depth -= 1
-        if old is not None:
+        if old is not None:                  # first: whatever is raised below, no mask stays
             mask(signal.SIG_SETMASK, old)
+        _depth -= 1
         if _depth == 0 and _pending:
             # each signal once, in order of arrival; after one that raises, the rest are
             # dropped (both ask the process to stop, and it is stopping)

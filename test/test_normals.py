@@ -18,6 +18,15 @@ def test_taken_normals_are_the_generators_next_and_it_moves_past_them():
     np.testing.assert_array_equal(a.standard_normal(7), b.standard_normal(7))
 
 
+@pytest.mark.parametrize("bit_generator", [np.random.PCG64, np.random.MT19937,
+                                           np.random.Philox, np.random.SFC64])
+def test_every_bit_generator_gives_its_own_numbers(bit_generator):
+    a, b = np.random.Generator(bit_generator(9)), np.random.Generator(bit_generator(9))
+    pf = Prefetch([a], [(50,)])
+    np.testing.assert_array_equal(pf.take(0, a, (50,)), b.standard_normal(50))
+    np.testing.assert_array_equal(a.standard_normal(5), b.standard_normal(5))
+
+
 def test_a_generator_touched_meanwhile_is_left_as_it_is():
     a, b = np.random.default_rng(5), np.random.default_rng(5)
     pf = Prefetch([a], [(10,)])
@@ -58,6 +67,15 @@ def test_pi2_samples_are_the_same_with_and_without_prefetch(groups):
 
     plain, ahead = make(), make()
     ahead.prefetch(True)
+    adopted = []
+    real_take = Prefetch.take
+
+    def counted(self, i, rng, shape):
+        z = real_take(self, i, rng, shape)
+        adopted.append(z is not None)
+        return z
+
+    Prefetch.take = counted
     for k in range(5):
         s0, s1 = plain.ask(), ahead.ask()
         np.testing.assert_array_equal(s0, s1)
@@ -68,8 +86,11 @@ def test_pi2_samples_are_the_same_with_and_without_prefetch(groups):
             plain.blocks[0].rng.random()
             ahead.blocks[0].rng.random()
     ahead.prefetch(False)
+    Prefetch.take = real_take
     np.testing.assert_array_equal(plain.ask(), ahead.ask())
     np.testing.assert_array_equal(plain.cov, ahead.cov)
+    blocks = len(ahead.blocks)                 # asks 2-5 take a prefetch; ask 4 finds the
+    assert adopted == [True] * blocks * 2 + [False] + [True] * (blocks - 1) + [True] * blocks
 
 
 def test_run_with_prefetch_trains_the_same_bits(consensus, monkeypatch):

@@ -155,3 +155,29 @@ def test_a_failed_episode_is_raised_and_the_run_marked_failed(consensus, tmp_pat
     s = summary(tmp_path / "b")
     assert s["status"] == "failed" and s["episodes"] == []
     assert (tmp_path / "b" / "theta.npz").exists()
+
+
+def test_a_failure_seen_by_the_back_pressure_is_raised_once(consensus, tmp_path):
+    """The failed episode is forgotten once raised: closing the failed run only warns."""
+    def broken(path, scene, ep, **kw):
+        raise OSError("disk full")
+
+    real = runlog.write_episode
+    try:
+        runlog.write_episode = broken
+        tr = small(consensus)
+        rec = RunRecorder(tmp_path / "run", tr, record_every=1, max_pending=1)
+        with pytest.raises(OSError, match="disk full"):
+            run(tr, rec.on_entry)
+        assert not rec._pending                       # the failed one was forgotten
+        rec.close("failed")                           # so closing does not raise it again
+        tr = small(consensus)                         # one still pending at close: a warning
+        rec = RunRecorder(tmp_path / "run2", tr, record_every=-1)
+        run(tr, rec.on_entry)
+        rec.write_episode(tr.history[-1], *tr.trajectory, None)
+        with pytest.warns(RuntimeWarning, match="not written"):
+            rec.close("interrupted")
+    finally:
+        runlog.write_episode = real
+    assert summary(tmp_path / "run")["status"] == "failed"
+    assert summary(tmp_path / "run2")["status"] == "interrupted"

@@ -158,3 +158,16 @@ def test_without_installed_handlers_the_mask_still_holds_a_self_sent_signal(hand
             signal.raise_signal(signal.SIGINT)                  # to this thread: held
             hit = True
     assert hit
+
+
+def test_nothing_stale_is_delivered_by_a_later_block(handlers):
+    install_sigterm_handler()
+    signals._pending.append(signal.SIGINT)          # left behind by an interrupted exit
+    with deferred_signals():
+        pass                                         # no KeyboardInterrupt from the past
+    assert signals._pending == []
+    signals._pending.append(signal.SIGINT)
+    with pytest.raises(KeyboardInterrupt):           # a signal delivered at once clears it
+        kill_from_another_thread(signal.SIGINT)
+        let_handlers_run(2.0)
+    assert signals._pending == []
