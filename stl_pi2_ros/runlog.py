@@ -155,9 +155,9 @@ class RunRecorder:
         if self._writer is not None:
             while len(self._pending) >= self.max_pending:   # back-pressure, before any copy
                 self._pending.popleft().result()             # the oldest; a failure raises once
-        # the trainer's scenario now: with funnel_adapt, tell has already swapped in the next
-        # batch's funnels (as before the episodes were written in the background)
-        s = self.trainer.scenario
+        # the funnels the entry's rollout ran with: with funnel_adapt, tell has already
+        # swapped the next batch's into trainer.scenario
+        s = getattr(self.trainer, "entry_scenario", None) or self.trainer.scenario
         meta = {"scenario": s.name, "stl": s.stl, "seed": self.trainer.seed,
                 "iteration": entry["iteration"], "cost": entry["cost"],
                 "robustness": entry["robustness"], "lam": entry["lam"],

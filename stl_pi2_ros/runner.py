@@ -278,6 +278,7 @@ class Trainer:
         self.entry_samples: tuple[np.ndarray, np.ndarray] | None = None
         self.trajectory: tuple[np.ndarray, np.ndarray] | None = None
         self.entry_theta: np.ndarray = self.pi2.theta.copy()
+        self.entry_scenario: Scenario = scenario
         #: the ``Update`` of the latest told batch of samples (None after the final batch)
         self.update: Update | None = None
 
@@ -357,6 +358,8 @@ class Trainer:
         self.trajectory = (x[-1].copy(), u[-1].copy())
         #: theta of the latest history entry (the mean row of this batch)
         self.entry_theta = (batch.theta[-1] if batch.theta is not None else self.pi2.theta).copy()
+        #: the scenario this batch ran with (funnel_adapt swaps ``self.scenario`` below)
+        self.entry_scenario = s
         self._pending = None
         self.entry_samples = self.last_samples
         self.last_samples = None

@@ -181,3 +181,28 @@ def test_a_failure_seen_by_the_back_pressure_is_raised_once(consensus, tmp_path)
         runlog.write_episode = real
     assert summary(tmp_path / "run")["status"] == "failed"
     assert summary(tmp_path / "run2")["status"] == "interrupted"
+
+
+def test_an_episode_shows_the_funnels_its_rollout_ran_with(consensus, tmp_path):
+    """With funnel_adapt the funnels move between batches; each episode keeps its own."""
+    tr = Trainer(consensus, seed=0, iterations=4, samples=6, funnel_adapt="shift")
+    used = {}
+    real_ask = tr.ask
+
+    def ask():
+        batch = real_ask()
+        s = tr.scenario                              # what the runner rolls out with
+        t = np.arange(s.T + 1) * s.dt
+        used[batch.index - 1] = np.stack([st.funnel.gamma(t) for st in s.subtasks], axis=-1)
+        return batch
+
+    tr.ask = ask
+    rec = RunRecorder(tmp_path / "run", tr, record_every=1)
+    run(tr, rec.on_entry)
+    rec.close()
+    moved = 0
+    for k, gamma in used.items():
+        _, ep = read_episode(tmp_path / "run" / "episodes" / f"iter_{k:03d}.mcap")
+        np.testing.assert_array_equal(ep.gamma, gamma)
+        moved += k > 0 and not np.array_equal(gamma, used[0])
+    assert moved > 0                                   # the funnels did move
