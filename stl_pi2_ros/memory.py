@@ -60,6 +60,12 @@ class MemoryEstimate:
                 f"inputs need about {gib(self.total)} ({parts})")
 
 
+def episode_sample_stride(T: int) -> int:
+    """The time stride of a recorded episode's sample cloud: about 100 time samples per sample
+    path keeps an episode near 1 MiB (5 MiB at stride 1). ``runlog`` records with it."""
+    return max(1, T // 100)
+
+
 def gib(n_bytes: float) -> str:
     """``n_bytes`` in GiB (or MiB below one GiB), for messages."""
     if n_bytes >= 2 ** 30:
@@ -91,8 +97,8 @@ def estimate(T: int, n: int, M: int, N: int, *, noise: bool) -> MemoryEstimate:
         "sampling": N * T * m,
         "episodes": 2 * (N * (T + 1) * n + (T + 1) * (n + 2 * M) + T * m),
         # in float64 units: 4 MiB, and 128 bytes per pose of the sample cloud at the
-        # recorder's stride (about 100 time samples per path)
-        "episode writer": (4 << 20) // F64 + 16 * N * (n // 2) * (T // max(1, T // 100) + 1),
+        # recorder's stride
+        "episode writer": (4 << 20) // F64 + 16 * N * (n // 2) * (T // episode_sample_stride(T) + 1),
         "noise": 2 * B * T * n if noise else 0,
         "robustness": B * (T + 1) * (M + 4),
         "covariances": 2 * T * m * m,

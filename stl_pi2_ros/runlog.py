@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import __version__
+from .memory import episode_sample_stride
 from .recording import Disc, Episode, Scene, episode_path, should_record, write_episode
 from .scenario import Scenario
 from .signals import deferred_signals
@@ -157,7 +158,7 @@ class RunRecorder:
                 self._pending.popleft().result()             # the oldest; a failure raises once
         # the funnels the entry's rollout ran with: with funnel_adapt, tell has already
         # swapped the next batch's into trainer.scenario
-        s = getattr(self.trainer, "entry_scenario", None) or self.trainer.scenario
+        s = self.trainer.entry_scenario
         meta = {"scenario": s.name, "stl": s.stl, "seed": self.trainer.seed,
                 "iteration": entry["iteration"], "cost": entry["cost"],
                 "robustness": entry["robustness"], "lam": entry["lam"],
@@ -166,8 +167,7 @@ class RunRecorder:
                 "subtask_robustness": list(entry["subtask_robustness"])}
         ep = episode_of(s, np.array(x), np.array(u),
                         None if samples is None else np.array(samples[0]), meta)
-        # about 100 time samples per sample path keeps an episode near 1 MiB (5 MiB at stride 1)
-        stride = max(1, s.T // 100)
+        stride = episode_sample_stride(s.T)
         path = episode_path(self.run_dir, entry["iteration"])
         if self._writer is None:
             future: Future = Future()

@@ -14,6 +14,15 @@ from stl_pi2_ros.runlog import RunRecorder
 from stl_pi2_ros.runner import Trainer, run
 
 
+@pytest.fixture
+def full_disk(monkeypatch):
+    """Every episode write fails as on a full disk."""
+    def broken(path, scene, ep, **kw):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(runlog, "write_episode", broken)
+
+
 def small(consensus):
     return Trainer(consensus, seed=0, iterations=3, samples=6)
 
@@ -129,56 +138,40 @@ def test_back_pressure_holds_at_most_max_pending(consensus, tmp_path):
         RunRecorder(tmp_path / "other", tr, max_pending=0)
 
 
-def test_a_failed_episode_is_raised_and_the_run_marked_failed(consensus, tmp_path):
-    def broken(path, scene, ep, **kw):
-        raise OSError("disk full")
-
-    real = runlog.write_episode
-    try:
-        runlog.write_episode = broken
-        tr = small(consensus)                     # raised to the training by a later on_entry
-        rec = RunRecorder(tmp_path / "a", tr, record_every=1)
-        with pytest.raises(OSError, match="disk full"):
-            run(tr, rec.on_entry)
-        assert len(tr.history) < 4
-        rec.close("interrupted")
-        assert summary(tmp_path / "a")["status"] == "interrupted"
-
-        tr = small(consensus)                     # or by close, after the summary
-        rec = RunRecorder(tmp_path / "b", tr, record_every=-1)
+def test_a_failed_episode_is_raised_and_the_run_marked_failed(consensus, tmp_path, full_disk):
+    tr = small(consensus)                         # raised to the training by a later on_entry
+    rec = RunRecorder(tmp_path / "a", tr, record_every=1)
+    with pytest.raises(OSError, match="disk full"):
         run(tr, rec.on_entry)
-        rec.write_episode(tr.history[-1], *tr.trajectory, None)
-        with pytest.raises(OSError, match="disk full"):
-            rec.close()
-    finally:
-        runlog.write_episode = real
+    assert len(tr.history) < 4
+    rec.close("interrupted")
+    assert summary(tmp_path / "a")["status"] == "interrupted"
+
+    tr = small(consensus)                         # or by close, after the summary
+    rec = RunRecorder(tmp_path / "b", tr, record_every=-1)
+    run(tr, rec.on_entry)
+    rec.write_episode(tr.history[-1], *tr.trajectory, None)
+    with pytest.raises(OSError, match="disk full"):
+        rec.close()
     s = summary(tmp_path / "b")
     assert s["status"] == "failed" and s["episodes"] == []
     assert (tmp_path / "b" / "theta.npz").exists()
 
 
-def test_a_failure_seen_by_the_back_pressure_is_raised_once(consensus, tmp_path):
+def test_a_failure_seen_by_the_back_pressure_is_raised_once(consensus, tmp_path, full_disk):
     """The failed episode is forgotten once raised: closing the failed run only warns."""
-    def broken(path, scene, ep, **kw):
-        raise OSError("disk full")
-
-    real = runlog.write_episode
-    try:
-        runlog.write_episode = broken
-        tr = small(consensus)
-        rec = RunRecorder(tmp_path / "run", tr, record_every=1, max_pending=1)
-        with pytest.raises(OSError, match="disk full"):
-            run(tr, rec.on_entry)
-        assert not rec._pending                       # the failed one was forgotten
-        rec.close("failed")                           # so closing does not raise it again
-        tr = small(consensus)                         # one still pending at close: a warning
-        rec = RunRecorder(tmp_path / "run2", tr, record_every=-1)
+    tr = small(consensus)
+    rec = RunRecorder(tmp_path / "run", tr, record_every=1, max_pending=1)
+    with pytest.raises(OSError, match="disk full"):
         run(tr, rec.on_entry)
-        rec.write_episode(tr.history[-1], *tr.trajectory, None)
-        with pytest.warns(RuntimeWarning, match="not written"):
-            rec.close("interrupted")
-    finally:
-        runlog.write_episode = real
+    assert not rec._pending                       # the failed one was forgotten
+    rec.close("failed")                           # so closing does not raise it again
+    tr = small(consensus)                         # one still pending at close: a warning
+    rec = RunRecorder(tmp_path / "run2", tr, record_every=-1)
+    run(tr, rec.on_entry)
+    rec.write_episode(tr.history[-1], *tr.trajectory, None)
+    with pytest.warns(RuntimeWarning, match="not written"):
+        rec.close("interrupted")
     assert summary(tmp_path / "run")["status"] == "failed"
     assert summary(tmp_path / "run2")["status"] == "interrupted"
 
