@@ -133,9 +133,10 @@ def main():
     ops = opcount.counts(s)
     taken = opcount.expm1_share(s, x_roll)
     cores = numba.get_num_threads()
-    bound = opcount.bound_ns(ops, opcount.unit_costs(), taken)
+    bound = opcount.bound_ns(ops, opcount.unit_costs())
     print(f"arithmetic per rollout step:                 {ops['flops']:.0f} flops, {ops['div']:.0f} div, "
-          f"{ops['sqrt']:.0f} sqrt, {ops['expm1']:.0f} expm1 ({taken:.1f} taken)")
+          f"{ops['sqrt']:.0f} sqrt, {ops['expm1']:.0f} expm1 (in every lane; "
+          f"{taken:.1f} needed)")
     print(f"  its bound on this machine:                 {bound:8.1f} ns per step on one core; a batch "
           f">= {101 * s.T * bound / cores / 1e6:.2f} ms on {cores} cores; measured "
           f"{t_roll * 1e9 * cores / (101 * s.T * bound):.1f}x that")

@@ -3,24 +3,26 @@
 The counts follow the kernels (``control_laws.ppc_cols``, ``saturate_add_cols``,
 ``dynamics.euler_cols``, the running sum of ``theta`` in ``rollout._rollout_kernel``) for one
 state at one step: additions, subtractions and multiplications are ``flops``; divisions, square
-roots and the libm calls are counted apart, as each costs many flops. The transform ``S`` calls
-``expm1`` only where ``xi > xi_c``; the share of such subtask-steps is measured on a batch.
+roots and ``exp``, ``log``, ``expm1`` are counted apart, as each costs many flops. The
+transform ``S`` needs ``expm1`` only where ``xi > xi_c`` (the share of such subtask-steps is
+measured on a batch, ``expm1_share``), but the kernel's loop over the rollouts computes it in
+every vector lane and selects, so the bound counts every one.
 
-``unit_costs`` times each kind of operation in a tight compiled loop (vectorised where the
-rollout's loops are: flops, divisions, square roots; libm's ``expm1`` and ``exp`` one call at
-a time, as in the kernel), so ``bound_ns`` is what one core needs per rollout step if it did
-nothing but this arithmetic at full speed: no loads, stores, branches or calls.
+``unit_costs`` times each kind of operation in a tight compiled loop, vectorised as the
+rollout's loops are (flops, divisions, square roots, and ``vmath``'s ``exp``, ``log`` and
+``expm1``, which the kernel inlines), so ``bound_ns`` is what one core needs per rollout step
+if it did nothing but this arithmetic at full speed: no loads, stores, branches or calls.
 """
 
 from __future__ import annotations
 
-import math
 import time
 
 import numba
 import numpy as np
 
 from stl_pi2_ros.stl import LINEAR
+from stl_pi2_ros.vmath import vexp, vexpm1, vlog
 
 
 def counts(scenario) -> dict[str, float]:
@@ -95,7 +97,7 @@ def _sqrt(a, reps):
 def _expm1(a, reps):
     for _ in range(reps):
         for i in range(a.shape[0]):
-            a[i] = math.expm1(a[i]) * 0.5
+            a[i] = vexpm1(a[i]) * 0.5
     return a
 
 
@@ -103,7 +105,7 @@ def _expm1(a, reps):
 def _exp(a, reps):
     for _ in range(reps):
         for i in range(a.shape[0]):
-            a[i] = math.exp(-a[i])
+            a[i] = vexp(-a[i])
     return a
 
 
@@ -111,7 +113,7 @@ def _exp(a, reps):
 def _log(a, reps):
     for _ in range(reps):
         for i in range(a.shape[0]):
-            a[i] = math.log(a[i] + 2.0)
+            a[i] = vlog(a[i] + 2.0)
     return a
 
 
@@ -137,7 +139,6 @@ def unit_costs(repeat: int = 5) -> dict[str, float]:
             "exp": best(_exp, 1, a, reps), "log": best(_log, 1, a, reps)}
 
 
-def bound_ns(count: dict[str, float], cost: dict[str, float], expm1_taken: float) -> float:
+def bound_ns(count: dict[str, float], cost: dict[str, float]) -> float:
     """Nanoseconds per rollout step on one core for the arithmetic alone."""
-    c = dict(count, expm1=expm1_taken)
-    return sum(c[k] * cost[k] for k in c)
+    return sum(count[k] * cost[k] for k in count)

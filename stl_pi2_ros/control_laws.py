@@ -33,6 +33,9 @@ The kernels below work on a block of states held as columns ``(n, L)`` and a ran
 ``[r_lo, r_hi)``: the one-process rollout passes its rollouts, a controller node its robot and
 the batch of one step, and every state gets the same arithmetic either way (no operation mixes
 columns), so one controller process per robot reproduces the one-process rollout bit for bit.
+Their ``exp``, ``log`` and ``expm1`` are ``vmath``'s, straight-line code that vectorises over
+the columns with the rest (libm's calls do not; they were half of a rollout's time); the numpy
+references (``funnel.Transform``, ``stl`` ``smooth``) keep numpy's and agree to a few ulp.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ import numpy as np
 from .errors import ConfigError
 from .jit import kernel
 from .stl import LINEAR, NORM_LE, predicate_v_cols
+from .vmath import vexp, vexpm1, vlog
 
 LAW_NONE, LAW_PPC, LAW_LIN = 0, 1, 2
 LAW_CODES = {"none": LAW_NONE, "ppc": LAW_PPC, "lin": LAW_LIN}
@@ -84,7 +88,7 @@ def transform_S(xi, beta, xi_c, m, alpha, kappa):
         v = beta / xi_c * xi
         return v if v > 0.0 else 0.0
     xe = xi if xi < 1.0 else 1.0
-    return m + alpha * math.expm1(kappa * xe)
+    return m + alpha * vexpm1(kappa * xe)
 
 
 @kernel(error_model="numpy")
@@ -143,11 +147,11 @@ def ppc_cols(X, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
                         vx[b] = h[j, b]
             for j in range(j0, j1):
                 for b in range(L):
-                    ex = math.exp(-(h[j, b] - vx[b]))
+                    ex = vexp(-(h[j, b] - vx[b]))
                     s[j, b] = ex
                     vy[b] += ex
             for b in range(L):
-                rho[b] = vx[b] - math.log(vy[b])
+                rho[b] = vx[b] - vlog(vy[b])
             for j in range(j0, j1):
                 for b in range(L):
                     s[j, b] = s[j, b] / vy[b]

@@ -25,6 +25,10 @@ background thread (``runlog``), which would otherwise wait for each rollout to f
 ``fma(a, b, c)``: ``a * b + c`` rounded once (LLVM's ``llvm.fma.f64``), for kernels that must
 give the bits of a BLAS call, whose kernels accumulate with fused multiply-adds on FMA
 hardware (``pi2``). numba itself never fuses ``a * b + c``.
+
+``as_int64(x)`` and ``as_float64(i)``: the bits of a float64 as an int64 and back (LLVM's
+``bitcast``), for the branch-free ``exp`` and ``log`` of ``vmath``, which build ``2^k`` and
+split a number into exponent and mantissa without leaving the vector registers.
 """
 
 from __future__ import annotations
@@ -127,3 +131,27 @@ def fma(typingctx, a, b, c):
         return builder.call(fn, args)
 
     return sig, codegen
+
+
+@intrinsic
+def as_int64(typingctx, x):
+    """The bits of a float64 as an int64 (no conversion, a reinterpretation)."""
+    if x != types.float64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.IntType(64))
+
+    return types.int64(types.float64), codegen
+
+
+@intrinsic
+def as_float64(typingctx, i):
+    """The float64 whose bits are the int64 ``i``."""
+    if i != types.int64:
+        return None
+
+    def codegen(context, builder, signature, args):
+        return builder.bitcast(args[0], ir.DoubleType())
+
+    return types.float64(types.int64), codegen
