@@ -79,7 +79,7 @@ class BaseLaw:
         return LAW_CODES[self.kind]
 
 
-@kernel(error_model="numpy")
+@kernel(error_model="numpy", inline="always")   # inlined, its branches become vector selects
 def transform_S(xi, beta, xi_c, m, alpha, kappa):
     """Scalar ``S(xi)`` held at ``S(1) = B`` for ``xi > 1`` (see ``funnel``); NaN stays NaN."""
     if xi != xi:

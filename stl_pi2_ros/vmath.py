@@ -7,10 +7,14 @@ half of the time (measured: a batch without them took half as long). These versi
 straight-line arithmetic (selects instead of branches, no calls), which inline into those
 loops and run in AVX2 lanes beside the divisions and square roots.
 
-Accuracy: within 2 ulp of libm over the whole float64 range (``test/test_vmath.py`` checks
-1 ulp on sampled ranges and the special values), NaN, ``±inf``, ``±0`` and subnormals as
-libm. They are not bit-identical to libm, which is why a training since they came in gives
-other last bits than before (README, *Speed*).
+Accuracy, against libm (``test/test_vmath.py``, on sampled ranges, on any float by hypothesis,
+and on the special values): ``exp`` and ``log`` within 1 ulp, ``expm1`` within 1 ulp for
+``|x| < ln2/2`` and 2 ulp beyond (where ``r = x - k ln2`` is rounded to the spacing of ``x``
+and ``2^k`` scales that error; fdlibm keeps a correction term for it, which this version
+leaves out); NaN, ``±inf``, ``±0`` and subnormals as libm. They are not bit-identical to libm,
+which is why a training since they came in gives other last bits than before (README,
+*Speed*). They need hardware fused multiply-adds to be fast (every x86-64 CPU with AVX2, every
+ARM64); without, ``llvm.fma`` becomes a call.
 
 Algorithms (the classic ones, written without branches):
 
@@ -99,7 +103,8 @@ def vexp(x):
 
 @kernel(inline="always")
 def vexpm1(x):
-    """``e^x - 1`` (within 1 ulp of libm's ``expm1``, also for tiny ``x``)."""
+    """``e^x - 1`` (within 1 ulp of libm's ``expm1`` for ``|x| < ln2/2``, tiny ``x`` included;
+    2 ulp beyond)."""
     xc = x if x > -40.0 else -40.0      # below, e^x - 1 rounds to -1
     xc = xc if xc < 710.0 else 710.0
     kf, ki, r = _reduce(xc)
