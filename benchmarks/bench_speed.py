@@ -69,6 +69,38 @@ def pi2_step(s, cov_structure, iterations=20):
     return float(np.median(ts[2:]))
 
 
+def normals_draw(s, iterations=20):
+    """Median ms of one ask's standard normals ``(N, T, m)`` drawn by numpy, alone and with a
+    second thread drawing as many from another generator at the same time (their ratio says
+    what two threads give on this machine)."""
+    import threading
+
+    shape = (s.pi2.samples, s.T, s.m)
+    rngs = [np.random.default_rng(i) for i in range(2)]
+    zs = [np.empty(shape) for _ in range(2)]
+    alone, both = [], []
+    for _ in range(iterations + 1):
+        t0 = time.perf_counter()
+        rngs[0].standard_normal(out=zs[0])
+        alone.append(time.perf_counter() - t0)
+        th = threading.Thread(target=rngs[1].standard_normal, kwargs={"out": zs[1]})
+        t0 = time.perf_counter()
+        th.start()
+        rngs[0].standard_normal(out=zs[0])
+        th.join()
+        both.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(alone[1:])), 1e3 * float(np.median(both[1:]))
+
+
+TARGETS = (  # issue #11, set on an earlier machine: (label, key, target, unit)
+    ("full training", "train", 1.0, "s"),
+    ("one batch", "batch", 6.0, "ms"),
+    ("robustness per trace in a batch", "rob", 10.0, "µs"),
+    ("robustness of one trace", "rob1", 20.0, "µs"),
+    ("PI² step (full)", "pi2", 5.0, "ms"),
+)
+
+
 def training_phases(s, repeat):
     """Milliseconds per iteration of each phase of the fastest of ``repeat`` trainings, with
     the normals drawn ahead (``run(prefetch=True)``) and without (the default)."""
@@ -116,6 +148,11 @@ def main():
     out = (np.empty((101, s.T + 1, s.n)), np.empty((101, s.T, s.n)))
     t_roll = best(lambda: s.model.rollout(theta, None, LAW_PPC, cumulative=True, out=out),
                   max(args.repeat, 5))
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    t_roll1 = best(lambda: s.model.rollout(theta, None, LAW_PPC, cumulative=True, out=out),
+                   max(args.repeat, 5))
+    numba.set_num_threads(threads)
     x_roll = out[0]                  # the batch's states, for the expm1 share and the check
     x, u = s.model.rollout(kff[:100], None, LAW_PPC)
     t_rob = median_time(lambda: s.task.robustness(x), max(args.repeat, 5) * 20)
@@ -129,6 +166,7 @@ def main():
     print(f"first call (JIT compile or cache load):      {t_compile:8.2f} s")
     print(f"training run, K=50 x (N+1)=101 rollouts:     {t_train:8.2f} s   (best of {args.repeat})")
     print(f"one batch of 101 rollouts x 1000 steps:      {1e3 * t_roll:8.1f} ms")
+    print(f"  the same on one thread:                    {1e3 * t_roll1:8.1f} ms")
     print(f"rollout throughput:                          {101 * s.T / t_roll / 1e6:8.2f} M rollout-steps/s")
     ops = opcount.counts(s)
     taken = opcount.expm1_share(s, x_roll)
@@ -148,9 +186,14 @@ def main():
     print(f"plain per-step numpy rollout, one batch:     {t_np:8.2f} s  "
           f"(x{t_np / t_roll:.0f} slower; x51 batches = {51 * t_np:.0f} s per training run)")
     print(f"max |x_numpy - x_compiled| after 1000 steps: {np.abs(xn - x_roll).max():.1e} m")
+    t_pi2 = {}
     for cs in ("full", "per_robot"):
         label = f"PI² step (ask + tell, no rollouts), {cs}:"
-        print(f"{label:45s}{1e3 * pi2_step(s, cs):8.2f} ms per iteration (median of 20)")
+        t_pi2[cs] = pi2_step(s, cs)
+        print(f"{label:45s}{1e3 * t_pi2[cs]:8.2f} ms per iteration (median of 20)")
+    z_alone, z_both = normals_draw(s)
+    print(f"  of it numpy's normals {s.pi2.samples}x{s.T}x{s.m}:          {z_alone:8.2f} ms "
+          f"(two threads drawing twice as many: {z_both:.2f} ms, x{z_both / z_alone:.2f})")
     # in a training the next normals are drawn while the rollouts run: ask gets faster, the
     # rollout slower (they share the cores); tell includes scoring the batch
     for ahead, ph in training_phases(s, args.repeat).items():
@@ -158,6 +201,12 @@ def main():
         print(f"{label:45s}ask {ph['ask']:5.2f} + rollout {ph['rollout']:5.2f} + tell "
               f"{ph['tell']:5.2f} = {ph['ask'] + ph['rollout'] + ph['tell']:5.2f} ms per iteration "
               f"(fastest of {args.repeat})")
+    got = {"train": t_train, "batch": 1e3 * t_roll, "rob": 1e6 * t_rob / 100,
+           "rob1": 1e6 * t_rob1, "pi2": 1e3 * t_pi2["full"]}
+    print("# against the targets of issue #11 (set on an earlier, faster machine)")
+    for label, key, target, unit in TARGETS:
+        print(f"  {label + ':':34s}{got[key]:8.2f} {unit:2s} target <= {target:g} {unit}: "
+              f"{'met' if got[key] <= target else 'not met'} (x{got[key] / target:.2f})")
 
 
 if __name__ == "__main__":
