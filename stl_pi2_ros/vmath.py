@@ -59,6 +59,24 @@ LG6 = 1.531383769920937332e-01
 LG7 = 1.479819860511658591e-01
 
 
+def _inverse_factorials(hi: int, lo: int) -> tuple:
+    """``1/hi!, 1/(hi-1)!, ..., 1/lo!``: Taylor coefficients, highest degree first (Horner)."""
+    return tuple(1.0 / math.factorial(k) for k in range(hi, lo - 1, -1))
+
+
+EXP_POLY = _inverse_factorials(13, 0)      # e^r, truncated after r^13 (< 5e-18 on |r| <= ln2/2)
+EXPM1_POLY = _inverse_factorials(14, 2)    # (e^r - 1 - r) / r^2, after r^12
+
+
+@kernel(inline="always")
+def _horner(coeffs, r):
+    """``coeffs[0] r^d + ... + coeffs[d]`` by Horner's rule, one rounding per fused step."""
+    p = coeffs[0]
+    for i in range(1, len(coeffs)):
+        p = fma(p, r, coeffs[i])
+    return p
+
+
 @kernel(inline="always")
 def _pow2(k):
     """``2^k`` for an integer ``k`` in ``[-1022, 1023]``, from its exponent bits."""
@@ -67,13 +85,13 @@ def _pow2(k):
 
 @kernel(inline="always")
 def _reduce(x):
-    """``k`` (as float and int) and ``r = x - k ln2``, ``|r| <= ln2 / 2``."""
+    """The integer ``k`` nearest ``x / ln2`` and ``r = x - k ln2``, ``|r| <= ln2 / 2``."""
     t = fma(x, LOG2E, SHIFT)
     kf = t - SHIFT
     ki = as_int64(t) - SHIFT_BITS
     r = fma(-kf, LN2_HI, x)             # exact: kf * LN2_HI has no more than 53 bits
     r = fma(-kf, LN2_LO, r)
-    return kf, ki, r
+    return ki, r
 
 
 @kernel(inline="always")
@@ -81,21 +99,8 @@ def vexp(x):
     """``e^x`` (within 1 ulp of libm's ``exp``)."""
     xc = x if x > -746.0 else -746.0    # beyond these the result is 0 or inf anyway
     xc = xc if xc < 710.0 else 710.0
-    kf, ki, r = _reduce(xc)
-    p = 1.0 / 6227020800.0              # 1/13!
-    p = fma(p, r, 1.0 / 479001600.0)
-    p = fma(p, r, 1.0 / 39916800.0)
-    p = fma(p, r, 1.0 / 3628800.0)
-    p = fma(p, r, 1.0 / 362880.0)
-    p = fma(p, r, 1.0 / 40320.0)
-    p = fma(p, r, 1.0 / 5040.0)
-    p = fma(p, r, 1.0 / 720.0)
-    p = fma(p, r, 1.0 / 120.0)
-    p = fma(p, r, 1.0 / 24.0)
-    p = fma(p, r, 1.0 / 6.0)
-    p = fma(p, r, 0.5)
-    p = fma(p, r, 1.0)
-    p = fma(p, r, 1.0)
+    ki, r = _reduce(xc)
+    p = _horner(EXP_POLY, r)            # sum of r^k / k!, k = 0..13
     k1 = ki >> 1                        # 2^k as two factors, each a normal number
     y = p * _pow2(k1) * _pow2(ki - k1)
     return x if x != x else y
@@ -107,20 +112,8 @@ def vexpm1(x):
     2 ulp beyond)."""
     xc = x if x > -40.0 else -40.0      # below, e^x - 1 rounds to -1
     xc = xc if xc < 710.0 else 710.0
-    kf, ki, r = _reduce(xc)
-    q = 1.0 / 87178291200.0             # 1/14!
-    q = fma(q, r, 1.0 / 6227020800.0)
-    q = fma(q, r, 1.0 / 479001600.0)
-    q = fma(q, r, 1.0 / 39916800.0)
-    q = fma(q, r, 1.0 / 3628800.0)
-    q = fma(q, r, 1.0 / 362880.0)
-    q = fma(q, r, 1.0 / 40320.0)
-    q = fma(q, r, 1.0 / 5040.0)
-    q = fma(q, r, 1.0 / 720.0)
-    q = fma(q, r, 1.0 / 120.0)
-    q = fma(q, r, 1.0 / 24.0)
-    q = fma(q, r, 1.0 / 6.0)
-    q = fma(q, r, 0.5)
+    ki, r = _reduce(xc)
+    q = _horner(EXPM1_POLY, r)          # sum of r^k / (k+2)!, k = 0..12
     em = fma(r * r, q, r)               # e^r - 1
     big = ki > 1000                     # 2^k would overflow: scale by 2^100 at the end
     ka = ki - 100 if big else ki
