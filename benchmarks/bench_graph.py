@@ -54,6 +54,14 @@ def _executor(kind):
     return make_executor(kind)
 
 
+def _floor_scenario(args):
+    """The scenario whose maths the staged floor's nodes run (``--floor-with maths``)."""
+    from stl_pi2_ros import load_scenario
+    from stl_pi2_ros.nodes.common import resolve_scenario
+
+    return load_scenario(resolve_scenario(args.scenario))
+
+
 def _floor_sim(args) -> None:
     import numpy as np
     import rclpy
@@ -79,10 +87,9 @@ def _floor_sim(args) -> None:
     # in place of the raw slots; maths: also the nodes' Euler step (Model.integrate)
     staged = args.floor_with != "bare"
     if staged:
-        from stl_pi2_ros import load_scenario
         from stl_pi2_ros.nodes.common import decode, to_msg
         from stl_pi2_ros.protocol import Command, State, encode
-        model = load_scenario(ROOT / "config" / "consensus.yaml").model
+        model = _floor_scenario(args).model
         X, U = np.zeros((B, n)), np.zeros((B, n))
 
     def publish(step):
@@ -156,11 +163,10 @@ def _floor_controller(args) -> None:
 
     staged = args.floor_with != "bare"          # as in _floor_sim; maths: the PPC commands
     if staged:
-        from stl_pi2_ros import load_scenario
         from stl_pi2_ros.control_laws import LAW_PPC
         from stl_pi2_ros.nodes.common import decode, to_msg
         from stl_pi2_ros.protocol import Command, State, encode
-        sc = load_scenario(ROOT / "config" / "consensus.yaml")
+        sc = _floor_scenario(args)
         kff, r = np.zeros((B, 2 * args.robots)), args.index
 
     def on_state(m):
@@ -215,10 +221,12 @@ def _stop(procs) -> None:
 
 
 def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: str = "single",
-                  shards: int = 1, floor_with: str = "bare") -> dict:
+                  shards: int = 1, floor_with: str = "bare",
+                  scenario: str = "consensus.yaml") -> dict:
     """The bare protocol of ``shards`` simulators (each with ``robots`` controllers and its
     share of ``batch`` rows) at once; the step time is the slowest shard's. ``floor_with``
-    ``protocol`` or ``maths`` adds the nodes' own header coding, then their maths."""
+    ``protocol`` or ``maths`` adds the nodes' own header coding, then their maths (those of
+    ``scenario``)."""
     from stl_pi2_ros.shards import split_rows
 
     env = _env(domain)
@@ -229,7 +237,8 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
         for k, (lo, hi) in enumerate(split_rows(batch, shards)):
             common = ["--robots", str(robots), "--batch", str(hi - lo), "--floor-steps",
                       str(steps), "--prefix", f"/floor{k}", "--executor", executor,
-                      "--start-at", str(start_at), "--floor-with", floor_with]
+                      "--start-at", str(start_at), "--floor-with", floor_with,
+                      "--scenario", scenario]
             procs += [subprocess.Popen(me + ["--role", "floor-controller", "--index", str(r)]
                                        + common, env=env, stdout=subprocess.DEVNULL)
                       for r in range(robots)]
@@ -246,14 +255,15 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
 FLOOR_STAGES = ("bare", "protocol", "maths")
 
 
-def print_floor_stages(robots, batch, steps, domain, executor, shards, repeat) -> None:
+def print_floor_stages(robots, batch, steps, domain, executor, shards, repeat,
+                       scenario) -> None:
     """The floor bare, with the nodes' protocol coding, and with their maths too: each
     repeat measures the three in turn, so a drift of the machine's speed hits all alike."""
     runs = {stage: [] for stage in FLOOR_STAGES}
     for _ in range(repeat):
         for stage in FLOOR_STAGES:
             runs[stage].append(measure_floor(robots, batch, steps, domain, executor, shards,
-                                             stage)["step_ms"])
+                                             stage, scenario)["step_ms"])
     bare = statistics.median(runs["bare"])
     print(f"| floor S={shards} executor={executor} | ms/step (median of {repeat}) | "
           f"min, max | / bare |")
@@ -450,7 +460,7 @@ def main(argv=None) -> int:
           f"EventsExecutor {'present' if has_events else 'absent: events falls back to single'}")
     if args.floor_stages:
         print_floor_stages(s.R, B, args.floor_steps, domain, executors[0], shard_counts[0],
-                           max(1, args.floor_repeat))
+                           max(1, args.floor_repeat), args.scenario)
         return 0
     rows = []
     for S in shard_counts:
