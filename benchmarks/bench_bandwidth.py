@@ -1,6 +1,6 @@
 """Network traffic of the node graph per step, per batch and per training, in both modes.
 
-Computed from the protocol's own messages (``stl_pi2_ros.bandwidth``), not measured::
+Computed from the protocol's own messages (``stl_pi2_ros.graph.bandwidth``), not measured::
 
     python benchmarks/bench_bandwidth.py [--samples 100] [--steps 1000] [--robots 3]
                                          [--iterations 50] [--step-ms 2.0]
@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from stl_pi2_ros.bandwidth import report, sent_by, training_flows  # noqa: E402
+from stl_pi2_ros.graph.bandwidth import report, sent_by, training_flows  # noqa: E402
 
 
 def compare(path: Path, N: int, T: int, K: int) -> str:

@@ -88,7 +88,7 @@ def _floor_sim(args) -> None:
     staged = args.floor_with != "bare"
     if staged:
         from stl_pi2_ros.nodes.common import decode, to_msg
-        from stl_pi2_ros.protocol import Command, State, encode
+        from stl_pi2_ros.graph.protocol import Command, State, encode
         model = _floor_scenario(args).model
         X, U = np.zeros((B, n)), np.zeros((B, n))
 
@@ -163,9 +163,9 @@ def _floor_controller(args) -> None:
 
     staged = args.floor_with != "bare"          # as in _floor_sim; maths: the PPC commands
     if staged:
-        from stl_pi2_ros.control_laws import LAW_PPC
+        from stl_pi2_ros.core.control_laws import LAW_PPC
         from stl_pi2_ros.nodes.common import decode, to_msg
-        from stl_pi2_ros.protocol import Command, State, encode
+        from stl_pi2_ros.graph.protocol import Command, State, encode
         sc = _floor_scenario(args)
         kff, r = np.zeros((B, 2 * args.robots)), args.index
 
@@ -227,7 +227,7 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
     share of ``batch`` rows) at once; the step time is the slowest shard's. ``floor_with``
     ``protocol`` or ``maths`` adds the nodes' own header coding, then their maths (those of
     ``scenario``)."""
-    from stl_pi2_ros.shards import split_rows
+    from stl_pi2_ros.graph.shards import split_rows
 
     env = _env(domain)
     me = [sys.executable, str(Path(__file__).resolve())]
@@ -285,8 +285,8 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
 
     from stl_pi2_ros import load_scenario
     from stl_pi2_ros.nodes.common import EVENTS_QOS, resolve_scenario
-    from stl_pi2_ros.protocol import TOPIC_STATUS
-    from stl_pi2_ros.shards import shard_prefix
+    from stl_pi2_ros.graph.protocol import TOPIC_STATUS
+    from stl_pi2_ros.graph.shards import shard_prefix
 
     path = str(resolve_scenario(scenario))
     robots = load_scenario(path).robots
@@ -369,8 +369,8 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
 
 
 def print_bandwidth(R: int, T: int, N: int) -> None:
-    """The traffic of both modes, from the protocol's own messages (``stl_pi2_ros.bandwidth``)."""
-    from stl_pi2_ros.bandwidth import report
+    """The traffic of both modes, from the protocol's own messages (``stl_pi2_ros.graph.bandwidth``)."""
+    from stl_pi2_ros.graph.bandwidth import report
     print(report(N=N, T=T, R=R))
 
 

@@ -1,4 +1,4 @@
-"""The memory estimate of a run (``stl_pi2_ros.memory``) beside the measured peak.
+"""The memory estimate of a run (``stl_pi2_ros.training.memory``) beside the measured peak.
 
     python benchmarks/bench_memory.py [--iterations 3]
 
@@ -13,9 +13,9 @@ import tracemalloc
 from pathlib import Path
 
 from stl_pi2_ros import Trainer, load_scenario, train
-from stl_pi2_ros.memory import estimate, gib
-from stl_pi2_ros.runlog import RunRecorder
-from stl_pi2_ros.runner import run
+from stl_pi2_ros.training.memory import estimate, gib
+from stl_pi2_ros.training.runlog import RunRecorder
+from stl_pi2_ros.training.runner import run
 
 
 def recorded_training(s, iterations: int, N: int) -> None:

@@ -14,8 +14,8 @@ import numba
 import numpy as np
 
 from stl_pi2_ros import load_scenario, train
-from stl_pi2_ros.control_laws import LAW_PPC
-from stl_pi2_ros.dynamics import drift_matrix
+from stl_pi2_ros.core.control_laws import LAW_PPC
+from stl_pi2_ros.core.dynamics import drift_matrix
 
 import opcount
 
@@ -56,7 +56,7 @@ def best(f, repeat):
 
 def pi2_step(s, cov_structure, iterations=20):
     """Median time of one PI^2 step (ask + tell, no rollouts) at the scenario's N, T, m."""
-    from stl_pi2_ros.runner import make_pi2, single_threaded_blas
+    from stl_pi2_ros.training.runner import make_pi2, single_threaded_blas
 
     pi2 = make_pi2(s, s.pi2.with_overrides(cov_structure=cov_structure), seed=0)
     ts = []
@@ -104,7 +104,7 @@ TARGETS = (  # issue #11, set on an earlier machine: (label, key, target, unit)
 def training_phases(s, repeat):
     """Milliseconds per iteration of each phase of the fastest of ``repeat`` trainings, with
     the normals drawn ahead (``run(prefetch=True)``) and without (the default)."""
-    from stl_pi2_ros.runner import Trainer, run
+    from stl_pi2_ros.training.runner import Trainer, run
 
     out = {}
     for ahead in (True, False):

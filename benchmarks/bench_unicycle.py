@@ -22,8 +22,8 @@ from stl_pi2_ros import load_scenario
 from stl_pi2_ros.deploy.controller import CommandSettings
 from stl_pi2_ros.deploy.plant import PlantCore, lockstep_rollout
 from stl_pi2_ros.deploy.run import load_run
-from stl_pi2_ros.runlog import RunRecorder
-from stl_pi2_ros.runner import Trainer, run
+from stl_pi2_ros.training.runlog import RunRecorder
+from stl_pi2_ros.training.runner import Trainer, run
 
 ROOT = Path(__file__).resolve().parents[1]
 

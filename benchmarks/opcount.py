@@ -21,8 +21,8 @@ import time
 import numba
 import numpy as np
 
-from stl_pi2_ros.stl import LINEAR
-from stl_pi2_ros.vmath import vexp, vexpm1, vlog
+from stl_pi2_ros.core.stl import LINEAR
+from stl_pi2_ros.kernels.vmath import vexp, vexpm1, vlog
 
 
 def counts(scenario) -> dict[str, float]:

@@ -72,7 +72,7 @@ def resolve(value: str, share: str) -> str:
 
 
 def robots_of(scenario: str) -> list:
-    from stl_pi2_ros.yaml12 import load_file       # YAML 1.2, as the nodes read it
+    from stl_pi2_ros.scenario.yaml12 import load_file       # YAML 1.2, as the nodes read it
 
     data = load_file(scenario)
     robots = data.get("robots") if isinstance(data, dict) else None

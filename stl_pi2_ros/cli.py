@@ -29,10 +29,10 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
-from . import yaml12
+from ._version import __version__
+from .scenario import yaml12
 from .errors import ConfigError, RecordingError
-from .scenario import load_scenario
+from .scenario.loader import load_scenario
 
 DEFAULT_CONFIG = "config/consensus.yaml"
 
@@ -82,8 +82,8 @@ def _progress(total: int, quiet: bool):
 
 
 def cmd_train(args) -> int:
-    from .runlog import RunRecorder
-    from .runner import Trainer, run
+    from .training.runlog import RunRecorder
+    from .training.runner import Trainer, run
     from .signals import install_sigterm_handler
 
     scenario = load_scenario(args.config)
@@ -161,7 +161,7 @@ def _load_run(run_dir: Path):
 
 
 def cmd_evaluate(args) -> int:
-    from .runner import evaluate
+    from .training.runner import evaluate
 
     run_dir = Path(args.dir)
     summary, scenario, theta = _load_run(run_dir)

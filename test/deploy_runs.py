@@ -9,8 +9,8 @@ import shutil
 import pytest
 
 from stl_pi2_ros import load_scenario
-from stl_pi2_ros.runlog import RunRecorder
-from stl_pi2_ros.runner import Trainer, run
+from stl_pi2_ros.training.runlog import RunRecorder
+from stl_pi2_ros.training.runner import Trainer, run
 
 #: (scenario file, seed, iterations, samples): small but real trainings. The navigation run
 #: ends at rho = 0.0594 >= rho_min = 0.05 (C = 4.45 s), a margin the unicycle check needs.

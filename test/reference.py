@@ -5,7 +5,7 @@ The compiled kernels must match these; see test_control_laws.py and test_rollout
 
 import numpy as np
 
-from stl_pi2_ros.dynamics import drift_matrix
+from stl_pi2_ros.core.dynamics import drift_matrix
 
 
 def ppc_law(scenario, x, t):

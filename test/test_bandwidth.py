@@ -1,12 +1,12 @@
-"""The traffic figures of stl_pi2_ros.bandwidth against CDR sizes computed by hand."""
+"""The traffic figures of stl_pi2_ros.graph.bandwidth against CDR sizes computed by hand."""
 
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stl_pi2_ros import bandwidth as bw
-from stl_pi2_ros import protocol
+from stl_pi2_ros.graph import bandwidth as bw
+from stl_pi2_ros.graph import protocol
 
 
 def _align(pos, k):

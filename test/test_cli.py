@@ -76,7 +76,8 @@ def test_check_and_errors(config_dir, tmp_path, capsys):
 # been recorded: the parent signals on that event instead of polling the run directory.
 TRAIN_CHILD = r"""
 import sys
-from stl_pi2_ros import cli, runlog
+from stl_pi2_ros import cli
+from stl_pi2_ros.training import runlog
 
 on_entry = runlog.RunRecorder.on_entry
 
@@ -122,8 +123,8 @@ def test_interrupted_training_keeps_what_was_recorded(config_dir, tmp_path, sig)
 
 def test_theta_file_matches_the_summary_after_an_interrupt(config_dir, tmp_path):
     from stl_pi2_ros import Trainer
-    from stl_pi2_ros.runlog import RunRecorder
-    from stl_pi2_ros.runner import run
+    from stl_pi2_ros.training.runlog import RunRecorder
+    from stl_pi2_ros.training.runner import run
 
     s = load_scenario(config_dir / "consensus.yaml")
     tr = Trainer(s, seed=1, iterations=5, samples=6)
@@ -196,7 +197,7 @@ CASES = ["directory as scenario", "not an MCAP file", "missing MCAP file", "not 
 
 @pytest.mark.parametrize("case", CASES)
 def test_bad_input_ends_in_one_error_line(config_dir, tmp_path, capsys, monkeypatch, case):
-    from stl_pi2_ros import memory
+    from stl_pi2_ros.training import memory
     monkeypatch.setattr(memory, "available_bytes", lambda: 8 * 2 ** 30)
     argv, expected = _bad_inputs(config_dir, tmp_path)[case]
     before = sorted(p.name for p in tmp_path.iterdir())
@@ -250,7 +251,7 @@ def test_subtask_names_reach_output_and_topics(config_dir, tmp_path, capsys):
 def test_an_episode_that_cannot_be_written_fails_the_run(config_dir, tmp_path, capsys,
                                                          monkeypatch, when):
     """A full disk, say: one line on stderr, exit code 2, and the summary says "failed"."""
-    from stl_pi2_ros import runlog
+    from stl_pi2_ros.training import runlog
     real = runlog.write_episode
     calls = []
 

@@ -4,8 +4,8 @@ import importlib.util
 
 import pytest
 
-from stl_pi2_ros.pi2 import PI2Config
-from stl_pi2_ros.yaml12 import load_file
+from stl_pi2_ros.core.pi2 import PI2Config
+from stl_pi2_ros.scenario.yaml12 import load_file
 
 #: Settings of the method: they belong to the scenario file, never to a params file.
 METHOD = {f for f in PI2Config.__dataclass_fields__} | {

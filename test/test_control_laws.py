@@ -7,7 +7,7 @@ from hypothesis import strategies as st
 
 import reference
 from stl_pi2_ros import Scenario
-from stl_pi2_ros.control_laws import LAW_LIN, LAW_NONE, LAW_PPC, BaseLaw
+from stl_pi2_ros.core.control_laws import LAW_LIN, LAW_NONE, LAW_PPC, BaseLaw
 from stl_pi2_ros.errors import ConfigError
 
 

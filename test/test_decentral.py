@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import Trainer, train
-from stl_pi2_ros.decentral import GatheredPI2, RobotLearner, SyncError
+from stl_pi2_ros.core.decentral import GatheredPI2, RobotLearner, SyncError
 from stl_pi2_ros.errors import ConfigError
-from stl_pi2_ros.runner import batch_noise, learning_config, rows_noise
-from stl_pi2_ros.shards import ShardAssembly, shard_prefix, split_rows
+from stl_pi2_ros.training.runner import batch_noise, learning_config, rows_noise
+from stl_pi2_ros.graph.shards import ShardAssembly, shard_prefix, split_rows
 
 
 def strip(history):

@@ -5,7 +5,7 @@ import json
 import numpy as np
 import pytest
 
-from stl_pi2_ros.control_laws import LAW_PPC
+from stl_pi2_ros.core.control_laws import LAW_PPC
 from stl_pi2_ros.deploy.run import load_run
 from stl_pi2_ros.errors import ConfigError
 

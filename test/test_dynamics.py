@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from stl_pi2_ros.dynamics import drift_matrix, euler_cols, laplacian
+from stl_pi2_ros.core.dynamics import drift_matrix, euler_cols, laplacian
 from stl_pi2_ros.errors import ConfigError
 
 

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stl_pi2_ros.errors import ConfigError
-from stl_pi2_ros.funnel import Funnel, Transform
+from stl_pi2_ros.core.funnel import Funnel, Transform
 
 
 def test_gamma_rises_linearly_then_holds():

@@ -9,7 +9,12 @@ import numba
 import pytest
 
 import stl_pi2_ros
-from stl_pi2_ros import control_laws, dynamics, jit, pi2, rollout, stl
+from stl_pi2_ros.core import control_laws
+from stl_pi2_ros.core import dynamics
+from stl_pi2_ros.kernels import jit
+from stl_pi2_ros.core import pi2
+from stl_pi2_ros.core import rollout
+from stl_pi2_ros.core.stl import kernels as stl_kernels
 
 PKG = Path(stl_pi2_ros.__file__).resolve().parent
 
@@ -17,7 +22,8 @@ PKG = Path(stl_pi2_ros.__file__).resolve().parent
 # predicate h = v_x - 0 at x = 0 gives xi = (1 - h) / 2 = 0.5 and u_x = S(xi) = xi
 PROBE = """
 import numpy as np
-from stl_pi2_ros import control_laws as cl, jit
+from stl_pi2_ros.core import control_laws as cl
+from stl_pi2_ros.kernels import jit
 out = np.zeros((2, 1))
 w = np.empty((1, 1))
 v = np.empty(1)
@@ -35,7 +41,7 @@ def _kernels(module):
 
 
 def test_every_kernel_caches_in_the_hashed_directory():
-    found = [k for m in (stl, control_laws, dynamics, rollout, pi2) for k in _kernels(m)]
+    found = [k for m in (stl_kernels, control_laws, dynamics, rollout, pi2) for k in _kernels(m)]
     assert len(found) >= 10
     for k in found:
         assert Path(k.stats.cache_path).is_relative_to(jit.CACHE_DIR), k
@@ -48,9 +54,49 @@ def test_source_hash_changes_with_any_kernel_module(tmp_path):
     assert before == jit.SOURCE_HASH
     (copy / "cli.py").write_text((copy / "cli.py").read_text() + "\n# not a kernel module\n")
     assert jit.source_hash(copy) == before
-    stl_py = copy / "stl.py"
+    stl_py = copy / "core" / "stl" / "kernels.py"
     stl_py.write_text(stl_py.read_text().replace("cx = -C[j, 0]", "cx = 0.5 - C[j, 0]"))
     assert jit.source_hash(copy) != before
+
+
+def _uses_kernels(path: Path) -> bool:
+    """A module that imports numba or this package's ``kernels.jit`` (by the AST, not by text)."""
+    import ast
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "numba" for a in node.names):
+            return True
+        if isinstance(node, ast.ImportFrom):
+            mod = node.module or ""
+            if mod.split(".")[0] == "numba" or mod.endswith("kernels.jit") or mod == "jit" \
+                    or (mod == "" and any(a.name == "jit" for a in node.names)) \
+                    or (mod.endswith("kernels") and any(a.name == "jit" for a in node.names)):
+                return True
+    return False
+
+
+def test_every_module_with_kernels_is_in_the_hash():
+    """A moved or new kernel module that is not listed would run stale machine code."""
+    using = {p.relative_to(PKG).as_posix() for p in PKG.rglob("*.py")
+             if "__pycache__" not in p.parts and _uses_kernels(p)}
+    # modules that only tune numba's threads (set_num_threads), and compile nothing
+    threads_only = {"experiments/sweep.py"}
+    assert using - threads_only <= set(jit.KERNEL_MODULES), using - set(jit.KERNEL_MODULES)
+    for rel in jit.KERNEL_MODULES:
+        assert (PKG / rel).is_file(), rel
+
+
+def test_moved_kernel_module_edit_changes_the_key(tmp_path):
+    """Every listed module, edited, changes the cache key (one at a time)."""
+    copy = tmp_path / "stl_pi2_ros"
+    shutil.copytree(PKG, copy, ignore=shutil.ignore_patterns("__pycache__"))
+    before = jit.source_hash(copy)
+    for rel in jit.KERNEL_MODULES:
+        f = copy / rel
+        text = f.read_text()
+        f.write_text(text + "\n# edited\n")
+        assert jit.source_hash(copy) != before, rel
+        f.write_text(text)
+    assert jit.source_hash(copy) == before
 
 
 def _probe(root: Path):
@@ -70,7 +116,7 @@ def test_editing_an_inlined_helper_recompiles_its_callers(tmp_path):
     assert (value, hits) == (0.5, 0)
     assert cache1.is_relative_to(tmp_path) and cache1.is_dir()
     assert _probe(tmp_path) == (0.5, 1, cache1)               # the cache is used
-    stl_py = tmp_path / "stl_pi2_ros" / "stl.py"
+    stl_py = tmp_path / "stl_pi2_ros" / "core" / "stl" / "kernels.py"
     text = stl_py.read_text()
     assert text.count("cx = -C[j, 0]") == 1
     stl_py.write_text(text.replace("cx = -C[j, 0]", "cx = 0.5 - C[j, 0]"))

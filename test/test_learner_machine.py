@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import Trainer, train
-from stl_pi2_ros.decentral import RobotLearner
-from stl_pi2_ros.learner_machine import RECALL_DELAY, LearnerMachine
-from stl_pi2_ros.protocol import BlockReport, Trajectory
-from stl_pi2_ros.runner import rows_noise
+from stl_pi2_ros.core.decentral import RobotLearner
+from stl_pi2_ros.graph.learner_machine import RECALL_DELAY, LearnerMachine
+from stl_pi2_ros.graph.protocol import BlockReport, Trajectory
+from stl_pi2_ros.training.runner import rows_noise
 
 RUN = 77
 

@@ -8,10 +8,10 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import load_scenario
-from stl_pi2_ros.control_laws import LAW_PPC
-from stl_pi2_ros.lockstep import BatchBook, ControllerState, StepBarrier, Watchdog
-from stl_pi2_ros.protocol import (Command, Feedforward, State, Trajectory, decode, encode)
-from stl_pi2_ros.runner import Batch, batch_noise
+from stl_pi2_ros.core.control_laws import LAW_PPC
+from stl_pi2_ros.graph.lockstep import BatchBook, ControllerState, StepBarrier, Watchdog
+from stl_pi2_ros.graph.protocol import (Command, Feedforward, State, Trajectory, decode, encode)
+from stl_pi2_ros.training.runner import Batch, batch_noise
 
 ROBOTS = ("robot1", "robot2", "robot3")
 

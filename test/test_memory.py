@@ -5,7 +5,7 @@ import tracemalloc
 import pytest
 
 from stl_pi2_ros import ConfigError, Trainer, load_scenario, train
-from stl_pi2_ros.memory import F64, check, estimate
+from stl_pi2_ros.training.memory import F64, check, estimate
 
 
 def test_estimate_terms_by_hand():
@@ -36,8 +36,8 @@ def test_estimate_bounds_the_measured_peak(navigation_noisy):
 
 def test_estimate_bounds_the_peak_of_a_recorded_run(consensus, tmp_path):
     """Recording every iteration, as stl-pi2 train does: the episodes wait in memory."""
-    from stl_pi2_ros.runlog import RunRecorder
-    from stl_pi2_ros.runner import run
+    from stl_pi2_ros.training.runlog import RunRecorder
+    from stl_pi2_ros.training.runner import run
 
     train(consensus, iterations=1, samples=2)                 # compile first
     tracemalloc.start()
@@ -61,7 +61,7 @@ def test_check_names_estimate_sizes_and_available():
 
 
 def test_trainer_refuses_a_horizon_that_does_not_fit(config_dir, tmp_path, monkeypatch):
-    from stl_pi2_ros import memory
+    from stl_pi2_ros.training import memory
     monkeypatch.setattr(memory, "available_bytes", lambda: 8 * 2 ** 30)
     text = (config_dir / "consensus.yaml").read_text().replace("horizon: 10.0", "horizon: 100000.0")
     f = tmp_path / "long.yaml"

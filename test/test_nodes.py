@@ -30,7 +30,7 @@ from stl_pi2_ros.nodes.common import LOCKSTEP_QOS, decode, to_msg  # noqa: E402
 from stl_pi2_ros.nodes.controller import ControllerNode  # noqa: E402
 from stl_pi2_ros.nodes.learner import LearnerNode  # noqa: E402
 from stl_pi2_ros.nodes.simulator import SimulatorNode  # noqa: E402
-from stl_pi2_ros.protocol import (TOPIC_STATE, TOPIC_STATUS, Command, State,  # noqa: E402
+from stl_pi2_ros.graph.protocol import (TOPIC_STATE, TOPIC_STATUS, Command, State,  # noqa: E402
                                   encode)
 from stl_pi2_ros.recording import read_episode  # noqa: E402
 

@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stl_pi2_ros.normals import Prefetch
-from stl_pi2_ros.pi2 import PI2, PI2Config
-from stl_pi2_ros.runner import Trainer, run
+from stl_pi2_ros.core.normals import Prefetch
+from stl_pi2_ros.core.pi2 import PI2, PI2Config
+from stl_pi2_ros.training.runner import Trainer, run
 
 
 def test_taken_normals_are_the_generators_next_and_it_moves_past_them():

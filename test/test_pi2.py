@@ -10,9 +10,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stl_pi2_ros import pi2 as pi2_module
+from stl_pi2_ros.core import pi2 as pi2_module
 from stl_pi2_ros.errors import ConfigError, ShapeError
-from stl_pi2_ros.pi2 import (PI2, Exploration, PI2Config, nesterov_alpha, penalty, update,
+from stl_pi2_ros.core.pi2 import (PI2, Exploration, PI2Config, nesterov_alpha, penalty, update,
                              update_reference, weights)
 
 
@@ -177,7 +177,7 @@ def test_sampling_with_the_initial_covariance_ignores_the_adaptation():
 # --- cov_structure: per_robot (one exploration block per robot) --------------------------------
 
 def _robot_blocks(T=5, R=3, seed=0, **kw):
-    from stl_pi2_ros.runner import sampler_rng
+    from stl_pi2_ros.training.runner import sampler_rng
     cfg = PI2Config(iterations=4, samples=12, cov_init=1e-2, cov_min=1e-4,
                     cov_structure="per_robot", **kw)
     groups = [[2 * r, 2 * r + 1] for r in range(R)]
@@ -212,8 +212,8 @@ def test_per_robot_mean_update_equals_the_full_one_given_the_same_samples(nester
 
 def test_a_robot_owning_its_block_follows_the_central_per_robot_pi2():
     """What a controller does: its own Exploration, its own stream, only the weights."""
-    from stl_pi2_ros.pi2 import Exploration
-    from stl_pi2_ros.runner import sampler_rng
+    from stl_pi2_ros.core.pi2 import Exploration
+    from stl_pi2_ros.training.runner import sampler_rng
     cfg, groups, central = _robot_blocks(nesterov=True)
     robot = [Exploration(np.zeros((5, 2)), cfg, sampler_rng(0, r)) for r in range(3)]
     for k in range(3):
@@ -231,7 +231,7 @@ def test_a_robot_owning_its_block_follows_the_central_per_robot_pi2():
 
 
 def test_per_robot_samples_come_from_each_robots_stream():
-    from stl_pi2_ros.runner import sampler_rng
+    from stl_pi2_ros.training.runner import sampler_rng
     cfg, groups, pi2 = _robot_blocks(T=4, R=2, seed=7)
     s = pi2.ask()
     for r, g in enumerate(groups):

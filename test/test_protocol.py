@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stl_pi2_ros import load_scenario
-from stl_pi2_ros.protocol import (HEADERS, BatchSpec, BlockReport, Command, Feedforward,
+from stl_pi2_ros.graph.protocol import (HEADERS, BatchSpec, BlockReport, Command, Feedforward,
                                   ProtocolError, RobotUpdate, State, Trajectory, block_payload,
                                   check_seed, check_spec, check_update, decode, dims_of, encode,
                                   fingerprint_refusal, scenario_fingerprint, split_block,

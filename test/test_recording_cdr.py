@@ -10,10 +10,10 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import reference_recording as ref
-from stl_pi2_ros import runlog
+from stl_pi2_ros.training import runlog
 from stl_pi2_ros.errors import RecordingError
 from stl_pi2_ros.recording import EpisodeWriter, cdr, read_episode, write_episode
-from stl_pi2_ros.runner import Trainer, run
+from stl_pi2_ros.training.runner import Trainer, run
 
 from test_recording import make_episode, make_scene
 

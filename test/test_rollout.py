@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 import reference
-from stl_pi2_ros.control_laws import LAW_LIN, LAW_NONE, LAW_PPC
-from stl_pi2_ros.runner import noise_rng
+from stl_pi2_ros.core.control_laws import LAW_LIN, LAW_NONE, LAW_PPC
+from stl_pi2_ros.training.runner import noise_rng
 
 
 @pytest.mark.parametrize("law", ["ppc", "lin", "none"])
@@ -66,7 +66,7 @@ def test_any_cut_of_the_batch_into_blocks_gives_the_same_bits(consensus, threads
     """Columns never mix: blocks of 1, 7 or all rollouts (vector lanes or not) agree exactly."""
     import numba
 
-    from stl_pi2_ros import rollout as ro
+    from stl_pi2_ros.core import rollout as ro
 
     rng = np.random.default_rng(12)
     kff = np.cumsum(rng.normal(scale=0.05, size=(13, consensus.T, consensus.m)), axis=1)

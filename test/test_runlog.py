@@ -8,10 +8,10 @@ import threading
 import numpy as np
 import pytest
 
-from stl_pi2_ros import runlog
+from stl_pi2_ros.training import runlog
 from stl_pi2_ros.recording import read_episode
-from stl_pi2_ros.runlog import RunRecorder
-from stl_pi2_ros.runner import Trainer, run
+from stl_pi2_ros.training.runlog import RunRecorder
+from stl_pi2_ros.training.runner import Trainer, run
 
 
 @pytest.fixture

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import Trainer, evaluate, train
-from stl_pi2_ros.control_laws import LAW_PPC
+from stl_pi2_ros.core.control_laws import LAW_PPC
 from stl_pi2_ros.errors import ShapeError
-from stl_pi2_ros.runner import batch_noise, noise_rng
+from stl_pi2_ros.training.runner import batch_noise, noise_rng
 
 
 def test_short_training_shapes_and_history(consensus):
@@ -94,7 +94,7 @@ def test_evaluate_reports_spread(navigation_noisy):
 
 
 def test_nesterov_restart_rule(consensus):
-    from stl_pi2_ros.pi2 import penalty
+    from stl_pi2_ros.core.pi2 import penalty
     r = train(consensus, seed=0, iterations=8, samples=10, nesterov=True, nesterov_restart=True)
     H = r.history
     J = lambda h, lam: h["cost"] + float(penalty(h["robustness"], consensus.rho_min, lam))
@@ -111,7 +111,7 @@ def test_nesterov_restart_rule(consensus):
 
 
 def test_time_to_reach_of_a_nan_trace_is_nan():
-    from stl_pi2_ros.costs import time_to_reach
+    from stl_pi2_ros.core.costs import time_to_reach
     rho = np.array([[[-1.0], [0.1], [0.2]], [[-1.0], [np.nan], [0.2]]])
     c = time_to_reach(None, None, rho_psi=rho, dt=0.5, rho_min=0.05)
     assert c[0] == 0.5 and np.isnan(c[1])
@@ -119,7 +119,7 @@ def test_time_to_reach_of_a_nan_trace_is_nan():
 
 def test_per_robot_covariance_trains_from_each_robots_stream(consensus):
     """cov_structure: per_robot gives a block-diagonal covariance and the robots' own samples."""
-    from stl_pi2_ros.runner import robot_columns, run, sampler_rng
+    from stl_pi2_ros.training.runner import robot_columns, run, sampler_rng
     s = consensus
     tr = Trainer(s, seed=3, iterations=2, samples=4, cov_structure="per_robot")
     batch = tr.ask()

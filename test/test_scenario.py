@@ -244,7 +244,7 @@ def _paths(d, prefix=()):
 def _mutated(draw):
     import ruamel.yaml
 
-    from stl_pi2_ros.yaml12 import load
+    from stl_pi2_ros.scenario.yaml12 import load
     name = draw(st.sampled_from(sorted(SHIPPED)))
     text = SHIPPED[name]
     how = draw(st.sampled_from(["replace", "delete", "add", "text"]))

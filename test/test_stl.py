@@ -8,9 +8,9 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from stl_pi2_ros.control_laws import ppc_cols
+from stl_pi2_ros.core.control_laws import ppc_cols
 from stl_pi2_ros.errors import ConfigError, ShapeError
-from stl_pi2_ros.stl import Conjunction, Predicate, Task, Temporal, sliding_min, smooth_min
+from stl_pi2_ros.core.stl import Conjunction, Predicate, Task, Temporal, sliding_min, smooth_min
 
 R1 = 1
 

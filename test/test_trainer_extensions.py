@@ -4,12 +4,12 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import Trainer, train
-from stl_pi2_ros.adapt import dual_lam
-from stl_pi2_ros.costtogo import step_objective
-from stl_pi2_ros.pi2 import weights
+from stl_pi2_ros.core.adapt import dual_lam
+from stl_pi2_ros.core.costtogo import step_objective
+from stl_pi2_ros.core.pi2 import weights
 
-from stl_pi2_ros.pi2 import penalty
-from stl_pi2_ros.runner import Batch, batch_noise, make_pi2, single_threaded_blas
+from stl_pi2_ros.core.pi2 import penalty
+from stl_pi2_ros.training.runner import Batch, batch_noise, make_pi2, single_threaded_blas
 
 # Short runs of each scenario (seed 1). The bits of a training depend on the machine (OpenBLAS
 # and numpy pick kernels by CPU), so the reference is computed here, not recorded: Algorithm 1

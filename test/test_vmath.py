@@ -12,7 +12,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stl_pi2_ros.vmath import exp_array, expm1_array, log_array
+from stl_pi2_ros.kernels.vmath import exp_array, expm1_array, log_array
 
 CAP = 2 ** 61      # ulp distances are capped here (opposite signs, infinities)
 

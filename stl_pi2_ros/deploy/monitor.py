@@ -33,7 +33,7 @@ import math
 
 import numpy as np
 
-from ..scenario import Scenario
+from ..scenario.loader import Scenario
 from .timing import StepClock
 from .unicycle import look_ahead_point
 

@@ -31,7 +31,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ConfigError
-from ..scenario import Scenario
+from ..scenario.loader import Scenario
 from .timing import seconds_to_ns
 from .unicycle import axle_of_point, body_to_world, unicycle_step
 

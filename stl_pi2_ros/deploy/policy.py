@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import ShapeError
-from ..scenario import Scenario
+from ..scenario.loader import Scenario
 from .run import DeployedRun
 
 

@@ -31,9 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
-from ..control_laws import LAW_CODES, BaseLaw
+from ..core.control_laws import LAW_CODES, BaseLaw
 from ..errors import ConfigError
-from ..scenario import Scenario, load_scenario
+from ..scenario.loader import Scenario, load_scenario
 
 #: Training statuses whose ``theta.npz`` no longer changes.
 SETTLED = ("finished", "interrupted", "failed")

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError
-from ..scenario import load_scenario
+from ..scenario.loader import load_scenario
 from . import figures
 from .spec import RunSpec, Variant, build_specs
 from .tables import (CURVE_COLUMNS, SUMMARY_COLUMNS, curve_rows, evaluation_row,

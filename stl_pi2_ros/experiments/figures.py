@@ -20,7 +20,7 @@ from matplotlib.collections import PatchCollection
 from matplotlib.patches import Ellipse, Patch
 
 from ..plotting import _new_figure, plot_samples, plot_trajectories
-from ..runlog import episode_of, scene_of
+from ..training.runlog import episode_of, scene_of
 from .tables import curves
 
 #: Colours of the base laws, as in the convergence benchmark.

@@ -246,8 +246,8 @@ def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
     ``common`` overrides apply to every variant (a variant's own value wins). A variant whose
     overrides ``Trainer`` refuses raises ``ConfigError`` naming the variant, before any run.
     """
-    from ..runner import Trainer
-    from ..scenario import Scenario
+    from ..training.runner import Trainer
+    from ..scenario.loader import Scenario
 
     path = Path(scenario_file)
     text = path.read_text()

@@ -35,9 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
-from .. import __version__
-from ..runner import evaluate, single_threaded_blas, train
-from ..scenario import Scenario
+from .._version import __version__
+from ..training.runner import evaluate, single_threaded_blas, train
+from ..scenario.loader import Scenario
 from .spec import RunSpec
 
 

@@ -1,8 +1,8 @@
 """What the three nodes share: QoS profiles, message conversion, checked parameters,
 namespaces of shards, and the executor they spin in.
 
-The protocol itself (headers, payloads) is ``stl_pi2_ros.protocol`` and its rules
-``stl_pi2_ros.lockstep``, without rclpy; this module only converts encoded headers and payloads
+The protocol itself (headers, payloads) is ``stl_pi2_ros.graph.protocol`` and its rules
+``stl_pi2_ros.graph.lockstep``, without rclpy; this module only converts encoded headers and payloads
 to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy plumbing.
 """
 
@@ -21,10 +21,10 @@ from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallba
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from .. import load_scenario
+from ..scenario import load_scenario
 from ..errors import ConfigError
-from ..protocol import ProtocolError
-from ..protocol import decode as decode_flat
+from ..graph.protocol import ProtocolError
+from ..graph.protocol import decode as decode_flat
 
 PACKAGE = "stl_pi2_ros"
 

@@ -32,10 +32,10 @@ from geometry_msgs.msg import TwistStamped
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
-from ..control_laws import LAW_CODES
-from ..decentral import RobotLearner, SyncError
-from ..lockstep import ControllerState
-from ..protocol import (
+from ..core.control_laws import LAW_CODES
+from ..core.decentral import RobotLearner, SyncError
+from ..graph.lockstep import ControllerState
+from ..graph.protocol import (
     FRAME,
     TOPIC_RUN,
     TOPIC_STATE,

@@ -41,10 +41,10 @@ from rclpy.task import Future
 from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from ..control_laws import LAW_CODES
+from ..core.control_laws import LAW_CODES
 from ..errors import ConfigError
-from ..learner_machine import LearnerMachine, Try
-from ..protocol import (
+from ..graph.learner_machine import LearnerMachine, Try
+from ..graph.protocol import (
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
     TOPIC_BATCH,
@@ -69,9 +69,9 @@ from ..protocol import (
     split_block,
     split_trajectory,
 )
-from ..runlog import RunRecorder
-from ..runner import LEARNING, Trainer
-from ..shards import shard_prefix
+from ..training.runlog import RunRecorder
+from ..training.runner import LEARNING, Trainer
+from ..graph.shards import shard_prefix
 from ..signals import install_deferrable_sigint
 from .common import (
     EVENTS_QOS,

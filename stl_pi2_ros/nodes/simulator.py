@@ -35,8 +35,8 @@ from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Float64MultiArray, String
 from std_srvs.srv import Trigger
 
-from ..lockstep import StepBarrier, Watchdog
-from ..protocol import (
+from ..graph.lockstep import StepBarrier, Watchdog
+from ..graph.protocol import (
     FRAME,
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
@@ -58,7 +58,7 @@ from ..protocol import (
     scenario_fingerprint,
 )
 from ..recording.display import DisplayTrack, due
-from ..runner import rows_noise
+from ..training.runner import rows_noise
 from .common import (
     CLOCK_QOS,
     EVENTS_QOS,

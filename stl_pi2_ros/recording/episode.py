@@ -11,7 +11,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .. import checks
+from ..scenario import checks
 from ..errors import ConfigError
 
 

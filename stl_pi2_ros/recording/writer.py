@@ -47,10 +47,7 @@ def _library_string() -> str:
     try:
         ver = md.version("stl_pi2_ros")
     except md.PackageNotFoundError:
-        try:
-            from . import __version__ as ver  # type: ignore[attr-defined]
-        except ImportError:
-            ver = "unknown"
+        from .._version import __version__ as ver
     parts = [f"stl_pi2_ros {ver}"]
     for dist in ("mcap", "rosbags"):
         try:

@@ -45,11 +45,13 @@ except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
 from . import memory
-from .adapt import Adaptation
-from .costtogo import step_objective
-from .errors import ConfigError
-from .pi2 import PI2, penalty
-from .scenario import Scenario
+from ..core.adapt import Adaptation
+from ..core.costtogo import step_objective
+from ..errors import ConfigError
+from ..core.decentral import GatheredPI2, robot_columns
+from ..core.pi2 import PI2, penalty
+from ..core.streams import noise_rng, sampler_rng
+from ..scenario.loader import Scenario
 
 
 @contextmanager
@@ -66,18 +68,6 @@ def single_threaded_blas():
         yield
 
 
-def sampler_rng(seed: int, robot: int | None = None) -> np.random.Generator:
-    """Generator of the parameter samples: of all columns (``robot=None``) or of one robot's."""
-    key = (0,) if robot is None else (3, int(robot))
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
-
-
-def robot_columns(scenario: Scenario) -> list[list[int]]:
-    """The input columns of each robot, ``[[0, 1], [2, 3], ...]`` (inputs stack the robots)."""
-    d = scenario.m // scenario.R
-    return [list(range(d * r, d * (r + 1))) for r in range(scenario.R)]
-
-
 def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
     """The ``PI2`` of a run: one exploration block, or one per robot (``cov_structure``)."""
     theta0 = np.zeros((scenario.T, scenario.m))
@@ -85,11 +75,6 @@ def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
         return PI2(theta0, config, [sampler_rng(seed, r) for r in range(scenario.R)],
                    groups=robot_columns(scenario))
     return PI2(theta0, config, sampler_rng(seed))
-
-
-def noise_rng(seed: int, batch_index: int, row: int = 0) -> np.random.Generator:
-    """Generator of the process noise of row ``row`` of batch ``batch_index`` of a run."""
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index, row)))
 
 
 #: Settings of ``learning``.
@@ -263,7 +248,6 @@ class Trainer:
         memory.check(memory.estimate(scenario.T, scenario.n, len(scenario.subtasks),
                                      self.config.samples, noise=scenario.has_noise))
         if learning == "robots":
-            from .decentral import GatheredPI2
             self.pi2 = GatheredPI2(scenario, self.config)
         else:
             self.pi2 = make_pi2(scenario, self.config, self.seed)

@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 from numbers import Real
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def number(v, where: str, *, positive: bool = False, nonneg: bool = False) -> float:

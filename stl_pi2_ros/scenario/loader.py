@@ -51,15 +51,16 @@ from pathlib import Path
 
 import numpy as np
 
-from . import checks, yaml12
-from .control_laws import BaseLaw
-from .costs import COSTS, make_cost
-from .dynamics import drift_matrix
-from .errors import ConfigError, ShapeError
-from .funnel import Funnel, Transform
-from .pi2 import PI2Config
-from .rollout import Model
-from .stl import Conjunction, Predicate, Task, Temporal
+from . import checks
+from . import yaml12
+from ..core.control_laws import BaseLaw
+from ..core.costs import COSTS, make_cost
+from ..core.dynamics import drift_matrix
+from ..errors import ConfigError, ShapeError
+from ..core.funnel import Funnel, Transform
+from ..core.pi2 import PI2Config
+from ..core.rollout import Model
+from ..core.stl import Conjunction, Predicate, Task, Temporal
 
 _TOP_KEYS = {"name", "description", "dt", "horizon", "robots", "initial_state", "dynamics",
              "input_bound", "process_noise", "rho_min", "task", "cost", "base_law", "pi2",

@@ -25,8 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import ConfigError
-from .jit import kernel
+from ..errors import ConfigError
+from ..kernels.jit import kernel
 
 
 def laplacian(n_robots: int, graph) -> np.ndarray:

@@ -2,7 +2,7 @@
 
 PI^2's update is separable over robots once the sample weights are known (see
 ``pi2.Exploration``): robot ``r`` keeps its mean ``theta_r (T, 2)``, its covariance blocks
-``(T, 2, 2)``, its Nesterov point and its sampler (``runner.sampler_rng(seed, r)``), draws its
+``(T, 2, 2)``, its Nesterov point and its sampler (``streams.sampler_rng(seed, r)``), draws its
 own ``N`` samples, and given the ``N`` weights ``w`` and the restart flag of an iteration applies
 
 .. math:: \\theta_{r,t} \\leftarrow \\sum_i w_i \\tilde\\theta_{r,t,i}
@@ -29,7 +29,14 @@ from __future__ import annotations
 import numpy as np
 
 from .pi2 import PI2, Exploration, PI2Config
-from .runner import robot_columns, sampler_rng
+from .streams import sampler_rng
+
+
+def robot_columns(scenario) -> list[list[int]]:
+    """The input columns of each robot of a ``Scenario``, ``[[0, 1], [2, 3], ...]`` (inputs stack
+    the robots)."""
+    d = scenario.m // scenario.R
+    return [list(range(d * r, d * (r + 1))) for r in range(scenario.R)]
 
 
 class SyncError(RuntimeError):

@@ -45,10 +45,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import ConfigError
-from .jit import kernel
+from ..errors import ConfigError
+from ..kernels.jit import kernel
 from .stl import LINEAR, NORM_LE, predicate_v_cols
-from .vmath import vexp, vexpm1, vlog
+from ..kernels.vmath import vexp, vexpm1, vlog
 
 LAW_NONE, LAW_PPC, LAW_LIN = 0, 1, 2
 LAW_CODES = {"none": LAW_NONE, "ppc": LAW_PPC, "lin": LAW_LIN}

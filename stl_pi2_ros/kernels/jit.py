@@ -45,21 +45,32 @@ from numba.core import cgutils, types
 from numba.core import config as _numba_config
 from numba.core.extending import intrinsic
 
-PACKAGE_DIR = Path(__file__).resolve().parent
+PACKAGE_DIR = Path(__file__).resolve().parent.parent
+
+#: Every module that defines a kernel or holds code a kernel compiles in, relative to the
+#: package. Listed, not searched for: a kernel module missing here would keep a stale cache
+#: after an edit (test_jit checks that every module using numba or ``kernel`` is listed).
+KERNEL_MODULES = (
+    "core/control_laws.py",
+    "core/dynamics.py",
+    "core/pi2.py",
+    "core/rollout.py",
+    "core/stl/kernels.py",
+    "kernels/jit.py",
+    "kernels/vmath.py",
+)
 
 
-def source_hash(package_dir: Path = PACKAGE_DIR) -> str:
-    """SHA-256 (16 hex digits) of every module of the package that uses numba.
+def source_hash(package_dir: Path = PACKAGE_DIR, modules=KERNEL_MODULES) -> str:
+    """SHA-256 (16 hex digits) of the kernel modules ``modules`` of the package.
 
-    A module counts if its text contains ``numba`` or this module's decorator; the hash covers
-    the relative path and the bytes of each, in sorted order.
+    The hash covers the relative path and the bytes of each, in the order given.
     """
     h = hashlib.sha256()
-    for path in sorted(package_dir.rglob("*.py")):
-        data = path.read_bytes()
-        if b"numba" in data or b"from .jit import" in data or b"from ..jit import" in data:
-            h.update(str(path.relative_to(package_dir)).encode() + b"\0")
-            h.update(hashlib.sha256(data).digest())
+    for rel in modules:
+        data = (package_dir / rel).read_bytes()
+        h.update(rel.encode() + b"\0")
+        h.update(hashlib.sha256(data).digest())
     return h.hexdigest()[:16]
 
 

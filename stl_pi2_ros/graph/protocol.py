@@ -446,14 +446,3 @@ def fingerprint_refusal(what: str, theirs: int, mine: int, my_file: str,
     return (f"{what} is for another scenario: fingerprint {theirs} (the learner's scenario "
             f"file: {where}) differs from mine {mine} (my scenario file: {my_file}); start "
             f"every node with the same scenario file")
-
-
-_MOVED = ("BatchBook", "ControllerState", "StepBarrier", "Watchdog")
-
-
-def __getattr__(name):
-    """The lockstep rules moved to ``lockstep``; still importable from here."""
-    if name in _MOVED:
-        from . import lockstep
-        return getattr(lockstep, name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

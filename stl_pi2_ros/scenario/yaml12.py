@@ -9,7 +9,7 @@ types a scalar with ``strtol`` and then ``strtod``, so ``2e-7`` is a double ther
 
 from __future__ import annotations
 
-from .errors import ConfigError
+from ..errors import ConfigError
 
 
 def _yaml():

@@ -44,7 +44,7 @@ from typing import Callable, Protocol
 import numpy as np
 
 from .lockstep import BatchBook
-from .runner import Batch, Trainer, single_threaded_blas
+from ..training.runner import Batch, Trainer, single_threaded_blas
 from .shards import ShardAssembly, split_rows
 
 #: Wait before asking a simulator again after it refused to start a batch (seconds).

@@ -32,11 +32,11 @@ from pathlib import Path
 
 import numpy as np
 
-from . import __version__
+from .._version import __version__
 from .memory import episode_sample_stride
-from .recording import Disc, Episode, Scene, episode_path, should_record, write_episode
-from .scenario import Scenario
-from .signals import deferred_signals
+from ..recording import Disc, Episode, Scene, episode_path, should_record, write_episode
+from ..scenario.loader import Scenario
+from ..signals import deferred_signals
 
 
 def scene_of(scenario: Scenario) -> Scene:

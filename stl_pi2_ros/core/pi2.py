@@ -69,8 +69,8 @@ from dataclasses import dataclass, fields, replace
 
 import numpy as np
 
-from .errors import ConfigError, ShapeError
-from .jit import fma, kernel
+from ..errors import ConfigError, ShapeError
+from ..kernels.jit import fma, kernel
 from .normals import Prefetch
 
 

@@ -28,8 +28,8 @@ from numba import prange
 
 from .control_laws import LAW_LIN, LAW_PPC, lin_cols, ppc_cols, saturate_add_cols
 from .dynamics import euler_cols
-from .errors import ShapeError
-from .jit import kernel
+from ..errors import ShapeError
+from ..kernels.jit import kernel
 from .stl import FlatPredicates
 
 
