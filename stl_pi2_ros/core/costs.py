@@ -6,12 +6,12 @@ A cost is a function ``cost(x, u, *, rho_psi, dt, rho_min, **params) -> (...)`` 
 
 Symbols
 -------
-=====================  ================  =============================================
-paper                  code              meaning
-=====================  ================  =============================================
-``sum_i int u_i^T u_i``  ``energy``      input energy, left Riemann sum ``dt sum_t |u_t|^2``
-``argmin_t {...}``     ``time_to_reach`` first time ``rho^psi_j(t) >= min(rho_min, max rho^psi_j)``
-=====================  ================  =============================================
+=========================  =================  =============================================
+paper                      code               meaning
+=========================  =================  =============================================
+``sum_i int u_i^T u_i``    ``energy``         input energy, left Riemann sum ``dt sum_t |u_t|^2``
+``argmin_t {...}``         ``time_to_reach``  first time ``rho^psi_j(t) >= min(rho_min, max rho^psi_j)``
+=========================  =================  =============================================
 """
 
 from __future__ import annotations

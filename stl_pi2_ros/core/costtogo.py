@@ -8,17 +8,17 @@ consequence of the other parameters only, and is noise for ``theta_t``'s credit.
 
 Symbols
 -------
-=========================  ================  ==================================================
-maths                      code              meaning
-=========================  ================  ==================================================
-``r(s)``                   ``r``             per-sample robustness ``rho^psi(x_s)``, ``s = 0..T``
-``[lo, hi]``               ``lo, hi``        outer window of a subtask, sample indices
-``[c, e]``                 ``c, e``          inner ``G`` window offsets of ``F G`` (``e = inf``
-                                             allowed)
-``rho^phi_{>=t}``          ``suffix_...``    robustness of the remaining part ``tau_[t,T]``
-``C_{>=t}``                ``cost_to_go``    cost still to come from step ``t`` on
-``J_t``                    ``step_objective`` ``C_{>=t} + P^lam(rho^varphi_{>=t})``, ``(..., T)``
-=========================  ================  ==================================================
+=========================  ==================  ==================================================
+maths                      code                meaning
+=========================  ==================  ==================================================
+``r(s)``                   ``r``               per-sample robustness ``rho^psi(x_s)``, ``s = 0..T``
+``[lo, hi]``               ``lo, hi``          outer window of a subtask, sample indices
+``[c, e]``                 ``c, e``            inner ``G`` window offsets of ``F G`` (``e = inf``
+                                               allowed)
+``rho^phi_{>=t}``          ``suffix_...``      robustness of the remaining part ``tau_[t,T]``
+``C_{>=t}``                ``cost_to_go``      cost still to come from step ``t`` on
+``J_t``                    ``step_objective``  ``C_{>=t} + P^lam(rho^varphi_{>=t})``, ``(..., T)``
+=========================  ==================  ==================================================
 
 The robustness of the remaining part
 ------------------------------------

@@ -11,7 +11,8 @@ paper                  code            meaning
 ``C_t^(k)``            ``cov``         per-step sampling covariance, ``(T, m, m)`` (block
                                        diagonal, ``(T, 2, 2)`` per robot, with ``per_robot``)
 ``C_t,min``            ``cov_min``     covariance floor added at every update
-``N``, ``K``           ``samples``, ``iterations``
+``N``                  ``samples``     samples per iteration
+``K``                  ``iterations``  iterations
 ``J_i``                ``J``           objective ``C(tau_i) + P^lam(rho_i)``, ``(N,)``
 ``lam``                ``lam``         penalty weight, scheduled over the iterations
 ``rho_min``            ``rho_min``     required robustness
@@ -22,7 +23,7 @@ paper                  code            meaning
 =====================  ==============  ========================================================
 
 Decisions (docs/decisions.md)
-------------------------
+-----------------------------
 * Weights (§2): ``w_i ∝ exp(-h (J_i - J_min) / (J_eps - J_min))``, so the best sample
   gets the largest weight. If ``J_eps == J_min`` (ties, common with the time cost), the
   denominator falls back to ``J_max - J_min``; if all finite costs are equal the weights are

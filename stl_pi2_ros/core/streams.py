@@ -3,13 +3,13 @@
 Separate processes (the learner, each controller, each shard) build the same generator from
 ``(seed, key)``, so that they draw the same numbers as the one-process run:
 
-==================  ======================  ===========================================
-spawn key           function                what it draws
-==================  ======================  ===========================================
-``(0,)``            ``sampler_rng(seed)``   the parameter samples of all columns
-``(3, r)``          ``sampler_rng(seed, r)``  the parameter samples of robot ``r``
-``(1, b, row)``     ``noise_rng(seed, b, row)``  process noise of row ``row`` of batch ``b``
-==================  ======================  ===========================================
+=================  ===========================  ===========================================
+spawn key          function                     what it draws
+=================  ===========================  ===========================================
+``(0,)``           ``sampler_rng(seed)``        the parameter samples of all columns
+``(3, r)``         ``sampler_rng(seed, r)``     the parameter samples of robot ``r``
+``(1, b, row)``    ``noise_rng(seed, b, row)``  process noise of row ``row`` of batch ``b``
+=================  ===========================  ===========================================
 """
 
 from __future__ import annotations

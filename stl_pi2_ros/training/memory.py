@@ -2,25 +2,25 @@
 
 A run holds a few arrays of ``B = N + 1`` rollouts of ``T`` steps at once (float64, 8 bytes):
 
-===========================================  ==========================  =====================
-what                                         shape                       why at the same time
-===========================================  ==========================  =====================
-parameters ``theta`` and feedforward ``k_t``  2 x 2 x (B, T, m)           this batch's and the
-                                                                         previous one's
+============================================  ===========================  =======================
+what                                          shape                        why at the same time
+============================================  ===========================  =======================
+parameters ``theta`` and feedforward ``k_t``  2 x 2 x (B, T, m)            this batch's and the
+                                                                           previous one's
 states and inputs ``x``, ``u``                3 x (B, T+1, n) + (B, T, m)  ``runner.RolloutBuffers``:
-                                                                         a ring of three pairs
-PI^2 sampling (the standard normals)          (N, T, m)                   ``PI2.ask`` (the samples
-                                                                         go into ``theta``)
-episodes waiting to be written                2 x ((N, T+1, n)            ``runlog.RunRecorder``:
-                                              + (T+1, n + 2M) + (T, m))   at most two wait
-the episode writer: its chunk (1 MiB, grown  4 MiB + 128 bytes per pose  the one being written
+                                                                           a ring of three pairs
+PI^2 sampling (the standard normals)          (N, T, m)                    ``PI2.ask`` (the samples
+                                                                           go into ``theta``)
+episodes waiting to be written                2 x ((N, T+1, n)             ``runlog.RunRecorder``:
+                                              + (T+1, n + 2M) + (T, m))    at most two wait
+the episode writer: its chunk (1 MiB, grown   4 MiB + 128 bytes per pose   the one being written
 by doubling) and compressed copy; the sample  of the sample cloud
 cloud's Paths and line strips                 (N R (T // stride + 1))
-process noise (only with noise)               2 x (B, T, n)               drawn, then stacked
-robustness ``rho_psi`` and window minima      (B, T+1, M) + 4 x (B, T+1)  inside ``Trainer.tell``
+process noise (only with noise)               2 x (B, T, n)                drawn, then stacked
+robustness ``rho_psi`` and window minima      (B, T+1, M) + 4 x (B, T+1)   inside ``Trainer.tell``
 covariances ``C_t`` (old and new)             2 x (T, m, m)
 funnel edges ``gamma``                        (T+1, M)
-===========================================  ==========================  =====================
+============================================  ===========================  =======================
 
 Not all of these are alive at the same instant, so the sum is an upper bound;
 ``benchmarks/bench_memory.py`` prints it beside the measured peak (README, "What a run needs").

@@ -36,7 +36,7 @@ Every predicate is affine in one 2-vector built from the robots' positions,
   distance to the boundary line).
 
 Decisions (docs/decisions.md §8)
-------------------------
+--------------------------------
 * Evaluation uses the exact min/max robustness. The smooth conjunction
   ``-ln sum_j exp(-rho_j)`` is used only by the PPC base law (``Conjunction.smooth``), both for
   the value inside ``xi`` and its gradient, so the law acts on one differentiable function.

@@ -158,7 +158,7 @@ class Predicate:
 
 @dataclass(frozen=True)
 class Conjunction:
-    """A non-temporal formula ``psi = mu_1 and ... and mu_P``."""
+    """A non-temporal formula ``psi = mu_1 and … and mu_P``."""
 
     predicates: tuple[Predicate, ...]
 

@@ -14,7 +14,7 @@ from .temporal import _OP_CODE, Temporal
 
 @dataclass(frozen=True)
 class Task:
-    """The conjunction of temporal formulas, ``varphi = phi_1 and ... and phi_M``.
+    """The conjunction of temporal formulas, ``varphi = phi_1 and … and phi_M``.
 
     ``dt`` binds time bounds (seconds) to sample indices. Built once: ``flat`` (the predicates
     as ``FlatPredicates``) and ``windows`` (``window_table``), the tables of the kernels.
