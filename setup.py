@@ -32,7 +32,11 @@ setup(
         "threadpoolctl>=3.1",
         "joblib>=1.3",
     ],
-    extras_require={"test": ["pytest>=7", "hypothesis>=6.80", "PyYAML>=6.0"]},
+    extras_require={
+        "test": ["pytest>=7", "hypothesis>=6.80", "PyYAML>=6.0"],
+        # the documentation site: sphinx-build -W -b html docs docs/_build/html (docs/testing.md)
+        "docs": ["sphinx>=7.2", "myst-parser>=2.0", "numpydoc>=1.6", "pydata-sphinx-theme>=0.15"],
+    },
     zip_safe=True,
     # a team, not a person; the address is a placeholder under the reserved example.com domain
     # (catkin_pkg needs a well-formed e-mail), see README "Package metadata"
