@@ -10,8 +10,10 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(ROOT))          # document the checkout, also when it is not installed
+try:                                   # installed (pip install -e '.[docs]', or for rosdoc2)
+    import stl_pi2_ros  # noqa: F401
+except ImportError:                    # a checkout that is not installed: document it
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from stl_pi2_ros import __version__  # noqa: E402
 
@@ -58,6 +60,8 @@ numpydoc_xref_param_type = False
 html_theme = "pydata_sphinx_theme"
 html_title = f"stl_pi2_ros {__version__}"
 html_static_path: list[str] = []
+# rosdoc2 (docs/testing.md) execs this file inside its own conf.py: keep this theme
+rosdoc2_settings = {"override_theme": False}
 html_theme_options = {
     "navigation_with_keys": False,
     "show_toc_level": 2,
