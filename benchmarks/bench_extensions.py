@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 
-#: the variants of the README table (each a set of --set overrides); the defaults of a setting
+#: the variants of the CHANGELOG's table (each a set of --set overrides); the defaults of a setting
 #: are left out, so "ess" is ess_target 0.2 and "dual" is lam_step 0.5, lam_margin 0
 VARIANTS = {
     "plain": {},

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_fidelity.py [--seeds 5] [--jobs J] [--dir DIR]
 
-Prints a Markdown table (the README's fidelity table comes from this script). Every row
+Prints a Markdown table (the fidelity table of docs/results.md comes from this script). Every row
 states its settings; "same budget" means the scenario's own K and N. A thin call of
 ``stl-pi2 experiment compare`` (three robots, simple navigation) and ``noise`` (seed 0, 30
 noisy runs), so the runs are kept in ``DIR`` (default ``experiments/fidelity``) and a second

@@ -60,7 +60,7 @@ pi2:
   cov_min: 2.0e-7
   lam: {schedule: log, start: 2.0, end: 10000.0}
   # Algorithm 1's Nesterov momentum is off: its coefficient tends to 1 and accumulates the
-  # sampling noise of every theta_t, so the cost climbs to 11-13 (README, fidelity table).
+  # sampling noise of every theta_t, so the cost climbs to 11-13 (docs/results.md, fidelity table).
   # nesterov: true with nesterov_restart: true recovers (C = 8.24) but does not beat off (8.18).
   nesterov: false
   nesterov_restart: false

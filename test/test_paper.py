@@ -1,6 +1,6 @@
 """The paper's reported numbers as slow regression checks: ``pytest -m slow``.
 
-The figures beside the paper's are in the README (benchmarks/bench_fidelity.py).
+The figures beside the paper's are in docs/results.md (benchmarks/bench_fidelity.py).
 """
 
 import numpy as np
@@ -38,7 +38,7 @@ def test_noisy_navigation_ppc_spread(navigation_noisy):
     """Paper, 30 noisy runs: PPC C = 4.553 +/- 0.256, rho = 0.054 +/- 0.018.
 
     Over seeds 0-4 (one training is one noise draw: seed 0 alone ends with a wide spread,
-    see the README), the median seed keeps the paper's tight robustness spread and PPC's
+    see docs/results.md), the median seed keeps the paper's tight robustness spread and PPC's
     spread stays below LIN's."""
     ppc, lin = [], []
     for seed in range(5):

@@ -16,7 +16,7 @@ One prefetch thread per ``PI2`` (the blocks of ``cov_structure: per_robot`` are 
 after another in it), on when ``PI2.prefetch(True)`` was called. The learner node turns it on
 (it idles while the graph runs a batch); ``runner.run`` leaves it off unless asked
 (``prefetch=True``): on two cores the one-process rollouts keep both busy, and the draw only
-moves into their time (measured in the README, *Speed*).
+moves into their time (measured in docs/performance.md).
 """
 
 from __future__ import annotations

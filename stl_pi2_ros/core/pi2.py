@@ -93,7 +93,7 @@ class PI2Config:
     cov_center: str = "new"
     sample_cov: str = "current"
     cov_structure: str = "full"
-    # beyond the paper (README "Beyond the paper"); the defaults are the paper's method
+    # beyond the paper (docs/scenarios.md); the defaults are the paper's method
     weighting: str = "trajectory"
     temperature: str = "fixed"
     ess_target: float = 0.2
@@ -258,7 +258,7 @@ def update_reference(samples: np.ndarray, w: np.ndarray, center: np.ndarray | No
 _STEP_BLOCK = 64
 
 # The two kernels are serial: each takes 1-4 ms, and on the shared 2-core machine a parallel
-# version lost more waiting for a descheduled worker thread than it gained (docs: README Speed;
+# version lost more waiting for a descheduled worker thread than it gained (docs/performance.md;
 # remeasured 2026-12-17 for the sample kernel: a parallel one was 4 % faster alone and no
 # faster in a training, 6 alternating pairs)
 

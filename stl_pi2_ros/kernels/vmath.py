@@ -12,8 +12,8 @@ and on the special values): ``exp`` and ``log`` within 1 ulp, ``expm1`` within 1
 ``|x| < ln2/2`` and 2 ulp beyond (where ``r = x - k ln2`` is rounded to the spacing of ``x``
 and ``2^k`` scales that error; fdlibm keeps a correction term for it, which this version
 leaves out); NaN, ``±inf``, ``±0`` and subnormals as libm. They are not bit-identical to libm,
-which is why a training since they came in gives other last bits than before (README,
-*Speed*). They need hardware fused multiply-adds to be fast (every x86-64 CPU with AVX2, every
+which is why a training since they came in gives other last bits than before (docs/performance.md,
+CHANGELOG.md). They need hardware fused multiply-adds to be fast (every x86-64 CPU with AVX2, every
 ARM64); without, ``llvm.fma`` becomes a call.
 
 Algorithms (the classic ones, written without branches):

@@ -26,7 +26,7 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
-          # beyond the paper, all off by default (README "Beyond the paper"):
+          # beyond the paper, all off by default (docs/scenarios.md):
           # weighting: trajectory | per_step; temperature: fixed | ess, ess_target: 0.2;
           # lam: {schedule: dual, start, step, min, max, margin};
           # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5

@@ -23,7 +23,7 @@ funnel edges ``gamma``                        (T+1, M)
 ============================================  ===========================  =======================
 
 Not all of these are alive at the same instant, so the sum is an upper bound;
-``benchmarks/bench_memory.py`` prints it beside the measured peak (README, "What a run needs").
+``benchmarks/bench_memory.py`` prints it beside the measured peak (docs/performance.md, "Memory").
 """
 
 from __future__ import annotations

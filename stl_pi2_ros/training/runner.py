@@ -425,7 +425,7 @@ def run(trainer: Trainer, callback=None, *, timings: dict | None = None,
     the seconds spent in each phase summed over the batches (``ask``, ``rollout``, ``tell``,
     ``callback``), for the benchmarks. ``prefetch`` draws each iteration's normals during the
     previous rollouts (``PI2.prefetch``; the same numbers): off by default, as on two cores the
-    draw only takes its time from the rollouts (README, *Speed*).
+    draw only takes its time from the rollouts (docs/performance.md).
     """
     clock = time.perf_counter
     spent = {"ask": 0.0, "rollout": 0.0, "tell": 0.0, "callback": 0.0}
