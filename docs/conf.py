@@ -10,10 +10,12 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-try:                                   # installed (pip install -e '.[docs]', or for rosdoc2)
-    import stl_pi2_ros  # noqa: F401
-except ImportError:                    # a checkout that is not installed: document it
-    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+# Document the checkout this folder belongs to, installed or not (another checkout may be the
+# one installed); rosdoc2 execs this file from a folder of its own, and then the package must
+# be importable (installed).
+ROOT = Path(__file__).resolve().parents[1]
+if (ROOT / "stl_pi2_ros" / "__init__.py").is_file():
+    sys.path.insert(0, str(ROOT))
 
 from stl_pi2_ros import __version__  # noqa: E402
 
