@@ -4,6 +4,7 @@ Commands::
 
     stl-pi2 train CONFIG [--base-law ppc|lin|none] [--seed S] [--iterations K] [--samples N]
                          [--out DIR] [--record-every E] [--quiet] [--set KEY=VALUE ...]
+                         [--resume RUN_DIR]
     stl-pi2 evaluate DIR [--runs R] [--seed S]
     stl-pi2 inspect FILE.mcap
     stl-pi2 plot RUN_DIR [--out DIR]
@@ -15,6 +16,10 @@ Commands::
 ``nesterov_restart``, ``cov_center``, ``sample_cov``); values are read as YAML 1.2
 (``--set cov_min=2e-7``). Every other setting is the scenario's; ``summary.json`` records
 where each one came from.
+
+``--resume RUN_DIR`` continues an interrupted run from its last complete iteration (its
+``checkpoint.npz``) and ends with the same bits as a run that was not interrupted: give the
+command that started it (the same CONFIG and settings, else it is refused naming what differs).
 
 Bad input ends with one line ``stl-pi2: error: ...`` on stderr and exit code 2, before
 anything is written.
@@ -94,16 +99,27 @@ def cmd_train(args) -> int:
             sources[flag] = "--" + flag.replace("_", "-")
     # everything is validated (settings, memory) before the run directory is created
     trainer = Trainer(scenario, base_law=args.base_law, seed=args.seed or 0, **overrides)
-    out = Path(args.out or f"runs/{scenario.name}-{trainer.law.kind}-s{trainer.seed}")
+    if args.resume is not None and args.out is not None and Path(args.out) != Path(args.resume):
+        raise ConfigError(f"--out {args.out} and --resume {args.resume} differ; --resume "
+                          f"writes into the run directory it resumes")
+    out = Path(args.resume or args.out
+               or f"runs/{scenario.name}-{trainer.law.kind}-s{trainer.seed}")
+    if args.resume is not None and not out.is_dir():
+        raise ConfigError(f"--resume {out}: not a directory")
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out}: exists and is not a directory")
-    recorder = RunRecorder(out, trainer, record_every=args.record_every, sources=sources)
+    recorder = RunRecorder(out, trainer, record_every=args.record_every, sources=sources,
+                           resume=args.resume is not None)
     install_sigterm_handler()
     if not args.quiet:
         print(f"scenario {scenario.name}: {scenario.stl}", file=sys.stderr)
         print(f"base law {trainer.law.kind}, seed {trainer.seed}, K={trainer.K}, "
               f"N={trainer.config.samples}, T={scenario.T}; writing {out}", file=sys.stderr)
+        if args.resume is not None:
+            print(f"resuming at batch {trainer.next_index} of {trainer.K + 1}", file=sys.stderr)
     bar = _progress(trainer.K + 1, args.quiet)
+    if bar is not None:
+        bar.update(trainer.next_index - 1)
 
     def on_batch(trainer, batch, x, u, entry):
         recorder.on_entry(trainer, batch, x, u, entry)
@@ -225,6 +241,9 @@ def build_parser() -> argparse.ArgumentParser:
     t.add_argument("--set", action="append", metavar="KEY=VALUE",
                    help="override a PI2 setting, e.g. --set nesterov=false")
     t.add_argument("--quiet", action="store_true", help="no progress bar")
+    t.add_argument("--resume", default=None, metavar="RUN_DIR",
+                   help="continue the interrupted run of RUN_DIR from its last complete "
+                        "iteration (give the command that started it)")
     t.set_defaults(func=cmd_train)
 
     e = sub.add_parser("evaluate", help="run a learned policy R times with noise")

@@ -284,3 +284,19 @@ class Adaptation:
 
     def state(self) -> dict:
         return {} if self.funnel is None else {"funnel_shift": self.funnel.shift.tolist()}
+
+    def restore(self, scenario, state: dict):
+        """Put back a ``state()``; return the scenario the next batch runs with (``scenario``
+        itself, or with the shifted funnels)."""
+        if self.funnel is None:
+            return scenario
+        shift = np.array(state["funnel_shift"], dtype=float)
+        if shift.shape != self.funnel.shift.shape:
+            raise ValueError(f"funnel_shift of {shift.shape[0]} subtasks, expected "
+                             f"{self.funnel.shift.shape[0]}")
+        self.funnel.shift = shift
+        if not shift.any():
+            return scenario
+        subtasks = tuple(replace(st, funnel=f) for st, f in zip(self.funnel.base,
+                                                                self.funnel.funnels()))
+        return replace(scenario, subtasks=subtasks)

@@ -192,6 +192,27 @@ class GatheredPI2:
         self._cov[:, g[:, None], g[None, :]] = cov
         self.reported[robot] = int(updates)
 
+    def state(self) -> tuple[dict, dict]:
+        """``(scalars, arrays)`` as ``PI2.state``: the counts, ``last_h``, the schedule and what
+        the robots last reported (``theta``, ``cov``, ``reported``)."""
+        return ({"k": self.k, "restarts": self.restarts, "reported": list(self.reported),
+                 "last_h": np.asarray(self.last_h, dtype=float).tolist()},
+                {"lam": self._lam.copy(), "theta": self._theta.copy(), "cov": self._cov.copy()})
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned."""
+        if np.shape(arrays["theta"]) != self.shape or np.shape(arrays["cov"]) != self._cov.shape:
+            raise ValueError(f"GatheredPI2.restore: theta {np.shape(arrays['theta'])} and cov "
+                             f"{np.shape(arrays['cov'])}, expected {self.shape} and "
+                             f"{self._cov.shape}")
+        self.k, self.restarts = int(scalars["k"]), int(scalars["restarts"])
+        self.reported = [int(v) for v in scalars["reported"]]
+        h = np.asarray(scalars["last_h"], dtype=float)
+        self.last_h = float(h) if h.ndim == 0 else h
+        self._lam = np.array(arrays["lam"], dtype=float)
+        self._theta = np.array(arrays["theta"], dtype=float)
+        self._cov = np.array(arrays["cov"], dtype=float)
+
     @property
     def theta_updates(self) -> int:
         """Updates behind ``theta`` and ``cov`` (what every robot has reported)."""

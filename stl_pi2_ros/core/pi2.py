@@ -450,6 +450,29 @@ class Exploration:
             self.theta_hat = theta_new
         self.theta = theta_new
 
+    def state(self) -> tuple[dict, dict]:
+        """Everything ``apply`` and ``ask`` read, as ``(scalars, arrays)``: ``alpha`` and the
+        generator's ``bit_generator.state`` (JSON-able), ``theta``, ``theta_hat`` and ``cov``
+        (copies). ``restore`` puts them back; the next ``ask`` then draws the same numbers."""
+        return ({"alpha": self.alpha, "rng": self.rng.bit_generator.state},
+                {"theta": self.theta.copy(), "theta_hat": self.theta_hat.copy(),
+                 "cov": self.cov.copy()})
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned (shapes are checked)."""
+        for name in ("theta", "theta_hat"):
+            if np.shape(arrays[name]) != self.theta.shape:
+                raise ShapeError(f"Exploration.restore: {name} has shape "
+                                 f"{np.shape(arrays[name])}, expected {self.theta.shape}")
+        if np.shape(arrays["cov"]) != self.cov.shape:
+            raise ShapeError(f"Exploration.restore: cov has shape {np.shape(arrays['cov'])}, "
+                             f"expected {self.cov.shape}")
+        self.theta = np.array(arrays["theta"], dtype=float)
+        self.theta_hat = np.array(arrays["theta_hat"], dtype=float)
+        self.cov = np.array(arrays["cov"], dtype=float)
+        self.alpha = float(scalars["alpha"])
+        self.rng.bit_generator.state = scalars["rng"]
+
 
 class PI2:
     """The stateful loop around ``weights`` and ``update``: ask for samples, tell costs.
@@ -584,6 +607,34 @@ class PI2:
                                       [(N,) + b.theta.shape for b in self.blocks],
                                       out=[b.normals_buffer(N) for b in self.blocks])
         return out
+
+    def state(self) -> tuple[dict, dict]:
+        """The whole PI^2 state as ``(scalars, arrays)``, JSON-able scalars and copies of arrays:
+        the counts ``k`` and ``restarts``, the temperature ``last_h``, the penalty schedule
+        ``lam`` (a dual schedule rewrites it) and every block's ``Exploration.state`` (arrays
+        named ``block<i>.<name>``). A prefetch under way draws from copies of the generators,
+        so the states saved are those the next ``ask`` starts from."""
+        scalars = {"k": self.k, "restarts": self.restarts,
+                   "last_h": np.asarray(self.last_h, dtype=float).tolist(), "blocks": []}
+        arrays = {"lam": self._lam.copy()}
+        for i, b in enumerate(self.blocks):
+            sc, ar = b.state()
+            scalars["blocks"].append(sc)
+            arrays.update({f"block{i}.{k}": v for k, v in ar.items()})
+        return scalars, arrays
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned. A prefetch under way is not used: its generator
+        states no longer match (``Prefetch.take``), so the next ``ask`` draws afresh."""
+        if len(scalars["blocks"]) != len(self.blocks):
+            raise ShapeError(f"PI2.restore: {len(scalars['blocks'])} blocks saved, this PI2 has "
+                             f"{len(self.blocks)}")
+        for i, (b, sc) in enumerate(zip(self.blocks, scalars["blocks"])):
+            b.restore(sc, {k: arrays[f"block{i}.{k}"] for k in ("theta", "theta_hat", "cov")})
+        self.k, self.restarts = int(scalars["k"]), int(scalars["restarts"])
+        h = np.asarray(scalars["last_h"], dtype=float)
+        self.last_h = float(h) if h.ndim == 0 else h
+        self._lam = np.array(arrays["lam"], dtype=float)
 
     def weigh(self, J: np.ndarray) -> np.ndarray:
         """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples.

@@ -8,7 +8,13 @@ Shared by ``stl-pi2 train`` and the learner node, so both leave the same files::
                            "running", "finished", "interrupted" or "failed"
       theta.npz            theta (T, m) of the latest history entry and its iteration, written
                            at every recorded iteration and at the end
-      episodes/iter_KKK.mcap   recorded iterations (see ``recording.should_record``)
+      checkpoint.npz       everything the rest of the run depends on, after every batch
+                           (``checkpoint``: ``--resume`` / ``resume:=true`` continue from it)
+      episodes/iter_KKK.mcap   recorded iterations (see ``recording.should_record``); an
+                           episode being written is ``iter_KKK.mcap.part`` until complete
+
+Every file is written atomically (``checkpoint.atomic_write``: a temporary file, ``fsync``,
+``os.replace``, ``fsync`` of the directory).
 
 Episode ``k`` holds the noise-free rollout of ``theta^(k)`` and the sample cloud of the
 iteration that produced it (none for ``k = 0``).
@@ -23,7 +29,6 @@ never cut by a signal (Python raises those in the main thread only).
 from __future__ import annotations
 
 import json
-import os
 import shutil
 import warnings
 from collections import deque
@@ -33,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .._version import __version__
+from . import checkpoint
 from .memory import episode_sample_stride
 from ..recording import Disc, Episode, Scene, episode_path, should_record, write_episode
 from ..scenario.loader import Scenario
@@ -77,9 +83,8 @@ def episode_of(scenario: Scenario, x: np.ndarray, u: np.ndarray, samples_x=None,
 
 
 def _atomic_json(path: Path, data: dict) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=1))
-    os.replace(tmp, path)
+    text = json.dumps(data, indent=1).encode()
+    checkpoint.atomic_write(path, lambda f: f.write(text))
 
 
 class RunRecorder:
@@ -103,11 +108,17 @@ class RunRecorder:
         Write episodes in a background thread (default); False writes them in ``on_entry``.
     max_pending : int, optional
         Episodes handed over but not yet written, at most; ``on_entry`` waits beyond that.
+    resume : bool, optional
+        Continue the run of ``run_dir`` (``checkpoint``): ``trainer``, built with the same
+        scenario and settings as the run that wrote it (else ``ConfigError``), is put back at
+        its last complete batch; episode files the checkpoint does not list (one cut by the
+        crash, or one written after the checkpoint) are deleted, and written again as the run
+        goes on.
     """
 
     def __init__(self, run_dir, trainer, *, record_every: int | None = None,
                  sources: dict | None = None, extra: dict | None = None,
-                 background: bool = True, max_pending: int = 2):
+                 background: bool = True, max_pending: int = 2, resume: bool = False):
         if max_pending < 1:
             raise ValueError(f"max_pending must be at least 1, got {max_pending}")
         self.run_dir = Path(run_dir)
@@ -123,10 +134,28 @@ class RunRecorder:
         self._writer = (ThreadPoolExecutor(max_workers=1, thread_name_prefix="episode-writer")
                         if background else None)
         self._pending: deque[Future] = deque()
-        self.run_dir.mkdir(parents=True, exist_ok=True)
-        if s.source and Path(s.source).is_file():
-            shutil.copyfile(s.source, self.run_dir / "scenario.yaml")
+        self._checkpoints: deque[Future] = deque()   # not counted in max_pending
+        self.fingerprint = checkpoint.fingerprint(s, self.settings(), trainer.learning)
+        if resume:
+            self._resume()
+        else:
+            self.run_dir.mkdir(parents=True, exist_ok=True)
+            if s.source and Path(s.source).is_file():
+                shutil.copyfile(s.source, self.run_dir / "scenario.yaml")
+            self._save_checkpoint(*trainer.state())
         self._write_summary("running")
+
+    def _resume(self) -> None:
+        scalars, arrays, names = checkpoint.load(self.run_dir, self.fingerprint)
+        self.trainer.restore(scalars, arrays)
+        episodes = self.run_dir / "episodes"
+        keep = set(names)
+        if episodes.is_dir():
+            for f in sorted(episodes.iterdir()):
+                if f.name.endswith((".mcap", ".mcap.part")) and f.name not in keep:
+                    f.unlink()                    # cut by the crash, or after the checkpoint
+        self.episodes = [episodes / name for name in names]
+        self._write_theta()
 
     def wants(self, iteration: int) -> bool:
         if self.every < 0:
@@ -144,7 +173,23 @@ class RunRecorder:
         if self.wants(k):
             self.write_episode(entry, x[-1], u[-1], trainer.entry_samples)
             self._write_theta()
+        self.checkpoint()
         self._write_summary("running")
+
+    def checkpoint(self) -> None:
+        """Save the trainer's state now (``checkpoint.save``), once the episodes handed over
+        before are complete: in the episode thread, after them (the state is copied here).
+        The samples of the latest batch are kept only if the next entry's episode needs them."""
+        tr = self.trainer
+        state = tr.state(keep_samples=not tr.done and self.wants(tr.next_index - 1))
+        if self._writer is None:
+            self._save_checkpoint(*state)
+        else:
+            self._checkpoints.append(self._writer.submit(self._save_checkpoint, *state))
+
+    def _save_checkpoint(self, scalars: dict, arrays: dict) -> None:
+        checkpoint.save(self.run_dir, self.fingerprint, scalars, arrays,
+                        [p.name for p in self.episodes])
 
     def write_episode(self, entry: dict, x: np.ndarray, u: np.ndarray, samples) -> Future:
         """Hand one episode over to the writer; the returned future gives its path.
@@ -178,20 +223,26 @@ class RunRecorder:
         return future
 
     def _write(self, path: Path, ep: Episode, stride: int) -> Path:
-        out = Path(write_episode(path, self.scene, ep, sample_stride=stride))
+        # under its final name only when whole: a file cut by a crash stays a .part
+        part = path.with_name(path.name + ".part")
+        write_episode(part, self.scene, ep, sample_stride=stride)
+        out = checkpoint.finish_file(part, path)
         self.episodes.append(out)               # only whole files are listed
         return out
 
     def _collect(self) -> None:
         """Forget the written episodes; raise the first error of a failed one (once: it is
         forgotten too)."""
-        while self._pending and self._pending[0].done():
-            self._pending.popleft().result()
+        for queue in (self._pending, self._checkpoints):
+            while queue and queue[0].done():
+                queue.popleft().result()
 
     def wait(self) -> None:
-        """Wait until every episode handed over is written (raises the first error)."""
-        while self._pending:
-            self._pending.popleft().result()
+        """Wait until every episode and checkpoint handed over is written (raises the first
+        error)."""
+        for queue in (self._pending, self._checkpoints):
+            while queue:
+                queue.popleft().result()
 
     def _write_theta(self) -> None:
         """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
@@ -199,12 +250,11 @@ class RunRecorder:
         ``cov`` after ``updates`` updates (with ``learning: robots``, what the robots last
         reported)."""
         tr = self.trainer
-        tmp = self.run_dir / "theta.tmp.npz"
-        np.savez(tmp, theta=tr.entry_theta,
-                 iteration=tr.history[-1]["iteration"] if tr.history else 0,
-                 theta_next=tr.pi2.theta, cov=tr.pi2.cov,
-                 updates=getattr(tr.pi2, "theta_updates", tr.pi2.k))
-        os.replace(tmp, self.run_dir / "theta.npz")
+        arrays = dict(theta=tr.entry_theta,
+                      iteration=tr.history[-1]["iteration"] if tr.history else 0,
+                      theta_next=tr.pi2.theta, cov=tr.pi2.cov,
+                      updates=getattr(tr.pi2, "theta_updates", tr.pi2.k))
+        checkpoint.atomic_write(self.run_dir / "theta.npz", lambda f: np.savez(f, **arrays))
 
     def settings(self) -> dict:
         """Every method setting of the run with its origin: ``{"elite": {"value": 80.0,
@@ -257,6 +307,7 @@ class RunRecorder:
                 except Exception as e:  # noqa: BLE001 - reported below, after the summary
                     error = e
                     self._pending.clear()
+                    self._checkpoints.clear()
                 if self._writer is not None:
                     self._writer.shutdown(wait=True)
             finally:

@@ -32,6 +32,7 @@ and the wall time since the start.
 
 from __future__ import annotations
 
+import copy
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -381,6 +382,59 @@ class Trainer:
                 self._pending.update(self.adaptation.state())
         self.next_index += 1
         return entry
+
+    def state(self, *, keep_samples: bool = False) -> tuple[dict, dict]:
+        """Everything the rest of the run depends on, between two batches, as
+        ``(scalars, arrays)``: JSON-able scalars and copies of arrays (``checkpoint`` writes
+        them after every batch, ``restore`` puts them back).
+
+        Scalars: the next batch index, the history, the sample statistics awaiting the next
+        mean's rollout, the wall time so far, the PI^2 state (``PI2.state``: generator states,
+        Nesterov ``alpha``, counts, schedule), the adaptation state and the latest ``Update``
+        (``learning: robots`` sends it with the next batch). Arrays: PI^2's (``pi2.*``), the
+        latest entry's ``theta`` and trajectory, and with ``keep_samples`` the states of the
+        latest batch's samples (the sample cloud of the next history entry's episode).
+        """
+        pi2_scalars, pi2_arrays = self.pi2.state()
+        up = self.update
+        scalars = {"next_index": self.next_index, "history": copy.deepcopy(self.history),
+                   "pending": copy.deepcopy(self._pending),
+                   "wall_s": self.history[-1]["wall_s"] if self.history else 0.0,
+                   "pi2": pi2_scalars, "adaptation": self.adaptation.state(),
+                   "update": None if up is None else {"batch": up.batch, "restart": up.restart,
+                                                      "lam": up.lam}}
+        arrays = {f"pi2.{k}": v for k, v in pi2_arrays.items()}
+        arrays["entry_theta"] = self.entry_theta.copy()
+        if up is not None:
+            arrays["update.w"] = np.array(up.w)
+        if self.trajectory is not None:
+            arrays["trajectory.x"], arrays["trajectory.u"] = (a.copy() for a in self.trajectory)
+        if keep_samples and self.last_samples is not None:
+            arrays["samples.x"] = np.array(self.last_samples[0])
+        return scalars, arrays
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Continue from a ``state()``: the next ``ask`` returns the batch the saved run would
+        have asked for, and the run ends with the same bits. ``last_samples`` holds only the
+        states of the samples (``u`` is None) when they were kept, else it is None. Call it
+        on a fresh ``Trainer`` of the same scenario and settings."""
+        self.next_index = int(scalars["next_index"])
+        self.history = copy.deepcopy(scalars["history"])
+        self._pending = copy.deepcopy(scalars["pending"])
+        self._t0 = time.perf_counter() - float(scalars["wall_s"])
+        self.pi2.restore(scalars["pi2"], {k[4:]: v for k, v in arrays.items()
+                                          if k.startswith("pi2.")})
+        self.scenario = self.adaptation.restore(self.entry_scenario, scalars["adaptation"])
+        up = scalars["update"]
+        self.update = None if up is None else Update(
+            batch=int(up["batch"]), w=np.array(arrays["update.w"]), restart=bool(up["restart"]),
+            lam=float(up["lam"]))
+        self.entry_theta = np.array(arrays["entry_theta"])
+        self.trajectory = ((np.array(arrays["trajectory.x"]), np.array(arrays["trajectory.u"]))
+                           if "trajectory.x" in arrays else None)
+        self.last_samples = ((np.array(arrays["samples.x"]), None) if "samples.x" in arrays
+                             else None)
+        self.entry_samples = None
 
     def result(self) -> TrainResult:
         """The result once ``done``."""
