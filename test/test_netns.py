@@ -86,6 +86,8 @@ def test_a_node_list_from_a_file(config_dir, tmp_path):
     (["--subnet", "8.8.8"], "private /24"),
     (["--domain-id", "300"], "--domain-id = '300'"),
     (["--frobnicate"], "unknown option '--frobnicate'"),
+    (["--loss", "101"], "--loss = '101': expected an integer percentage 0..100"),
+    (["--loss", "5.5"], "--loss = '5.5'"),
     (["--scenario", "nowhere.yaml"], "nowhere.yaml"),
 ])
 def test_bad_options_are_refused(args, words):
@@ -184,6 +186,38 @@ def test_training_across_namespaces_equals_one_host(netns, config_dir, tmp_path)
         "simulator.log", "robot1.log", "robot2.log", "robot3.log", "learner.log"}
     assert "<AllowMulticast>false</AllowMulticast>" in (
         logs / "learner.cyclonedds.xml").read_text()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("learning", ["central", "robots"])
+def test_training_across_a_lossy_network_equals_one_host(netns, config_dir, tmp_path, learning):
+    """20 % of every host's UDP dropped (nftables): the same bits as one process."""
+    import stl_pi2_ros
+
+    scenario = config_dir / "consensus.yaml"
+    t0 = time.perf_counter()
+    p = start("--scenario", scenario, "--out", tmp_path / "netns", "--seed", 0,
+              "--iterations", 2, "--samples", 8, "--loss", 20, "--timeout", 500,
+              "--param", f"learning:={learning}", "--keep-logs",
+              domain=DOMAIN + 3 + (learning == "robots"))
+    out, _ = p.communicate(timeout=600)
+    wall = time.perf_counter() - t0
+    assert p.returncode == 0, out[-4000:]
+    assert namespaces_of(p.pid) == [], out[-2000:]
+    loss = (tmp_path / "netns" / "logs" / "loss.txt").read_text()
+    total = int(loss.splitlines()[-1].split()[2])
+    print(f"{learning} at 20 % loss: {wall:.1f} s, {total} UDP packets dropped")
+    assert total > 0, loss                        # the rule did drop packets
+    assert "learner dropped" in loss and "robot3 dropped" in loss
+    reference = stl_pi2_ros.train(stl_pi2_ros.load_scenario(scenario), seed=0, iterations=2,
+                                  samples=8, **({"cov_structure": "per_robot"}
+                                                if learning == "robots" else {}))
+    got = np.load(tmp_path / "netns" / "theta.npz")
+    np.testing.assert_array_equal(got["theta_next"], reference.theta)
+    summary = json.loads((tmp_path / "netns" / "summary.json").read_text())
+    assert summary["status"] == "finished" and summary["learning"] == learning
+    assert ([without(e, "wall_s") for e in summary["history"]]
+            == [without(e, "wall_s") for e in reference.history])
 
 
 def test_a_failing_learner_fails_the_script_and_leaves_nothing(netns, config_dir, tmp_path):

@@ -31,6 +31,11 @@
 #                       DIR/logs/bridge_traffic.txt
 #   --dry-run           print the node list and each node's command, then exit (no root needed)
 #   --timeout SEC       kill the graph if the learner has not exited after SEC (default: none)
+#   --loss PCT          drop PCT % (an integer 0..100) of the UDP packets every node's host
+#                       sends on its eth0, at random: an nftables rule inside each node's
+#                       namespace (`numgen random mod 100 < PCT drop`; these kernels have no
+#                       netem); needs nft (nftables). The packets dropped are logged at the end
+#                       (and with --keep-logs written to DIR/logs/loss.txt). Default 0: none
 #   -- ARGS...          extra ROS arguments for the learner only (e.g. -p record_every:=-1)
 #
 # Exit code: the learner's (0 finished, 1 failed, 130 interrupted); 2 for bad usage or a
@@ -47,6 +52,7 @@ log() { echo "netns_graph: $*" >&2; }
 # ----- options ----------------------------------------------------------------------------------
 OUT="" SCENARIO="consensus.yaml" PARAMS_FILE="" ITERATIONS="" SAMPLES="" SEED="" RUN_ID=1
 SHARDS=1 NODES_FILE="" PYTHON="" DOMAIN_ID=0 SUBNET="10.231.7" KEEP_LOGS=0 DRY_RUN=0 TIMEOUT=""
+LOSS=0
 ALL_ARGS=() LEARNER_ARGS=()
 need() { [[ $# -ge 2 ]] || die "$1 needs a value"; }
 while [[ $# -gt 0 ]]; do
@@ -66,6 +72,7 @@ while [[ $# -gt 0 ]]; do
         --domain-id) need "$@"; DOMAIN_ID=$2; shift 2 ;;
         --subnet) need "$@"; SUBNET=$2; shift 2 ;;
         --timeout) need "$@"; TIMEOUT=$2; shift 2 ;;
+        --loss) need "$@"; LOSS=$2; shift 2 ;;
         --keep-logs) KEEP_LOGS=1; shift ;;
         --dry-run) DRY_RUN=1; shift ;;
         --) shift; LEARNER_ARGS=("$@"); break ;;
@@ -85,6 +92,9 @@ is_uint "$DOMAIN_ID" && ((DOMAIN_ID <= 232)) || die "--domain-id = '$DOMAIN_ID':
 [[ $SUBNET =~ ^(10|172|192)\.[0-9]{1,3}\.[0-9]{1,3}$ ]] \
     || die "--subnet = '$SUBNET': expected the first three octets of a private /24, e.g. 10.231.7"
 [[ -z $TIMEOUT ]] || is_uint "$TIMEOUT" || die "--timeout = '$TIMEOUT': expected seconds"
+is_uint "$LOSS" && ((10#$LOSS <= 100)) \
+    || die "--loss = '$LOSS': expected an integer percentage 0..100"
+LOSS=$((10#$LOSS))
 [[ -z $PARAMS_FILE || -f $PARAMS_FILE ]] || die "--params-file '$PARAMS_FILE': no such file"
 [[ -z $PARAMS_FILE ]] || PARAMS_FILE=$(realpath "$PARAMS_FILE")
 PYTHON=$(command -v "${PYTHON:-python3}") || die "--python '${PYTHON:-python3}': not found"
@@ -162,7 +172,7 @@ command_of() {
 address_of() { echo "$SUBNET.$(($1 + 1))"; }
 
 if ((DRY_RUN)); then
-    echo "scenario $SCEN_NAME ($SCENARIO), robots ${ROBOTS[*]}, ${#ROLES[@]} nodes, out $OUT"
+    echo "scenario $SCEN_NAME ($SCENARIO), robots ${ROBOTS[*]}, ${#ROLES[@]} nodes, out $OUT, loss $LOSS %"
     for i in "${!ROLES[@]}"; do
         command_of "$i"
         printf '%s %s:' "${ROLES[$i]}" "$(address_of "$i")"
@@ -178,6 +188,7 @@ command -v ip >/dev/null || die "no 'ip': install iproute2"
 command -v ros2 >/dev/null || die "no ros2 on PATH: source ROS 2 Jazzy and the package"
 ros2 pkg prefix stl_pi2_ros >/dev/null 2>&1 || die "ros2 does not find stl_pi2_ros: build and source it"
 ros2 pkg prefix rmw_cyclonedds_cpp >/dev/null 2>&1 || die "rmw_cyclonedds_cpp is not installed"
+((LOSS == 0)) || command -v nft >/dev/null || die "--loss needs nft: install nftables"
 mkdir -p "$OUT" || die "cannot create --out '$OUT'"
 
 # ----- teardown, armed before anything is created ------------------------------------------------
@@ -216,6 +227,18 @@ teardown() {
     [[ -z $TIMER ]] || kill "$TIMER" 2>/dev/null
     stop_nodes
     local i ns left
+    if ((LOSS)) && ((${#CREATED[@]})); then
+        # the drop rule's counter of every node's host, before the namespaces go
+        local dropped total=0
+        for i in "${!PIDS[@]}"; do
+            dropped=$(ip netns exec "$PREFIX-${ROLES[$i]}" nft list chain inet stlpi2_loss out \
+                      2>/dev/null | grep -o 'packets [0-9]*' | head -n1 | cut -d' ' -f2)
+            echo "${ROLES[$i]} dropped ${dropped:-?} UDP packets"
+            total=$((total + ${dropped:-0}))
+        done >"$WORK/loss.txt"
+        echo "total dropped $total UDP packets at $LOSS %" >>"$WORK/loss.txt"
+        log "loss $LOSS %: $total UDP packets dropped in all"
+    fi
     if ((KEEP_LOGS)) && ((${#CREATED[@]})); then
         # what each node sent (RX of its bridge port) and received (TX), for the bandwidth figures
         for i in "${!PIDS[@]}"; do
@@ -271,6 +294,17 @@ for i in "${!ROLES[@]}"; do
     ip -n "$ns" link set lo up
     ip -n "$ns" addr add "$(address_of "$i")/24" dev eth0 && ip -n "$ns" link set eth0 up \
         || die "cannot bring up the address of ${ROLES[$i]}"
+    if ((LOSS)); then
+        # the table lives in the namespace and goes with it
+        ip netns exec "$ns" nft -f - <<EOF || die "cannot add the loss rule of ${ROLES[$i]}"
+table inet stlpi2_loss {
+    chain out {
+        type filter hook output priority 0; policy accept;
+        oifname "eth0" meta l4proto udp numgen random mod 100 < $LOSS counter drop
+    }
+}
+EOF
+    fi
     cat >"$WORK/${ROLES[$i]}.cyclonedds.xml" <<EOF
 <?xml version="1.0" encoding="UTF-8"?>
 <!-- ${ROLES[$i]} at $(address_of "$i"): only eth0, no multicast, every node a unicast peer -->

@@ -193,6 +193,10 @@ class LearnerNode(Node):
             "max_retries", 2, "Tries of a failed batch after the first, before the run stops "
             "as failed", read_only=False, check=at_least(0),
             apply=lambda v: self._set("max_retries", v))
+        p["resume"] = params.declare(
+            "resume", False, "Continue the interrupted run of out_dir from its last complete "
+            "iteration (its checkpoint.npz; the same scenario and settings, else refused), "
+            "as stl-pi2 train --resume does (learning: central)")
         p["deploy"] = params.declare(
             "deploy", False, "After training, keep running the final mean policy with process "
             "noise (one rollout at a time) for inspection")
@@ -272,9 +276,19 @@ class LearnerNode(Node):
              "fingerprint": self.fingerprint, "learning": self.learning, "shards": self.S,
              "seed": self.trainer.seed, "robots": list(self.robots)})))
 
-        self.recorder = RunRecorder(self.run_dir, self.trainer, record_every=p["record_every"],
-                                    sources=sources,
-                                    extra={"learning": self.learning, "shards": self.S})
+        if p["resume"] and remote:
+            # the robots' exploration blocks (generator states, Nesterov points) live in the
+            # controllers; this learner cannot give them back
+            raise ParameterException("resume: true needs learning: central (with learning: "
+                                     "robots the controllers hold the exploration state)",
+                                     ["resume", "learning"])
+        try:
+            self.recorder = RunRecorder(self.run_dir, self.trainer,
+                                        record_every=p["record_every"], sources=sources,
+                                        extra={"learning": self.learning, "shards": self.S},
+                                        resume=p["resume"])
+        except ConfigError as e:
+            raise ParameterException(str(e), ["resume", "out_dir"]) from None
         self.machine = LearnerMachine(
             self.trainer, self, run=self.run_id, shards=self.S, clock=time.monotonic,
             startup_timeout=p["startup_timeout"], batch_timeout=p["batch_timeout"],
