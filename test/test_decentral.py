@@ -159,6 +159,12 @@ def test_robot_learner_is_idempotent_per_batch_and_refuses_to_lose_sync(consensu
     assert updates == 1 and theta.shape == (consensus.T, 2) and cov.shape == (consensus.T, 2, 2)
     np.testing.assert_allclose(theta, np.tensordot(w, samples, axes=1), rtol=0, atol=1e-17)
     np.testing.assert_array_equal(rl.theta[-1], theta)              # the mean row
+    # an older batch of the run (a replay, or late) changes nothing, batch 1 included
+    before = (rl.report(), rl.kff.copy(), rl.batch)
+    assert rl.prepare(run=9, seed=0, batch=1, draws=4, size=5, updates=0) is None
+    assert rl.batch == before[2] and rl.report()[0] == before[0][0]
+    np.testing.assert_array_equal(rl.kff, before[1])
+    np.testing.assert_array_equal(rl.report()[1], before[0][1])
     # a new run starts from theta = 0 again
     assert rl.prepare(run=10, seed=0, batch=1, draws=4, size=5, updates=0)
     np.testing.assert_array_equal(rl.kff, first)

@@ -78,13 +78,16 @@ class RobotLearner:
         self._samples = None
 
     def prepare(self, run: int, seed: int, batch: int, draws: int, size: int, updates: int,
-                w: np.ndarray | None = None, restart: bool = False) -> bool:
-        """Get the parameters of batch ``batch`` ready; True if they are new.
+                w: np.ndarray | None = None, restart: bool = False) -> bool | None:
+        """Get the parameters of batch ``batch`` ready; True if they are new, False for the
+        batch already prepared (a retry: the same rows), None for an older batch of the run
+        (stale: a late or replayed instruction, ignored; nothing changes).
 
         Parameters
         ----------
         run, seed : int
-            A new ``(run, seed)``, or batch 1 again, starts afresh from ``theta = 0``.
+            A new ``(run, seed)`` starts afresh from ``theta = 0`` (a learner that starts a
+            run draws a new run id).
         batch : int
             The batch index.
         draws : int
@@ -105,8 +108,10 @@ class RobotLearner:
             If ``updates`` is neither the block's count nor one more, or weights are missing or
             do not fit the samples they weigh.
         """
-        if self.key != (run, seed) or (batch == 1 and self.batch not in (None, 1)):
+        if self.key != (run, seed):
             self._start(run, seed)
+        if self.batch is not None and batch < self.batch:
+            return None                                 # stale: the block has moved on
         if batch == self.batch:
             return False                                # a retry: the same rows again
         if updates == self.updates + 1:

@@ -221,10 +221,13 @@ class ControllerNode(Node):
             config = self.scenario.pi2.with_overrides(cov_structure="per_robot")
             self.learner = RobotLearner(self.T, self.index, config)
         try:
-            self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size, h.updates,
-                                 w if w.size else None, h.restart)
+            fresh = self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size,
+                                         h.updates, w if w.size else None, h.restart)
         except SyncError as e:
             self._refuse(h, what, str(e))
+            return
+        if fresh is None:                  # an older batch (late, or replayed): ignored
+            self.state.counts["stale"] += 1
             return
         updates, theta, cov = self.learner.report()
         report = BlockReport(run=h.run, batch=h.batch, updates=updates, robot=self.index)
