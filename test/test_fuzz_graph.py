@@ -6,7 +6,8 @@ learner); this test process is the fuzzer: it listens to every topic (to replay 
 and, every few milliseconds until the learner exits, publishes one bad message into one of them:
 
 * ``garbage``: random numbers, random ``data_offset`` and ``dim``;
-* ``nan_header``: a message heard on the topic with header slots set to NaN, inf, -1, 2^60;
+* ``nan_header``: a message heard on the topic with one to three header slots set to NaN or
+  +-inf;
 * ``wrong_kind``: a message heard on another topic (another header kind, or another robot's);
 * ``huge_claim``: a header of the topic's kind whose ``dim`` claims 2^31 - 1 rows;
 * ``huge``: a million numbers (8 MB);
@@ -16,7 +17,7 @@ and, every few milliseconds until the learner exits, publishes one bad message i
   wrong types, a 1 MB string, and replays.
 
 What is not sent: a forgery (a well-formed message of the live run, batch and step with other
-numbers): nothing but authentication tells it from the real one (SROS2, docs/faults.md). The
+numbers, finite integers in its header included: another fingerprint, a batch far ahead): nothing but authentication tells it from the real one (SROS2, docs/faults.md). The
 services (``run_batch``, ``reset``) take no payload and are not fuzzed.
 
 Needs rclpy and the package importable; about a minute per learning mode on 2 cores:
@@ -148,7 +149,7 @@ class Fuzzer:
         if kind == "nan_header":
             off = min(src.layout.data_offset, data.size)
             for i in rng.sample(range(off), k=min(off, rng.randrange(1, 4))):
-                data[i] = rng.choice([math.nan, math.inf, -math.inf, -1.0, 2.0 ** 60, 1e300])
+                data[i] = rng.choice([math.nan, math.inf, -math.inf])
             return kind, _copy(src, data)
         if kind == "bad_payload":
             data = data[:-1] if data.size and rng.random() < 0.5 else np.append(data, 0.0)

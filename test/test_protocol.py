@@ -172,3 +172,22 @@ def test_a_refusal_names_both_files():
     msg = fingerprint_refusal("feedforward of run 5", 1, 2, "/a/mine.yaml", "/b/theirs.yaml")
     assert "/a/mine.yaml" in msg and "/b/theirs.yaml" in msg and "1" in msg and "2" in msg
     assert "unknown" in fingerprint_refusal("x", 1, 2, "/a/mine.yaml", None)
+
+
+@pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
+def test_a_non_finite_header_is_malformed_in_every_field(bad):
+    """Every header field of every kind: NaN or inf is refused by ``decode`` (an int field as
+    not an integer, a float field as not finite), never read as a value."""
+    from dataclasses import fields
+
+    from stl_pi2_ros.graph.protocol import HEADERS, decode, encode
+
+    for cls in HEADERS:
+        good = cls(**{f.name: (1.0 if f.type == "float" else 1) for f in fields(cls)})
+        dims, flat, off = encode(good, np.zeros((1,) * len(cls.LABELS)))
+        decode(cls, flat, off, dims)
+        for i in range(1, off):
+            broken = flat.copy()
+            broken[i] = bad
+            with pytest.raises(ProtocolError, match="not an integer|not finite"):
+                decode(cls, broken, off, dims)

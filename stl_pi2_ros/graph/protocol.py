@@ -292,10 +292,14 @@ _EMPTY = np.zeros(0)
 
 
 def _convert(values: list, layout) -> list:
-    """The header values as the fields' Python types; ``ProtocolError`` if not integral."""
+    """The header values as the fields' Python types; ``ProtocolError`` if not integral, or
+    a float field not finite (NaN or inf in a header is damage, never a value: dropped as
+    malformed rather than read as, say, another law's gain)."""
     out = []
     for v, (name, kind) in zip(values, layout):
         if kind is float:
+            if not math.isfinite(v):
+                raise ProtocolError(f"header {name} = {v!r} is not finite")
             out.append(v)
             continue
         try:
