@@ -168,3 +168,47 @@ def test_robot_learner_is_idempotent_per_batch_and_refuses_to_lose_sync(consensu
     # a new run starts from theta = 0 again
     assert rl.prepare(run=10, seed=0, batch=1, draws=4, size=5, updates=0)
     np.testing.assert_array_equal(rl.kff, first)
+
+
+@pytest.mark.parametrize("nesterov", [True, False])
+@pytest.mark.parametrize("cut", [1, 2, 4])
+def test_a_robot_restored_from_the_learners_copies_goes_on_with_the_same_bits(consensus,
+                                                                               nesterov, cut):
+    """A controller that lost its block (died, respawned) gets it back from the learner's
+    copies of its reports (``BlockCopies``): theta, cov, the Nesterov point and alpha, and the
+    generator replayed; then it draws and updates exactly as the block that never stopped."""
+    from stl_pi2_ros.core.decentral import BlockCopies
+
+    cfg = consensus.pi2.with_overrides(samples=4, cov_structure="per_robot", nesterov=nesterov)
+    N, K, T = 4, 6, consensus.T
+    rng = np.random.default_rng(5)
+    weights = [rng.dirichlet(np.ones(N)) for _ in range(K)]
+    restarts = [False, True, False, False, True, False]
+    alive = RobotLearner(T, 2, cfg)
+    copies = BlockCopies(consensus.R, T, cfg)
+    restored = None
+    for b in range(1, K + 2):
+        draws, size = (N, N + 1) if b <= K else (0, 1)
+        w = weights[b - 2] if b > 1 else None
+        r = restarts[b - 2] if b > 1 else False
+        if b > 1:
+            copies.told(r)
+        alive.prepare(run=3, seed=7, batch=b, draws=draws, size=size, updates=b - 1, w=w,
+                      restart=r)
+        copies.add(2, b, *alive.report())
+        if b == cut:                            # it dies after reporting batch b: respawned
+            restored = RobotLearner(T, 2, cfg)
+            batch, updates, theta, theta_hat, cov, alpha = copies.restore_state(2)
+            assert (batch, updates) == (b, b - 1)
+            restored.restore(3, 7, batch, updates, draws, size, theta, theta_hat, cov, alpha)
+            assert not restored.prepare(run=3, seed=7, batch=b, draws=draws, size=size,
+                                        updates=b - 1, w=w, restart=r)     # the retry
+        elif restored is not None:
+            assert restored.prepare(run=3, seed=7, batch=b, draws=draws, size=size,
+                                    updates=b - 1, w=w, restart=r)
+        if restored is not None:
+            np.testing.assert_array_equal(restored.kff, alive.kff)
+            np.testing.assert_array_equal(restored.block.theta_hat, alive.block.theta_hat)
+            assert restored.block.alpha == alive.block.alpha
+            assert restored.report()[0] == alive.report()[0]
+            np.testing.assert_array_equal(restored.report()[2], alive.report()[2])

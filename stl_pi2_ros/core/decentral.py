@@ -20,6 +20,11 @@ Two plain classes, tested without ROS:
 * ``GatheredPI2``: the learner's side, in place of ``PI2``: the penalty schedule, the weights
   (``weigh``), the count of updates, and the ``theta`` and covariance the robots report
   (for ``theta.npz``, the summary and the recordings).
+* ``BlockCopies``: the learner's copies of the robots' last reports, from which a controller
+  that died (and was respawned) gets its whole block back (``RobotLearner.restore``): the
+  reports give ``theta`` and the covariance, Nesterov's point and ``alpha`` follow from the
+  last two ``theta`` and the restart flags (``pi2.nesterov_step``), and the generator state
+  from the seed and the number of draws (each batch of samples draws ``(N, T, 2)`` normals).
 
 Symbols as in ``pi2``: ``theta`` ``(T, 2)`` per robot, ``w`` ``(N,)``, ``cov`` ``(T, 2, 2)``.
 """
@@ -28,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .pi2 import PI2, Exploration, PI2Config
+from .pi2 import PI2, Exploration, PI2Config, nesterov_step
 from .streams import sampler_rng
 
 
@@ -139,6 +144,117 @@ class RobotLearner:
     def report(self) -> tuple[int, np.ndarray, np.ndarray]:
         """``(updates, theta (T, 2), cov (T, 2, 2))`` of the block now."""
         return self.updates, self.block.theta.copy(), self.block.cov.copy()
+
+    def restore(self, run: int, seed: int, batch: int, updates: int, draws: int, size: int,
+                theta: np.ndarray, theta_hat: np.ndarray, cov: np.ndarray,
+                alpha: float) -> None:
+        """Become the block that prepared batch ``batch`` after ``updates`` updates, as it was.
+
+        ``theta``, ``theta_hat``, ``cov`` and ``alpha`` are the block's after ``updates``
+        updates (``BlockCopies.restore_state``); its generator is the seed's, advanced past
+        the ``updates`` earlier batches' draws (each ``(draws, T, 2)`` standard normals, the
+        calls ``Exploration.ask`` makes); then batch ``batch``'s samples are drawn again. A
+        later ``prepare`` goes on as if the block had never stopped.
+
+        Raises
+        ------
+        SyncError
+            If the arrays do not have the block's shapes.
+        """
+        T = self.T
+        if (np.shape(theta) != (T, 2) or np.shape(theta_hat) != (T, 2)
+                or np.shape(cov) != (T, 2, 2) or not 0 <= draws <= size or updates < 0):
+            raise SyncError(f"robot {self.robot}: a restore of shapes {np.shape(theta)}, "
+                            f"{np.shape(theta_hat)}, {np.shape(cov)} with {draws} of {size} "
+                            f"rows after {updates} updates")
+        self._start(run, seed)
+        b = self.block
+        if draws:
+            z = b.normals_buffer(draws)
+            for _ in range(updates):                  # the earlier batches' draws
+                b.rng.standard_normal(out=z)
+        b.theta = np.array(theta, dtype=float)
+        b.theta_hat = np.array(theta_hat, dtype=float)
+        b.cov = np.array(cov, dtype=float)
+        b.alpha = float(alpha)
+        self.updates = int(updates)
+        self._samples = b.ask(draws) if draws else None
+        mean = np.broadcast_to(b.theta, (size - draws, T, 2))
+        self.theta = mean.copy() if not draws else np.concatenate([self._samples, mean])
+        self.kff = np.cumsum(self.theta, axis=1)
+        self.batch = int(batch)
+
+
+class BlockCopies:
+    """The learner's copies of what the robots reported, enough to rebuild any robot's block.
+
+    ``add`` takes every robot's report of a batch (its ``theta`` and ``cov`` after ``updates``
+    updates); ``told`` the restart flag of each update, in order. ``restore_state(r)`` is robot
+    ``r``'s block after its latest reported update: the reported ``theta`` and ``cov``, and
+    Nesterov's ``theta_hat`` and ``alpha`` recomputed from the last two reported ``theta``
+    (``pi2.nesterov_step``, the formula the robot ran: the same bits).
+
+    Parameters
+    ----------
+    R : int
+        Robots.
+    T : int
+    config : PI2Config
+    """
+
+    def __init__(self, R: int, T: int, config: PI2Config):
+        self.config = config
+        self.T = int(T)
+        #: per robot: {updates: (theta, cov)} of its last two reports
+        self.reports: list[dict] = [{} for _ in range(R)]
+        #: the batch each robot's latest report was made for
+        self.batch = [0] * R
+        #: restart flag of update 1, 2, ...
+        self.restarts: list[bool] = []
+
+    def add(self, robot: int, batch: int, updates: int, theta: np.ndarray,
+            cov: np.ndarray) -> None:
+        got = self.reports[robot]
+        got[int(updates)] = (np.array(theta, dtype=float), np.array(cov, dtype=float))
+        for u in [u for u in got if u < updates - 1]:
+            del got[u]
+        self.batch[robot] = int(batch)
+
+    def told(self, restart: bool) -> None:
+        """The restart flag of the next update (in the order of the updates)."""
+        self.restarts.append(bool(restart))
+
+    def has(self, robot: int) -> bool:
+        return bool(self.reports[robot])
+
+    def restore_state(self, robot: int) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray,
+                                                 float]:
+        """``(batch, updates, theta (T, 2), theta_hat (T, 2), cov (T, 2, 2), alpha)`` of
+        robot ``robot``'s block after its latest reported update ``updates``, made for batch
+        ``batch``.
+
+        Raises
+        ------
+        KeyError
+            Without a report of that robot, or without the report before it (``updates > 0``).
+        """
+        got = self.reports[robot]
+        u = max(got)
+        theta, cov = got[u]
+        alpha = 1.0
+        for restart in self.restarts[:max(u - 1, 0)]:       # alpha before the last update
+            alpha = nesterov_step(theta, theta, alpha, restart=restart,
+                                  nesterov=self.config.nesterov)[1]
+        if u == 0:
+            return self.batch[robot], 0, theta, theta.copy(), cov, 1.0
+        theta_old = got[u - 1][0] if u - 1 in got else None
+        if theta_old is None:
+            if u - 1 != 0:
+                raise KeyError(f"robot {robot}: no report after {u - 1} updates")
+            theta_old = np.zeros_like(theta)                # theta^(0) = 0
+        theta_hat, alpha = nesterov_step(theta, theta_old, alpha, restart=self.restarts[u - 1],
+                                         nesterov=self.config.nesterov)
+        return self.batch[robot], u, theta, theta_hat, cov, alpha
 
 
 class GatheredPI2:

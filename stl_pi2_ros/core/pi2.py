@@ -333,6 +333,30 @@ def nesterov_alpha(alpha_prev: float) -> float:
     return (1.0 + math.sqrt(4.0 * alpha_prev * alpha_prev + 1.0)) / 2.0
 
 
+def nesterov_step(theta_new: np.ndarray, theta_old: np.ndarray, alpha: float, *,
+                  restart: bool, nesterov: bool) -> tuple[np.ndarray, float]:
+    """The point the next samples are drawn around, and the next ``alpha``, after an update.
+
+    .. math:: \\hat\\theta^{(k)} = \\theta^{(k)} + \\frac{\\alpha^{(k-1)} - 1}{\\alpha^{(k)}}
+              (\\theta^{(k)} - \\theta^{(k-1)})
+
+    with ``alpha^(k-1) = 1`` on a restart; without Nesterov ``hat theta = theta`` and ``alpha``
+    stays. The one formula of ``Exploration.apply`` and of a block rebuilt from its reports
+    (``decentral.BlockCopies``), so both give the same bits.
+
+    Returns
+    -------
+    theta_hat : (T, d) array
+    alpha : float
+    """
+    if restart:
+        alpha = 1.0
+    if not nesterov:
+        return theta_new, alpha
+    alpha_new = nesterov_alpha(alpha)
+    return theta_new + (alpha - 1.0) * (theta_new - theta_old) / alpha_new, alpha_new
+
+
 def _sqrt_cov(cov: np.ndarray) -> tuple[np.ndarray, bool]:
     """A factor ``L`` with ``L L^T = cov`` per step, and whether it is lower triangular.
 
@@ -440,14 +464,9 @@ class Exploration:
         samples = np.ascontiguousarray(samples)
         center = None if self.config.cov_center == "new" else self.theta_hat
         theta_new, self.cov = update(samples, w, center, self.cov_min)
-        if restart:
-            self.alpha = 1.0
-        if self.config.nesterov:
-            alpha_new = nesterov_alpha(self.alpha)
-            self.theta_hat = theta_new + (self.alpha - 1.0) * (theta_new - self.theta) / alpha_new
-            self.alpha = alpha_new
-        else:
-            self.theta_hat = theta_new
+        self.theta_hat, self.alpha = nesterov_step(theta_new, self.theta, self.alpha,
+                                                   restart=restart,
+                                                   nesterov=self.config.nesterov)
         self.theta = theta_new
 
     def state(self) -> tuple[dict, dict]:
