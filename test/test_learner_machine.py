@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros import Trainer, train
-from stl_pi2_ros.core.decentral import RobotLearner
+from stl_pi2_ros.core.decentral import RobotLearner, SyncError
 from stl_pi2_ros.graph.learner_machine import RECALL_DELAY, LearnerMachine
 from stl_pi2_ros.graph.protocol import BlockReport, Trajectory
 from stl_pi2_ros.training.runner import rows_noise
@@ -40,6 +40,8 @@ class FakeGraph:
         self.refuse_runs = 0              # run_batch refusals to give before starting
         self.fail_once = set()            # (batch, attempt) tries that time out once
         self.robots = {}                  # (shard, r) -> RobotLearner
+        self.respawn_at = {}              # (batch, attempt) -> robot respawned just before it
+        self.restored = []                # what send_restore was given
         self.logged, self.recorded, self.closed, self.deployments = [], [], [], []
         self.progress_tries, self.sent, self.kff = [], [], {}
 
@@ -57,13 +59,20 @@ class FakeGraph:
                 self.kff[k] = b.kff[lo:hi]
                 continue
             parts = []
+            if (b.index, job.attempt) in self.respawn_at:      # a new process: no block
+                r = self.respawn_at.pop((b.index, job.attempt))
+                self.robots[(k, r)] = RobotLearner(self.s.T, r, tr.config)
             for r in range(self.s.R):
                 if r in self.dead:
                     continue
                 rl = self.robots.setdefault((k, r), RobotLearner(self.s.T, r, tr.config))
                 up = job.update
-                rl.prepare(RUN, self.seed, b.index, job.draws, b.size, job.updates,
-                           None if up is None else up.w, bool(up and up.restart))
+                try:
+                    rl.prepare(RUN, self.seed, b.index, job.draws, b.size, job.updates,
+                               None if up is None else up.w, bool(up and up.restart))
+                except SyncError:
+                    self.queue.append(("lost", k, r))           # as the controller says
+                    continue
                 parts.append(rl.kff[lo:hi])
                 n, theta, cov = rl.report()
                 self.queue.append(("block", k, BlockReport(RUN, b.index, n, r), theta, cov))
@@ -113,6 +122,12 @@ class FakeGraph:
     def log(self, level, text):
         self.logged.append((level, text))
 
+    def send_restore(self, shard, robot, batch, updates, draws, size, theta, theta_hat, cov,
+                     alpha):
+        self.restored.append((shard, robot, batch, updates))
+        self.robots[(shard, robot)].restore(RUN, self.seed, batch, updates, draws, size, theta,
+                                            theta_hat, cov, alpha)
+
     # ----- the executor ----------------------------------------------------------------------
     def pump(self, until=lambda: False):
         m = self.machine
@@ -128,6 +143,8 @@ class FakeGraph:
                 m.on_sim_event(shard, *rest)
             elif kind == "reset":
                 m.on_reset_reply(shard, *rest)
+            elif kind == "lost":
+                m.on_lost_state(shard, *rest)
 
 
 def make(scenario, *, S=1, learning="central", seed=3, deploy=False, max_retries=2,
@@ -343,3 +360,36 @@ def test_an_episode_that_fails_at_close_fails_the_run(consensus):
     assert "disk full" in m.error
     assert graph.closed == ["finished", "failed"]
     assert any(level == "error" and "disk full" in text for level, text in graph.logged)
+
+
+@pytest.mark.parametrize("when", ["before its report", "after its report"])
+def test_a_respawned_robot_gets_its_block_back_and_the_bits_stay(consensus, when):
+    """learning: robots. A controller restarted mid-run has lost its block; the machine gives
+    it back from its copies of the reports, and the run ends as without the crash."""
+    ref_graph, ref, ref_clock = make(consensus, learning="robots", iterations=4, samples=6)
+    drive(ref_graph, ref_clock, lambda: ref.done)
+    graph, m, clock = make(consensus, learning="robots", max_retries=3, iterations=4,
+                           samples=6)
+    if when == "before its report":
+        graph.respawn_at[(3, 0)] = 1          # dead before batch 3's gathering
+    else:
+        graph.fail_once.add((3, 0))           # batch 3's try fails after the gathering,
+        graph.respawn_at[(3, 1)] = 1          # and the retry meets the new controller
+    drive(graph, clock, lambda: m.done, steps=3000)
+    assert m.status == "finished", m.error
+    assert m.restores == 1 and graph.restored[0][:2] == (0, 1)
+    assert graph.restored[0][2:] == ((2, 1) if when == "before its report" else (3, 2))
+    np.testing.assert_array_equal(m.trainer.result().theta, ref.trainer.result().theta)
+    assert strip(m.trainer.history) == strip(ref.trainer.history)
+    for got, want in zip(graph.recorded, ref_graph.recorded):
+        for a, b in zip(got[1:4], want[1:4]):
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_lost_state_without_reports_is_ignored(consensus):
+    graph, m, clock = make(consensus, learning="robots", **KW)
+    m.on_lost_state(0, 1)
+    assert m.ignored == 1 and not graph.restored
+    graph, m, clock = make(consensus, **KW)                  # central: nothing to restore
+    m.on_lost_state(0, 1)
+    assert m.ignored == 1

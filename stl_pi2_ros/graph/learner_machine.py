@@ -32,6 +32,11 @@ simulator or controller that refuses the scenario fails the run at once.
 
 Recording an entry needs the ``theta`` after the batch's update: with ``robots`` that is known
 only from the next batch's gathering, so the entry is recorded then (the last entry at once).
+
+A controller that died and was respawned (``respawn:=true``) rejoins at the next try of the
+batch. With ``robots`` it has lost its block: it says so (``on_lost_state``) and the machine
+gives it back from its copies of the robot's reports (``decentral.BlockCopies``,
+``io.send_restore``), so the run ends with the same bits as without the crash.
 """
 
 from __future__ import annotations
@@ -43,6 +48,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from ..core.decentral import BlockCopies
 from .lockstep import BatchBook
 from ..training.runner import Batch, Trainer, single_threaded_blas
 from .shards import ShardAssembly, split_rows
@@ -66,6 +72,9 @@ class LearnerIO(Protocol):
     def deployment(self, index: int, x: np.ndarray, u: np.ndarray) -> None: ...
     def close(self, status: str) -> None: ...
     def log(self, level: str, text: str) -> None: ...
+    def send_restore(self, shard: int, robot: int, batch: int, updates: int, draws: int,
+                     size: int, theta: np.ndarray, theta_hat: np.ndarray, cov: np.ndarray,
+                     alpha: float) -> None: ...
 
 
 @dataclass(eq=False)
@@ -164,6 +173,10 @@ class LearnerMachine:
         self._deferred: tuple | None = None
         self._resume_at = 0.0
         self._refusal = ""
+        #: the robots' reports, to give a respawned controller its block back (``robots``)
+        self.copies = BlockCopies(self.R, self.T, trainer.config) if trainer.remote else None
+        self._rows: dict[int, tuple[int, int]] = {}       # batch -> (draws, size) gathered
+        self.restores = 0
 
     # ----- state ---------------------------------------------------------------------------
     @property
@@ -315,6 +328,9 @@ class LearnerMachine:
                           f"shards disagree about its theta after {g.updates} updates")
                 return
             self.trainer.pi2.gather(r, g.updates, theta0, cov0)
+            self.copies.add(r, g.batch, g.updates, theta0, cov0)
+        self._rows = {g.batch: (self.job.draws, self.job.batch.size),
+                      **{b: v for b, v in self._rows.items() if b == g.batch - 1}}
         self._gather = None
         self._gathered_batch = g.batch
         if self._deferred is not None:
@@ -335,6 +351,21 @@ class LearnerMachine:
         elif kind == "refused":
             self.fail(f"the simulator{where} refused batch {self.book.batch}: "
                       f"{event.get('reason')}")
+
+    def on_lost_state(self, shard: int, robot: int) -> None:
+        """Controller ``robot`` of shard ``shard`` was respawned and has lost its block
+        (``robots``): give it back as of the robot's latest report."""
+        if (self.done or self.copies is None or not 0 <= robot < self.R
+                or not self.copies.has(robot)):
+            self.ignored += 1
+            return
+        batch, updates, theta, theta_hat, cov, alpha = self.copies.restore_state(robot)
+        draws, size = self._rows[batch]
+        self.restores += 1
+        self.io.log("warning", f"{self.trainer.scenario.robots[robot]} lost its exploration "
+                               f"block (respawned?): giving it back after {updates} update(s)")
+        self.io.send_restore(shard, robot, batch, updates, draws, size, theta, theta_hat, cov,
+                             alpha)
 
     def on_refusal(self, who: str, reason: str) -> None:
         """A controller refused (another scenario, or it lost its exploration state)."""
@@ -373,6 +404,8 @@ class LearnerMachine:
             self.fail(f"batch {batch.index}: {type(e).__name__}: {e}")
             return
         self.io.progress(entry, batch, self.book.tries, self.clock() - self._t_batch)
+        if self.copies is not None and tr.update is not None:
+            self.copies.told(tr.update.restart)
         if self.robots_mode and tr.pi2.k > min(tr.pi2.reported):
             self._deferred = (batch, x, u, entry)      # needs the robots' theta after it
         elif not self._record(batch, x, u, entry):

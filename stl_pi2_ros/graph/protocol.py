@@ -31,6 +31,9 @@ topic                       kind  header fields (after ``kind``)               p
                                   first_row, steps                             (B, 2T+1, n)
 ``P/<robot>/block``         7     ``BlockReport``: run, batch, updates,        ``[theta, cov]``
                                   robot                                        (T, 6)
+``P/<robot>/restore``       8     ``BlockRestore``: run, batch, updates,       ``[theta, cov,
+                                  robot, draws, batch_size, alpha, seed,       theta_hat]`` (T, 8)
+                                  fingerprint
 ==========================  ====  ===========================================  ====================
 
 ``run`` is the learner's run id (a random 31-bit integer), so messages of another run are
@@ -43,7 +46,11 @@ weights ``w`` of the previous batch's samples (``updates`` is the count of updat
 must have applied once it applied them), how many samples to ``draw`` and how many rows the
 whole batch has; ``BlockReport`` is the controller's answer: its ``theta_r (T, 2)`` and
 ``cov_r (T, 2, 2)`` (flattened to 4 columns) after ``updates`` updates. The trajectory's
-rows ``0..T`` are ``x_0..x_T`` and rows ``T+1..2T`` are ``u_0..u_{T-1}``.
+rows ``0..T`` are ``x_0..x_T`` and rows ``T+1..2T`` are ``u_0..u_{T-1}``. ``BlockRestore``
+gives a controller that lost its block (it died and was respawned; it said so with a
+``lost_state`` event on ``P/<robot>/status``) the block after ``updates`` updates as it was when
+it prepared batch ``batch`` (``draws`` samples of ``batch_size`` rows), from the learner's
+copies of its reports (``decentral.BlockCopies``).
 
 Two JSON topics complete it: ``/learner/run`` (latched ``std_msgs/String``) announces the run
 (run id, scenario file and fingerprint, learning, shards), so that a node refusing another
@@ -227,7 +234,25 @@ class BlockReport(Header):
     robot: int
 
 
-HEADERS = (BatchSpec, Feedforward, RobotUpdate, State, Command, Trajectory, BlockReport)
+@dataclass(frozen=True)
+class BlockRestore(Header):
+    """A lost block given back to a respawned controller (``P/<robot>/restore``, robots)."""
+
+    KIND: ClassVar[int] = 8
+    LABELS: ClassVar[tuple[str, ...]] = ("step", "theta_cov_theta_hat")
+    run: int
+    batch: int
+    updates: int
+    robot: int
+    draws: int
+    batch_size: int
+    alpha: float
+    seed: int
+    fingerprint: int
+
+
+HEADERS = (BatchSpec, Feedforward, RobotUpdate, State, Command, Trajectory, BlockReport,
+           BlockRestore)
 _BY_KIND = {cls.KIND: cls for cls in HEADERS}
 
 
@@ -417,6 +442,21 @@ def split_trajectory(payload: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarra
 def block_payload(theta: np.ndarray, cov: np.ndarray) -> np.ndarray:
     """``theta (T, 2)`` beside ``cov (T, 2, 2)`` flattened: ``(T, 6)``."""
     return np.concatenate([theta, cov.reshape(cov.shape[0], 4)], axis=1)
+
+
+def restore_payload(theta: np.ndarray, cov: np.ndarray, theta_hat: np.ndarray) -> np.ndarray:
+    """``[theta (T, 2), cov (T, 4), theta_hat (T, 2)]``: ``(T, 8)``."""
+    return np.concatenate([block_payload(theta, cov), theta_hat], axis=1)
+
+
+def split_restore(payload: np.ndarray, T: int):
+    """``theta (T, 2)``, ``cov (T, 2, 2)``, ``theta_hat (T, 2)`` of a restore's payload,
+    finite, else ``ProtocolError``."""
+    if payload.shape != (T, 8) or not np.all(np.isfinite(payload)):
+        raise ProtocolError(f"restore payload of shape {payload.shape}: expected ({T}, 8), "
+                            f"finite")
+    theta, cov = split_block(np.ascontiguousarray(payload[:, :6]), T)
+    return theta, cov, payload[:, 6:].copy()
 
 
 def split_block(payload: np.ndarray, T: int) -> tuple[np.ndarray, np.ndarray]:
