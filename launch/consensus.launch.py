@@ -3,7 +3,7 @@
     ros2 launch stl_pi2_ros consensus.launch.py [seed:=1] [iterations:=50] [samples:=100]
         [base_law:=ppc|lin|none] [record_every:=10] [out_dir:=runs/mine] [deploy:=true]
         [learning:=central|robots] [shards:=1] [executor:=events|single]
-        [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml]
+        [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml] [respawn:=false]
 
 The robots are read from the scenario file when the launch runs, so a scenario with other
 robots needs no other launch file. ``shards:=S`` starts S simulators, each with its own
@@ -16,6 +16,13 @@ the params file only node and ROS settings; a learner argument left empty keeps 
 value (or the node's default), one given is an explicit override that ``summary.json``
 records. When the learner exits (training finished or failed) the whole launch shuts down,
 unless it deploys. ``navigation.launch.py`` is this file with the navigation defaults.
+
+``respawn:=true`` restarts a simulator or a controller that dies (after ``RESPAWN_DELAY`` s):
+it rejoins at the next try of the batch (with ``learning:=robots`` a controller first gets its
+block back from the learner), and the learner gets ``max_retries`` ``RESPAWN_RETRIES`` (each
+try that meets a node still starting fails after the simulator's ``step_timeout``). The run
+ends with the same bits as without the crash. The learner is not respawned: a learner that
+died is continued with ``resume:=true`` (its ``checkpoint.npz``).
 
 To add a launch argument for the learner, add a line to ``LEARNER_ARGS``.
 """
@@ -50,7 +57,14 @@ GRAPH_ARGS = {
     "shards": ("1", "simulators S, each with its own controllers, in /shard_0 .. /shard_{S-1}"),
     "executor": ("", "executor of every node: events or single (empty: the params file's, "
                      "else events)"),
+    "respawn": ("false", "true: restart a simulator or controller that dies; it rejoins the "
+                         "run at the next try of the batch"),
 }
+
+#: Seconds before a node that died is started again (respawn:=true).
+RESPAWN_DELAY = 1.0
+#: The learner's max_retries with respawn:=true.
+RESPAWN_RETRIES = 10
 
 
 def share_dir() -> str:
@@ -106,7 +120,11 @@ def _graph(context):
         shards = 0
     if shards < 1:
         raise RuntimeError(f"shards:={text!r}: expected an integer >= 1")
+    respawn = _convert(bool, LaunchConfiguration("respawn").perform(context))
+    again = {"respawn": True, "respawn_delay": RESPAWN_DELAY} if respawn else {}
     learner = {**common, "use_sim_time": True, "shards": shards}
+    if respawn:
+        learner["max_retries"] = RESPAWN_RETRIES
     for name, (kind, _, _) in LEARNER_ARGS.items():
         text = LaunchConfiguration(name).perform(context)
         if text != "":
@@ -115,11 +133,11 @@ def _graph(context):
     for k in range(shards):
         ns = f"/shard_{k}" if shards > 1 else ""
         nodes.append(Node(package=PACKAGE, executable="simulator", name="simulator",
-                          namespace=ns or None, output="screen",
+                          namespace=ns or None, output="screen", **again,
                           parameters=[params_file, {**common, "publish_clock": k == 0}]))
         for robot in robots_of(scenario):
             nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
-                              namespace=f"{ns}/{robot}", output="screen",
+                              namespace=f"{ns}/{robot}", output="screen", **again,
                               parameters=[params_file, {**common, "robot": robot,
                                                         "use_sim_time": True}]))
     nodes.append(Node(package=PACKAGE, executable="learner", name="learner", output="screen",

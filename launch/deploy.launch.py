@@ -4,7 +4,7 @@
         [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \\
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \\
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \\
-        [use_sim_time:=false] [seed:=0]
+        [use_sim_time:=false] [seed:=0] [respawn:=false]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -14,6 +14,8 @@ simulates the robots and starts the run itself. ``add_drift:=auto`` lets the con
 the consensus drift unless the plant does (holonomic robots in the plant).
 ``lockstep:=true`` (with the plant) runs on the plant's /clock as fast as the commands come.
 If a node refuses its parameters (a bad run directory), the whole launch stops.
+``respawn:=true`` restarts a controller or the plant that dies (after ``RESPAWN_DELAY`` s)
+instead of stopping the launch; the monitor's exit (the verdict) still ends it.
 """
 
 import os
@@ -42,7 +44,11 @@ ARGUMENTS = {
                           "exactly when the plant adds the coupling"),
     "use_sim_time": ("false", "nodes on /clock (forced true with lockstep)"),
     "seed": ("0", "plant: seed of the noise"),
+    "respawn": ("false", "true: restart a controller or the plant that dies"),
 }
+
+#: Seconds before a node that died is started again (respawn:=true).
+RESPAWN_DELAY = 1.0
 
 
 def _bool(name: str, text: str) -> bool:
@@ -108,11 +114,15 @@ def _nodes(context):
     poses = {f"{r}.pose_type": arg["pose_type"] for r in robots}
     common = {"run_dir": run_dir, "use_sim_time": sim_time, "sync": lockstep}
     stop = Shutdown(reason="a deployment node has exited")
+    respawn = _bool("respawn", arg["respawn"])
+    # a node that is respawned must not stop the launch when it dies
+    again = ({"respawn": True, "respawn_delay": RESPAWN_DELAY} if respawn
+             else {"on_exit": stop})
     nodes = []
     for robot in robots:
         nodes.append(Node(
             package=PACKAGE, executable="deploy_controller", name="deploy_controller",
-            namespace=robot, output="screen", on_exit=stop,
+            namespace=robot, output="screen", **again,
             parameters=[{**common, **poses, "robot": robot, "cmd_mode": mode,
                          "add_drift": add_drift, "look_ahead": look_ahead,
                          "max_linear": _float("max_linear", arg["max_linear"]),
@@ -124,7 +134,7 @@ def _nodes(context):
                      "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
     if plant:
         nodes.append(Node(
-            package=PACKAGE, executable="plant", name="plant", output="screen", on_exit=stop,
+            package=PACKAGE, executable="plant", name="plant", output="screen", **again,
             parameters=[{"run_dir": run_dir, "robot_model": mode,
                          "add_drift": plant_adds_drift, "noise": noise, "lockstep": lockstep,
                          "seed": int(arg["seed"]), "use_sim_time": False if lockstep else sim_time,

@@ -14,6 +14,11 @@ The feedforward ``k_{r,t}`` of every rollout comes either
   ``k = cumsum(theta)``, and the node reports the block (``theta``, ``cov``) on
   ``P/<robot>/block`` for the learner's records.
 
+A controller started in the middle of a run (respawned after a crash) has no block: it says so
+with a ``lost_state`` event on ``P/<robot>/status`` (again every ``LOST_EVERY`` s until answered)
+and takes part again once the learner gave the block back on ``P/<robot>/restore``
+(``RobotLearner.restore``).
+
 ``P`` is the shard prefix (empty, or ``/shard_k`` when the node runs in ``/shard_k/<robot>``).
 A message computed for another scenario (its fingerprint) is refused with a message naming
 both scenario files, also as a ``refused`` event on ``P/<robot>/status``. The display
@@ -41,6 +46,7 @@ from ..graph.protocol import (
     TOPIC_STATE,
     TOPIC_UPDATE,
     BlockReport,
+    BlockRestore,
     Command,
     Feedforward,
     ProtocolError,
@@ -52,6 +58,7 @@ from ..graph.protocol import (
     fingerprint_refusal,
     robot_topic,
     scenario_fingerprint,
+    split_restore,
 )
 from .common import (
     EVENTS_QOS,
@@ -68,10 +75,14 @@ from .common import (
     sim_ns,
     spin_node,
     stamp,
+    steady_clock,
     to_msg,
 )
 
 _LAWS = {code: name for name, code in LAW_CODES.items()}
+
+#: Seconds between two ``lost_state`` events of a controller waiting for its block.
+LOST_EVERY = 0.5
 
 
 class ControllerNode(Node):
@@ -144,6 +155,11 @@ class ControllerNode(Node):
         sub(self, Float64MultiArray, P + TOPIC_UPDATE, self._on_update, LATCHED_QOS)
         sub(self, Float64MultiArray, P + TOPIC_STATE, self._on_state, LOCKSTEP_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
+        sub(self, Float64MultiArray, robot_topic(name, "restore", P), self._on_restore,
+            LATCHED_QOS)
+        self._lost = None                 # (header, msg) of the update met without a block
+        self._lost_timer = self.create_timer(LOST_EVERY, self._say_lost, clock=steady_clock(),
+                                             autostart=False)
         self._cmd_msg = Float64MultiArray()
         self._vel = TwistStamped()
         self._vel.header.frame_id = FRAME
@@ -224,6 +240,11 @@ class ControllerNode(Node):
             fresh = self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size,
                                          h.updates, w if w.size else None, h.restart)
         except SyncError as e:
+            if self.learner.batch is None and h.updates > 0:   # started mid-run: no block
+                self._lost = (h, msg)
+                self._say_lost()
+                self._lost_timer.reset()
+                return
             self._refuse(h, what, str(e))
             return
         if fresh is None:                  # an older batch (late, or replayed): ignored
@@ -233,6 +254,42 @@ class ControllerNode(Node):
         report = BlockReport(run=h.run, batch=h.batch, updates=updates, robot=self.index)
         self._block_pub.publish(to_msg(*encode(report, block_payload(theta, cov))))
         self._hold(h, self.learner.kff[h.first_row:h.first_row + h.size])
+
+    def _say_lost(self) -> None:
+        if self._lost is None:
+            self._lost_timer.cancel()
+            return
+        h = self._lost[0]
+        self._status_pub.publish(String(data=json.dumps(
+            {"event": "lost_state", "robot": self.robot, "run": h.run, "batch": h.batch,
+             "updates": h.updates})))
+
+    def _on_restore(self, msg) -> None:
+        h, payload = decode(BlockRestore, msg)
+        lost = self._lost
+        try:
+            if h is None:
+                raise ProtocolError(payload)
+            theta, cov, theta_hat = split_restore(payload, self.T)
+        except ProtocolError:
+            self.state.counts["malformed"] += 1
+            return
+        if (lost is None or h.run != lost[0].run or h.robot != self.index
+                or h.fingerprint != self.fingerprint or h.seed != lost[0].seed):
+            self.state.counts["unexpected"] += 1          # not asked for: ignored
+            return
+        try:
+            self.learner.restore(h.run, h.seed, h.batch, h.updates, h.draws, h.batch_size,
+                                 theta, theta_hat, cov, h.alpha)
+        except SyncError as e:
+            self.state.counts["malformed"] += 1
+            self.get_logger().error(f"ignoring a restore: {e}")
+            return
+        self._lost = None
+        self._lost_timer.cancel()
+        self.get_logger().warning(f"block restored after {h.updates} update(s) (batch "
+                                  f"{h.batch}): {self.robot} takes part again")
+        self._on_update(lost[1])
 
     def _hold(self, h, kff: np.ndarray) -> None:
         """Keep ``kff (B, T, 2)`` as the feedforward of ``(h.run, h.batch)``."""

@@ -58,12 +58,14 @@ from ..graph.protocol import (
     TOPIC_UPDATE,
     BatchSpec,
     BlockReport,
+    BlockRestore,
     Feedforward,
     ProtocolError,
     RobotUpdate,
     Trajectory,
     check_seed,
     encode,
+    restore_payload,
     robot_topic,
     scenario_fingerprint,
     split_block,
@@ -243,6 +245,7 @@ class LearnerNode(Node):
         self._prefixes = [shard_prefix(k, self.S) for k in range(self.S)]
         self._spec_pubs, self._ff_pubs, self._update_pubs = [], [], []
         self._traj_subs, self._block_subs, self._run_clis, self._reset_clis = [], [], [], []
+        self._restore_pubs = []
         for k, P in enumerate(self._prefixes):
             self._spec_pubs.append(self.create_publisher(Float64MultiArray, P + TOPIC_BATCH,
                                                          LATCHED_QOS))
@@ -252,6 +255,9 @@ class LearnerNode(Node):
                 self._block_subs.append([self.create_subscription(
                     Float64MultiArray, robot_topic(r, "block", P),
                     lambda m, k=k: self._on_block(k, m), LATCHED_QOS) for r in self.robots])
+                self._restore_pubs.append([self.create_publisher(
+                    Float64MultiArray, robot_topic(r, "restore", P), LATCHED_QOS)
+                    for r in self.robots])
             else:
                 self._ff_pubs.append([self.create_publisher(
                     Float64MultiArray, robot_topic(r, "feedforward", P), LATCHED_QOS)
@@ -263,7 +269,8 @@ class LearnerNode(Node):
                                      lambda m, k=k: self._on_status(k, m), EVENTS_QOS)
             for r in self.robots:
                 self.create_subscription(String, robot_topic(r, "status", P),
-                                         self._on_controller_status, EVENTS_QOS)
+                                         lambda m, k=k: self._on_controller_status(k, m),
+                                         EVENTS_QOS)
             self._run_clis.append(self.create_client(Trigger, P + SERVICE_RUN_BATCH))
             self._reset_clis.append(self.create_client(Trigger, P + SERVICE_RESET))
         self._progress_pub = self.create_publisher(String, TOPIC_PROGRESS, EVENTS_QOS)
@@ -348,15 +355,18 @@ class LearnerNode(Node):
         self.machine.on_sim_event(shard, event)
         self._check_done()
 
-    def _on_controller_status(self, msg) -> None:
+    def _on_controller_status(self, shard: int, msg) -> None:
         try:
             event = json.loads(msg.data)
         except ValueError:
             return
-        if (isinstance(event, dict) and event.get("event") == "refused"
-                and event.get("run") == self.run_id):
+        if not isinstance(event, dict) or event.get("run") != self.run_id:
+            return
+        if event.get("event") == "refused":
             self.machine.on_refusal(str(event.get("robot")), str(event.get("reason")))
             self._check_done()
+        elif event.get("event") == "lost_state" and event.get("robot") in self.robots:
+            self.machine.on_lost_state(shard, self.robots.index(event["robot"]))
 
     # ----- machine -> ROS (LearnerIO) --------------------------------------------------------
     def peers_missing(self) -> list[str]:
@@ -408,6 +418,14 @@ class LearnerNode(Node):
                              size=hi - lo, n_samples=b.n_samples, seed=seed,
                              fingerprint=self.fingerprint)
             self._spec_pubs[k].publish(to_msg(*encode(spec)))
+
+    def send_restore(self, shard: int, robot: int, batch: int, updates: int, draws: int,
+                     size: int, theta, theta_hat, cov, alpha: float) -> None:
+        header = BlockRestore(run=self.run_id, batch=batch, updates=updates, robot=robot,
+                              draws=draws, batch_size=size, alpha=float(alpha),
+                              seed=check_seed(self.trainer.seed), fingerprint=self.fingerprint)
+        self._restore_pubs[shard][robot].publish(
+            to_msg(*encode(header, restore_payload(theta, cov, theta_hat))))
 
     def call_run(self, shard: int, ident: tuple) -> None:
         future = self._run_clis[shard].call_async(Trigger.Request())
