@@ -70,6 +70,7 @@ def training_topics(learning: str) -> list[tuple[str, type, object]]:
         t += [(pr.robot_topic(r, "command"), Float64MultiArray, LOCKSTEP_QOS),     # simulator
               (pr.robot_topic(r, "feedforward"), Float64MultiArray, LATCHED_QOS),  # controller
               (pr.robot_topic(r, "block"), Float64MultiArray, LATCHED_QOS),        # learner
+              (pr.robot_topic(r, "restore"), Float64MultiArray, LATCHED_QOS),      # controller
               (pr.robot_topic(r, "status"), String, EVENTS_QOS)]                   # learner
     return t
 
