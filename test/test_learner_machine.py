@@ -393,3 +393,32 @@ def test_a_lost_state_without_reports_is_ignored(consensus):
     graph, m, clock = make(consensus, **KW)                  # central: nothing to restore
     m.on_lost_state(0, 1)
     assert m.ignored == 1
+
+
+def test_a_learner_resumed_with_learning_robots_restores_every_robot(consensus):
+    """learning: robots, the learner resumed from a checkpoint (``Trainer.state`` at a
+    recording, as ``RunRecorder`` writes it) while every controller starts afresh (a power
+    cut): each says it lost its block, gets it back from the checkpointed copies, and the run
+    ends with the bits of one that never stopped."""
+    import json
+
+    ref_graph, ref, ref_clock = make(consensus, learning="robots", iterations=4, samples=6)
+    drive(ref_graph, ref_clock, lambda: ref.done)
+    graph, m, clock = make(consensus, learning="robots", iterations=4, samples=6)
+    saved = []
+    real = graph.record
+
+    def record(batch, x, u, entry):
+        real(batch, x, u, entry)
+        saved.append(m.trainer.state())
+
+    graph.record = record
+    drive(graph, clock, lambda: len(saved) >= 3)
+    scalars, arrays = saved[2]
+    graph, m, clock = make(consensus, learning="robots", max_retries=3, iterations=4, samples=6)
+    m.trainer.restore(json.loads(json.dumps(scalars)), arrays)
+    drive(graph, clock, lambda: m.done, steps=3000)
+    assert m.status == "finished", m.error
+    assert m.restores == consensus.R
+    np.testing.assert_array_equal(m.trainer.result().theta, ref.trainer.result().theta)
+    assert strip(m.trainer.history) == strip(ref.trainer.history)

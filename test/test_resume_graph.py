@@ -41,14 +41,16 @@ def without(entry: dict, *keys) -> dict:
     return {k: v for k, v in entry.items() if k not in keys}
 
 
-def test_a_killed_learner_resumes_with_the_same_bits(config_dir, tmp_path):
+@pytest.mark.parametrize("learning", ["central", "robots"])
+def test_a_killed_learner_resumes_with_the_same_bits(config_dir, tmp_path, learning):
     scenario = str(config_dir / "consensus.yaml")
     K, N = 5, 8
     run = tmp_path / "run"
     env = _env()
     sc = ["-p", f"scenario:={scenario}"]
     learner_args = [*sc, "-p", f"iterations:={K}", "-p", f"samples:={N}", "-p",
-                    f"out_dir:={run}", "-p", "record_every:=1", "-p", "startup_timeout:=60.0"]
+                    f"out_dir:={run}", "-p", "record_every:=1", "-p", "startup_timeout:=60.0",
+                    "-p", f"learning:={learning}", "-p", "max_retries:=4"]
     procs = [subprocess.Popen(_node("simulator", *sc), env=env, stderr=subprocess.DEVNULL)]
     for r in ("robot1", "robot2", "robot3"):
         procs.append(subprocess.Popen(_node("controller", "-r", f"__ns:=/{r}", *sc), env=env,
@@ -92,12 +94,15 @@ def test_a_killed_learner_resumes_with_the_same_bits(config_dir, tmp_path):
                 p.wait(timeout=10)
             except subprocess.TimeoutExpired:
                 p.kill()
-    reference = stl_pi2_ros.train(stl_pi2_ros.load_scenario(scenario), seed=0, iterations=K,
-                                  samples=N)
+    reference = stl_pi2_ros.train(
+        stl_pi2_ros.load_scenario(scenario), seed=0, iterations=K, samples=N,
+        **({"cov_structure": "per_robot"} if learning == "robots" else {}))
     got = np.load(run / "theta.npz")
     np.testing.assert_array_equal(got["theta_next"], reference.theta)
     summary = json.loads((run / "summary.json").read_text())
     assert summary["status"] == "finished"
+    if learning == "robots":               # the controllers, still up, met a new run id
+        assert "giving it back" in again.stderr, again.stderr[-3000:]
     assert ([without(e, "wall_s") for e in summary["history"]]
             == [without(e, "wall_s") for e in reference.history])
     assert summary["episodes"] == [f"iter_{k:03d}.mcap" for k in range(K + 1)]

@@ -227,6 +227,23 @@ class BlockCopies:
     def has(self, robot: int) -> bool:
         return bool(self.reports[robot])
 
+    def state(self) -> tuple[dict, dict]:
+        """``(scalars, arrays)`` for a checkpoint (``GatheredPI2.state``)."""
+        arrays = {}
+        for r, got in enumerate(self.reports):
+            for u, (theta, cov) in got.items():
+                arrays[f"r{r}.u{u}.theta"], arrays[f"r{r}.u{u}.cov"] = theta.copy(), cov.copy()
+        return ({"batch": list(self.batch), "restarts": list(self.restarts),
+                 "updates": [sorted(got) for got in self.reports]}, arrays)
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned."""
+        self.batch = [int(b) for b in scalars["batch"]]
+        self.restarts = [bool(v) for v in scalars["restarts"]]
+        self.reports = [{int(u): (np.array(arrays[f"r{r}.u{u}.theta"]),
+                                  np.array(arrays[f"r{r}.u{u}.cov"])) for u in us}
+                        for r, us in enumerate(scalars["updates"])]
+
     def restore_state(self, robot: int) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray,
                                                  float]:
         """``(batch, updates, theta (T, 2), theta_hat (T, 2), cov (T, 2, 2), alpha)`` of
@@ -286,6 +303,8 @@ class GatheredPI2:
             self._cov[:, g[:, None], g[None, :]] = config.cov_init * np.eye(len(g))
         #: updates each robot has reported (0 before any report)
         self.reported = [0] * len(self.groups)
+        #: the robots' last reports and the restart flags: a lost block is rebuilt from them
+        self.copies = BlockCopies(len(self.groups), T, config)
 
     @property
     def done(self) -> bool:
@@ -304,10 +323,13 @@ class GatheredPI2:
         if restart:
             self.restarts += 1
         self.k += 1
+        self.copies.told(restart)
 
-    def gather(self, robot: int, updates: int, theta: np.ndarray, cov: np.ndarray) -> None:
+    def gather(self, robot: int, updates: int, theta: np.ndarray, cov: np.ndarray,
+               batch: int | None = None) -> None:
         """Take robot ``robot``'s report: its ``theta (T, 2)`` and ``cov (T, 2, 2)`` after
-        ``updates`` updates."""
+        ``updates`` updates, made for batch ``batch`` (default ``updates + 1``)."""
+        self.copies.add(robot, updates + 1 if batch is None else batch, updates, theta, cov)
         g = self.groups[robot]
         self._theta[:, g] = theta
         self._cov[:, g[:, None], g[None, :]] = cov
@@ -316,9 +338,11 @@ class GatheredPI2:
     def state(self) -> tuple[dict, dict]:
         """``(scalars, arrays)`` as ``PI2.state``: the counts, ``last_h``, the schedule and what
         the robots last reported (``theta``, ``cov``, ``reported``)."""
+        c_scalars, c_arrays = self.copies.state()
         return ({"k": self.k, "restarts": self.restarts, "reported": list(self.reported),
-                 "last_h": np.asarray(self.last_h, dtype=float).tolist()},
-                {"lam": self._lam.copy(), "theta": self._theta.copy(), "cov": self._cov.copy()})
+                 "last_h": np.asarray(self.last_h, dtype=float).tolist(), "copies": c_scalars},
+                {"lam": self._lam.copy(), "theta": self._theta.copy(), "cov": self._cov.copy(),
+                 **{f"copies.{k}": v for k, v in c_arrays.items()}})
 
     def restore(self, scalars: dict, arrays: dict) -> None:
         """Put back what ``state`` returned."""
@@ -333,6 +357,8 @@ class GatheredPI2:
         self._lam = np.array(arrays["lam"], dtype=float)
         self._theta = np.array(arrays["theta"], dtype=float)
         self._cov = np.array(arrays["cov"], dtype=float)
+        self.copies.restore(scalars["copies"], {k[7:]: v for k, v in arrays.items()
+                                                if k.startswith("copies.")})
 
     @property
     def theta_updates(self) -> int:

@@ -48,7 +48,6 @@ from typing import Callable, Protocol
 
 import numpy as np
 
-from ..core.decentral import BlockCopies
 from .lockstep import BatchBook
 from ..training.runner import Batch, Trainer, single_threaded_blas
 from .shards import ShardAssembly, split_rows
@@ -173,10 +172,7 @@ class LearnerMachine:
         self._deferred: tuple | None = None
         self._resume_at = 0.0
         self._refusal = ""
-        #: the robots' reports, to give a respawned controller its block back (``robots``)
-        self.copies = BlockCopies(self.R, self.T, trainer.config) if trainer.remote else None
-        self._rows: dict[int, tuple[int, int]] = {}       # batch -> (draws, size) gathered
-        self.restores = 0
+        self.restores = 0            # blocks given back to respawned controllers (robots)
 
     # ----- state ---------------------------------------------------------------------------
     @property
@@ -327,10 +323,7 @@ class LearnerMachine:
                 self.fail(f"the controllers of {self.trainer.scenario.robots[r]} in different "
                           f"shards disagree about its theta after {g.updates} updates")
                 return
-            self.trainer.pi2.gather(r, g.updates, theta0, cov0)
-            self.copies.add(r, g.batch, g.updates, theta0, cov0)
-        self._rows = {g.batch: (self.job.draws, self.job.batch.size),
-                      **{b: v for b, v in self._rows.items() if b == g.batch - 1}}
+            self.trainer.pi2.gather(r, g.updates, theta0, cov0, batch=g.batch)
         self._gather = None
         self._gathered_batch = g.batch
         if self._deferred is not None:
@@ -355,12 +348,13 @@ class LearnerMachine:
     def on_lost_state(self, shard: int, robot: int) -> None:
         """Controller ``robot`` of shard ``shard`` was respawned and has lost its block
         (``robots``): give it back as of the robot's latest report."""
-        if (self.done or self.copies is None or not 0 <= robot < self.R
-                or not self.copies.has(robot)):
+        copies = getattr(self.trainer.pi2, "copies", None)     # GatheredPI2's (robots)
+        if self.done or copies is None or not 0 <= robot < self.R or not copies.has(robot):
             self.ignored += 1
             return
-        batch, updates, theta, theta_hat, cov, alpha = self.copies.restore_state(robot)
-        draws, size = self._rows[batch]
+        batch, updates, theta, theta_hat, cov, alpha = copies.restore_state(robot)
+        tr = self.trainer                          # the rows that batch had (Trainer.ask)
+        draws, size = (tr.config.samples, tr.config.samples + 1) if batch <= tr.K else (0, 1)
         self.restores += 1
         self.io.log("warning", f"{self.trainer.scenario.robots[robot]} lost its exploration "
                                f"block (respawned?): giving it back after {updates} update(s)")
@@ -404,8 +398,6 @@ class LearnerMachine:
             self.fail(f"batch {batch.index}: {type(e).__name__}: {e}")
             return
         self.io.progress(entry, batch, self.book.tries, self.clock() - self._t_batch)
-        if self.copies is not None and tr.update is not None:
-            self.copies.told(tr.update.restart)
         if self.robots_mode and tr.pi2.k > min(tr.pi2.reported):
             self._deferred = (batch, x, u, entry)      # needs the robots' theta after it
         elif not self._record(batch, x, u, entry):

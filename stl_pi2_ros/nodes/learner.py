@@ -198,7 +198,8 @@ class LearnerNode(Node):
         p["resume"] = params.declare(
             "resume", False, "Continue the interrupted run of out_dir from its last complete "
             "iteration (its checkpoint.npz; the same scenario and settings, else refused), "
-            "as stl-pi2 train --resume does (learning: central)")
+            "as stl-pi2 train --resume does; with learning: robots every controller gets its "
+            "block back from the checkpoint")
         p["deploy"] = params.declare(
             "deploy", False, "After training, keep running the final mean policy with process "
             "noise (one rollout at a time) for inspection")
@@ -283,12 +284,6 @@ class LearnerNode(Node):
              "fingerprint": self.fingerprint, "learning": self.learning, "shards": self.S,
              "seed": self.trainer.seed, "robots": list(self.robots)})))
 
-        if p["resume"] and remote:
-            # the robots' exploration blocks (generator states, Nesterov points) live in the
-            # controllers; this learner cannot give them back
-            raise ParameterException("resume: true needs learning: central (with learning: "
-                                     "robots the controllers hold the exploration state)",
-                                     ["resume", "learning"])
         try:
             self.recorder = RunRecorder(self.run_dir, self.trainer,
                                         record_every=p["record_every"], sources=sources,
