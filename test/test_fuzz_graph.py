@@ -37,7 +37,7 @@ import subprocess
 import sys
 import threading
 import time
-from collections import Counter, defaultdict, deque
+from collections import Counter, deque
 
 import numpy as np
 import pytest

@@ -153,9 +153,9 @@ def load(run_dir, mark: dict) -> tuple[dict, dict, list[str]]:
     run_dir = Path(run_dir)
     path = run_dir / CHECKPOINT
     if not path.is_file():
-        raise ConfigError(f"--resume {run_dir}: no {CHECKPOINT} there (not a run directory of "
-                          f"stl-pi2 {__version__}, or it was cut before its first batch); start "
-                          f"it afresh without --resume")
+        raise ConfigError(f"cannot resume {run_dir}: no {CHECKPOINT} there (not a run "
+                          f"directory of stl-pi2 {__version__}, or it was cut before its first "
+                          f"batch); start it afresh")
     try:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
@@ -163,10 +163,10 @@ def load(run_dir, mark: dict) -> tuple[dict, dict, list[str]]:
     except (OSError, ValueError, KeyError, EOFError) as e:
         raise RecordingError(f"{path}: cannot read the checkpoint ({e})") from None
     if meta.get("format") != FORMAT:
-        raise ConfigError(f"--resume {run_dir}: checkpoint format {meta.get('format')!r}, this "
-                          f"version reads {FORMAT}")
+        raise ConfigError(f"cannot resume {run_dir}: checkpoint format "
+                          f"{meta.get('format')!r}, this version reads {FORMAT}")
     why = _difference(meta.get("fingerprint") or {}, mark)
     if why is not None:
-        raise ConfigError(f"--resume {run_dir}: that run directory is of another run: {why}; "
+        raise ConfigError(f"cannot resume {run_dir}: it holds another run: {why}; "
                           f"resume it with the command that started it")
     return meta["state"], arrays, list(meta["episodes"])
