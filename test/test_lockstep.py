@@ -148,29 +148,32 @@ def test_controller_ignores_an_older_feedforward_and_replaces_older_pending_stat
 
 
 def test_controller_follows_a_learner_restarted_with_the_same_run_id():
-    c = ControllerState(T=10)
+    from stl_pi2_ros.graph.lockstep import RunSessions
+
+    c, sessions = ControllerState(T=10), RunSessions()
+    assert not sessions.seen({"run": 7, "session": 11})
     c.set_feedforward(*ff(run=7, batch=30), size=3)
     assert c.offer_state(*state(run=7, batch=30, step=9, epoch=40)) == "ready"
-    # the learner restarts with the fixed run id 7: batch 1 again, the simulator kept its epoch
-    hs, x = state(run=7, batch=1, step=0, epoch=41)
-    # a state that overtakes the new feedforward looks like a late one of batch 1 and is
-    # dropped (the simulator times out and the learner retries the batch) ...
-    assert c.offer_state(hs, x) == "stale"
-    # ... but the feedforward of batch 1 starts the run again
+    # a replayed (or late) feedforward of batch 1 does not move the controller back
     assert c.set_feedforward(*ff(run=7, batch=1), size=3) is None
-    assert c.ff_key == (7, 1)
-    assert c.offer_state(hs, x) == "ready"
+    assert c.ff_key == (7, 30) and c.counts["stale"] == 1
+    # replays of the announcement, and garbage, are not a restart
+    for a in ({"run": 7, "session": 11}, {"run": 7}, {"run": 7, "session": "x"}, [7], None,
+              {"run": 7.0, "session": 12}):
+        assert not sessions.seen(a)
+    # the learner restarts with the fixed run id 7: a new session; the run is forgotten
+    assert sessions.seen({"run": 7, "session": 12})
+    c.restart_run(7)
+    hs, x = state(run=7, batch=1, step=0, epoch=41)
+    assert c.offer_state(hs, x) == "pending"        # before its feedforward: held
+    got = c.set_feedforward(*ff(run=7, batch=1), size=3)
+    assert got is not None and got.header == hs
     assert c.offer_state(hs, x) == "duplicate"
-    # and also when the simulator restarted too (epoch 1 again)
-    c2 = ControllerState(T=10)
-    c2.set_feedforward(*ff(run=7, batch=30), size=3)
-    assert c2.offer_state(*state(run=7, batch=30, step=0, epoch=5)) == "ready"
-    c2.set_feedforward(*ff(run=7, batch=1), size=3)
-    assert c2.offer_state(*state(run=7, batch=1, step=0, epoch=1)) == "ready"
-    # a batch older than the held one, other than 1, is still stale
-    assert c2.set_feedforward(*ff(run=7, batch=1), size=3) is None
-    c2.set_feedforward(*ff(run=7, batch=3), size=3)
-    assert c2.set_feedforward(*ff(run=7, batch=2), size=3) is None and c2.ff_key == (7, 3)
+    # a batch older than the held one is stale
+    c.set_feedforward(*ff(run=7, batch=3), size=3)
+    assert c.set_feedforward(*ff(run=7, batch=2), size=3) is None and c.ff_key == (7, 3)
+    c.restart_run(8)                                 # another run: nothing forgotten
+    assert c.ff_key == (7, 3)
 
 
 def test_controller_drops_a_pending_state_that_its_feedforward_shows_foreign():

@@ -166,18 +166,15 @@ class ControllerState:
         ``header`` is a ``Feedforward`` or a ``RobotUpdate`` (both have ``run``, ``batch``,
         ``law_code`` and ``gain``); ``feedforward`` is kept as given (the node decides its
         layout). Returns the pending state that can be answered
-        now (marked answered), or None. An older batch of the same run is ignored (stale),
-        except batch 1: a learner restarted with the same fixed ``run_id`` begins again there,
-        so batch 1 starts the run afresh (the learner publishes its batches in order).
+        now (marked answered), or None. An older batch of the same run is ignored (stale), batch
+        1 included: a late or replayed message must not move the robot back. A learner
+        restarted with the same fixed ``run_id`` is told apart by its announcement
+        (``RunSessions``), and ``restart_run`` forgets the run.
         """
         if (self.ff_key is not None and header.run == self.ff_key[0]
                 and header.batch < self.ff_key[1]):
-            if header.batch != 1:
-                self._drop("stale")
-                return None
-            self.answered = None               # the run starts again
-            if self.pending is not None and self.pending.header.batch != 1:
-                self._discard_pending(header.run)
+            self._drop("stale")
+            return None
         self.ff_key = (header.run, header.batch)
         self.ff_size = int(size)
         self.law = int(header.law_code)
@@ -196,6 +193,13 @@ class ControllerState:
         if p.header.run != header.run or p.header.batch < header.batch:
             self._discard_pending(header.run)
         return None
+
+    def restart_run(self, run: int) -> None:
+        """Forget what is held of run ``run``: its learner started again (with that run id)."""
+        if self.ff_key is not None and self.ff_key[0] == run:
+            self.ff_key, self.feedforward, self.answered = None, None, None
+        if self.pending is not None and self.pending.header.run == run:
+            self.pending = None
 
     def _mark(self, h: State) -> None:
         self.answered = (h.run, h.batch, h.epoch, h.step)
@@ -233,6 +237,29 @@ class ControllerState:
             self._discard_pending(h.run)     # the live run answers: the pending one is foreign
         self._mark(h)
         return "ready"
+
+
+class RunSessions:
+    """Tells a learner restarted with the same run id from a replay of its old messages.
+
+    The learner's announcement on ``/learner/run`` carries a ``session``, new for every start
+    of a learner process. ``seen`` returns True when a run already known comes with another
+    session: that run was started again, and what a node holds of it is stale. Anything else
+    (no session, a non-integer one, the known session again: a replay) returns False.
+    """
+
+    def __init__(self):
+        self.sessions: dict[int, int] = {}
+
+    def seen(self, announcement) -> bool:
+        if not isinstance(announcement, dict):
+            return False
+        run, session = announcement.get("run"), announcement.get("session")
+        if type(run) is not int or type(session) is not int:
+            return False
+        before = self.sessions.get(run)
+        self.sessions[run] = session
+        return before is not None and before != session
 
 
 # ----- timeouts ------------------------------------------------------------------------------

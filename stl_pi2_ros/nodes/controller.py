@@ -39,7 +39,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from ..core.control_laws import LAW_CODES
 from ..core.decentral import RobotLearner, SyncError
-from ..graph.lockstep import ControllerState
+from ..graph.lockstep import ControllerState, RunSessions
 from ..graph.protocol import (
     FRAME,
     TOPIC_RUN,
@@ -136,6 +136,7 @@ class ControllerNode(Node):
         self.refused = 0
         self.learner: RobotLearner | None = None
         self._announced: dict = {}
+        self._sessions = RunSessions()
         r = self.index
         self._robots = (r, r + 1)
         x0 = np.ascontiguousarray(self.model.x0[None])     # load (or compile) the kernel now,
@@ -171,9 +172,17 @@ class ControllerNode(Node):
     # ----- checks ----------------------------------------------------------------------------
     def _on_run(self, msg) -> None:
         try:
-            self._announced = dict(json.loads(msg.data))
+            announcement = json.loads(msg.data)
+            self._announced = dict(announcement)
         except (ValueError, TypeError):
-            pass
+            return
+        if self._sessions.seen(announcement):        # its learner started again, same run id
+            run = announcement["run"]
+            self.state.restart_run(run)
+            if self.learner is not None and self.learner.key is not None \
+                    and self.learner.key[0] == run:
+                self.learner = None
+            self.get_logger().info(f"run {run} started again: forgetting what I held of it")
 
     def _refuse(self, h, what: str, reason: str) -> None:
         self.refused += 1

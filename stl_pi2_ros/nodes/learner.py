@@ -282,7 +282,9 @@ class LearnerNode(Node):
         self._run_pub.publish(String(data=json.dumps(
             {"run": self.run_id, "scenario": s.name, "scenario_file": str(s.source),
              "fingerprint": self.fingerprint, "learning": self.learning, "shards": self.S,
-             "seed": self.trainer.seed, "robots": list(self.robots)})))
+             "seed": self.trainer.seed, "robots": list(self.robots),
+             # new for every learner process: tells a restart with a fixed run_id from a replay
+             "session": random.SystemRandom().randrange(1, 2 ** 53)})))
 
         try:
             self.recorder = RunRecorder(self.run_dir, self.trainer,
