@@ -220,6 +220,9 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
     node = rclpy.create_node("fuzzer", context=ctx)
     seed = int.from_bytes(os.urandom(4), "little")
     fuzz = Fuzzer(node, training_topics(learning), random.Random(seed))
+    progress = []
+    node.create_subscription(String, pr.TOPIC_PROGRESS,
+                             lambda m: progress.append(json.loads(m.data)), EVENTS_QOS)
     stop = threading.Event()
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
@@ -265,6 +268,8 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
           f"into {len(topics_hit)} topics: {dict(by_kind)}")
     drops = [e.get("dropped") for e in fuzz.events if isinstance(e, dict) and "dropped" in e]
     print(f"simulator drop counters per batch: {drops}")
+    print(f"learner: ignored {progress[-1].get('ignored') if progress else '?'} messages, "
+          f"tries per batch {[p.get('tries') for p in progress]}")
     assert rc == 0, f"fuzz seed {seed}: " + err[-3000:]
     assert topics_hit == {name for name, _, _ in training_topics(learning)}
     reference = stl_pi2_ros.train(

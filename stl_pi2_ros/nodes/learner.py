@@ -452,7 +452,8 @@ class LearnerNode(Node):
                     "iterations": self.trainer.K, "batch": batch.index, "cost": entry["cost"],
                     "robustness": entry["robustness"], "lam": entry["lam"],
                     "satisfied": entry["robustness"] >= self.scenario.rho_min,
-                    "tries": tries, "batch_wall_s": wall_s, "wall_s": entry["wall_s"]}
+                    "tries": tries, "batch_wall_s": wall_s, "wall_s": entry["wall_s"],
+                    "ignored": self.machine.ignored, "restores": self.machine.restores}
         self._progress_pub.publish(String(data=json.dumps(progress)))
         self._cost_pub.publish(Float64(data=float(entry["cost"])))
         self._rho_pub.publish(Float64(data=float(entry["robustness"])))
