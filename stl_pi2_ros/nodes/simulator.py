@@ -378,7 +378,8 @@ class SimulatorNode(Node):
                             steps=self.T)
         self._traj_pub.publish(to_msg(*encode(header, self._traj)))
         self._event("batch_finished", B=B, T=self.T, wall_s=wall,
-                    step_ms=1e3 * wall / self.T, dropped=dict(self.dropped))
+                    step_ms=1e3 * wall / self.T, dropped=dict(self.dropped),
+                    spec_drops=self.spec_drops)
 
     # ----- publishing ------------------------------------------------------------------------
     def _sim_ns(self) -> int:
