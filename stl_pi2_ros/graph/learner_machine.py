@@ -349,8 +349,14 @@ class LearnerMachine:
         """Controller ``robot`` of shard ``shard`` was respawned and has lost its block
         (``robots``): give it back as of the robot's latest report."""
         copies = getattr(self.trainer.pi2, "copies", None)     # GatheredPI2's (robots)
-        if self.done or copies is None or not 0 <= robot < self.R or not copies.has(robot):
+        if self.done or copies is None or not 0 <= robot < self.R:
             self.ignored += 1
+            return
+        if not copies.has(robot):
+            self.ignored += 1
+            self.io.log("warning", f"{self.trainer.scenario.robots[robot]} has lost its "
+                                   f"exploration block and no report of it is known to give "
+                                   f"it back")
             return
         batch, updates, theta, theta_hat, cov, alpha = copies.restore_state(robot)
         tr = self.trainer                          # the rows that batch had (Trainer.ask)

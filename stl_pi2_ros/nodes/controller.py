@@ -249,7 +249,9 @@ class ControllerNode(Node):
             fresh = self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size,
                                          h.updates, w if w.size else None, h.restart)
         except SyncError as e:
-            if self.learner.batch is None and h.updates > 0:   # started mid-run: no block
+            # behind the run (started mid-run, or given an old latched restore): no block to
+            # go on from; ask for it (again)
+            if h.updates > self.learner.updates:
                 self._lost = (h, msg)
                 self._say_lost()
                 self._lost_timer.reset()
