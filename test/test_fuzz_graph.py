@@ -183,6 +183,19 @@ class Fuzzer:
         self.sent[(name, kind)] += 1
 
 
+def graph_subscriptions(node) -> set[str]:
+    """The topics the graph's nodes subscribe to, from the ROS graph itself."""
+    out = set()
+    for name, ns in [("simulator", "/"), ("learner", "/")] + [("controller", f"/{r}")
+                                                              for r in ROBOTS]:
+        try:
+            subs = node.get_subscriber_names_and_types_by_node(name, ns)
+        except Exception:  # noqa: BLE001 - a node not (yet) known to the graph
+            continue
+        out |= {topic for topic, _ in subs}
+    return out
+
+
 def _env(domain: int):
     env = dict(os.environ)
     env["ROS_DOMAIN_ID"] = str(domain)
@@ -240,8 +253,11 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
               "-p", "startup_timeout:=90.0", "-p", "batch_timeout:=120.0"),
         env=env, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
+    subscribed = None
     try:
         while learner.poll() is None and time.monotonic() - t0 < 400:
+            if subscribed is None and fuzz.heard[pr.TOPIC_TRAJECTORY]:
+                subscribed = graph_subscriptions(node)     # the graph is up: what it hears
             time.sleep(0.05)
         stop.set()
         rc = learner.wait(timeout=30)
@@ -272,6 +288,9 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
           f"tries per batch {[p.get('tries') for p in progress]}")
     assert rc == 0, f"fuzz seed {seed}: " + err[-3000:]
     assert topics_hit == {name for name, _, _ in training_topics(learning)}
+    # every topic a node of the graph subscribes to was fuzzed (/parameter_events: rclpy's)
+    assert subscribed, "the graph's subscriptions were not read"
+    assert subscribed - {"/parameter_events"} <= topics_hit, subscribed - topics_hit
     reference = stl_pi2_ros.train(
         stl_pi2_ros.load_scenario(scenario), seed=0, iterations=K, samples=N,
         **({"cov_structure": "per_robot"} if learning == "robots" else {}))
