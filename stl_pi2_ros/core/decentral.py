@@ -20,6 +20,11 @@ Two plain classes, tested without ROS:
 * ``GatheredPI2``: the learner's side, in place of ``PI2``: the penalty schedule, the weights
   (``weigh``), the count of updates, and the ``theta`` and covariance the robots report
   (for ``theta.npz``, the summary and the recordings).
+* ``BlockCopies``: the learner's copies of the robots' last reports, from which a controller
+  that died (and was respawned) gets its whole block back (``RobotLearner.restore``): the
+  reports give ``theta`` and the covariance, Nesterov's point and ``alpha`` follow from the
+  last two ``theta`` and the restart flags (``pi2.nesterov_step``), and the generator state
+  from the seed and the number of draws (each batch of samples draws ``(N, T, 2)`` normals).
 
 Symbols as in ``pi2``: ``theta`` ``(T, 2)`` per robot, ``w`` ``(N,)``, ``cov`` ``(T, 2, 2)``.
 """
@@ -28,7 +33,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .pi2 import PI2, Exploration, PI2Config
+from .pi2 import PI2, Exploration, PI2Config, nesterov_step
 from .streams import sampler_rng
 
 
@@ -78,13 +83,16 @@ class RobotLearner:
         self._samples = None
 
     def prepare(self, run: int, seed: int, batch: int, draws: int, size: int, updates: int,
-                w: np.ndarray | None = None, restart: bool = False) -> bool:
-        """Get the parameters of batch ``batch`` ready; True if they are new.
+                w: np.ndarray | None = None, restart: bool = False) -> bool | None:
+        """Get the parameters of batch ``batch`` ready; True if they are new, False for the
+        batch already prepared (a retry: the same rows), None for an older batch of the run
+        (stale: a late or replayed instruction, ignored; nothing changes).
 
         Parameters
         ----------
         run, seed : int
-            A new ``(run, seed)``, or batch 1 again, starts afresh from ``theta = 0``.
+            A new ``(run, seed)`` starts afresh from ``theta = 0`` (a learner that starts a
+            run draws a new run id).
         batch : int
             The batch index.
         draws : int
@@ -105,8 +113,10 @@ class RobotLearner:
             If ``updates`` is neither the block's count nor one more, or weights are missing or
             do not fit the samples they weigh.
         """
-        if self.key != (run, seed) or (batch == 1 and self.batch not in (None, 1)):
+        if self.key != (run, seed):
             self._start(run, seed)
+        if self.batch is not None and batch < self.batch:
+            return None                                 # stale: the block has moved on
         if batch == self.batch:
             return False                                # a retry: the same rows again
         if updates == self.updates + 1:
@@ -134,6 +144,134 @@ class RobotLearner:
     def report(self) -> tuple[int, np.ndarray, np.ndarray]:
         """``(updates, theta (T, 2), cov (T, 2, 2))`` of the block now."""
         return self.updates, self.block.theta.copy(), self.block.cov.copy()
+
+    def restore(self, run: int, seed: int, batch: int, updates: int, draws: int, size: int,
+                theta: np.ndarray, theta_hat: np.ndarray, cov: np.ndarray,
+                alpha: float) -> None:
+        """Become the block that prepared batch ``batch`` after ``updates`` updates, as it was.
+
+        ``theta``, ``theta_hat``, ``cov`` and ``alpha`` are the block's after ``updates``
+        updates (``BlockCopies.restore_state``); its generator is the seed's, advanced past
+        the ``updates`` earlier batches' draws (each ``(draws, T, 2)`` standard normals, the
+        calls ``Exploration.ask`` makes); then batch ``batch``'s samples are drawn again. A
+        later ``prepare`` goes on as if the block had never stopped.
+
+        Raises
+        ------
+        SyncError
+            If the arrays do not have the block's shapes.
+        """
+        T = self.T
+        if (np.shape(theta) != (T, 2) or np.shape(theta_hat) != (T, 2)
+                or np.shape(cov) != (T, 2, 2) or not 0 <= draws <= size or updates < 0):
+            raise SyncError(f"robot {self.robot}: a restore of shapes {np.shape(theta)}, "
+                            f"{np.shape(theta_hat)}, {np.shape(cov)} with {draws} of {size} "
+                            f"rows after {updates} updates")
+        self._start(run, seed)
+        b = self.block
+        if draws:
+            z = b.normals_buffer(draws)
+            for _ in range(updates):                  # the earlier batches' draws
+                b.rng.standard_normal(out=z)
+        b.theta = np.array(theta, dtype=float)
+        b.theta_hat = np.array(theta_hat, dtype=float)
+        b.cov = np.array(cov, dtype=float)
+        b.alpha = float(alpha)
+        self.updates = int(updates)
+        self._samples = b.ask(draws) if draws else None
+        mean = np.broadcast_to(b.theta, (size - draws, T, 2))
+        self.theta = mean.copy() if not draws else np.concatenate([self._samples, mean])
+        self.kff = np.cumsum(self.theta, axis=1)
+        self.batch = int(batch)
+
+
+class BlockCopies:
+    """The learner's copies of what the robots reported, enough to rebuild any robot's block.
+
+    ``add`` takes every robot's report of a batch (its ``theta`` and ``cov`` after ``updates``
+    updates); ``told`` the restart flag of each update, in order. ``restore_state(r)`` is robot
+    ``r``'s block after its latest reported update: the reported ``theta`` and ``cov``, and
+    Nesterov's ``theta_hat`` and ``alpha`` recomputed from the last two reported ``theta``
+    (``pi2.nesterov_step``, the formula the robot ran: the same bits).
+
+    Parameters
+    ----------
+    R : int
+        Robots.
+    T : int
+    config : PI2Config
+    """
+
+    def __init__(self, R: int, T: int, config: PI2Config):
+        self.config = config
+        self.T = int(T)
+        #: per robot: {updates: (theta, cov)} of its last two reports
+        self.reports: list[dict] = [{} for _ in range(R)]
+        #: the batch each robot's latest report was made for
+        self.batch = [0] * R
+        #: restart flag of update 1, 2, ...
+        self.restarts: list[bool] = []
+
+    def add(self, robot: int, batch: int, updates: int, theta: np.ndarray,
+            cov: np.ndarray) -> None:
+        got = self.reports[robot]
+        got[int(updates)] = (np.array(theta, dtype=float), np.array(cov, dtype=float))
+        for u in [u for u in got if u < updates - 1]:
+            del got[u]
+        self.batch[robot] = int(batch)
+
+    def told(self, restart: bool) -> None:
+        """The restart flag of the next update (in the order of the updates)."""
+        self.restarts.append(bool(restart))
+
+    def has(self, robot: int) -> bool:
+        return bool(self.reports[robot])
+
+    def state(self) -> tuple[dict, dict]:
+        """``(scalars, arrays)`` for a checkpoint (``GatheredPI2.state``)."""
+        arrays = {}
+        for r, got in enumerate(self.reports):
+            for u, (theta, cov) in got.items():
+                arrays[f"r{r}.u{u}.theta"], arrays[f"r{r}.u{u}.cov"] = theta.copy(), cov.copy()
+        return ({"batch": list(self.batch), "restarts": list(self.restarts),
+                 "updates": [sorted(got) for got in self.reports]}, arrays)
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned."""
+        self.batch = [int(b) for b in scalars["batch"]]
+        self.restarts = [bool(v) for v in scalars["restarts"]]
+        self.reports = [{int(u): (np.array(arrays[f"r{r}.u{u}.theta"]),
+                                  np.array(arrays[f"r{r}.u{u}.cov"])) for u in us}
+                        for r, us in enumerate(scalars["updates"])]
+
+    def restore_state(self, robot: int) -> tuple[int, int, np.ndarray, np.ndarray, np.ndarray,
+                                                 float]:
+        """``(batch, updates, theta (T, 2), theta_hat (T, 2), cov (T, 2, 2), alpha)`` of
+        robot ``robot``'s block after its latest reported update ``updates``, made for batch
+        ``batch``.
+
+        Raises
+        ------
+        KeyError
+            Without a report of that robot, or without the report before it (``updates > 0``).
+        """
+        got = self.reports[robot]
+        u = max(got)
+        theta, cov = got[u]
+        alpha = 1.0
+        for restart in self.restarts[:max(u - 1, 0)]:       # alpha before the last update
+            alpha = nesterov_step(theta, theta, alpha, restart=restart,
+                                  nesterov=self.config.nesterov)[1]
+        if u == 0:
+            return self.batch[robot], 0, theta, theta.copy(), cov, 1.0
+        theta_old = got[u - 1][0] if u - 1 in got else None
+        if theta_old is None:
+            if u - 1 != 0:
+                raise KeyError(f"robot {robot}: no report after {u - 1} updates")
+            theta_old = np.zeros_like(theta)                # theta^(0) = 0
+        theta_hat, alpha = nesterov_step(theta, theta_old, alpha, restart=self.restarts[u - 1],
+                                         nesterov=self.config.nesterov)
+        return self.batch[robot], u, theta, theta_hat, cov, alpha
 
 
 class GatheredPI2:
@@ -165,6 +303,8 @@ class GatheredPI2:
             self._cov[:, g[:, None], g[None, :]] = config.cov_init * np.eye(len(g))
         #: updates each robot has reported (0 before any report)
         self.reported = [0] * len(self.groups)
+        #: the robots' last reports and the restart flags: a lost block is rebuilt from them
+        self.copies = BlockCopies(len(self.groups), T, config)
 
     @property
     def done(self) -> bool:
@@ -183,14 +323,42 @@ class GatheredPI2:
         if restart:
             self.restarts += 1
         self.k += 1
+        self.copies.told(restart)
 
-    def gather(self, robot: int, updates: int, theta: np.ndarray, cov: np.ndarray) -> None:
+    def gather(self, robot: int, updates: int, theta: np.ndarray, cov: np.ndarray,
+               batch: int | None = None) -> None:
         """Take robot ``robot``'s report: its ``theta (T, 2)`` and ``cov (T, 2, 2)`` after
-        ``updates`` updates."""
+        ``updates`` updates, made for batch ``batch`` (default ``updates + 1``)."""
+        self.copies.add(robot, updates + 1 if batch is None else batch, updates, theta, cov)
         g = self.groups[robot]
         self._theta[:, g] = theta
         self._cov[:, g[:, None], g[None, :]] = cov
         self.reported[robot] = int(updates)
+
+    def state(self) -> tuple[dict, dict]:
+        """``(scalars, arrays)`` as ``PI2.state``: the counts, ``last_h``, the schedule and what
+        the robots last reported (``theta``, ``cov``, ``reported``)."""
+        c_scalars, c_arrays = self.copies.state()
+        return ({"k": self.k, "restarts": self.restarts, "reported": list(self.reported),
+                 "last_h": np.asarray(self.last_h, dtype=float).tolist(), "copies": c_scalars},
+                {"lam": self._lam.copy(), "theta": self._theta.copy(), "cov": self._cov.copy(),
+                 **{f"copies.{k}": v for k, v in c_arrays.items()}})
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned."""
+        if np.shape(arrays["theta"]) != self.shape or np.shape(arrays["cov"]) != self._cov.shape:
+            raise ValueError(f"GatheredPI2.restore: theta {np.shape(arrays['theta'])} and cov "
+                             f"{np.shape(arrays['cov'])}, expected {self.shape} and "
+                             f"{self._cov.shape}")
+        self.k, self.restarts = int(scalars["k"]), int(scalars["restarts"])
+        self.reported = [int(v) for v in scalars["reported"]]
+        h = np.asarray(scalars["last_h"], dtype=float)
+        self.last_h = float(h) if h.ndim == 0 else h
+        self._lam = np.array(arrays["lam"], dtype=float)
+        self._theta = np.array(arrays["theta"], dtype=float)
+        self._cov = np.array(arrays["cov"], dtype=float)
+        self.copies.restore(scalars["copies"], {k[7:]: v for k, v in arrays.items()
+                                                if k.startswith("copies.")})
 
     @property
     def theta_updates(self) -> int:

@@ -32,6 +32,11 @@ simulator or controller that refuses the scenario fails the run at once.
 
 Recording an entry needs the ``theta`` after the batch's update: with ``robots`` that is known
 only from the next batch's gathering, so the entry is recorded then (the last entry at once).
+
+A controller that died and was respawned (``respawn:=true``) rejoins at the next try of the
+batch. With ``robots`` it has lost its block: it says so (``on_lost_state``) and the machine
+gives it back from its copies of the robot's reports (``decentral.BlockCopies``,
+``io.send_restore``), so the run ends with the same bits as without the crash.
 """
 
 from __future__ import annotations
@@ -66,6 +71,9 @@ class LearnerIO(Protocol):
     def deployment(self, index: int, x: np.ndarray, u: np.ndarray) -> None: ...
     def close(self, status: str) -> None: ...
     def log(self, level: str, text: str) -> None: ...
+    def send_restore(self, shard: int, robot: int, batch: int, updates: int, draws: int,
+                     size: int, theta: np.ndarray, theta_hat: np.ndarray, cov: np.ndarray,
+                     alpha: float) -> None: ...
 
 
 @dataclass(eq=False)
@@ -164,6 +172,7 @@ class LearnerMachine:
         self._deferred: tuple | None = None
         self._resume_at = 0.0
         self._refusal = ""
+        self.restores = 0            # blocks given back to respawned controllers (robots)
 
     # ----- state ---------------------------------------------------------------------------
     @property
@@ -314,7 +323,7 @@ class LearnerMachine:
                 self.fail(f"the controllers of {self.trainer.scenario.robots[r]} in different "
                           f"shards disagree about its theta after {g.updates} updates")
                 return
-            self.trainer.pi2.gather(r, g.updates, theta0, cov0)
+            self.trainer.pi2.gather(r, g.updates, theta0, cov0, batch=g.batch)
         self._gather = None
         self._gathered_batch = g.batch
         if self._deferred is not None:
@@ -335,6 +344,28 @@ class LearnerMachine:
         elif kind == "refused":
             self.fail(f"the simulator{where} refused batch {self.book.batch}: "
                       f"{event.get('reason')}")
+
+    def on_lost_state(self, shard: int, robot: int) -> None:
+        """Controller ``robot`` of shard ``shard`` was respawned and has lost its block
+        (``robots``): give it back as of the robot's latest report."""
+        copies = getattr(self.trainer.pi2, "copies", None)     # GatheredPI2's (robots)
+        if self.done or copies is None or not 0 <= robot < self.R:
+            self.ignored += 1
+            return
+        if not copies.has(robot):
+            self.ignored += 1
+            self.io.log("warning", f"{self.trainer.scenario.robots[robot]} has lost its "
+                                   f"exploration block and no report of it is known to give "
+                                   f"it back")
+            return
+        batch, updates, theta, theta_hat, cov, alpha = copies.restore_state(robot)
+        tr = self.trainer                          # the rows that batch had (Trainer.ask)
+        draws, size = (tr.config.samples, tr.config.samples + 1) if batch <= tr.K else (0, 1)
+        self.restores += 1
+        self.io.log("warning", f"{self.trainer.scenario.robots[robot]} lost its exploration "
+                               f"block (respawned?): giving it back after {updates} update(s)")
+        self.io.send_restore(shard, robot, batch, updates, draws, size, theta, theta_hat, cov,
+                             alpha)
 
     def on_refusal(self, who: str, reason: str) -> None:
         """A controller refused (another scenario, or it lost its exploration state)."""
