@@ -183,6 +183,7 @@ def test_training_episodes_equal_reference_writer(consensus, tmp_path, monkeypat
     assert len(pairs) >= 2
     with_samples = 0
     for a, b in pairs:
+        a = a.with_name(a.name.removesuffix(".part"))    # renamed once whole (runlog)
         assert a.read_bytes() == b.read_bytes(), a.name
         (_, ea), (_, eb) = read_episode(a), read_episode(b)
         for name in ("x", "u", "rho_psi", "gamma", "rho_max"):
