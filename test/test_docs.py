@@ -157,3 +157,41 @@ def test_github_slugs():
     assert slug(heading_text("§11 `t_c` for the three-robot scenario")) == \
         "11-t_c-for-the-three-robot-scenario"
     assert slug(heading_text("Topics, services and QoS")) == "topics-services-and-qos"
+
+
+#: a path of this repository named in the text: ``stl_pi2_ros/...``, ``test/...``, ...
+REPO_PATH = re.compile(r"(?<![\w./-])((?:stl_pi2_ros|test|benchmarks|tools|config|launch)/"
+                       r"[\w./-]*[\w/])")
+
+
+def stale_paths(page: Path) -> list[str]:
+    """Repository paths named in a page (code spans included) that do not exist; a path with
+    a ``<placeholder>`` or a wildcard is skipped."""
+    bad = []
+    for i, line in enumerate(page.read_text(encoding="utf-8").splitlines(), 1):
+        for m in REPO_PATH.finditer(line):
+            path = m.group(1)
+            after = line[m.end():m.end() + 2]
+            if "<" in after or "*" in after:         # numba-<hash>, test_deploy_*.py
+                continue
+            if not (ROOT / path).exists():
+                bad.append(f"{page.relative_to(ROOT)}:{i}: {path}")
+    return bad
+
+
+@pytest.mark.parametrize("page", [p for p in pages() if p.name != "CHANGELOG.md"],
+                         ids=lambda p: str(p.relative_to(ROOT)))
+def test_named_repository_paths_exist(page):
+    """The pages describe today's layout: every file or folder they name exists (the
+    CHANGELOG may name what is gone)."""
+    bad = stale_paths(page)
+    assert not bad, "\n".join(bad)
+
+
+def test_the_path_checker_finds_a_stale_path(tmp_path, monkeypatch):
+    monkeypatch.setattr(__import__(__name__), "ROOT", tmp_path)
+    (tmp_path / "stl_pi2_ros" / "core").mkdir(parents=True)
+    (tmp_path / "stl_pi2_ros" / "core" / "pi2.py").write_text("")
+    page = tmp_path / "README.md"
+    page.write_text("`stl_pi2_ros/core/pi2.py` and `stl_pi2_ros/pi2.py`; test/test_<x>.py\n")
+    assert stale_paths(page) == ["README.md:1: stl_pi2_ros/pi2.py"]
