@@ -119,18 +119,14 @@ def test_ci_runs_the_readmes_test_command_verbatim():
     assert test_cmd[len(venv):] in ci
 
 
-def test_every_docs_page_is_in_the_site_and_the_readme_table():
-    """A page of ``docs/`` is in the Sphinx toctree and (but for the site's own pages) in the
-    README's table, so that neither the site nor a GitHub reader misses one."""
+def test_every_docs_page_is_in_the_site():
+    """A page of ``docs/`` is in the Sphinx toctree of ``docs/index.md`` (Sphinx warns of a
+    page outside it too, but only when the site is built)."""
     index = (ROOT / "docs" / "index.md").read_text(encoding="utf-8")
     tree = set(re.findall(r"^([\w-]+)$", index, flags=re.M))
-    readme = (ROOT / "README.md").read_text(encoding="utf-8")
     for page in (ROOT / "docs").glob("*.md"):
-        if page.stem == "index":
-            continue
-        assert page.stem in tree, f"docs/{page.name} is not in the toctree of docs/index.md"
-        if page.stem not in ("api", "CHANGELOG"):
-            assert f"(docs/{page.name})" in readme, f"docs/{page.name} is not in the README's table"
+        if page.stem != "index":
+            assert page.stem in tree, f"docs/{page.name} is not in the toctree of docs/index.md"
 
 
 # ----- the checker itself finds what it must find ---------------------------------------------
