@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stl_pi2_ros.deploy.monitor import MonitorCore, OnlineMonitor
+from stl_pi2_ros.deploy.monitor import InputBook, MonitorCore, OnlineMonitor
 
 MS = 1_000_000
 
@@ -114,28 +114,35 @@ def test_a_robot_never_seen_is_not_satisfied(consensus):
 def test_lockstep_monitor_samples_the_poses_of_each_step(nav_run):
     run_dir, result = nav_run
     s = result.scenario
-    x, _ = result.trajectory
+    x, u = result.trajectory
     mon = MonitorCore(s, {"robot1": "/robot1/pose"}, sync=True, run_dir=str(run_dir))
     step = 50 * MS
     assert mon.on_pose("robot1", *x[0], 0.0, 0, 0) == []            # before the start: kept
     mon.on_start(0)
     statuses = mon.on_tick(0)                                       # step 0 from it
+    assert mon.take_acks() == [0]                                   # nothing before step 0
     for k in range(1, s.T + 1):
         assert mon.on_tick((k + 3) * step) == []                    # the clock alone: no
         statuses += mon.on_pose("robot1", *x[k], 0.0, k * step, k * step)
+        assert mon.take_acks() == []                  # the input of step k - 1 is missing
+        assert mon.on_input("robot1", (k - 1) * step, u[k - 1])
+        assert mon.take_acks() == ([k * step] if k < s.T else [s.T * step])
     assert len(statuses) == s.T + 1
     assert mon.verdict["robustness"] == result.final["robustness"]
     assert mon.verdict["run_dir"] == str(run_dir) and mon.verdict["held_samples"] == 0
+    assert mon.verdict["cost"] == pytest.approx(result.final["cost"], rel=1e-12)
+    assert mon.verdict["exact"] is True and mon.verdict["held_inputs"] == 0
     assert mon.on_pose("robot1", *x[-1], 0.0, (s.T + 1) * step, 0) == []   # done
 
 
 def test_a_robot_whose_topic_runs_ahead_does_not_shift_the_others(consensus):
-    """The lockstep does not wait for the monitor: robot1's pose of step 1 can come before
-    robot3's pose of step 0. Step 0 must still be sampled from the poses of step 0."""
+    """Poses of several robots come on several topics, in any order: robot1's pose of step 1
+    can come before robot3's pose of step 0 (a monitor that the plant does not wait for, as in
+    real time). Step 0 must still be sampled from the poses of step 0."""
     step = 10 * MS
     mon = MonitorCore(consensus, {r: "" for r in consensus.robots}, sync=True)
     mon.on_start(0)
-    p = {k: np.arange(6.0) + 10 * k for k in range(3)}            # the poses of steps 0..2
+    p = {k: np.arange(6.0) + 0.005 * k for k in range(3)}         # the poses of steps 0..2
 
     def pose(r, k):
         return mon.on_pose(consensus.robots[r], *p[k][2 * r:2 * r + 2], 0.0, k * step, 0)
@@ -170,3 +177,45 @@ def test_monitor_of_unicycles_uses_the_look_ahead_point(navigation):
     np.testing.assert_allclose(mon.trace.x[0], [1.0, 2.1], atol=1e-15)
     with pytest.raises(ValueError):
         MonitorCore(navigation, {}, look_ahead=-0.1)
+
+
+def test_input_book_prefix_repeats_and_holds(navigation):
+    book = InputBook(navigation)
+    T = navigation.T
+    assert book.complete_before(0) and not book.complete_before(1)
+    assert book.record(0, 0, [1.0, 2.0]) and not book.record(0, 0, [9.0, 9.0])  # the first
+    assert not book.record(0, -1, [0, 0]) and not book.record(0, T, [0, 0])
+    assert book.record(0, 2, [3.0, 4.0])
+    assert book.complete_before(1) and not book.complete_before(3)
+    u, n = book.held()
+    assert n == T - 2
+    np.testing.assert_array_equal(u[:4], [[1, 2], [1, 2], [3, 4], [3, 4]])   # held forward
+    assert book.record(0, 1, [5.0, 6.0]) and book.complete_before(3)
+
+
+def test_real_time_verdict_is_not_exact_and_holds_missing_inputs(nav_run):
+    run_dir, result = nav_run
+    s = result.scenario
+    x, u = result.trajectory
+    step = 50 * MS
+    mon = MonitorCore(s, {"robot1": "/robot1/pose"})
+    mon.on_start(0)
+    for k in range(s.T + 1):
+        mon.on_pose("robot1", *x[k], 0.0, k * step, k * step + 1)
+        if k < s.T and k != 7:                                     # the input of step 7: lost
+            mon.on_input("robot1", k * step, u[k])
+    v = mon.verdict
+    assert v["held_samples"] == 0 and v["held_inputs"] == 1 and v["exact"] is False
+    u_held = u.copy()
+    u_held[7] = u[6]
+    assert v["cost"] == pytest.approx(float(s.cost(x, u_held)), rel=1e-12)
+    assert mon.take_acks() == []                                   # nobody waits in real time
+    # the motion instead of the commands
+    mon = MonitorCore(s, {"robot1": "/robot1/pose"}, sync=True, cost_from="motion")
+    mon.on_start(0)
+    for k in range(s.T + 1):
+        mon.on_pose("robot1", *x[k], 0.0, k * step, k * step)
+    assert mon.verdict["cost"] == pytest.approx(result.final["cost"], rel=1e-9)
+    assert mon.verdict["cost_from"] == "motion" and mon.verdict["exact"] is True
+    with pytest.raises(ValueError, match="cost_from"):
+        MonitorCore(s, {}, cost_from="poses")

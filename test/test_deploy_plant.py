@@ -7,7 +7,8 @@ import numpy as np
 import pytest
 
 from stl_pi2_ros.deploy.controller import CommandSettings
-from stl_pi2_ros.deploy.plant import CommandBarrier, HeldCommands, PlantCore, lockstep_rollout
+from stl_pi2_ros.deploy.barrier import MONITOR, CommandBarrier, StartGate
+from stl_pi2_ros.deploy.plant import HeldCommands, PlantCore, lockstep_rollout
 from stl_pi2_ros.deploy.run import load_run
 from stl_pi2_ros.errors import ConfigError
 
@@ -121,3 +122,85 @@ def test_held_commands_time_out_to_zero():
     h.update("a", 0, (1.0, 2.0, 0.5))
     assert h.current(100_000_000) == [(1.0, 2.0, 0.5), (0.0, 0.0, 0.0)]
     assert h.current(100_000_001) == [(0.0, 0.0, 0.0), (0.0, 0.0, 0.0)]
+
+
+# ----- the waits: the start gate and the monitor's acknowledgement ---------------------------
+def test_start_gate_opens_once_everyone_is_ready():
+    g = StartGate(["robot1", "robot2", MONITOR])
+    assert not g.open and g.missing == ["robot1", "robot2", MONITOR]
+    assert g.ready("robot2") and not g.ready("robot2")            # a repeat: nothing new
+    assert not g.ready("robot9") and g.unknown == 1
+    assert g.ready(MONITOR) and g.missing == ["robot1"] and not g.open
+    assert g.ready("robot1") and g.open
+    with pytest.raises(ValueError, match="repeat"):
+        StartGate(["a", "a"])
+
+
+def test_the_barrier_waits_for_the_monitors_acknowledgement():
+    b = CommandBarrier(["a"], acks=(MONITOR,))
+    b.expect(10)
+    assert b.offer("a", 10, (1, 0, 0)) == "accepted" and b.missing == [MONITOR]
+    assert b.offer(MONITOR, 5) == "stale" and b.offer(MONITOR, 20) == "early"
+    assert b.offer(MONITOR, 10) == "complete"
+    assert b.offer(MONITOR, 10) == "duplicate"
+    b.expect(20)                                                  # a new step: both again
+    assert b.missing == ["a", MONITOR]
+    assert b.offer(MONITOR, 20) == "accepted" and b.offer("a", 20, (0, 0, 0)) == "complete"
+
+
+def test_lockstep_verdict_is_exact_and_its_cost_is_the_commands(consensus_run):
+    run_dir, result = consensus_run
+    run = load_run(run_dir)
+    plant = PlantCore(run.scenario, robot_model="holonomic", add_drift=True)
+    monitor, x = lockstep(run, plant, CommandSettings(cmd_frame="body"), add_drift=False)
+    v = monitor.verdict
+    assert v["exact"] is True and v["held_samples"] == 0 and v["held_inputs"] == 0
+    assert v["cost_from"] == "commands"
+    np.testing.assert_array_equal(monitor.inputs.u, result.trajectory[1])   # the bits sent
+
+
+# ----- latency -------------------------------------------------------------------------------
+def reference_latency_rollout(run, d):
+    """``stl-pi2 evaluate --latency``'s definition as a plain loop of ``Model.commands`` and
+    ``Model.integrate``: ``u_k = sat(u_hat(x_{max(k-d, 0)}, t_k) + k_k)``."""
+    s, law = run.scenario, run.law
+    x = np.empty((s.T + 1, s.n))
+    u = np.empty((s.T, s.m))
+    x[0] = s.x0
+    for k in range(s.T):
+        seen = x[max(k - d, 0)]
+        u[k] = s.model.commands(seen[None], k, run.kff[k][None], law.code, law.gain)[0]
+        x[k + 1] = s.model.integrate(x[k][None], u[k][None], None)[0]
+    return x, u
+
+
+@pytest.mark.parametrize("d", [1, 2, 5])
+def test_plant_latency_is_evaluates_definition(consensus_run, d):
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    plant = PlantCore(s, robot_model="holonomic", add_drift=True, latency_steps=d)
+    monitor, x = lockstep(run, plant, CommandSettings(cmd_frame="world"), add_drift=False)
+    x_ref, u_ref = reference_latency_rollout(run, d)
+    np.testing.assert_array_equal(x, x_ref)
+    np.testing.assert_array_equal(monitor.inputs.u, u_ref)
+    v = monitor.verdict
+    assert v["robustness"] == float(s.task.robustness(x_ref))
+    assert v["cost"] == pytest.approx(float(s.cost(x_ref, u_ref)), rel=1e-12)
+    assert v["exact"] is True
+    # latency changes the rollout (a test that cannot fail would not)
+    assert np.abs(x_ref - reference_latency_rollout(run, 0)[0]).max() > 1e-6
+
+
+def test_latency_zero_is_the_training_rollout_and_seen_poses_lag(consensus_run):
+    run_dir, result = consensus_run
+    run = load_run(run_dir)
+    np.testing.assert_array_equal(reference_latency_rollout(run, 0)[0], result.trajectory[0])
+    p = PlantCore(run.scenario, latency_steps=2)
+    poses = []
+    for _ in range(4):
+        poses.append(p.pose(0))
+        assert p.seen_pose(0) == poses[max(len(poses) - 3, 0)]
+        p.step([(0.5, 0.0, 0.0)] * 3)
+    for bad in (-1, 1.5, True):
+        with pytest.raises(ConfigError, match="latency"):
+            PlantCore(run.scenario, latency_steps=bad)

@@ -221,6 +221,29 @@ def test_unicycle_controller_sends_the_transformation_of_the_point_command(nav_r
     scale = min(1.0, 1.0 / abs(ref[0]), 4.0 / abs(ref[1]))
     np.testing.assert_allclose([cmd.linear_x, cmd.angular_z], scale * ref, rtol=1e-12)
     assert cmd.linear_y == 0.0 and cmd.mode == "drive"
+    # the input it realises: the point moves with scale * u (u itself when unsaturated)
+    np.testing.assert_allclose(cmd.input, scale * u, rtol=0, atol=1e-12)
+
+
+def test_the_input_of_a_command_excludes_the_drift(consensus_run):
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    for cmd_mode, extra in (("holonomic", {}), ("unicycle", {"look_ahead": 0.1,
+                                                             "max_linear": 50.0,
+                                                             "max_angular": 500.0})):
+        core = _core(run, "robot2", cmd_mode=cmd_mode, add_drift=True, **extra)
+        core.on_start(0)
+        for i, r in enumerate(s.robots):
+            core.on_pose(r, *s.x0[2 * i:2 * i + 2], 0.0, 0, 0)
+        cmd = core.on_tick(0)
+        pol = DeployPolicy(run, 1, add_drift=True)
+        off = core.settings.task_offset
+        x = pol.state({i: look_ahead_point(*s.x0[2 * i:2 * i + 2], 0.0, off)
+                       for i in range(s.R)})
+        u = pol.command(x, 0)
+        assert np.abs(pol.drift(x)).max() > 1e-3                   # there is a drift
+        np.testing.assert_allclose(cmd.u, pol.drift(x) + u, atol=1e-15)
+        np.testing.assert_allclose(cmd.input, u, atol=1e-12)       # limits far: unscaled
 
 
 def test_holonomic_controller_sends_body_or_world_frame(nav_run):

@@ -12,16 +12,20 @@ module            concept
 ``timing``        the shared start, the policy step, stale poses
 ``controller``    ``ControllerCore``: poses and clock in, one robot's command out
 ``monitor``       ``OnlineMonitor``/``MonitorCore``: the STL robustness online, the verdict
-``plant``         ``PlantCore``: one rollout driven by velocity commands; lockstep barrier
+``plant``         ``PlantCore``: one rollout driven by velocity commands, with a latency
+``barrier``       ``StartGate``, ``CommandBarrier``: the plant waits for everyone, then per step
+``pose_filter``   ``PoseFilter``: the poses a controller or the monitor must not use
 ================  ===========================================================================
 """
 
 from .controller import CommandSettings, ControllerCore
 from .monitor import MonitorCore, OnlineMonitor
-from .plant import CommandBarrier, HeldCommands, PlantCore
+from .barrier import CommandBarrier, StartGate
+from .plant import HeldCommands, PlantCore
+from .pose_filter import PoseFilter
 from .policy import DeployPolicy, needed_robots
 from .run import DeployedRun, load_run
 
 __all__ = ["CommandSettings", "ControllerCore", "MonitorCore", "OnlineMonitor",
-           "CommandBarrier", "HeldCommands", "PlantCore", "DeployPolicy", "needed_robots",
+           "CommandBarrier", "StartGate", "HeldCommands", "PlantCore", "PoseFilter", "DeployPolicy", "needed_robots",
            "DeployedRun", "load_run"]

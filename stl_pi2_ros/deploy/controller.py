@@ -14,6 +14,16 @@ decides whether a command is due and which:
    its look-ahead point), the policy's velocity (``DeployPolicy.velocity``), then the robot's
    command: holonomic ``(v_x, v_y)`` in the robot's frame (``cmd_frame = 'body'``, REP 103) or
    the world frame; unicycle ``(v, omega)`` of the look-ahead transformation.
+
+Every pose passes the ``PoseFilter`` first (``pose_filter``): a rejected pose is counted and
+never reaches the ``PoseBook``, so it moves nothing and does not reset the stale-pose timer.
+
+Each command carries the **input** it realises, ``Command.input``: the single-integrator input
+``u_{i,t}`` of the robot's task point, drift excluded, in the world frame, the quantity the
+scenario's cost is a function of. Holonomic: the policy's ``u_{i,t}``. Unicycle: the velocity
+``J(theta)(v, omega)`` the sent ``(v, omega)`` give the look-ahead point, minus ``f_i(x)`` when
+the controller adds it; ``u_{i,t}`` itself unless the speed limits scale the command. The node
+publishes it for the monitor, whose cost is then the cost of the commands actually sent.
 """
 
 from __future__ import annotations
@@ -24,9 +34,10 @@ import numpy as np
 
 from ..errors import ConfigError
 from .policy import DeployPolicy
+from .pose_filter import PoseFilter, Rejection
 from .run import DeployedRun
 from .timing import PoseBook, StaleWatch, StepClock, step_of_poses
-from .unicycle import look_ahead_point, unicycle_command, world_to_body
+from .unicycle import look_ahead_point, point_velocity, unicycle_command, world_to_body
 
 CMD_MODES = ("holonomic", "unicycle")
 CMD_FRAMES = ("body", "world")
@@ -38,7 +49,8 @@ class Command:
 
     ``linear_x, linear_y, angular_z`` are the ``Twist`` fields; ``u`` is the policy's
     single-integrator velocity of the task point (world frame, drift included when the
-    controller adds it); ``mode`` is ``drive``, ``stale`` or ``horizon``.
+    controller adds it); ``input`` the input it realises (module docstring); ``mode`` is
+    ``drive``, ``stale`` or ``horizon``.
     """
 
     step: int
@@ -48,6 +60,7 @@ class Command:
     linear_y: float = 0.0
     angular_z: float = 0.0
     u: np.ndarray = field(default_factory=lambda: np.zeros(2))
+    input: np.ndarray = field(default_factory=lambda: np.zeros(2))
     newly_stale: list = field(default_factory=list)
     fresh_again: list = field(default_factory=list)
 
@@ -107,10 +120,13 @@ class ControllerCore:
         Where each robot's pose comes from (for the warnings).
     sync : bool
         Lockstep: a step is due when the needed poses of that step are in.
+    pose_filter : PoseFilter or None
+        The checks every pose passes; None: the defaults, with ``settings.max_linear``.
     """
 
     def __init__(self, run: DeployedRun, robot: str, settings: CommandSettings, *,
-                 add_drift: bool, pose_timeout: float, topics: dict[str, str], sync: bool):
+                 add_drift: bool, pose_timeout: float, topics: dict[str, str], sync: bool,
+                 pose_filter: PoseFilter | None = None):
         s = run.scenario
         self.scenario = s
         self.robot = robot
@@ -121,6 +137,10 @@ class ControllerCore:
         self.needed = tuple(s.robots[i] for i in self.policy.needed)
         self.clock = StepClock(s.dt, s.T)
         self.poses = PoseBook(s.robots, topics, pose_timeout)
+        self.filter = pose_filter if pose_filter is not None else PoseFilter(
+            s.robots, max_linear=settings.max_linear, topics=topics)
+        #: the rejections since the node last took them (``take_rejections``)
+        self._rejections: list[Rejection] = []
         self.watch = StaleWatch()
         #: commands decided, by mode
         self.counts = {"drive": 0, "stale": 0, "horizon": 0}
@@ -131,9 +151,16 @@ class ControllerCore:
         return self.clock.start(t0_ns)
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
-                now_ns: int) -> Command | None:
-        """A pose of ``robot``; in lockstep it may complete a step (then its command)."""
+                now_ns: int, frame_id: str = "world") -> Command | None:
+        """A pose of ``robot``; in lockstep it may complete a step (then its command).
+
+        A pose the filter rejects is dropped here (see ``take_rejections``).
+        """
         if robot not in self.scenario.robots:
+            return None
+        rejected = self.filter.check(robot, x, y, yaw, stamp_ns, frame_id, now_ns)
+        if rejected is not None:
+            self._rejections.append(rejected)
             return None
         self.poses.update(robot, x, y, yaw, stamp_ns, now_ns)
         if not self.sync or robot not in self.needed:
@@ -145,6 +172,11 @@ class ControllerCore:
         if self.sync:
             return self._due(self._pose_step(), now_ns)
         return self._due(self.clock.step_at(now_ns), now_ns)
+
+    def take_rejections(self) -> list[Rejection]:
+        """The poses rejected since the last call (the node warns for the ``first`` ones)."""
+        out, self._rejections = self._rejections, []
+        return out
 
     # ----- decisions -------------------------------------------------------------------------
     def _pose_step(self) -> int | None:
@@ -178,13 +210,16 @@ class ControllerCore:
             return cmd
         idx = {name: i for i, name in enumerate(self.scenario.robots)}
         x = self.policy.state({idx[r]: self.task_point(r) for r in self.needed})
-        u = self.policy.velocity(x, k)
+        u, u_i = self.policy.velocity_and_command(x, k)
         cmd.u = u
+        cmd.input = u_i
         own = self.poses.poses[self.robot]
         st = self.settings
         if st.cmd_mode == "unicycle":
             cmd.linear_x, cmd.angular_z = unicycle_command(u, own.yaw, st.look_ahead,
                                                            st.max_linear, st.max_angular)
+            cmd.input = point_velocity(cmd.linear_x, cmd.angular_z, own.yaw,
+                                       st.look_ahead) - (u - u_i)
         elif st.cmd_frame == "body":
             cmd.linear_x, cmd.linear_y = world_to_body(float(u[0]), float(u[1]), own.yaw)
         else:

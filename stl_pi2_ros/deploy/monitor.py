@@ -22,9 +22,27 @@ row         meaning
 A step whose sample was missed (a late timer) takes the next sample (``held`` counts them);
 a robot whose pose never came is NaN, and NaN robustness is not satisfied.
 
-The cost needs the inputs ``u_t``, which the monitor does not see; it infers them from the
-motion, ``u_t = (x_{t+1} - x_t)/dt - f(x_t)``: the input of an Euler-integrated plant, up to
-rounding; under process noise the realised disturbance is part of it.
+The cost needs the inputs ``u_t``. The deploy controllers send each step's input (the
+``Command.input`` of ``controller``) beside their command, and ``MonitorCore`` computes the cost
+from those: the cost of the commands sent (``cost_from = 'commands'``, the default). For
+robots driven by controllers that do not send them, ``cost_from = 'motion'`` infers them from
+the motion, ``u_t = (x_{t+1} - x_t)/dt - f(x_t)`` (``OnlineMonitor.inputs``): the input of an
+Euler-integrated plant up to rounding, the realised disturbance included under noise.
+
+How far the verdict can be trusted is part of it:
+
+==================  =========================================================================
+field               meaning
+==================  =========================================================================
+``held_samples``    samples for which some robot had no pose of that very step (an older pose
+                    stands in)
+``held_inputs``     (robot, step) inputs that never came; the robot's previous input stands in
+                    (zero before its first), as a plant holds the last command
+``rejected_poses``  poses the ``PoseFilter`` rejected, per reason
+``exact``           lockstep (``sync``) and nothing held: the trace and the inputs are the
+                    plant's, so ``robustness`` and ``cost`` are ``stl-pi2 evaluate``'s for them;
+                    always false in real time
+==================  =========================================================================
 """
 
 from __future__ import annotations
@@ -34,8 +52,12 @@ import math
 import numpy as np
 
 from ..scenario.loader import Scenario
+from .pose_filter import PoseFilter, Rejection
 from .timing import StepClock
 from .unicycle import look_ahead_point
+
+#: Where the verdict's cost takes its inputs from (see the module docstring).
+COST_FROM = ("commands", "motion")
 
 
 class OnlineMonitor:
@@ -129,11 +151,12 @@ class OnlineMonitor:
         F = self.scenario.model.F
         return (x[1:] - x[:-1]) / self.scenario.dt - x[:-1] @ F.T
 
-    def verdict(self, run_dir: str = "") -> dict:
+    def verdict(self, run_dir: str = "", u: np.ndarray | None = None) -> dict:
         """The final result: ``cost``, ``robustness``, ``subtask_robustness``, ``satisfied``, ...
 
         ``robustness`` is ``Task.robustness`` of the trace; NaN (a robot never seen) is written
-        as None, and is not satisfied.
+        as None, and is not satisfied. ``u`` (T, m): the inputs of the cost; None infers them
+        from the motion (``inputs``).
         """
         if not self.done:
             raise RuntimeError(f"the trace has {self.filled} of {self.T + 1} samples")
@@ -141,7 +164,7 @@ class OnlineMonitor:
         rho_psi = s.task.psi_robustness(self.x)
         sub = s.task.subtask_robustness(rho_psi=rho_psi)
         rho = float(np.min(sub)) if not np.any(np.isnan(sub)) else math.nan
-        cost = float(s.cost(self.x, self.inputs(), rho_psi=rho_psi))
+        cost = float(s.cost(self.x, self.inputs() if u is None else u, rho_psi=rho_psi))
 
         def num(v):
             return None if math.isnan(v) else v
@@ -151,6 +174,43 @@ class OnlineMonitor:
                 "subtask_robustness": [num(float(v)) for v in sub],
                 "rho_min": s.rho_min, "satisfied": bool(rho >= s.rho_min),
                 "steps": self.T, "held_samples": self.held}
+
+
+class InputBook:
+    """The inputs ``u_t`` the controllers sent, per robot and step, ``(T, m)``.
+
+    ``record(i, k, u)`` stores robot ``i``'s input of step ``k`` (the first one; repeats and
+    steps outside ``0..T-1`` are ignored). ``complete_before(k)``: every robot's inputs of
+    steps ``0..k-1`` are in. ``held()`` fills the missing ones with the robot's previous input
+    (zero before its first) and says how many it filled.
+    """
+
+    def __init__(self, scenario: Scenario):
+        self.T, self.R = scenario.T, scenario.R
+        self.u = np.zeros((self.T, scenario.m))
+        self.have = np.zeros((self.T, self.R), dtype=bool)
+        #: per robot, the first step whose input has not come (inputs 0..k-1 all in)
+        self._prefix = np.zeros(self.R, dtype=int)
+
+    def record(self, i: int, k: int, u) -> bool:
+        if not (0 <= k < self.T) or self.have[k, i]:
+            return False
+        self.u[k, 2 * i:2 * i + 2] = u
+        self.have[k, i] = True
+        while self._prefix[i] < self.T and self.have[self._prefix[i], i]:
+            self._prefix[i] += 1
+        return True
+
+    def complete_before(self, k: int) -> bool:
+        return bool(np.all(self._prefix >= min(k, self.T)))
+
+    def held(self) -> tuple[np.ndarray, int]:
+        """``(u (T, m), count)``: the inputs with the missing ones held (see the class)."""
+        u = self.u.copy()
+        for i in range(self.R):
+            for k in np.flatnonzero(~self.have[:, i]):
+                u[k, 2 * i:2 * i + 2] = u[k - 1, 2 * i:2 * i + 2] if k > 0 else 0.0
+        return u, int(np.count_nonzero(~self.have))
 
 
 class MonitorCore:
@@ -167,9 +227,18 @@ class MonitorCore:
     count, since the plant's clock runs ahead of the poses the monitor has read.
 
     ``on_pose`` and ``on_tick`` return the ``(4, M)`` status of every step sampled by the
-    event (a list, often empty); ``verdict`` is set once the trace is complete. ``held``
-    counts the samples for which some robot had no pose of that very step (a slower pose
-    stream, or a silent robot): they repeat an older pose.
+    event (a list, often empty); ``on_input`` takes a controller's input of a step;
+    ``verdict`` is set once the trace is complete (in lockstep with ``cost_from =
+    'commands'``: and every input is in). ``held`` counts the samples for which some robot had
+    no pose of that very step (a slower pose stream, or a silent robot): they repeat an older
+    pose.
+
+    Every pose passes ``pose_filter`` first; a rejected one is counted and dropped.
+
+    In lockstep the plant waits for the monitor (``barrier.CommandBarrier``): step ``k`` is
+    **acknowledged** once its sample is taken and every input of the steps before it is in;
+    ``take_acks`` hands out the stamps of the steps newly acknowledged, ``last_ack`` the
+    latest.
 
     Parameters
     ----------
@@ -180,12 +249,23 @@ class MonitorCore:
     sync : bool
     run_dir : str
         Written into the verdict.
+    cost_from : {'commands', 'motion'}
+        The inputs of the cost (module docstring).
+    pose_filter : PoseFilter or None
+        None: the defaults.
     """
 
     def __init__(self, scenario: Scenario, topics: dict[str, str], *, look_ahead: float = 0.0,
-                 sync: bool = False, run_dir: str = ""):
+                 sync: bool = False, run_dir: str = "", cost_from: str = "commands",
+                 pose_filter: PoseFilter | None = None):
         if not (look_ahead >= 0 and math.isfinite(look_ahead)):
             raise ValueError(f"look_ahead = {look_ahead!r}: expected a finite number >= 0")
+        if cost_from not in COST_FROM:
+            raise ValueError(f"cost_from = {cost_from!r}: expected one of {list(COST_FROM)}")
+        self.cost_from = cost_from
+        self.filter = pose_filter if pose_filter is not None else PoseFilter(
+            scenario.robots, topics=topics)
+        self._rejections: list[Rejection] = []
         self.scenario = scenario
         self.topics = dict(topics)
         self.look_ahead = float(look_ahead)
@@ -198,8 +278,12 @@ class MonitorCore:
 
     def _reset(self) -> None:
         self.trace = OnlineMonitor(self.scenario)
+        self.inputs = InputBook(self.scenario)
         self.verdict: dict | None = None
         self.held = 0
+        #: the latest step acknowledged (-1: none) and the stamps not yet handed out
+        self.acked = -1
+        self._acks: list[int] = []
 
     def on_start(self, t0_ns: int) -> bool:
         """A start message; a new start begins a new trace."""
@@ -209,8 +293,12 @@ class MonitorCore:
         return True
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
-                now_ns: int) -> list:
+                now_ns: int, frame_id: str = "world") -> list:
         if robot not in self.history:
+            return []
+        rejected = self.filter.check(robot, x, y, yaw, stamp_ns, frame_id, now_ns)
+        if rejected is not None:
+            self._rejections.append(rejected)
             return []
         t = int(stamp_ns) if stamp_ns else int(now_ns)
         hist = self.history[robot]
@@ -227,6 +315,35 @@ class MonitorCore:
 
     def on_tick(self, now_ns: int) -> list:
         return self._sample(now_ns)
+
+    def on_input(self, robot: str, stamp_ns: int, u) -> bool:
+        """A controller's input ``u (2,)`` of the step its stamp names; False if not used
+        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``)."""
+        if robot not in self.history or not self.clock.started:
+            return False
+        u = np.asarray(u, dtype=float)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            return False
+        k = self._step(int(stamp_ns))
+        if not self.inputs.record(self.scenario.robot_index(robot), k, u):
+            return False
+        self._conclude()
+        return True
+
+    def take_rejections(self) -> list[Rejection]:
+        """The poses rejected since the last call (the node warns for the ``first`` ones)."""
+        out, self._rejections = self._rejections, []
+        return out
+
+    def take_acks(self) -> list[int]:
+        """The stamps of the steps acknowledged since the last call (lockstep)."""
+        out, self._acks = self._acks, []
+        return out
+
+    @property
+    def last_ack(self) -> int | None:
+        """The stamp of the latest step acknowledged, or None."""
+        return None if self.acked < 0 else self.clock.stamp_ns(self.acked)
 
     def state_at(self, k: int) -> tuple[np.ndarray, bool]:
         """The sample of step ``k``, ``(n,)``, and whether every robot had a pose of step ``k``.
@@ -267,7 +384,27 @@ class MonitorCore:
                 if keep:
                     del hist[:keep[-1]]
             out.append(self.trace.status())
-        if self.trace.done and self.verdict is None:
-            self.verdict = self.trace.verdict(self.run_dir)
-            self.verdict["held_samples"] = self.held
+        self._conclude()
         return out
+
+    def _conclude(self) -> None:
+        """Acknowledge the steps now complete; the verdict once everything it needs is in."""
+        if not self.clock.started:
+            return
+        while self.acked + 1 < self.trace.filled and self.inputs.complete_before(self.acked + 1):
+            self.acked += 1
+            if self.sync:                           # nobody waits for them in real time
+                self._acks.append(self.clock.stamp_ns(self.acked))
+        if not self.trace.done or self.verdict is not None:
+            return
+        by_commands = self.cost_from == "commands"
+        if by_commands and self.sync and not self.inputs.complete_before(self.scenario.T):
+            return                                  # lockstep: the last inputs are on their way
+        u, held_inputs = self.inputs.held() if by_commands else (None, 0)
+        v = self.trace.verdict(self.run_dir, u=u)
+        v["held_samples"] = self.held
+        v["held_inputs"] = held_inputs
+        v["cost_from"] = self.cost_from
+        v["rejected_poses"] = self.filter.totals()
+        v["exact"] = bool(self.sync and self.held == 0 and held_inputs == 0)
+        self.verdict = v

@@ -17,9 +17,22 @@ commands of that step (``Twist`` fields ``linear.x, linear.y, angular.z`` per ro
 Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.md §5), drawn from the
 generator given, one ``(n,)`` draw per step.
 
-``CommandBarrier`` is the lockstep: the plant waits for every robot's command stamped with the
-time of the step it is at. ``HeldCommands`` is the real-time alternative: the newest command of
-each robot, zero when it is older than a timeout (what a robot's own watchdog does).
+**Latency** of ``d`` steps (``latency_steps``): the command of step ``k`` is computed from the
+state of step ``k - d``; the steps before ``d`` use the start state (the definition of
+``stl-pi2 evaluate --latency``, issue #16):
+
+.. math:: u_k = \\mathrm{sat}\\big(\\hat u(x_{\\max(k-d, 0)}, t_k) + k_k\\big) .
+
+The plant realises it on the way from the robots to the controllers: ``seen_pose(i)`` is the
+pose of step ``max(t - d, 0)``, what a controller that reads its poses ``d`` steps late has in
+hand at step ``t``; the controllers compute the command of the step they are in (feedforward
+``k_t``, funnel at ``t``) from it, and the plant applies it at once. The true poses
+(``pose(i)``) are what the monitor judges. (Delaying the commands after the controller instead
+would give ``u_k = u(x_{k-d}, t_{k-d})``, another policy: the feedforward shifted by ``d``.)
+
+The lockstep's waits (``barrier.CommandBarrier``, ``barrier.StartGate``) are in ``barrier``.
+``HeldCommands`` is the real-time alternative: the newest command of each robot, zero when it
+is older than a timeout (what a robot's own watchdog does).
 
 ``lockstep_rollout`` is the whole deployment without ROS: the plant, one ``ControllerCore`` per
 robot and a ``MonitorCore``, exchanging what the nodes exchange as messages, in the order the
@@ -32,6 +45,7 @@ import numpy as np
 
 from ..errors import ConfigError
 from ..scenario.loader import Scenario
+from .barrier import MONITOR, CommandBarrier, StartGate  # noqa: F401  (re-exported)
 from .timing import seconds_to_ns
 from .unicycle import axle_of_point, body_to_world, unicycle_step
 
@@ -57,11 +71,14 @@ class PlantCore:
         Unicycle: how far ahead of the axle the task point is (m).
     cmd_frame : {'body', 'world'}
         Frame of holonomic commands.
+    latency_steps : int
+        ``d >= 0``: ``seen_pose`` lags ``pose`` by ``d`` steps (see the module docstring).
     """
 
     def __init__(self, scenario: Scenario, *, robot_model: str = "holonomic",
                  add_drift: bool = True, noise_std=0.0, rng=None, initial_yaw=None,
-                 look_ahead: float = 0.0, cmd_frame: str = "body"):
+                 look_ahead: float = 0.0, cmd_frame: str = "body",
+                 latency_steps: int = 0):
         if robot_model not in ROBOT_MODELS:
             raise ConfigError(f"robot_model = {robot_model!r}: expected one of "
                               f"{list(ROBOT_MODELS)}")
@@ -71,6 +88,11 @@ class PlantCore:
                               "add it (their add_drift: true) and set the plant's to false")
         if cmd_frame not in ("body", "world"):
             raise ConfigError(f"cmd_frame = {cmd_frame!r}: expected 'body' or 'world'")
+        if isinstance(latency_steps, bool) or not isinstance(latency_steps, (int, np.integer)) \
+                or latency_steps < 0:
+            raise ConfigError(f"latency = {latency_steps!r} steps: expected a whole number "
+                              f"of steps >= 0")
+        self.latency_steps = int(latency_steps)
         self.scenario = scenario
         self.model = scenario.model
         self.robot_model = robot_model
@@ -97,6 +119,8 @@ class PlantCore:
                                                         yaw[i], look_ahead)
         #: steps taken; the rollout ends at T
         self.t = 0
+        #: the poses of the last ``d + 1`` steps, ``[(x (n,), yaw (R,))]``, newest last
+        self._past = [(self.x.copy(), self.yaw.copy())]
         # load (or compile) the kernel now, not within the first step of a real-time rollout
         self.model.integrate(self.x[None], np.zeros((1, scenario.n)), None)
 
@@ -107,6 +131,12 @@ class PlantCore:
     def pose(self, i: int) -> tuple[float, float, float]:
         """``(x, y, yaw)`` of robot ``i`` (0-based)."""
         return float(self.x[2 * i]), float(self.x[2 * i + 1]), float(self.yaw[i])
+
+    def seen_pose(self, i: int) -> tuple[float, float, float]:
+        """The pose of robot ``i`` at step ``max(t - d, 0)``: what a controller ``d`` steps
+        late has (``pose(i)`` without latency)."""
+        x, yaw = self._past[0]
+        return float(x[2 * i]), float(x[2 * i + 1]), float(yaw[i])
 
     def noise(self) -> np.ndarray | None:
         if not np.any(self.noise_std > 0):
@@ -142,48 +172,9 @@ class PlantCore:
             else:
                 self.x = self.x + dt * (u if w is None else u + w)
         self.t += 1
-
-
-class CommandBarrier:
-    """The lockstep: one command per robot, stamped with the time of the awaited step.
-
-    ``offer(robot, stamp_ns, command)`` returns ``'accepted'``, ``'complete'`` (the last
-    missing one), or why it was dropped: ``'stale'`` (an earlier step), ``'early'`` (a later
-    step), ``'duplicate'``, ``'unknown'`` (not a robot of the scenario).
-    """
-
-    def __init__(self, robots):
-        self.robots = tuple(robots)
-        self.stamp_ns: int | None = None
-        self.commands: dict[str, tuple] = {}
-        self.counts = {k: 0 for k in ("stale", "early", "duplicate", "unknown")}
-
-    def expect(self, stamp_ns: int) -> None:
-        self.stamp_ns = int(stamp_ns)
-        self.commands = {}
-
-    @property
-    def missing(self) -> list[str]:
-        return [r for r in self.robots if r not in self.commands]
-
-    def offer(self, robot: str, stamp_ns: int, command) -> str:
-        if robot not in self.robots:
-            verdict = "unknown"
-        elif self.stamp_ns is None or stamp_ns < self.stamp_ns:
-            verdict = "stale"
-        elif stamp_ns > self.stamp_ns:
-            verdict = "early"
-        elif robot in self.commands:
-            verdict = "duplicate"
-        else:
-            self.commands[robot] = tuple(command)
-            return "complete" if not self.missing else "accepted"
-        self.counts[verdict] += 1
-        return verdict
-
-    def ordered(self) -> list[tuple]:
-        """The commands in robot order (once complete)."""
-        return [self.commands[r] for r in self.robots]
+        self._past.append((self.x.copy(), self.yaw.copy()))
+        if len(self._past) > self.latency_steps + 1:
+            del self._past[0]
 
 
 class HeldCommands:
@@ -216,6 +207,11 @@ def lockstep_rollout(run, plant: PlantCore, settings, *, add_drift: bool,
                      look_ahead: float = 0.0):
     """Deploy ``run`` on ``plant`` in lockstep, without ROS; returns the ``MonitorCore``.
 
+    The messages of the nodes, in the order the lockstep plant node allows them: per step the
+    true poses to the monitor and the (``latency``-late) seen poses to the controllers; each
+    controller's command to the barrier and its input to the monitor; the monitor's
+    acknowledgement to the barrier; then the plant steps.
+
     Parameters
     ----------
     run : DeployedRun
@@ -231,7 +227,7 @@ def lockstep_rollout(run, plant: PlantCore, settings, *, add_drift: bool,
     Returns
     -------
     monitor.MonitorCore
-        With the sampled trace (``trace.x``) and its ``verdict``.
+        With the sampled trace (``trace.x``), the inputs and its ``verdict``.
     """
     from .controller import ControllerCore
     from .monitor import MonitorCore
@@ -241,7 +237,7 @@ def lockstep_rollout(run, plant: PlantCore, settings, *, add_drift: bool,
     cores = [ControllerCore(run, r, settings, add_drift=add_drift, pose_timeout=1.0,
                             topics=topics, sync=True) for r in s.robots]
     monitor = MonitorCore(s, topics, look_ahead=look_ahead, sync=True, run_dir=str(run.run_dir))
-    barrier = CommandBarrier(s.robots)
+    barrier = CommandBarrier(s.robots, acks=(MONITOR,))
     for node in (*cores, monitor):
         node.on_start(0)
     step_ns = cores[0].clock.step_ns
@@ -249,15 +245,19 @@ def lockstep_rollout(run, plant: PlantCore, settings, *, add_drift: bool,
         stamp = plant.t * step_ns
         barrier.expect(stamp)
         for i, r in enumerate(s.robots):               # the poses of the step
-            pose = plant.pose(i)
-            monitor.on_pose(r, *pose, stamp, stamp)
+            monitor.on_pose(r, *plant.pose(i), stamp, stamp)
+            seen = plant.seen_pose(i)
             for core in cores:
-                cmd = core.on_pose(r, *pose, stamp, stamp)
+                cmd = core.on_pose(r, *seen, stamp, stamp)
                 if cmd is not None:
                     barrier.offer(core.robot, cmd.stamp_ns,
                                   (cmd.linear_x, cmd.linear_y, cmd.angular_z))
+                    if cmd.mode != "horizon":
+                        monitor.on_input(core.robot, cmd.stamp_ns, cmd.input)
+        for ack in monitor.take_acks():
+            barrier.offer(MONITOR, ack)
         if plant.done:
             return monitor
         if barrier.missing:
-            raise RuntimeError(f"step {plant.t}: no command from {barrier.missing}")
+            raise RuntimeError(f"step {plant.t}: nothing from {barrier.missing}")
         plant.step(barrier.ordered())

@@ -141,7 +141,12 @@ class DeployPolicy:
         Zero outside ``0 <= t < T``: the policy ends at the horizon, and so does the drift
         compensation (the robot stops).
         """
+        return self.velocity_and_command(x, t)[0]
+
+    def velocity_and_command(self, x: np.ndarray, t: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(velocity(x, t), command(x, t))`` with one kernel call: what to send, and the
+        input ``u_{i,t}`` it carries (drift excluded)."""
         u = self.command(x, t)
         if self.add_drift and 0 <= t < self.T:
-            return self.drift(x) + u
-        return u
+            return self.drift(x) + u, u
+        return u, u

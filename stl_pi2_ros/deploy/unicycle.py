@@ -98,6 +98,12 @@ def unicycle_command(u, yaw: float, l: float, v_max: float, w_max: float) -> tup
     return v * scale, w * scale
 
 
+def point_velocity(v: float, w: float, yaw: float, l: float) -> np.ndarray:
+    """``J(theta) (v, omega)``, shape (2,): the velocity of the look-ahead point (world frame)."""
+    c, s = math.cos(yaw), math.sin(yaw)
+    return np.array([c * v - l * s * w, s * v + l * c * w])
+
+
 def world_to_body(vx: float, vy: float, yaw: float) -> tuple[float, float]:
     """A world-frame velocity in the frame of a robot with heading ``yaw`` (REP 103 base frame)."""
     c, s = math.cos(yaw), math.sin(yaw)
