@@ -4,7 +4,7 @@
         [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \\
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \\
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \\
-        [use_sim_time:=false] [seed:=0]
+        [use_sim_time:=false] [seed:=0] [latency:=0.0] [autostart:=true]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -12,8 +12,21 @@ plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/
 ``ros2 service call /monitor/start std_srvs/srv/Trigger``. With ``plant:=true`` the plant
 simulates the robots and starts the run itself. ``add_drift:=auto`` lets the controllers add
 the consensus drift unless the plant does (holonomic robots in the plant).
-``lockstep:=true`` (with the plant) runs on the plant's /clock as fast as the commands come.
-If a node refuses its parameters (a bad run directory), the whole launch stops.
+``lockstep:=true`` (with the plant) runs on the plant's /clock as fast as the commands come,
+and the plant waits for the monitor too, so its verdict is exact. ``latency:=S`` (with the
+plant; seconds, a whole number of steps d): the controllers see the state d steps late (their
+pose inputs are remapped to the plant's ``/<robot>/pose_delayed``), the definition of
+``stl-pi2 evaluate --latency``. If a node refuses its parameters (a bad run directory), the
+whole launch stops.
+
+The deploy controllers are managed (lifecycle) nodes. Started in order (the monitor, the
+controllers, then the plant, which waits for every controller and the monitor to say
+``/deploy/ready``), they configure and activate themselves with ``autostart:=true`` (the
+default); with ``autostart:=false`` they wait, unconfigured, for
+``ros2 lifecycle set /<robot>/deploy_controller configure`` and ``... activate``, and the plant
+waits with them. Each node's own names are node-relative (``~/cmd_vel``, ``~/verdict``, ...)
+and remapped here to the names users see: ``/<robot>/cmd_vel``, ``/<robot>/policy_input``,
+``/monitor/*``.
 """
 
 import os
@@ -42,7 +55,17 @@ ARGUMENTS = {
                           "exactly when the plant adds the coupling"),
     "use_sim_time": ("false", "nodes on /clock (forced true with lockstep)"),
     "seed": ("0", "plant: seed of the noise"),
+    "latency": ("0.0", "plant: seconds (a whole number of steps) by which the controllers see "
+                       "the state late"),
+    "autostart": ("true", "configure and activate the (lifecycle) deploy controllers at once; "
+                          "false: by hand with 'ros2 lifecycle set'"),
 }
+
+#: The controllers' node-relative outputs and the names they are remapped to (as
+#: stl_pi2_ros.nodes.deploy_common.controller_remaps; the launch file does not import rclpy
+#: code), and the monitor's.
+CONTROLLER_OUTPUTS = ("cmd_vel", "policy_input")
+MONITOR_NAMES = ("robustness", "verdict", "start", "ack")
 
 
 def _bool(name: str, text: str) -> bool:
@@ -104,30 +127,43 @@ def _nodes(context):
     else:
         add_drift = _bool("add_drift", arg["add_drift"])
     look_ahead = _float("look_ahead", arg["look_ahead"])
+    latency = _float("latency", arg["latency"])
+    if latency and not plant:
+        raise RuntimeError("latency:=... needs plant:=true (the plant delays what the "
+                           "controllers see)")
+    if latency and arg["pose_type"] != "pose":
+        raise RuntimeError("latency:=... needs pose_type:=pose (the plant publishes the "
+                           "delayed poses as PoseStamped)")
+    delayed = [(f"/{r}/pose", f"/{r}/pose_delayed") for r in robots] if latency else []
+    max_linear = _float("max_linear", arg["max_linear"])
     sim_time = lockstep or _bool("use_sim_time", arg["use_sim_time"])
     poses = {f"{r}.pose_type": arg["pose_type"] for r in robots}
     common = {"run_dir": run_dir, "use_sim_time": sim_time, "sync": lockstep}
     stop = Shutdown(reason="a deployment node has exited")
-    nodes = []
+    autostart = _bool("autostart", arg["autostart"])
+    nodes = [Node(
+        package=PACKAGE, executable="monitor", name="monitor", output="screen", on_exit=stop,
+        remappings=[(f"~/{n}", f"/monitor/{n}") for n in MONITOR_NAMES],
+        parameters=[{**common, **poses, "max_linear": max_linear,
+                     "look_ahead": look_ahead if mode == "unicycle" else 0.0}])]
     for robot in robots:
         nodes.append(Node(
             package=PACKAGE, executable="deploy_controller", name="deploy_controller",
             namespace=robot, output="screen", on_exit=stop,
+            remappings=[(f"~/{n}", f"/{robot}/{n}") for n in CONTROLLER_OUTPUTS] + delayed,
             parameters=[{**common, **poses, "robot": robot, "cmd_mode": mode,
+                         "autostart": autostart,
                          "add_drift": add_drift, "look_ahead": look_ahead,
-                         "max_linear": _float("max_linear", arg["max_linear"]),
+                         "max_linear": max_linear,
                          "max_angular": _float("max_angular", arg["max_angular"]),
                          "pose_timeout": _float("pose_timeout", arg["pose_timeout"])}]))
-    nodes.append(Node(
-        package=PACKAGE, executable="monitor", name="monitor", output="screen", on_exit=stop,
-        parameters=[{**common, **poses,
-                     "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
     if plant:
         nodes.append(Node(
             package=PACKAGE, executable="plant", name="plant", output="screen", on_exit=stop,
             parameters=[{"run_dir": run_dir, "robot_model": mode,
                          "add_drift": plant_adds_drift, "noise": noise, "lockstep": lockstep,
-                         "seed": int(arg["seed"]), "use_sim_time": False if lockstep else sim_time,
+                         "seed": int(arg["seed"]), "latency": latency,
+                         "use_sim_time": False if lockstep else sim_time,
                          "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
     return nodes
 

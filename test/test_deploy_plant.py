@@ -8,7 +8,7 @@ import pytest
 
 from stl_pi2_ros.deploy.controller import CommandSettings
 from stl_pi2_ros.deploy.barrier import MONITOR, CommandBarrier, StartGate
-from stl_pi2_ros.deploy.plant import HeldCommands, PlantCore, lockstep_rollout
+from stl_pi2_ros.deploy.plant import HeldCommands, PlantCore, latency_steps, lockstep_rollout
 from stl_pi2_ros.deploy.run import load_run
 from stl_pi2_ros.errors import ConfigError
 
@@ -204,3 +204,11 @@ def test_latency_zero_is_the_training_rollout_and_seen_poses_lag(consensus_run):
     for bad in (-1, 1.5, True):
         with pytest.raises(ConfigError, match="latency"):
             PlantCore(run.scenario, latency_steps=bad)
+
+
+def test_latency_in_seconds_is_a_whole_number_of_steps():
+    assert latency_steps(0.0, 0.01) == 0 and latency_steps(0.05, 0.01) == 5
+    assert latency_steps(0.15, 0.05) == 3                       # 2.9999999999999996 steps
+    for bad in (0.015, -0.01, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="latency = .* whole number of steps"):
+            latency_steps(bad, 0.01)

@@ -151,10 +151,12 @@ class ControllerCore:
         return self.clock.start(t0_ns)
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
-                now_ns: int, frame_id: str = "world") -> Command | None:
+                now_ns: int, frame_id: str = "world", *, decide: bool = True) -> Command | None:
         """A pose of ``robot``; in lockstep it may complete a step (then its command).
 
-        A pose the filter rejects is dropped here (see ``take_rejections``).
+        A pose the filter rejects is dropped here (see ``take_rejections``). With ``decide``
+        false (a controller that is not active) the pose is kept but no step is decided, so
+        none is handed out unsent.
         """
         if robot not in self.scenario.robots:
             return None
@@ -163,7 +165,7 @@ class ControllerCore:
             self._rejections.append(rejected)
             return None
         self.poses.update(robot, x, y, yaw, stamp_ns, now_ns)
-        if not self.sync or robot not in self.needed:
+        if not (decide and self.sync) or robot not in self.needed:
             return None
         return self._due(self._pose_step(), now_ns)
 

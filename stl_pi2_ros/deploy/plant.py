@@ -52,6 +52,21 @@ from .unicycle import axle_of_point, body_to_world, unicycle_step
 ROBOT_MODELS = ("holonomic", "unicycle")
 
 
+def latency_steps(seconds: float, dt: float) -> int:
+    """``d``: a latency in seconds as a whole number of steps of ``dt``.
+
+    Raises
+    ------
+    ConfigError
+        For a negative or non-finite latency, or one that is not a whole number of steps.
+    """
+    d = float(seconds) / dt if np.isfinite(seconds) else np.nan
+    if not (d >= 0) or abs(d - round(d)) > 1e-6:
+        raise ConfigError(f"latency = {seconds!r} s: expected a whole number of steps of "
+                          f"dt = {dt} s, >= 0 (e.g. {2 * dt:g})")
+    return int(round(d))
+
+
 class PlantCore:
     """See the module docstring.
 

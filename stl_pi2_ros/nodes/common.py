@@ -300,7 +300,17 @@ class CheckedParameters:
 
         ``check(value)`` returns None if the value is fine, else the reason; ``apply(value)``
         is called after every successful set (a dynamic parameter's effect).
+
+        A parameter declared before (a managed node configured again after ``cleanup``) is
+        not declared twice: its current value is checked again and returned (a bad one raises
+        ``ValueError`` naming it).
         """
+        if self.node.has_parameter(name) and name in self._checks:
+            value = self.node.get_parameter(name).value
+            reason = check(value) if check is not None else None
+            if reason:
+                raise ValueError(f"{name} = {value!r}: {reason}")
+            return value
         self._checks[name] = check
         if apply is not None:
             self._apply[name] = apply

@@ -4,8 +4,16 @@ The logic lives in ``stl_pi2_ros.deploy`` (no rclpy); this module converts the s
 messages to its plain values:
 
 * poses: ``geometry_msgs/PoseStamped`` or ``nav_msgs/Odometry`` (``<robot>.pose_type``), to
-  ``(x, y, yaw, stamp_ns)``;
-* the start: ``std_msgs/Header`` on ``/deploy/start`` (latched), whose ``stamp`` is ``t_0``.
+  ``(x, y, yaw, stamp_ns, frame_id)``, checked by ``deploy.PoseFilter`` (its parameters:
+  ``declare_pose_filter``);
+* the start: ``std_msgs/Header`` on ``/deploy/start`` (latched), whose ``stamp`` is ``t_0``;
+* readiness: ``std_msgs/Header`` on ``/deploy/ready`` (latched per publisher), ``frame_id``
+  the participant (a controller's robot, or ``monitor``), sent once by each node when it hears
+  every topic it needs (``ReadyAnnouncer``); the plant starts when all have (``StartGate``);
+* inputs: ``geometry_msgs/Vector3Stamped`` on ``/<robot>/policy_input``, the input ``u_{i,t}``
+  of each command (``x, y``, world frame), stamped with its step, for the monitor's cost;
+* the monitor's acknowledgement of a lockstep step: ``std_msgs/Header`` on ``/monitor/ack``,
+  ``stamp`` the step's time.
 """
 
 from __future__ import annotations
@@ -16,11 +24,18 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from std_msgs.msg import Header
 
+from ..deploy.pose_filter import WORLD_FRAME, PoseFilter
 from ..deploy.run import load_run
 from ..deploy.unicycle import yaw_of_quaternion
 from ..errors import ConfigError
 from .common import LATCHED_QOS, stamp
 
+# Names. A node's own topics and services are node-relative (``~/...``, ROS convention), and
+# resolve to the names below under the node names of deploy.launch.py, which also remaps them
+# explicitly: the monitor's ``~/x`` is ``/monitor/x``; a controller's ``~/cmd_vel`` and
+# ``~/policy_input`` are remapped to ``/<robot>/cmd_vel`` and ``/<robot>/policy_input``. Names
+# shared by the whole deployment (``/deploy/*``, ``/clock``) and the robots' own topics as
+# inputs (``/<robot>/pose``, ``/<robot>/cmd_vel`` in the plant) stay absolute.
 #: The shared start of the policy: ``std_msgs/Header``, ``stamp`` = t_0 on the nodes' clock.
 TOPIC_START = "/deploy/start"
 #: The monitor's outputs.
@@ -28,8 +43,30 @@ TOPIC_ROBUSTNESS = "/monitor/robustness"
 TOPIC_VERDICT = "/monitor/verdict"
 #: The monitor's service that publishes a start ``start_delay`` seconds ahead.
 SERVICE_START = "/monitor/start"
-#: The frame of every pose and command of the world (all robots in one frame).
-FRAME = "world"
+#: The monitor's acknowledgement of each lockstep step, which the plant waits for.
+TOPIC_ACK = "/monitor/ack"
+#: Readiness of the controllers and the monitor, which the plant waits for.
+TOPIC_READY = "/deploy/ready"
+#: Each controller's inputs (the leaf under its robot's name).
+INPUT_LEAF = "policy_input"
+#: The node-relative names of a controller's outputs, and of the monitor's.
+CONTROLLER_OUTPUTS = {"cmd_vel": "~/cmd_vel", INPUT_LEAF: f"~/{INPUT_LEAF}"}
+MONITOR_NAMES = {"robustness": "~/robustness", "verdict": "~/verdict", "start": "~/start",
+                 "ack": "~/ack"}
+
+
+def controller_remaps(robot: str) -> list[tuple[str, str]]:
+    """The remaps that give a controller of ``robot`` its resolved output names."""
+    return [(name, f"/{robot}/{leaf}") for leaf, name in CONTROLLER_OUTPUTS.items()]
+
+
+def monitor_remaps() -> list[tuple[str, str]]:
+    """The remaps that keep the monitor's names ``/monitor/*`` whatever the node is called."""
+    return [(name, f"/monitor/{name[2:]}") for name in MONITOR_NAMES.values()]
+#: The poses a controller sees under the plant's ``latency`` (the leaf under the robot's name).
+DELAYED_LEAF = "pose_delayed"
+#: The frame of every pose and command of the world (all robots in one frame), by default.
+FRAME = WORLD_FRAME
 
 #: /deploy/start and /monitor/verdict: the latest one, also for late joiners.
 START_QOS = LATCHED_QOS
@@ -37,6 +74,18 @@ START_QOS = LATCHED_QOS
 CMD_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                      reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
+#: Inputs and acknowledgements: every one is kept until read (the monitor's cost needs them
+#: all; the plant must not miss an acknowledgement).
+KEEP_ALL_QOS = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.VOLATILE)
+#: /deploy/ready: latched per publisher; the reader keeps one per participant.
+READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                       reliability=ReliabilityPolicy.RELIABLE,
+                       durability=DurabilityPolicy.TRANSIENT_LOCAL)
+READY_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=256,
+                              reliability=ReliabilityPolicy.RELIABLE,
+                              durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Poses: reliable (a lockstep plant must not lose one) or best effort (many robot drivers).
 POSE_QOS = {"reliable": CMD_QOS, "best_effort": qos_profile_sensor_data}
 POSE_TYPES = {"pose": (PoseStamped, "pose"), "odom": (Odometry, "odom")}
@@ -51,12 +100,12 @@ def start_message(t0_ns: int) -> Header:
     return Header(stamp=stamp(t0_ns), frame_id=FRAME)
 
 
-def pose_of(msg) -> tuple[float, float, float, int]:
-    """``(x, y, yaw, stamp_ns)`` of a ``PoseStamped`` or an ``Odometry``."""
+def pose_of(msg) -> tuple[float, float, float, int, str]:
+    """``(x, y, yaw, stamp_ns, frame_id)`` of a ``PoseStamped`` or an ``Odometry``."""
     pose = msg.pose.pose if isinstance(msg, Odometry) else msg.pose
     q = pose.orientation
     return (pose.position.x, pose.position.y, yaw_of_quaternion(q.x, q.y, q.z, q.w),
-            time_ns(msg.header.stamp))
+            time_ns(msg.header.stamp), msg.header.frame_id)
 
 
 class RunCache:
@@ -122,8 +171,61 @@ def declare_pose_qos(params):
         "'reliable' or 'best_effort' (matches either kind of publisher)", check=check)]
 
 
+def declare_pose_filter(params, robots, topics, max_linear: float) -> PoseFilter:
+    """``world_frame``, ``jump_tolerance``, ``future_tolerance``: the ``PoseFilter`` of a node
+    (``max_linear``, the robots' top speed, is the node's own parameter)."""
+    world = params.declare("world_frame", FRAME, "The scenario's world frame: poses in any "
+                           "other frame_id are rejected", check=non_empty)
+    jump = params.declare("jump_tolerance", 0.1, "Metres a pose may lie beyond max_linear "
+                          "times the time since the last accepted pose before it is rejected "
+                          "as a jump", check=non_negative)
+    future = params.declare("future_tolerance", 0.5, "Seconds a pose's stamp may lead the "
+                            "node's clock before it is rejected", check=non_negative)
+    return PoseFilter(robots, world_frame=world, max_linear=max_linear, jump_tolerance=jump,
+                      future_tolerance=future, topics=topics)
+
+
+def warn_rejections(node, rejections) -> None:
+    """Warn once per reason and robot (``Rejection.first``); the rest is counted."""
+    for r in rejections:
+        if r.first:
+            node.get_logger().warn(r.message)
+
+
+class ReadyAnnouncer:
+    """Publishes ``/deploy/ready`` (``frame_id`` = ``name``) once, when every subscription in
+    ``subscriptions`` has a publisher and, on sim time, the clock has started (checked on a
+    wall-clock timer; see ``deploy.barrier``)."""
+
+    def __init__(self, node, name: str, subscriptions, period: float = 0.05):
+        from .common import steady_clock
+        self.node = node
+        self.name = name
+        self.subscriptions = list(subscriptions)
+        self.sent = False
+        self._pub = node.create_publisher(Header, TOPIC_READY, READY_QOS)
+        self._timer = node.create_timer(period, self._check, clock=steady_clock())
+
+    def _check(self) -> None:
+        if self.sent:
+            return
+        if not all(sub.get_publisher_count() > 0 for sub in self.subscriptions):
+            return
+        now = self.node.get_clock().now().nanoseconds
+        if self.node.get_parameter("use_sim_time").value and now == 0:
+            return                                  # no /clock yet
+        self._pub.publish(Header(stamp=stamp(now), frame_id=self.name))
+        self.sent = True
+        self.node.destroy_timer(self._timer)
+
+    def cancel(self) -> None:
+        if not self.sent:
+            self.node.destroy_timer(self._timer)
+        self.node.destroy_publisher(self._pub)
+
+
 def subscribe_poses(node, inputs: dict[str, tuple[type, str]], robots, callback, qos) -> list:
-    """Subscribe to the poses of ``robots``; ``callback(robot, x, y, yaw, stamp_ns)``."""
+    """Subscribe to the poses of ``robots``; ``callback(robot, x, y, yaw, stamp_ns, frame_id)``."""
     subs = []
     for r in robots:
         msg_type, topic = inputs[r]
@@ -144,6 +246,10 @@ def positive_number(value) -> str | None:
 
 def non_negative(value) -> str | None:
     return None if value >= 0 else "expected a number >= 0"
+
+
+def non_empty(value) -> str | None:
+    return None if value else "expected a non-empty name"
 
 
 class StepTimer:

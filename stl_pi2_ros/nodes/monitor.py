@@ -12,8 +12,18 @@ clock has left the step; see ``deploy.MonitorCore``) and publishes
   ``data[3M:4M]`` each subtask's robustness of the trace so far (held at the last sample);
 * ``/monitor/verdict`` (``std_msgs/String``, latched) once the horizon's sample is in: JSON with
   ``cost``, ``robustness``, ``subtask_robustness``, ``satisfied``, ``run_dir`` (and
-  ``rho_min``, ``scenario``, ``cost_name``, ``steps``, ``held_samples``). ``robustness`` is
-  ``Task.robustness`` of the sampled trace: what ``stl-pi2 evaluate`` gives for it.
+  ``rho_min``, ``scenario``, ``cost_name``, ``steps``, ``held_samples``, ``held_inputs``,
+  ``rejected_poses``, ``exact``, ``cost_from``). ``robustness`` is ``Task.robustness`` of the
+  sampled trace: what ``stl-pi2 evaluate`` gives for it. The cost is that of the inputs the
+  controllers sent on ``/<robot>/policy_input`` (``cost_from: commands``), or of the motion
+  (``cost_from: motion``, for controllers that do not send them). ``exact`` is true only in
+  lockstep with nothing held: in real time the verdict says how far it can be trusted
+  (``held_samples``, ``held_inputs``).
+
+In lockstep (``sync``) it acknowledges each step on ``/monitor/ack`` once it has the step's
+poses and every input before it, and the plant waits for that: no pose sample is lost however
+loaded the machine. It says ``/deploy/ready`` once it hears every robot's poses and inputs.
+Every pose passes ``deploy.PoseFilter`` first (docs/faults.md, "Bad poses").
 
 Service ``/monitor/start`` (``std_srvs/Trigger``) publishes ``/deploy/start`` with
 ``t_0 = now + start_delay``, for robots without the plant (the plant starts its own runs).
@@ -25,28 +35,36 @@ from __future__ import annotations
 import json
 
 import numpy as np
+from geometry_msgs.msg import Vector3Stamped
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from .common import CheckedParameters, declare_executor, spin_node
+from .common import CheckedParameters, declare_executor, spin_node, stamp
 from .deploy_common import (
+    INPUT_LEAF,
+    KEEP_ALL_QOS,
+    MONITOR_NAMES,
     SERVICE_START,
     START_QOS,
+    ReadyAnnouncer,
     StepTimer,
-    TOPIC_ROBUSTNESS,
     TOPIC_START,
-    TOPIC_VERDICT,
     CMD_QOS,
+    declare_pose_filter,
     declare_pose_inputs,
     declare_pose_qos,
     declare_run,
     non_negative,
+    one_of,
+    positive_number,
     start_message,
     subscribe_poses,
     time_ns,
+    warn_rejections,
 )
-from ..deploy.monitor import MonitorCore
+from ..deploy.barrier import MONITOR
+from ..deploy.monitor import COST_FROM, MonitorCore
 
 #: ``layout.dim[0].label`` of /monitor/robustness: the four rows.
 ROWS = "rho_psi,gamma,rho_max,rho_phi_so_far"
@@ -81,21 +99,38 @@ class MonitorNode(Node):
             "start_delay", 1.0, f"Seconds between a call of {SERVICE_START} and t0",
             read_only=False, check=non_negative,
             apply=lambda v: setattr(self, "start_delay", v))
+        cost_from = params.declare(
+            "cost_from", COST_FROM[0], "Inputs of the verdict's cost: commands (what the "
+            "controllers sent on /<robot>/policy_input) or motion (inferred from the poses, "
+            "for controllers that do not send them)", check=one_of(COST_FROM))
+        max_linear = params.declare("max_linear", 1.0, "The fastest a robot moves (m/s), for "
+                                    "the jump rule of the pose filter", check=positive_number)
         inputs = declare_pose_inputs(params, s.robots)
         pose_qos = declare_pose_qos(params)
-        self.core = MonitorCore(s, {r: inputs[r][1] for r in s.robots},
-                                look_ahead=look_ahead, sync=sync, run_dir=str(run.run_dir))
+        topics = {r: inputs[r][1] for r in s.robots}
+        self.core = MonitorCore(s, topics, look_ahead=look_ahead, sync=sync,
+                                run_dir=str(run.run_dir), cost_from=cost_from,
+                                pose_filter=declare_pose_filter(params, s.robots, topics,
+                                                                max_linear))
         self.published = 0
         self._sent = None                           # the verdict published last
         M = len(s.subtasks)
         self._dims = [MultiArrayDimension(label=ROWS, size=4, stride=4 * M),
                       MultiArrayDimension(label="subtask", size=M, stride=M)]
-        self._rob_pub = self.create_publisher(Float64MultiArray, TOPIC_ROBUSTNESS, CMD_QOS)
-        self._verdict_pub = self.create_publisher(String, TOPIC_VERDICT, START_QOS)
+        names = MONITOR_NAMES
+        self._rob_pub = self.create_publisher(Float64MultiArray, names["robustness"], CMD_QOS)
+        self._verdict_pub = self.create_publisher(String, names["verdict"], START_QOS)
         self._start_pub = self.create_publisher(Header, TOPIC_START, START_QOS)
-        subscribe_poses(self, inputs, s.robots, self._on_pose, pose_qos)
+        self._ack_pub = self.create_publisher(Header, names["ack"], KEEP_ALL_QOS) \
+            if sync else None
+        subs = subscribe_poses(self, inputs, s.robots, self._on_pose, pose_qos)
+        if cost_from == "commands":
+            subs += [self.create_subscription(
+                Vector3Stamped, f"/{r}/{INPUT_LEAF}", lambda m, r=r: self._on_input(r, m),
+                KEEP_ALL_QOS) for r in s.robots]
         self.create_subscription(Header, TOPIC_START, self._on_start, START_QOS)
-        self.create_service(Trigger, SERVICE_START, self._on_start_service)
+        self._ready = ReadyAnnouncer(self, MONITOR, subs)
+        self.create_service(Trigger, names["start"], self._on_start_service)
         self._ticks = StepTimer(self, s.dt, self._on_tick)
         self.get_logger().info(
             f"monitoring {s.name} of {run.run_dir}: {M} subtasks, {s.T} steps of {s.dt} s; "
@@ -117,13 +152,26 @@ class MonitorNode(Node):
         response.message = f"published {TOPIC_START} with t0 = {t0 / 1e9:.3f} s"
         return response
 
-    def _on_pose(self, robot, x, y, yaw, stamp_ns) -> None:
-        self._publish(self.core.on_pose(robot, x, y, yaw, stamp_ns, self._now()))
+    def _on_pose(self, robot, x, y, yaw, stamp_ns, frame_id) -> None:
+        core = self.core
+        statuses = core.on_pose(robot, x, y, yaw, stamp_ns, self._now(), frame_id)
+        warn_rejections(self, core.take_rejections())
+        if (self._ack_pub is not None and not statuses and core.last_ack is not None
+                and stamp_ns <= core.last_ack):
+            # the plant published a step again (it lacked something): say it once more
+            self._ack_pub.publish(Header(stamp=stamp(core.last_ack)))
+        self._publish(statuses)
+
+    def _on_input(self, robot, msg) -> None:
+        self.core.on_input(robot, time_ns(msg.header.stamp), (msg.vector.x, msg.vector.y))
+        self._publish([])
 
     def _on_tick(self) -> None:
         self._publish(self.core.on_tick(self._now()))
 
     def _publish(self, statuses) -> None:
+        for t in self.core.take_acks():             # first: the plant is waiting for it
+            self._ack_pub.publish(Header(stamp=stamp(t)))
         for status in statuses:
             self._publish_status(status)
         v = self.core.verdict

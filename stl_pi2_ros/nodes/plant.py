@@ -12,14 +12,24 @@ Two ways to keep time:
 
 * real time (``lockstep: false``): a timer every ``dt`` of the node's clock; each step uses the
   newest command of each robot (zero once older than ``cmd_timeout``, as a robot's own
-  watchdog does). Once the controllers and the monitor are connected (``auto_start``) it
-  publishes ``/deploy/start`` with ``t_0 = now + start_delay``.
+  watchdog does). Once every controller and the monitor have said ``/deploy/ready``
+  (``deploy.StartGate``; ``auto_start``) it publishes ``/deploy/start`` with
+  ``t_0 = now + start_delay``.
 * lockstep (``lockstep: true``), as fast as the commands come: the plant owns ``/clock``
-  (sim time starts at 1 s, so no stamp is zero), publishes ``/clock`` and the poses of step
-  ``t``, waits for every robot's ``cmd_vel`` stamped with that step's time
-  (``deploy.CommandBarrier``), integrates one step and goes on. Every node then runs on sim
-  time (``use_sim_time``) with ``sync: true``; noise-free, it reproduces the training rollout
-  of the learned policy.
+  (sim time starts at 1 s, so no stamp is zero; published again until the start, for nodes
+  that join late), waits for every controller and the monitor to be ready, then publishes
+  ``/clock`` and the poses of step ``t``, waits for every robot's ``cmd_vel`` stamped with
+  that step's time and for the monitor's ``/monitor/ack`` of it (``deploy.CommandBarrier``),
+  integrates one step and goes on. Every node then runs on sim time (``use_sim_time``) with
+  ``sync: true``; noise-free, it reproduces the training rollout of the learned policy, and
+  the monitor's verdict is exact.
+
+``latency`` (seconds, a whole number of steps ``d``): the controllers compute the command of
+step ``k`` from the state of step ``k - d`` (the start state before ``d``), the definition of
+``stl-pi2 evaluate --latency``: the plant publishes what they see, the poses ``d`` steps old
+stamped with the current step, on ``/<robot>/pose_delayed`` (remap the controllers' pose
+inputs to them, as ``deploy.launch.py latency:=...`` does); ``/<robot>/pose`` stays the true
+pose, which the monitor judges.
 
 Each rollout ends at the horizon: the last poses stay published (real time) or are the last
 (lockstep).
@@ -37,14 +47,20 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
-from ..deploy.plant import ROBOT_MODELS, CommandBarrier, HeldCommands, PlantCore
+from ..deploy.barrier import MONITOR, CommandBarrier, StartGate
+from ..deploy.plant import ROBOT_MODELS, HeldCommands, PlantCore, latency_steps
 from ..deploy.timing import StepClock, seconds_to_ns
 from ..deploy.unicycle import quaternion_of_yaw
 from .common import CLOCK_QOS, CheckedParameters, declare_executor, spin_node, stamp, steady_clock
 from .deploy_common import (
     CMD_QOS,
+    DELAYED_LEAF,
     FRAME,
+    KEEP_ALL_QOS,
+    READY_READER_QOS,
     START_QOS,
+    TOPIC_ACK,
+    TOPIC_READY,
     TOPIC_START,
     StepTimer,
     declare_run,
@@ -115,12 +131,18 @@ class PlantNode(Node):
             "before warning and publishing its poses again", read_only=False,
             check=positive_number, apply=lambda v: setattr(self, "step_timeout", v))
         self.auto_start = params.declare("auto_start", True, f"Publish {TOPIC_START} once "
-                                         "every controller (and the monitor) is connected")
+                                         f"every controller and the monitor has said "
+                                         f"{TOPIC_READY}")
         self.start_delay = params.declare("start_delay", 1.0, "Real time: seconds between "
                                           "the start and t0", check=non_negative)
-        self.wait_for = params.declare(
-            "wait_for", -1, f"Subscribers of {TOPIC_START} to wait for before starting; "
-            f"negative: one controller per robot and the monitor")
+        wait_monitor = params.declare(
+            "wait_for_monitor", True, f"Wait for the monitor: its {TOPIC_READY} before the "
+            f"start and, in lockstep, its {TOPIC_ACK} of every step (false: controllers only; "
+            f"the verdict may then miss samples)")
+        latency = params.declare(
+            "latency", 0.0, "Seconds (a whole number of steps d) by which the state the "
+            "controllers see lags: the command of step k from the state of step k - d, on "
+            f"/<robot>/{DELAYED_LEAF}", check=lambda v: self._latency_check(v, s.dt))
         publish_odom = params.declare("publish_odom", False, "Also publish nav_msgs/Odometry "
                                       "on /<robot>/odom")
         if self.lockstep and not self.stamped:
@@ -134,9 +156,12 @@ class PlantNode(Node):
                 std = np.full(s.R, DEFAULT_NOISE_STD)
         self.core = PlantCore(s, robot_model=model, add_drift=add_drift, noise_std=std,
                               rng=np.random.default_rng(seed), initial_yaw=yaw,
-                              look_ahead=look_ahead, cmd_frame=cmd_frame)
+                              look_ahead=look_ahead, cmd_frame=cmd_frame,
+                              latency_steps=latency_steps(latency, s.dt))
         self.clock = StepClock(s.dt, s.T)
-        self.barrier = CommandBarrier(s.robots)
+        self.gate = StartGate(s.robots + ((MONITOR,) if wait_monitor else ()))
+        acks = (MONITOR,) if wait_monitor and self.lockstep else ()
+        self.barrier = CommandBarrier(s.robots, acks=acks)
         self.held = HeldCommands(s.robots, cmd_timeout)
         self.started = False
         self.finished = False
@@ -144,6 +169,9 @@ class PlantNode(Node):
 
         self._pose_pubs = [self.create_publisher(PoseStamped, f"/{r}/pose", CMD_QOS)
                            for r in s.robots]
+        self._delayed_pubs = [self.create_publisher(PoseStamped, f"/{r}/{DELAYED_LEAF}",
+                                                    CMD_QOS)
+                              for r in s.robots] if self.core.latency_steps else []
         self._odom_pubs = [self.create_publisher(Odometry, f"/{r}/odom", CMD_QOS)
                            for r in s.robots] if publish_odom else []
         self._start_pub = self.create_publisher(Header, TOPIC_START, START_QOS)
@@ -153,6 +181,9 @@ class PlantNode(Node):
         self._cmd_subs = [self.create_subscription(
             cmd_type, f"/{r}/cmd_vel", lambda msg, r=r: self._on_cmd(r, msg), CMD_QOS)
             for r in s.robots]
+        self.create_subscription(Header, TOPIC_READY, self._on_ready, READY_READER_QOS)
+        self._ack_sub = self.create_subscription(
+            Header, TOPIC_ACK, self._on_ack, KEEP_ALL_QOS) if acks else None
         self._wall = self.create_timer(TICK, self._on_wall_tick, clock=steady_clock())
         # real time: the initial poses every dt until t0, then steps in phase with t0
         self._idle = None if self.lockstep else self.create_timer(s.dt, self._on_idle_tick)
@@ -162,15 +193,28 @@ class PlantNode(Node):
         self.get_logger().info(
             f"plant of {s.name} ({run.run_dir}): {s.R} {model} robot(s), "
             f"{'lockstep on /clock' if self.lockstep else 'real time'}, noise std "
-            f"{np.max(self.core.noise_std):g} m/s, add_drift={add_drift}")
+            f"{np.max(self.core.noise_std):g} m/s, add_drift={add_drift}, latency "
+            f"{self.core.latency_steps} step(s); waiting for {', '.join(self.gate.missing)}")
+
+    @staticmethod
+    def _latency_check(value, dt) -> str | None:
+        try:
+            latency_steps(value, dt)
+        except ValueError as e:
+            return str(e).split(": ", 1)[1]
+        return None
 
     # ----- connection and start --------------------------------------------------------------
-    def _listeners(self) -> int:
-        return self.scenario.R + 1 if self.wait_for < 0 else self.wait_for
+    def _on_ready(self, msg: Header) -> None:
+        if self.gate.ready(msg.frame_id):
+            self.get_logger().info(f"{msg.frame_id} is ready"
+                                   + (f"; waiting for {', '.join(self.gate.missing)}"
+                                      if self.gate.missing else ""))
 
     def _connected(self) -> bool:
-        return (all(sub.get_publisher_count() > 0 for sub in self._cmd_subs)
-                and self._start_pub.get_subscription_count() >= self._listeners())
+        return (self.gate.open
+                and all(sub.get_publisher_count() > 0 for sub in self._cmd_subs)
+                and (self._ack_sub is None or self._ack_sub.get_publisher_count() > 0))
 
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
@@ -191,6 +235,8 @@ class PlantNode(Node):
         if not self.started:
             if self.auto_start and self._connected():
                 self._start()
+            elif self.lockstep:
+                self._publish_clock(LOCKSTEP_T0)    # for the nodes that join late
             return
         if self.lockstep and not self.finished and \
                 time.monotonic() - self._waiting_since > self.step_timeout:
@@ -224,7 +270,14 @@ class PlantNode(Node):
             return
         if not self.started or self.finished:
             return
-        if self.barrier.offer(robot, time_ns(msg.header.stamp), cmd) == "complete":
+        self._offer(robot, time_ns(msg.header.stamp), cmd)
+
+    def _on_ack(self, msg: Header) -> None:
+        if self.started and not self.finished:
+            self._offer(MONITOR, time_ns(msg.stamp))
+
+    def _offer(self, name: str, stamp_ns: int, cmd=None) -> None:
+        if self.barrier.offer(name, stamp_ns, cmd) == "complete":
             self.core.step(self.barrier.ordered())
             self._publish_step()
 
@@ -253,17 +306,16 @@ class PlantNode(Node):
         self._clock_pub.publish(ClockMsg(clock=stamp(t_ns)))
 
     def _publish_poses(self, t_ns: int) -> None:
+        """The true poses, stamped ``t_ns``, and under latency the ones the controllers see:
+        stamped ``t_ns`` in lockstep (the step they are for), else with their own time."""
         when = stamp(t_ns)
+        if self._delayed_pubs:
+            d_ns = 0 if self.lockstep else self.core.latency_steps * self.clock.step_ns
+            seen = stamp(max(t_ns - d_ns, 0))
+            for i, pub in enumerate(self._delayed_pubs):
+                pub.publish(self._pose_msg(seen, *self.core.seen_pose(i)))
         for i, pub in enumerate(self._pose_pubs):
-            x, y, yaw = self.core.pose(i)
-            msg = PoseStamped()
-            msg.header.stamp = when
-            msg.header.frame_id = FRAME
-            msg.pose.position.x = x
-            msg.pose.position.y = y
-            q = quaternion_of_yaw(yaw)
-            (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
-             msg.pose.orientation.w) = q
+            msg = self._pose_msg(when, *self.core.pose(i))
             pub.publish(msg)
             if self._odom_pubs:
                 odom = Odometry()
@@ -272,6 +324,16 @@ class PlantNode(Node):
                 odom.pose.pose = msg.pose
                 self._odom_pubs[i].publish(odom)
 
+    @staticmethod
+    def _pose_msg(when, x, y, yaw) -> PoseStamped:
+        msg = PoseStamped()
+        msg.header.stamp = when
+        msg.header.frame_id = FRAME
+        msg.pose.position.x = x
+        msg.pose.position.y = y
+        (msg.pose.orientation.x, msg.pose.orientation.y, msg.pose.orientation.z,
+         msg.pose.orientation.w) = quaternion_of_yaw(yaw)
+        return msg
 
 def main(args=None) -> int:
     return spin_node("plant", PlantNode, args)
