@@ -31,6 +31,10 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
           # lam: {schedule: dual, start, step, min, max, margin};
           # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5
     recording: {every: 10}              # which iterations the CLI and learner record
+    deployment: {latency: 0.05, noise_std: 0.1, start_offset: 0.02}
+                                        # optional: the conditions a policy must hold under
+                                        # (core.conditions; seconds, m/s, metres); a missing
+                                        # noise_std is process_noise.std, the others 0
 
 Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside``,
 ``center``, ``radius``), ``pair`` (``robots: [i, j]``, ``op: at_most|at_least``,
@@ -53,6 +57,7 @@ import numpy as np
 
 from . import checks
 from . import yaml12
+from ..core.conditions import Conditions
 from ..core.control_laws import BaseLaw
 from ..core.costs import COSTS, make_cost
 from ..core.dynamics import drift_matrix
@@ -64,7 +69,7 @@ from ..core.stl import Conjunction, Predicate, Task, Temporal
 
 _TOP_KEYS = {"name", "description", "dt", "horizon", "robots", "initial_state", "dynamics",
              "input_bound", "process_noise", "rho_min", "task", "cost", "base_law", "pi2",
-             "recording"}
+             "recording", "deployment"}
 _REQUIRED = {"name", "dt", "horizon", "robots", "initial_state", "rho_min", "task", "cost"}
 
 
@@ -204,6 +209,8 @@ class Scenario:
     pi2: PI2Config
     record_every: int = 10
     source: str | None = None
+    #: the ``deployment:`` section (``core.conditions``); None where the file has none
+    deployment: Conditions | None = None
 
     # ----- dimensions ----------------------------------------------------------------------
     @property
@@ -417,12 +424,18 @@ class Scenario:
         every = rec.get("every", 10)
         if isinstance(every, bool) or not isinstance(every, int) or every < 0:
             raise ConfigError(f"recording.every = {every!r}: expected an integer >= 0")
+        deployment = None
+        if d.get("deployment") is not None:
+            ns = pn.get("std", 0.0)
+            deployment = Conditions.from_dict(
+                d["deployment"], default_noise=tuple(ns) if isinstance(ns, list) else ns
+            ).check(dt, R)
         return cls(name=name, description=str(d.get("description", "")), dt=dt, horizon=horizon,
                    T=T, robots=tuple(robots), x0=x0, coupling=coupling, graph=graph,
                    input_bound=umax, noise_std=noise_std, rho_min=rho_min,
                    subtasks=tuple(subtasks), task=task, cost_name=cost_name,
                    cost_params=cost_params, base_law=base_law, pi2=pi2, record_every=every,
-                   source=source)
+                   source=source, deployment=deployment)
 
 
 def _subtask_names(tasks: list) -> list[str]:

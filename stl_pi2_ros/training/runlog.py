@@ -233,6 +233,7 @@ class RunRecorder:
                 "subtask_names": list(s.subtask_names),
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
                 "cost_name": s.cost_name, "package_version": __version__,
+                "deployment": None if s.deployment is None else s.deployment.as_dict(),
                 "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final, "history": tr.history,
                 "episodes": [p.name for p in self.episodes]}
 
