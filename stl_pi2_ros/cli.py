@@ -4,7 +4,8 @@ Commands::
 
     stl-pi2 train CONFIG [--base-law ppc|lin|none] [--seed S] [--iterations K] [--samples N]
                          [--out DIR] [--record-every E] [--quiet] [--set KEY=VALUE ...]
-    stl-pi2 evaluate DIR [--runs R] [--seed S]
+    stl-pi2 evaluate DIR [--runs R] [--seed S] [--deployment] [--latency S] [--noise STD]
+                         [--start-offset R]
     stl-pi2 inspect FILE.mcap
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
@@ -160,20 +161,85 @@ def _load_run(run_dir: Path):
     return summary, scenario, theta
 
 
+def deployment_conditions(scenario, *, deployment=False, latency=None, noise=None,
+                          start_offset=None):
+    """The ``Conditions`` of ``stl-pi2 evaluate``'s flags, or None for the plain evaluation.
+
+    ``--deployment`` starts from the scenario's ``deployment:`` section, else from the
+    scenario's process noise with no latency and no offset; ``--latency``, ``--noise`` and
+    ``--start-offset`` replace one value each. Errors name the flag, on one line.
+    """
+    from .core.conditions import Conditions
+    from .training.deployment import nominal_conditions
+
+    if not deployment and latency is None and noise is None and start_offset is None:
+        return None
+    if deployment:
+        if scenario.deployment is None:
+            raise ConfigError(f"--deployment: the scenario {scenario.source or scenario.name} has "
+                              f"no deployment: section (give --latency, --noise, --start-offset)")
+        base = scenario.deployment
+    else:
+        base = nominal_conditions(scenario)
+    values = base.as_dict()
+    for key, flag, v in (("latency", "--latency", latency), ("noise_std", "--noise", noise),
+                         ("start_offset", "--start-offset", start_offset)):
+        if v is None:
+            continue
+        if isinstance(v, str):
+            v = yaml12.load(v, f"{flag} {v}")
+        values[key] = v
+        try:
+            Conditions(**values).check(scenario.dt, scenario.R)
+        except ConfigError as e:
+            raise ConfigError(f"{flag} {v}: {e}") from None
+    return Conditions(**values).check(scenario.dt, scenario.R)
+
+
 def cmd_evaluate(args) -> int:
     from .training.runner import evaluate
 
     run_dir = Path(args.dir)
+    if args.runs < 1:
+        raise ConfigError(f"--runs {args.runs}: expected an integer >= 1")
     summary, scenario, theta = _load_run(run_dir)
-    res = evaluate(scenario, theta, base_law=summary["base_law"], runs=args.runs, seed=args.seed)
+    conditions = deployment_conditions(scenario, deployment=args.deployment,
+                                       latency=args.latency, noise=args.noise,
+                                       start_offset=args.start_offset)
+    res = evaluate(scenario, theta, base_law=summary["base_law"], runs=args.runs, seed=args.seed,
+                   conditions=conditions)
     (run_dir / "evaluation.json").write_text(json.dumps(res, indent=1))
-    noise = "with" if res["noise"] else "without"
-    print(f"{scenario.name} ({summary['base_law']}), {args.runs} runs {noise} noise:")
-    print(f"  cost        C   = {res['cost_mean']:.4f} +/- {res['cost_std']:.4f}")
-    print(f"  robustness  rho = {res['robustness_mean']:.4f} +/- {res['robustness_std']:.4f}")
-    print(f"  rho >= rho_min ({scenario.rho_min}) in {100 * res['satisfied_frac']:.0f}% of runs")
+    print(format_evaluation(scenario, summary["base_law"], res))
     print(f"  saved {run_dir / 'evaluation.json'}")
     return 0
+
+
+def format_evaluation(scenario, base_law: str, res: dict) -> str:
+    """The printout of ``stl-pi2 evaluate``: every field of ``evaluation.json`` but the lists."""
+    c = res["conditions"]
+    noise = "with" if res["noise"] else "without"
+    lines = [f"{scenario.name} ({base_law}), {res['runs']} runs {noise} noise: latency "
+             f"{c['latency']} s "
+             f"({res['latency_steps']} steps), noise_std {c['noise_std']} m/s, start_offset "
+             f"{c['start_offset']} m"]
+    n_bad = res["infeasible_at_start"]
+    if n_bad:
+        lines.append(f"  infeasible_at_start: {n_bad} draw(s) start violating an always-subtask "
+                     f"(left out below)")
+    if res["share_rho_min"] is None:
+        lines.append("  no feasible run")
+        return "\n".join(lines)
+    q = res["rho_quantiles"]
+    lines += [
+        f"  cost        C   = {res['cost_mean']:.4f} +/- {res['cost_std']:.4f}",
+        f"  robustness  rho = {res['robustness_mean']:.4f} +/- {res['robustness_std']:.4f}; "
+        f"q05 {q['q05']:.4f}, q50 {q['q50']:.4f}, q95 {q['q95']:.4f}",
+        f"  share_rho_min   = {100 * res['share_rho_min']:.1f}% (rho >= {scenario.rho_min})",
+        f"  share_satisfied = {100 * res['share_satisfied']:.1f}% (rho >= 0)",
+        f"  worst_subtask   = {res['worst_subtask']}"
+        + ("" if res["worst_subtask"] is None else
+           f" (rho_i < rho_min in {res['subtask_failures'][res['worst_subtask']]} runs)")]
+    return "\n".join(lines)
 
 
 def cmd_inspect(args) -> int:
@@ -231,6 +297,14 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("dir", help="run directory of 'stl-pi2 train'")
     e.add_argument("--runs", type=int, default=30)
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--latency", default=None, metavar="S",
+                   help="seconds (a whole number of steps): commands from the state d steps back")
+    e.add_argument("--noise", default=None, metavar="STD",
+                   help="velocity noise std in m/s, one value or [v1, v2, ...] per robot")
+    e.add_argument("--start-offset", default=None, metavar="R",
+                   help="metres: each start drawn uniformly in a disc of radius R")
+    e.add_argument("--deployment", action="store_true",
+                   help="the scenario's deployment: section (flags replace single values)")
     e.set_defaults(func=cmd_evaluate)
 
     i = sub.add_parser("inspect", help="topics, counts and metadata of an episode MCAP")

@@ -64,12 +64,15 @@ def _chunks(B: int) -> int:
 
 
 @kernel(parallel=True, error_model="numpy")
-def _rollout_kernel(x0, kff, cumulative, noise, nc, dt, F, has_drift, law, K, kind, W, C, Rr,
-                    A, sub_start, gamma, rho_max, tparams, mix, umax, xs, us):
+def _rollout_kernel(x0, kff, cumulative, noise, delay, nc, dt, F, has_drift, law, K, kind, W, C,
+                    Rr, A, sub_start, gamma, rho_max, tparams, mix, umax, xs, us):
+    # x0 (1, n) for one start or (B, n) for one per rollout; the command of step t is computed
+    # from the state of step max(t - delay, 0), read back from xs (already written)
     B, T, n = kff.shape
     P = kind.shape[0]
     nR = W.shape[1]
     has_noise = noise.shape[0] == B
+    per_run = x0.shape[0] == B and B > 1
     for ci in prange(nc):
         b0 = ci * B // nc
         L = (ci + 1) * B // nc - b0
@@ -79,12 +82,14 @@ def _rollout_kernel(x0, kff, cumulative, noise, nc, dt, F, has_drift, law, K, ki
         Wc = np.zeros((n, L))
         U_hat = np.empty((n, L))
         Uc = np.empty((n, L))
+        Xd = np.empty((n, L)) if delay > 0 else X
         work = np.empty((4, P, L))
         vec = np.empty((4, L))
         for b in range(L):
+            r0 = b0 + b if per_run else 0
             for e in range(n):
-                X[e, b] = x0[e]
-                xs[b0 + b, 0, e] = x0[e]
+                X[e, b] = x0[r0, e]
+                xs[b0 + b, 0, e] = x0[r0, e]
         for t in range(T):
             for b in range(L):
                 for e in range(n):
@@ -96,8 +101,16 @@ def _rollout_kernel(x0, kff, cumulative, noise, nc, dt, F, has_drift, law, K, ki
                         Kc[e, b] = kff[b0 + b, t, e]
                     if has_noise:
                         Wc[e, b] = noise[b0 + b, t, e]
-            _command_cols(X, t, Kc, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
-                          tparams, mix, umax, 0, nR, work, vec, U_hat, Uc)
+            if delay > 0:
+                s = t - delay if t >= delay else 0
+                for b in range(L):
+                    for e in range(n):
+                        Xd[e, b] = xs[b0 + b, s, e]
+                _command_cols(Xd, t, Kc, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
+                              tparams, mix, umax, 0, nR, work, vec, U_hat, Uc)
+            else:
+                _command_cols(X, t, Kc, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
+                              tparams, mix, umax, 0, nR, work, vec, U_hat, Uc)
             euler_cols(X, Uc, Wc, dt, F, has_drift, has_noise, Xn)
             for b in range(L):
                 for e in range(n):
@@ -177,8 +190,14 @@ class Model:
         return args
 
     def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0,
-                *, cumulative: bool = False, out: tuple[np.ndarray, np.ndarray] | None = None):
-        """Simulate ``B`` rollouts.
+                *, cumulative: bool = False, out: tuple[np.ndarray, np.ndarray] | None = None,
+                x0: np.ndarray | None = None, latency: int = 0):
+        """Simulate ``B`` rollouts, optionally from their own starts and with a latency.
+
+        Under a latency of ``d`` steps the command of step ``t`` is computed from the state of
+        step ``max(t - d, 0)`` (``core.conditions``):
+
+        .. math:: u_t = \\mathrm{sat}(\\hat u(x_{\\max(t-d, 0)}, t) + k_t)
 
         Parameters
         ----------
@@ -194,6 +213,10 @@ class Model:
             Where to write ``x`` and ``u`` (and return them). A fresh ``(B, T+1, n)`` array costs
             its first touch of every page, about a third of a three-robot batch; a training
             loop that reuses its buffers does not pay it (``runner.RolloutBuffers``).
+        x0 : (B, n) array, optional
+            Each rollout's start; None starts every one at the scenario's ``x0``.
+        latency : int
+            ``d >= 0``, in steps. ``d = 0`` and ``x0=None`` are the nominal rollout, bit for bit.
 
         Returns
         -------
@@ -220,8 +243,16 @@ class Model:
                         or not a.flags.c_contiguous or not a.flags.writeable):
                     raise ShapeError(f"out arrays must be writeable C-contiguous float64 of "
                                      f"shapes {(B, self.T + 1, self.n)} and {(B, self.T, self.n)}")
-        _rollout_kernel(self.x0, kff, bool(cumulative), noise, _chunks(B), self.dt, self.F,
-                        self.has_drift,
+        if x0 is None:
+            x0 = self.x0[None]
+        else:
+            x0 = np.ascontiguousarray(x0, dtype=float)
+            if x0.shape != (B, self.n):
+                raise ShapeError(f"starts x0 must have shape ({B}, {self.n}), got {x0.shape}")
+        if isinstance(latency, bool) or not isinstance(latency, (int, np.integer)) or latency < 0:
+            raise ValueError(f"latency = {latency!r}: expected a whole number of steps >= 0")
+        _rollout_kernel(x0, kff, bool(cumulative), noise, int(latency), _chunks(B), self.dt,
+                        self.F, self.has_drift,
                         *self._law_args(law, gain), xs, us)
         return xs, us
 

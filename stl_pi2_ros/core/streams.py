@@ -9,6 +9,13 @@ spawn key           function                what it draws
 ``(0,)``            ``sampler_rng(seed)``   the parameter samples of all columns
 ``(3, r)``          ``sampler_rng(seed, r)``  the parameter samples of robot ``r``
 ``(1, b, row)``     ``noise_rng(seed, b, row)``  process noise of row ``row`` of batch ``b``
+                                            (``train_under: deployment``: the deployment's)
+``(2,)``            ``evaluation_rng(seed)``  the noise of ``evaluate``'s runs
+``(4, b, row)``     ``offset_rng(seed, b, row)``  start offsets of row ``row`` of batch ``b``
+``(5,)``            ``evaluation_offset_rng(seed)``  the start offsets of ``evaluate``'s runs
+``(6, j)``          ``fixed_noise_rng(seed, j)``  noise of the mean policy's draw ``j``, the
+                                            same in every iteration (``train_under``)
+``(7, j)``          ``fixed_offset_rng(seed, j)``  start offsets of the mean's draw ``j``
 ==================  ======================  ===========================================
 """
 
@@ -26,3 +33,32 @@ def sampler_rng(seed: int, robot: int | None = None) -> np.random.Generator:
 def noise_rng(seed: int, batch_index: int, row: int = 0) -> np.random.Generator:
     """Generator of the process noise of row ``row`` of batch ``batch_index`` of a run."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index, row)))
+
+
+def _rng(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(int(k) for k in key)))
+
+
+def evaluation_rng(seed: int) -> np.random.Generator:
+    """Generator of the noise of ``evaluate``'s runs."""
+    return _rng(seed, 2)
+
+
+def offset_rng(seed: int, batch_index: int, row: int) -> np.random.Generator:
+    """Generator of the start offsets of row ``row`` of batch ``batch_index``."""
+    return _rng(seed, 4, batch_index, row)
+
+
+def evaluation_offset_rng(seed: int) -> np.random.Generator:
+    """Generator of the start offsets of ``evaluate``'s runs."""
+    return _rng(seed, 5)
+
+
+def fixed_noise_rng(seed: int, draw: int) -> np.random.Generator:
+    """Generator of the noise of the mean policy's draw ``draw`` (the same every iteration)."""
+    return _rng(seed, 6, draw)
+
+
+def fixed_offset_rng(seed: int, draw: int) -> np.random.Generator:
+    """Generator of the start offsets of the mean policy's draw ``draw``."""
+    return _rng(seed, 7, draw)

@@ -44,7 +44,7 @@ try:                                 # optional: rosdep has no key for it, pip i
 except ImportError:                  # pragma: no cover
     threadpool_limits = None
 
-from . import memory
+from . import deployment, memory
 from ..core.adapt import Adaptation
 from ..core.costtogo import step_objective
 from ..errors import ConfigError
@@ -481,19 +481,12 @@ def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
 
 
 def evaluate(scenario: Scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,
-             seed: int = 0, trajectories: bool = False) -> dict:
-    """Run a learned policy ``runs`` times with the scenario's noise; mean and std of C and rho.
+             seed: int = 0, trajectories: bool = False, conditions=None) -> dict:
+    """Run a learned policy ``runs`` times with the scenario's noise (or under deployment
+    ``conditions``, a ``core.conditions.Conditions``); mean and std of C and rho, shares,
+    quantiles and the runs infeasible at start (``deployment.evaluate``).
 
     With ``trajectories=True`` the result also holds the states ``"x"``, ``(runs, T+1, n)``.
     """
-    rng = np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(2,)))
-    x, u = scenario.rollout(np.broadcast_to(theta, (runs,) + theta.shape), base_law=base_law,
-                            rng=rng)
-    rho_psi = scenario.task.psi_robustness(x)
-    rho = scenario.task.robustness(rho_psi=rho_psi)
-    C = scenario.cost(x, u, rho_psi=rho_psi)
-    return {"runs": runs, "seed": seed, "noise": scenario.has_noise,
-            "cost_mean": float(C.mean()), "cost_std": float(C.std()),
-            "robustness_mean": float(rho.mean()), "robustness_std": float(rho.std()),
-            "satisfied_frac": float(np.mean(rho >= scenario.rho_min)),
-            "cost": C.tolist(), "robustness": rho.tolist(), **({"x": x} if trajectories else {})}
+    return deployment.evaluate(scenario, theta, base_law=base_law, runs=runs, seed=seed,
+                               trajectories=trajectories, conditions=conditions)
