@@ -103,6 +103,11 @@ class PI2Config:
     funnel_adapt: str = "off"
     funnel_step: float = 0.05
     funnel_max: float = 0.5
+    # deployment (issue #16; core.conditions): the conditions the rollouts run under, and a
+    # chance constraint on the robustness of risk_draws rollouts per sample
+    train_under: str = "nominal"
+    risk_draws: int = 1
+    risk_quantile: float = 0.05
 
     def __post_init__(self):
         def bad(key, expected):
@@ -145,6 +150,19 @@ class PI2Config:
             bad("temperature", "'fixed' or 'ess'")
         if self.funnel_adapt not in ("off", "shift"):
             bad("funnel_adapt", "'off' or 'shift'")
+        if self.train_under not in TRAIN_UNDER:
+            bad("train_under", " or ".join(repr(v) for v in TRAIN_UNDER))
+        v = self.risk_draws
+        if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+            raise ConfigError(f"pi2.risk.draws = {v!r}: expected an integer >= 1")
+        v = self.risk_quantile
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and 0 <= v <= 1):
+            raise ConfigError(f"pi2.risk.quantile = {v!r}: expected a probability in [0, 1]")
+        if self.risk_draws > 1 and self.weighting != "trajectory":
+            raise ConfigError(f"pi2.risk.draws = {self.risk_draws} scores each sample by its "
+                              f"draws together: it needs pi2.weighting = 'trajectory', not "
+                              f"{self.weighting!r}")
 
         def number(key, ok, expected):
             v = getattr(self, key)
@@ -179,6 +197,28 @@ class PI2Config:
         if self.lam_schedule == "log":
             return np.geomspace(self.lam_start, self.lam_end, K)
         return np.linspace(self.lam_start, self.lam_end, K)
+
+
+#: settings of ``train_under``: the rollouts of training run as the scenario says, or under
+#: its ``deployment:`` conditions (start offsets, noise and latency drawn per rollout)
+TRAIN_UNDER = ("nominal", "deployment")
+
+
+def risk_scores(C: np.ndarray, rho: np.ndarray, draws: int, q: float):
+    """Each sample's cost and robustness from its ``draws`` rollouts (a chance constraint).
+
+    ``C, rho (N * draws,)``, sample ``i``'s draws in rows ``i * draws .. (i + 1) * draws - 1``.
+    Returns ``(N,)`` arrays: the mean cost ``C_i = (1/D) sum_j C_ij`` and the ``q``-quantile of
+    the robustness, ``rho_i = Q_q(rho_i1..rho_iD)`` (numpy's ``linear`` rule: the order
+    statistics ``r_(0) <= ... <= r_(D-1)`` interpolated at ``(D - 1) q``), so that
+    ``rho_i >= rho_min`` says about a share ``1 - q`` of the draws meets ``rho_min``. With one
+    draw they are the rollout's own values (no arithmetic: the bits of training without risk).
+    """
+    if draws == 1:
+        return C, rho
+    N = C.shape[0] // draws
+    return (C.reshape(N, draws).mean(axis=1),
+            np.quantile(rho.reshape(N, draws), q, axis=1))
 
 
 def penalty(rho, rho_min: float, lam: float) -> np.ndarray:

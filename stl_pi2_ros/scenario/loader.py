@@ -30,6 +30,7 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
           # weighting: trajectory | per_step; temperature: fixed | ess, ess_target: 0.2;
           # lam: {schedule: dual, start, step, min, max, margin};
           # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5
+          # train_under: nominal | deployment; risk: {draws: 1, quantile: 0.05}
     recording: {every: 10}              # which iterations the CLI and learner record
     deployment: {latency: 0.05, noise_std: 0.1, start_offset: 0.02}
                                         # optional: the conditions a policy must hold under
@@ -462,8 +463,13 @@ def _pi2_config(p: dict) -> PI2Config:
     _keys(p, "pi2", {"iterations", "samples", "elite", "h", "cov_init", "cov_min", "lam",
                      "nesterov", "nesterov_restart", "cov_center", "sample_cov", "cov_structure",
                      "weighting", "temperature", "ess_target", "funnel_adapt", "funnel_step",
-                     "funnel_max"})
-    kw = {k: v for k, v in p.items() if k != "lam"}
+                     "funnel_max", "train_under", "risk"})
+    kw = {k: v for k, v in p.items() if k not in ("lam", "risk")}
+    risk = p.get("risk", {}) or {}
+    _keys(risk, "pi2.risk", {"draws", "quantile"})
+    for k in ("draws", "quantile"):
+        if k in risk:
+            kw[f"risk_{k}"] = risk[k]
     lam = p.get("lam", {}) or {}
     _keys(lam, "pi2.lam", {"schedule", "start", "end", "step", "min", "max", "margin"})
     for k in ("start", "end", "schedule", "step", "min", "max", "margin"):

@@ -49,8 +49,9 @@ from ..core.adapt import Adaptation
 from ..core.costtogo import step_objective
 from ..errors import ConfigError
 from ..core.decentral import GatheredPI2, robot_columns
-from ..core.pi2 import PI2, penalty
-from ..core.streams import noise_rng, sampler_rng
+from ..core.pi2 import PI2, penalty, risk_scores
+from ..core.streams import (fixed_noise_rng, fixed_offset_rng, noise_rng, offset_rng,
+                            sampler_rng)
 from ..scenario.loader import Scenario
 
 
@@ -134,6 +135,9 @@ class Batch:
     lam: float
     #: number of rollouts when ``theta`` is None (``learning: robots``: the robots hold it)
     rows: int = 0
+    #: ``risk.draws`` ``D``: rows ``i D .. (i + 1) D - 1`` are sample ``i``'s draws, so
+    #: ``n_samples = N D``; the rows after them are the mean's
+    draws: int = 1
 
     @property
     def size(self) -> int:
@@ -168,6 +172,37 @@ def rows_noise(scenario: Scenario, seed: int, index: int, n_samples: int, lo: in
 def batch_noise(scenario: Scenario, seed: int, batch: Batch) -> np.ndarray | None:
     """The process noise of a batch, ``(B, T, n)``, zero on the mean row; None without noise."""
     return rows_noise(scenario, seed, batch.index, batch.n_samples, 0, batch.size)
+
+
+def rows_draws(scenario: Scenario, conditions, seed: int, index: int, n_samples: int, lo: int,
+               hi: int):
+    """Starts and noise of rows ``lo..hi-1`` of batch ``index``: ``(x0, noise)``.
+
+    ``conditions`` None (``train_under: nominal``): ``(None, rows_noise(...))``, the scenario's
+    start and process noise. A ``Conditions``: each sample row ``r < n_samples`` draws its
+    start offset from ``offset_rng(seed, index, r)`` and its noise from ``noise_rng(seed,
+    index, r)``; the mean's rows ``r = n_samples + j`` the fixed draw ``j``
+    (``fixed_offset_rng(seed, j)``, ``fixed_noise_rng(seed, j)``, the same in every batch).
+    Each row from its own streams, so any split of a batch across simulators gets the same
+    numbers. ``x0 (hi - lo, n)`` or None, ``noise (hi - lo, T, n)`` or None.
+    """
+    if conditions is None:
+        return None, rows_noise(scenario, seed, index, n_samples, lo, hi)
+    R, T = scenario.R, scenario.T
+    offset = conditions.start_offset > 0
+    noisy = bool(np.any(conditions.noise_per_robot(R) > 0))
+    x0 = np.empty((hi - lo, scenario.n)) if offset else None
+    w = np.empty((hi - lo, T, scenario.n)) if noisy else None
+    for row in range(lo, hi):
+        if row < n_samples:
+            r_off, r_w = offset_rng(seed, index, row), noise_rng(seed, index, row)
+        else:
+            r_off, r_w = fixed_offset_rng(seed, row - n_samples), fixed_noise_rng(seed, row - n_samples)
+        if offset:
+            x0[row - lo] = scenario.x0 + conditions.offsets(r_off, 1, R)[0]
+        if noisy:
+            w[row - lo] = conditions.noise(r_w, 1, T, R)[0]
+    return x0, w
 
 
 @dataclass
@@ -245,8 +280,25 @@ class Trainer:
             explicit_cov_structure = pi2_overrides["cov_structure"]
         self.config = learning_config(config, learning, explicit_cov_structure)
         self.learning = learning
+        #: the deployment conditions the rollouts run under (``train_under``), else None
+        self.conditions = None
+        #: latency in steps of every rollout (``train_under: deployment``)
+        self.latency = 0
+        if self.config.train_under == "deployment":
+            if scenario.deployment is None:
+                raise ConfigError(f"pi2.train_under = 'deployment' needs a deployment: section "
+                                  f"in the scenario {scenario.source or scenario.name}")
+            self.conditions = scenario.deployment
+            self.latency = self.conditions.latency_steps(scenario.dt)
+        #: ``D``, rollouts per sample; the mean's rows: 1 (nominal), else ``D`` fixed draws
+        self.draws = self.config.risk_draws
+        self.mean_rows = 1 if self.conditions is None else self.draws
+        if learning == "robots" and self.draws > 1:
+            raise ConfigError(f"pi2.risk.draws = {self.draws} repeats each sample's rows, which "
+                              f"the robots' own samplers do not: it needs learning = 'central'")
         memory.check(memory.estimate(scenario.T, scenario.n, len(scenario.subtasks),
-                                     self.config.samples, noise=scenario.has_noise))
+                                     self.config.samples * self.draws + self.mean_rows - 1,
+                                     noise=scenario.has_noise or self.conditions is not None))
         if learning == "robots":
             self.pi2 = GatheredPI2(scenario, self.config)
         else:
@@ -288,17 +340,27 @@ class Trainer:
             self._t0 = time.perf_counter()      # wall_s counts from the first batch
         N = self.config.samples if k <= self.K else 0
         lam = self.pi2.lam if k <= self.K else 0.0
+        D, Dm = self.draws, self.mean_rows
         if self.remote:
-            return Batch(index=k, theta=None, n_samples=N, lam=lam, rows=N + 1)
+            return Batch(index=k, theta=None, n_samples=N, lam=lam, rows=N + Dm)
         mean = self.pi2.theta
         if not N:
-            return Batch(index=k, theta=mean[None].copy(), n_samples=0, lam=lam)
+            return Batch(index=k, theta=np.repeat(mean[None], Dm, axis=0), n_samples=0, lam=lam,
+                         draws=D)
         # the sampler writes the samples straight into the batch (no concatenation copy); the
         # rollout kernel sums the feedforward itself (Batch.kff builds it only when asked)
-        theta = np.empty((N + 1,) + mean.shape)
-        self.pi2.ask(out=theta[:N])
-        theta[N] = mean
-        return Batch(index=k, theta=theta, n_samples=N, lam=lam)
+        theta = np.empty((N * D + Dm,) + mean.shape)
+        if D == 1:
+            self.pi2.ask(out=theta[:N])
+        else:                                   # sample i on rows i D .. (i + 1) D - 1
+            theta[:N * D] = np.repeat(self.pi2.ask(), D, axis=0)
+        theta[N * D:] = mean
+        return Batch(index=k, theta=theta, n_samples=N * D, lam=lam, draws=D)
+
+    def draws_of(self, batch: Batch, lo: int = 0, hi: int | None = None):
+        """Starts and noise ``(x0, noise)`` of rows ``lo..hi-1`` of ``batch`` (``rows_draws``)."""
+        return rows_draws(self.scenario, self.conditions, self.seed, batch.index,
+                          batch.n_samples, lo, batch.size if hi is None else hi)
 
     def score(self, x: np.ndarray, u: np.ndarray) -> Scores:
         """Cost and robustness of every rollout of ``x (B, T+1, n)``, ``u (B, T, m)``."""
@@ -306,10 +368,28 @@ class Trainer:
         rho_psi, sub, rho = s.task.evaluate(x)           # one kernel pass for all three
         return Scores(C=s.cost(x, u, rho_psi=rho_psi), rho=rho, sub=sub, rho_psi=rho_psi)
 
+    def sample_scores(self, batch: Batch, scores: Scores) -> tuple[np.ndarray, np.ndarray]:
+        """Each sample's cost and robustness ``(N,)``: its rollout's, or with ``risk.draws``
+        ``D > 1`` the mean cost and the ``risk.quantile`` of the robustness of its ``D``
+        rollouts (``pi2.risk_scores``)."""
+        n = batch.n_samples
+        return risk_scores(scores.C[:n], scores.rho[:n], batch.draws, self.config.risk_quantile)
+
     def objective(self, batch: Batch, scores: Scores) -> np.ndarray:
-        """``J = C + P^lam(rho)`` of the batch's samples, ``(N,)``."""
-        N = batch.n_samples
-        return scores.C[:N] + penalty(scores.rho[:N], self.scenario.rho_min, batch.lam)
+        """``J = C + P^lam(rho)`` of the batch's samples, ``(N,)`` (``sample_scores``)."""
+        C, rho = self.sample_scores(batch, scores)
+        return C + penalty(rho, self.scenario.rho_min, batch.lam)
+
+    def mean_entry(self, batch: Batch, scores: Scores) -> tuple[float, float, list]:
+        """Cost, robustness and subtask robustness of the mean policy's rows (after the
+        samples'): its one rollout's, or over its fixed draws the mean cost and the
+        ``risk.quantile`` of the robustness (of each subtask's too)."""
+        n = batch.n_samples
+        if batch.size - n == 1:
+            return float(scores.C[-1]), float(scores.rho[-1]), scores.sub[-1].tolist()
+        q = self.config.risk_quantile
+        return (float(np.mean(scores.C[n:])), float(np.quantile(scores.rho[n:], q)),
+                np.quantile(scores.sub[n:], q, axis=0).tolist())
 
     def restart_now(self, lam: float) -> bool:
         """Adaptive restart: the mean's objective (scored with ``lam``) rose over the last entry."""
@@ -334,12 +414,14 @@ class Trainer:
         if x.shape != (B, s.T + 1, s.n) or u.shape != (B, s.T, s.m):
             raise ValueError(f"batch {batch.index}: got x {x.shape} and u {u.shape}")
         sc = self.score(x, u)
-        entry = {"iteration": batch.index - 1, "cost": float(sc.C[-1]),
-                 "robustness": float(sc.rho[-1]), "subtask_robustness": sc.sub[-1].tolist()}
+        cost, rho_mean, sub_mean = self.mean_entry(batch, sc)
+        entry = {"iteration": batch.index - 1, "cost": cost, "robustness": rho_mean,
+                 "subtask_robustness": sub_mean}
         entry.update(self._pending or {"lam": 0.0})
         entry["wall_s"] = time.perf_counter() - self._t0
         self.history.append(entry)
-        self.trajectory = (x[-1].copy(), u[-1].copy())
+        first_mean = batch.n_samples           # the mean's first row (its only one, nominal)
+        self.trajectory = (x[first_mean].copy(), u[first_mean].copy())
         #: theta of the latest history entry (the mean row of this batch)
         self.entry_theta = (batch.theta[-1] if batch.theta is not None else self.pi2.theta).copy()
         #: the scenario this batch ran with (funnel_adapt swaps ``self.scenario`` below)
@@ -350,7 +432,7 @@ class Trainer:
         self.update = None
 
         if batch.n_samples:
-            N = batch.n_samples
+            N, D = batch.n_samples // batch.draws, batch.draws
             J = self.objective(batch, sc)
             restart = self.restart_now(batch.lam)
             if self.config.weighting == "per_step":
@@ -359,10 +441,11 @@ class Trainer:
                 J_w = J
             w = self.pi2.weigh(J_w)
             self.update = Update(batch=batch.index, w=w, restart=restart, lam=float(batch.lam))
-            self.pi2.tell_weights(None if batch.theta is None else batch.theta[:N], w,
-                                  restart=restart)
-            self.last_samples = (x[:N], u[:N])
-            C, rho = sc.C[:N], sc.rho[:N]
+            samples = None if batch.theta is None else (
+                batch.theta[:N] if D == 1 else batch.theta[:N * D:D])
+            self.pi2.tell_weights(samples, w, restart=restart)
+            self.last_samples = (x[:N * D], u[:N * D])
+            C, rho = self.sample_scores(batch, sc)
             self._pending = {
                 "lam": float(batch.lam),
                 "J_mean": float(np.mean(J)), "J_min": float(np.min(J)), "J_max": float(np.max(J)),
@@ -376,8 +459,8 @@ class Trainer:
                 self._pending["h"] = float(np.mean(self.pi2.last_h))
             if self.adaptation.active:
                 self.scenario = self.adaptation.after_iteration(
-                    self.pi2, s, lam=batch.lam, rho_mean=float(sc.rho[-1]),
-                    sub_rho_mean=sc.sub[-1])
+                    self.pi2, s, lam=batch.lam, rho_mean=rho_mean,
+                    sub_rho_mean=np.asarray(sub_mean))
                 self._pending.update(self.adaptation.state())
         self.next_index += 1
         return entry
@@ -438,9 +521,10 @@ def run(trainer: Trainer, callback=None, *, timings: dict | None = None,
                 batch = trainer.ask()
                 t1 = clock()
                 s = trainer.scenario                 # funnel_adapt may swap it between batches
-                x, u = s.model.rollout(batch.theta, batch_noise(s, trainer.seed, batch),
-                                       trainer.law.code, trainer.law.gain, cumulative=True,
-                                       out=buffers.next(batch.size, s.T, s.n))
+                x0, noise = trainer.draws_of(batch)
+                x, u = s.model.rollout(batch.theta, noise, trainer.law.code, trainer.law.gain,
+                                       cumulative=True, out=buffers.next(batch.size, s.T, s.n),
+                                       x0=x0, latency=trainer.latency)
                 t2 = clock()
                 entry = trainer.tell(batch, x, u)
                 t3 = clock()
