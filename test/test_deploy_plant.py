@@ -189,6 +189,11 @@ def test_plant_latency_is_evaluates_definition(consensus_run, d):
     assert v["exact"] is True
     # latency changes the rollout (a test that cannot fail would not)
     assert np.abs(x_ref - reference_latency_rollout(run, 0)[0]).max() > 1e-6
+    # and it is the fused rollout's latency (what stl-pi2 evaluate --latency runs)
+    law = run.law
+    x_fused, u_fused = s.model.rollout(run.kff[None], None, law.code, law.gain, latency=d)
+    np.testing.assert_allclose(x, x_fused[0], rtol=0, atol=1e-12)
+    assert v["cost"] == pytest.approx(float(s.cost(x_fused[0], u_fused[0])), rel=1e-9)
 
 
 def test_latency_zero_is_the_training_rollout_and_seen_poses_lag(consensus_run):
@@ -209,6 +214,8 @@ def test_latency_zero_is_the_training_rollout_and_seen_poses_lag(consensus_run):
 def test_latency_in_seconds_is_a_whole_number_of_steps():
     assert latency_steps(0.0, 0.01) == 0 and latency_steps(0.05, 0.01) == 5
     assert latency_steps(0.15, 0.05) == 3                       # 2.9999999999999996 steps
-    for bad in (0.015, -0.01, float("nan"), float("inf")):
-        with pytest.raises(ConfigError, match="latency = .* whole number of steps"):
+    with pytest.raises(ConfigError, match="latency = 0.015 s: expected a whole number of steps"):
+        latency_steps(0.015, 0.01)
+    for bad in (-0.01, float("nan"), float("inf")):
+        with pytest.raises(ConfigError, match="latency = .* finite number >= 0"):
             latency_steps(bad, 0.01)

@@ -18,8 +18,8 @@ Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.
 generator given, one ``(n,)`` draw per step.
 
 **Latency** of ``d`` steps (``latency_steps``): the command of step ``k`` is computed from the
-state of step ``k - d``; the steps before ``d`` use the start state (the definition of
-``stl-pi2 evaluate --latency``, issue #16):
+state of step ``k - d``; the steps before ``d`` use the start state (``core.conditions``, the
+definition of ``stl-pi2 evaluate --latency`` and of ``Model.rollout(..., latency=d)``):
 
 .. math:: u_k = \\mathrm{sat}\\big(\\hat u(x_{\\max(k-d, 0)}, t_k) + k_k\\big) .
 
@@ -43,6 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..core.conditions import Conditions
 from ..errors import ConfigError
 from ..scenario.loader import Scenario
 from .barrier import MONITOR, CommandBarrier, StartGate  # noqa: F401  (re-exported)
@@ -53,18 +54,15 @@ ROBOT_MODELS = ("holonomic", "unicycle")
 
 
 def latency_steps(seconds: float, dt: float) -> int:
-    """``d``: a latency in seconds as a whole number of steps of ``dt``.
+    """``d``: a latency in seconds as a whole number of steps of ``dt``, as
+    ``core.conditions.Conditions.latency_steps`` reads a scenario's ``deployment.latency``.
 
     Raises
     ------
     ConfigError
         For a negative or non-finite latency, or one that is not a whole number of steps.
     """
-    d = float(seconds) / dt if np.isfinite(seconds) else np.nan
-    if not (d >= 0) or abs(d - round(d)) > 1e-6:
-        raise ConfigError(f"latency = {seconds!r} s: expected a whole number of steps of "
-                          f"dt = {dt} s, >= 0 (e.g. {2 * dt:g})")
-    return int(round(d))
+    return Conditions(latency=seconds).latency_steps(dt)
 
 
 class PlantCore:
