@@ -46,7 +46,7 @@ import numpy as np
 from ..core.conditions import Conditions
 from ..errors import ConfigError
 from ..scenario.loader import Scenario
-from .barrier import MONITOR, CommandBarrier, StartGate  # noqa: F401  (re-exported)
+from .barrier import MONITOR, CommandBarrier
 from .timing import seconds_to_ns
 from .unicycle import axle_of_point, body_to_world, unicycle_step
 

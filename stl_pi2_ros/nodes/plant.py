@@ -335,6 +335,7 @@ class PlantNode(Node):
          msg.pose.orientation.w) = quaternion_of_yaw(yaw)
         return msg
 
+
 def main(args=None) -> int:
     return spin_node("plant", PlantNode, args)
 
