@@ -217,9 +217,9 @@ class DeployControllerNode(LifecycleNode):
                                    pose_filter=pose_filter)
         self.dt = s.dt
         msg_type = TwistStamped if self.stamped else Twist
-        self._pub = self._make("publisher", self.create_lifecycle_publisher(
+        self._pub = self._make("lifecycle_publisher", self.create_lifecycle_publisher(
             msg_type, CONTROLLER_OUTPUTS["cmd_vel"], CMD_QOS))
-        self._input_pub = self._make("publisher", self.create_lifecycle_publisher(
+        self._input_pub = self._make("lifecycle_publisher", self.create_lifecycle_publisher(
             Vector3Stamped, CONTROLLER_OUTPUTS[INPUT_LEAF], KEEP_ALL_QOS))
         self._pose_subs = [self._make("subscription", sub) for sub in subscribe_poses(
             self, inputs, self.core.needed, self._on_pose, pose_qos)]
