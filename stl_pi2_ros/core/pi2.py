@@ -11,7 +11,8 @@ paper                  code            meaning
 ``C_t^(k)``            ``cov``         per-step sampling covariance, ``(T, m, m)`` (block
                                        diagonal, ``(T, 2, 2)`` per robot, with ``per_robot``)
 ``C_t,min``            ``cov_min``     covariance floor added at every update
-``N``, ``K``           ``samples``, ``iterations``
+``N``                  ``samples``     samples per iteration
+``K``                  ``iterations``  iterations
 ``J_i``                ``J``           objective ``C(tau_i) + P^lam(rho_i)``, ``(N,)``
 ``lam``                ``lam``         penalty weight, scheduled over the iterations
 ``rho_min``            ``rho_min``     required robustness
@@ -22,7 +23,7 @@ paper                  code            meaning
 =====================  ==============  ========================================================
 
 Decisions (docs/decisions.md)
-------------------------
+-----------------------------
 * Weights (§2): ``w_i ∝ exp(-h (J_i - J_min) / (J_eps - J_min))``, so the best sample
   gets the largest weight. If ``J_eps == J_min`` (ties, common with the time cost), the
   denominator falls back to ``J_max - J_min``; if all finite costs are equal the weights are
@@ -92,7 +93,7 @@ class PI2Config:
     cov_center: str = "new"
     sample_cov: str = "current"
     cov_structure: str = "full"
-    # beyond the paper (README "Beyond the paper"); the defaults are the paper's method
+    # beyond the paper (docs/scenarios.md); the defaults are the paper's method
     weighting: str = "trajectory"
     temperature: str = "fixed"
     ess_target: float = 0.2
@@ -297,7 +298,7 @@ def update_reference(samples: np.ndarray, w: np.ndarray, center: np.ndarray | No
 _STEP_BLOCK = 64
 
 # The two kernels are serial: each takes 1-4 ms, and on the shared 2-core machine a parallel
-# version lost more waiting for a descheduled worker thread than it gained (docs: README Speed;
+# version lost more waiting for a descheduled worker thread than it gained (docs/performance.md;
 # remeasured 2026-12-17 for the sample kernel: a parallel one was 4 % faster alone and no
 # faster in a training, 6 alternating pairs)
 
