@@ -44,11 +44,11 @@ def test_one_step_and_one_batch_of_the_central_mode_by_hand():
     assert bw.step_bytes(fl) == 3 * 4956 + 3 * 1724 == 20040
     # per batch: 1000 steps, 102 clocks to 4 nodes, the spec, the trajectory (101, 2001, 6)
     # and 3 feedforwards (101, 1000, 2) of 3 labels ("rollout", "step", "input")
-    # headers: trajectory kind + 5 fields, feedforward kind + 7, spec kind + 8 (no payload)
+    # headers: trajectory kind + 5 fields, feedforward kind + 7, spec kind + 9 (no payload)
     trajectory = cdr_multiarray(("rollout", "x_then_u", "state"), 6 + 101 * 2001 * 6)
     feedforward = cdr_multiarray(("rollout", "step", "input"), 8 + 101 * 1000 * 2)
     assert feedforward == 1616140
-    expected = 1000 * 20040 + 4 * 102 * 12 + cdr_multiarray(("none",), 9) + trajectory \
+    expected = 1000 * 20040 + 4 * 102 * 12 + cdr_multiarray(("none",), 10) + trajectory \
         + 3 * feedforward
     assert bw.batch_bytes(fl) == expected
 

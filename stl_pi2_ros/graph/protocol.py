@@ -133,6 +133,9 @@ class BatchSpec(Header):
     n_samples: int
     seed: int
     fingerprint: int
+    #: 1: the rows run under the scenario's ``deployment:`` conditions (``train_under``), with
+    #: the starts, noise and latency of ``runner.rows_draws``; 0: nominal
+    deployment: int = 0
 
     @property
     def key(self) -> tuple[int, int, int]:
@@ -371,10 +374,11 @@ def decode(cls: type[Header], flat, data_offset: int, dims: Sequence[tuple]):
 def check_spec(spec: BatchSpec) -> BatchSpec:
     """A ``BatchSpec`` whose numbers make sense, else ``ProtocolError``."""
     if (spec.size < 1 or spec.first_row < 0 or spec.n_samples < 0 or spec.seed < 0
-            or spec.attempt < 0):
+            or spec.attempt < 0 or spec.deployment not in (0, 1)):
         raise ProtocolError(f"batch spec size={spec.size}, first_row={spec.first_row}, "
                             f"n_samples={spec.n_samples}, seed={spec.seed}, "
-                            f"attempt={spec.attempt}: expected size >= 1 and the others >= 0")
+                            f"attempt={spec.attempt}, deployment={spec.deployment}: expected "
+                            f"size >= 1, deployment 0 or 1 and the others >= 0")
     return spec
 
 
@@ -427,7 +431,8 @@ def scenario_fingerprint(scenario) -> int:
     """CRC-32 of everything the nodes compute with (a 32-bit int).
 
     Two nodes that loaded the same scenario (even from different paths) agree; a different
-    initial state, step, horizon, dynamics, bound, noise, task or PI^2 setting does not (the
+    initial state, step, horizon, dynamics, bound, noise, task, PI^2 setting or deployment
+    section does not (the
     controllers of ``learning: robots`` run PI^2's exploration themselves).
     """
     m = scenario.model
@@ -436,6 +441,8 @@ def scenario_fingerprint(scenario) -> int:
               *m.pred.arrays, m.gamma, m.rho_max, m.tparams, m.mix):
         crc = zlib.crc32(np.ascontiguousarray(a).tobytes(), crc)
     crc = zlib.crc32(repr(sorted(vars(scenario.pi2).items())).encode(), crc)
+    if getattr(scenario, "deployment", None) is not None:     # the conditions rows run under
+        crc = zlib.crc32(repr(sorted(scenario.deployment.as_dict().items())).encode(), crc)
     return crc
 
 

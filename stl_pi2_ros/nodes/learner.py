@@ -392,7 +392,8 @@ class LearnerNode(Node):
                     pub.publish(to_msg(*encode(header, kff_r)))
             spec = BatchSpec(run=self.run_id, batch=b.index, attempt=job.attempt, first_row=lo,
                              size=hi - lo, n_samples=b.n_samples, seed=seed,
-                             fingerprint=self.fingerprint)
+                             fingerprint=self.fingerprint,
+                             deployment=int(self.trainer.conditions is not None))
             self._spec_pubs[k].publish(to_msg(*encode(spec)))
 
     def call_run(self, shard: int, ident: tuple) -> None:

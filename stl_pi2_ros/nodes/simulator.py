@@ -9,7 +9,8 @@ same bits as ``Model.rollout``, so a training through the graph equals ``stl-pi2
 
 ``P`` is the node's namespace (empty, or ``/shard_k`` for one of several shards): a shard
 simulates the rows ``first_row..first_row+size-1`` of the batch that its ``BatchSpec`` names,
-each row with its own noise stream (``runner.rows_noise``).
+each row with its own noise stream (``runner.rows_draws``; under ``train_under: deployment``
+also its own start, and the controllers get each state ``d`` steps late).
 
 It owns sim time: ``/clock`` (``publish_clock``; one shard publishes it) advances by ``dt``
 per step, over all batches, never backwards; its own timeouts run on wall time. It also
@@ -58,7 +59,7 @@ from ..graph.protocol import (
     scenario_fingerprint,
 )
 from ..recording.display import DisplayTrack, due
-from ..training.runner import rows_noise
+from ..training.runner import rows_draws
 from .common import (
     CLOCK_QOS,
     EVENTS_QOS,
@@ -145,6 +146,7 @@ class SimulatorNode(Node):
         self._waiting = False
         self._attempt = 0
         self._first_row = 0
+        self._delay = 0
         self._announced: dict = {}
 
         pub, sub = quiet_publisher, quiet_subscription
@@ -257,10 +259,15 @@ class SimulatorNode(Node):
         self._attempt = spec.attempt
         self._first_row = spec.first_row
         B = spec.size
-        self._noise = rows_noise(self.scenario, spec.seed, spec.batch, spec.n_samples,
-                                 spec.first_row, spec.first_row + B)
+        # the rows' starts and noise (train_under: deployment draws them, and the controllers
+        # then see each state `delay` steps late): the draws of the one-process runner
+        conditions = self.scenario.deployment if spec.deployment else None
+        self._delay = 0 if conditions is None else conditions.latency_steps(self.dt)
+        x0, self._noise = rows_draws(self.scenario, conditions, spec.seed, spec.batch,
+                                     spec.n_samples, spec.first_row, spec.first_row + B)
         self._traj = np.empty((B, 2 * self.T + 1, self.n))
-        self._x = np.ascontiguousarray(np.broadcast_to(self.model.x0, (B, self.n)))
+        self._x = np.ascontiguousarray(np.broadcast_to(self.model.x0, (B, self.n))
+                                       if x0 is None else x0)
         self._traj[:, 0] = self._x
         if self._global_step > 0:
             self._global_step += 1          # one idle step between batches: stamps stay unique
@@ -388,7 +395,10 @@ class SimulatorNode(Node):
         b = self.barrier
         header = State(run=b.run, batch=b.batch, epoch=b.epoch, step=b.step,
                        sim_time=self._global_step * self.dt)
-        self._state_pub.publish(to_msg(*encode(header, self._x), self._state_msg))
+        # under a latency of d steps the controllers get the state of step max(t - d, 0)
+        seen = (self._x if not self._delay else
+                np.ascontiguousarray(self._traj[:, max(b.step - self._delay, 0)]))
+        self._state_pub.publish(to_msg(*encode(header, seen), self._state_msg))
 
     def _publish_clock(self) -> None:
         if self._clock_pub is not None:
