@@ -10,6 +10,7 @@ import json
 
 import numpy as np
 import pytest
+import yaml
 
 from stl_pi2_ros.cli import main
 from stl_pi2_ros.errors import ConfigError
@@ -229,6 +230,9 @@ EXPECTED = {
               {"noise_lin.png", "noise_ppc.png", "curves_navigation_noisy.png"}),
     "three-robots": ({"summary", "curves", "three_robots"},
                      {"trajectories_ppc.png", "trajectories_lin.png", "curves_consensus.png"}),
+    "robustness": ({"summary", "curves", "robustness", "robustness_targets"},
+                   {"rho_consensus_deploy.png", "rho_navigation_deploy.png",
+                    "curves_consensus_deploy.png", "curves_navigation_deploy.png"}),
     "compare": ({"summary", "curves", "evaluation"},
                 {"curves_navigation.png", "trajectories_navigation_default.png",
                  "trajectories_navigation_wide.png"}),
@@ -279,6 +283,18 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
         ev = json.loads((out / "tables" / "evaluation.json").read_text())
         assert [(r["variant"], r["runs_per_seed"]) for r in ev] == [("default", 3), ("wide", 3)]
         assert all(r["cost_std_median"] == 0 for r in ev)       # no noise in this scenario
+    if name == "robustness":
+        t = json.loads((out / "tables" / "robustness.json").read_text())
+        # consensus: none, latency, noise, offset, all; navigation: no latency; 3 policies
+        assert len(t) == 3 * 5 + 3 * 4 and n_runs == 2 * 3 * 2
+        assert {r["condition"] for r in t} == {"nominal", "latency", "noise", "start_offset",
+                                               "deployment"}
+        assert all(r["runs_per_seed"] == 50 for r in t)
+        targets = json.loads((out / "tables" / "robustness_targets.json").read_text())
+        assert [r["scenario"] for r in targets] == ["consensus_deploy", "navigation_deploy"]
+        rec = json.loads(next((out / "runs").glob("consensus_margin-*.json")).read_text())
+        assert rec["rho_min"] == 0.04 and rec["deployment"]["deployment"]["conditions"] == {
+            "latency": 0.05, "noise_std": 0.1, "start_offset": 0.02}
     # the second run reuses every run
     again = run_experiment(name, seeds=[0, 1], jobs=1, out=out, quick=True, **kw)
     assert not again["computed"] and len(again["reused"]) == n_runs and len(counted) == n_runs
@@ -326,3 +342,39 @@ def test_cli_compare_with_a_variants_file(config_dir, tmp_path, capsys):
     assert "2 run(s) computed, 0 reused" in text
     assert {r["variant"] for r in json.loads((out / "tables" / "summary.json").read_text())} == {
         "ppc", "lin"}
+
+
+# ----- robustness ----------------------------------------------------------------------------
+def test_margin_text_replaces_rho_min_and_the_name(config_dir):
+    from stl_pi2_ros.experiments.robustness import margin_text
+    from stl_pi2_ros.scenario.loader import Scenario
+
+    text = margin_text((config_dir / "consensus.yaml").read_text(), 0.04)
+    s = Scenario.from_dict(yaml.safe_load(text))
+    assert s.name == "consensus_margin" and s.rho_min == 0.04
+    assert s.subtasks[2].funnel.gamma_0 == 0.04           # the funnels' rho_min follow
+
+
+def test_condition_and_target_rows_by_hand():
+    from stl_pi2_ros.experiments.robustness import condition_row, target_row
+
+    def rec(seed, share, cost, worst):
+        ev = {"runs": 10, "share_rho_min": share, "share_satisfied": 1.0, "cost_mean": cost,
+              "cost_std": 0.1, "infeasible_at_start": seed, "worst_subtask": worst,
+              "rho_quantiles": {"q05": 0.01 * seed, "q50": 0.02, "q95": 0.03}}
+        return {"seed": seed, "rho_min": 0.02, "final": {"cost": 8.0 + seed},
+                "deployment": {"deployment": ev}}
+
+    recs = [rec(0, 0.9, 10.0, "phi4"), rec(1, 1.0, 9.0, None), rec(2, 0.96, 9.5, "phi4")]
+    r = condition_row("s", "deployment", "robust", recs)
+    assert (r["share_rho_min_median"], r["share_rho_min_min"], r["share_rho_min_max"]) == \
+        (0.96, 0.9, 1.0)
+    assert r["cost_mean_median"] == 9.5 and r["q05_median"] == 0.01
+    assert r["infeasible_total"] == 3 and r["worst_subtask"] == "phi4"
+    assert r["train_cost_median"] == 9.0 and r["seeds"] == "0,1,2"
+    nominal = dict(r, cost_mean_median=8.0)
+    rows = {("deployment", "nominal"): nominal, ("deployment", "margin"): r,
+            ("deployment", "robust"): r}
+    t = target_row("s", rows, ("ratio", 1.15))
+    assert t["share_met"] and not t["cost_met"]             # 9.5 > 1.15 x 8.0 = 9.2
+    assert target_row("s", rows, ("seconds", 9.5))["cost_met"]

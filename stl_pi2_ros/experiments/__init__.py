@@ -6,7 +6,8 @@
                             [--variant NAME:KEY=VALUE,...]... [--variants FILE]
                             [--set KEY=VALUE]... [--cost-target C] [--eval-runs R] [--quiet]
 
-``NAME`` is ``convergence``, ``noise``, ``three-robots`` or ``compare`` (``catalog``);
+``NAME`` is ``convergence``, ``noise``, ``three-robots``, ``compare`` or ``robustness``
+(``catalog``);
 ``SCENARIO`` files and ``--variant(s)`` are for ``compare`` (``spec``). The runs go through
 ``sweep.run_sweep`` (parallel, resumable); the tables and figures come from the records.
 

@@ -14,6 +14,9 @@ three-robots    Figs. 5 and 6: PPC with the shipped settings, LIN with tenfold C
                 200; seeds 0-9. Median, min and max of final cost and robustness, the
                 share of seeds meeting rho_min, convergence bands, trajectory figures.
 compare         Any scenario file(s) x any variants x seeds: the same tables and figures.
+robustness      Issue #16: nominal, margin and deployment-trained policies of the three
+                robots and the navigation task, each run 1000 times under latency, noise
+                and start offsets (``experiments.robustness``).
 ==============  =========================================================================
 
 Every experiment writes ``tables/summary.{csv,json}`` (one row per scenario and variant, see
@@ -366,3 +369,8 @@ class Compare(Experiment):
 
 
 EXPERIMENTS = {e.name: e for e in (Convergence(), Noise(), ThreeRobots(), Compare())}
+
+# issue #16's table lives in its own module (it imports Experiment from here)
+from .robustness import Robustness  # noqa: E402
+
+EXPERIMENTS[Robustness.name] = Robustness()

@@ -12,7 +12,7 @@ from pathlib import Path
 from ..errors import ConfigError
 
 #: The experiments, as ``catalog.EXPERIMENTS`` names them (a test keeps the two equal).
-NAMES = ("convergence", "noise", "three-robots", "compare")
+NAMES = ("convergence", "noise", "three-robots", "compare", "robustness")
 
 
 def add_parser(subparsers) -> None:

@@ -222,14 +222,24 @@ class RunSpec:
     seed: int
     eval_runs: int
     key: str
+    #: the scenario (YAML text) whose ``deployment:`` section and ``rho_min`` judge the learned
+    #: policy, and how many runs per condition (0: no deployment evaluation; ``robustness``)
+    deploy_text: str = ""
+    deploy_runs: int = 0
 
 
 def run_key(scenario_name: str, scenario_dict: dict, base_law: str, settings: dict, seed: int,
-            eval_runs: int) -> str:
-    """``<scenario>-<law>-s<seed>-<sha256[:12]>`` (see the module docstring)."""
-    payload = json.dumps({"scenario": scenario_dict, "base_law": base_law, "settings": settings,
-                          "seed": int(seed), "eval_runs": int(eval_runs)},
-                         sort_keys=True, default=str)
+            eval_runs: int, deploy: dict | None = None) -> str:
+    """``<scenario>-<law>-s<seed>-<sha256[:12]>`` (see the module docstring).
+
+    ``deploy`` (the deployment evaluation: its scenario mapping and runs) is hashed only when
+    given, so the keys of runs without one stay what they were.
+    """
+    payload = {"scenario": scenario_dict, "base_law": base_law, "settings": settings,
+               "seed": int(seed), "eval_runs": int(eval_runs)}
+    if deploy is not None:
+        payload["deploy"] = deploy
+    payload = json.dumps(payload, sort_keys=True, default=str)
     digest = hashlib.sha256(payload.encode()).hexdigest()[:12]
     return f"{scenario_name}-{base_law}-s{seed}-{digest}"
 
@@ -238,19 +248,39 @@ def run_key(scenario_name: str, scenario_dict: dict, base_law: str, settings: di
 QUICK_ITERATIONS, QUICK_SAMPLES_DIVISOR, QUICK_MIN_SAMPLES, QUICK_EVAL_RUNS = 3, 10, 4, 5
 
 
+#: ``--quick``: deployment runs per condition.
+QUICK_DEPLOY_RUNS = 50
+
+
 def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
                 common: dict | None = None, eval_runs: int = 0,
-                quick: bool = False) -> list[RunSpec]:
+                quick: bool = False, text: str | None = None, deploy_file=None,
+                deploy_runs: int = 0) -> list[RunSpec]:
     """One ``RunSpec`` per variant and seed of one scenario file, every variant validated.
 
     ``common`` overrides apply to every variant (a variant's own value wins). A variant whose
     overrides ``Trainer`` refuses raises ``ConfigError`` naming the variant, before any run.
+    ``text``: the scenario's YAML instead of the file's (a scenario derived from it).
+    ``deploy_file`` and ``deploy_runs``: judge each learned policy under that scenario's
+    ``deployment:`` conditions, ``deploy_runs`` runs per condition (``sweep.deployment_runs``).
     """
     from ..training.runner import Trainer
     from ..scenario.loader import Scenario
 
     path = Path(scenario_file)
-    text = path.read_text()
+    text = path.read_text() if text is None else text
+    deploy_text, deploy = "", None
+    if deploy_runs:
+        deploy_text = Path(deploy_file).read_text()
+        deploy_dict = canonical_scenario(deploy_text, deploy_file)
+        try:
+            dep = Scenario.from_dict(deploy_dict, source=str(deploy_file))
+        except ConfigError as e:
+            raise ConfigError(f"{deploy_file}: {e}") from None
+        if dep.deployment is None:
+            raise ConfigError(f"{deploy_file}: no deployment: section to judge the policies by")
+        deploy_runs = min(deploy_runs, QUICK_DEPLOY_RUNS) if quick else int(deploy_runs)
+        deploy = {"scenario": deploy_dict, "runs": deploy_runs}
     scenario_dict = canonical_scenario(text, path)
     try:
         scenario = Scenario.from_dict(scenario_dict, source=str(path))
@@ -277,8 +307,10 @@ def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
                     if not (k in own and own[k] == val and type(own[k]) is type(val))}
         runs = min(eval_runs, QUICK_EVAL_RUNS) if quick else eval_runs
         for seed in seeds:
-            key = run_key(scenario.name, scenario_dict, trainer.law.kind, settings, seed, runs)
+            key = run_key(scenario.name, scenario_dict, trainer.law.kind, settings, seed, runs,
+                          deploy)
             specs.append(RunSpec(scenario_file=str(path), scenario_name=scenario.name,
                                  scenario_text=text, variant=v.name, base_law=trainer.law.kind,
-                                 settings=settings, seed=int(seed), eval_runs=runs, key=key))
+                                 settings=settings, seed=int(seed), eval_runs=runs, key=key,
+                                 deploy_text=deploy_text, deploy_runs=deploy_runs))
     return specs

@@ -77,6 +77,10 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
             ev = evaluate(scenario, res.theta, base_law=spec.base_law, runs=spec.eval_runs,
                           seed=spec.seed, trajectories=True)
             ev["x"] = ev["x"].tolist()
+        deployment = None
+        if spec.deploy_runs:
+            dep = Scenario.from_dict(yaml.safe_load(spec.deploy_text))
+            deployment = deployment_runs(dep, res.theta, spec.base_law, spec.deploy_runs)
     record = {"key": spec.key, "scenario": spec.scenario_name,
               "scenario_file": spec.scenario_file, "variant": spec.variant,
               "base_law": spec.base_law, "settings": spec.settings, "seed": spec.seed,
@@ -85,6 +89,7 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
               "N": res.pi2_config.samples, "history": res.history, "final": res.final,
               "theta": np.asarray(res.theta).tolist(),
               "x_final": np.asarray(res.trajectory[0]).tolist(), "evaluation": ev,
+              **({} if deployment is None else {"deployment": deployment}),
               "wall_s": time.perf_counter() - t0}
     if runs_dir is not None:
         try:
@@ -92,6 +97,34 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
         except OSError:              # a cluster worker that cannot write there: the parent will
             pass
     return record
+
+
+def conditions_of(scenario) -> dict:
+    """The conditions a policy is judged under: none, each of the scenario's ``deployment:``
+    disturbances alone (those it has), and all of them (``deployment``), by name."""
+    from ..core.conditions import Conditions
+
+    d = scenario.deployment
+    out = {"nominal": Conditions()}
+    if d.latency > 0:
+        out["latency"] = Conditions(latency=d.latency)
+    if not Conditions(noise_std=d.noise_std).nominal:
+        out["noise"] = Conditions(noise_std=d.noise_std)
+    if d.start_offset > 0:
+        out["start_offset"] = Conditions(start_offset=d.start_offset)
+    out["deployment"] = d
+    return out
+
+
+def deployment_runs(scenario, theta, base_law: str, runs: int) -> dict:
+    """``evaluate`` (seed 0, as ``stl-pi2 evaluate``) under each of ``conditions_of``: every
+    statistic and the robustness of every run, by condition name."""
+    out = {}
+    for name, c in conditions_of(scenario).items():
+        ev = evaluate(scenario, theta, base_law=base_law, runs=runs, seed=0, conditions=c)
+        ev.pop("cost")
+        out[name] = ev
+    return out
 
 
 def load_record(runs_dir: Path, key: str) -> dict | None:
