@@ -1,9 +1,12 @@
 """Speed of the hot path: training run, rollout throughput, robustness evaluation.
 
-    python benchmarks/bench_speed.py [--repeat 3]
+    python benchmarks/bench_speed.py [--repeat 3] [--deployment-only]
 
 Prints figures (no pass/fail). The paper's settings on the three robots: K=50, N=100,
-T=1000 steps, so one training run simulates 51 batches of 101 rollouts.
+T=1000 steps, so one training run simulates 51 batches of 101 rollouts. The last section
+(issue #16) times a training under deployment conditions against ``risk.draws`` ``D``: one
+iteration simulates ``N D + D`` rollouts, so its time should grow at most linearly in ``D``;
+and ``evaluate`` of 1000 runs under the deployment conditions.
 """
 
 import argparse
@@ -131,10 +134,38 @@ def median_time(f, repeat):
     return float(np.median(ts))
 
 
+def deployment_section(repeat: int, iterations: int = 3) -> None:
+    """Training time per iteration against risk.draws D, and evaluate of 1000 runs (#16)."""
+    from stl_pi2_ros import evaluate
+
+    print("# training for the deployment (issue #16): time per iteration against risk.draws D")
+    for name in ("navigation_deploy", "consensus_deploy"):
+        s = load_scenario(ROOT / "config" / f"{name}.yaml")
+        N = s.pi2.samples
+        train(s, iterations=1, samples=2, risk_draws=2)                 # compile
+        base = None
+        for D in (1, 2, 4, 8):
+            t = best(lambda: train(s, seed=0, iterations=iterations, risk_draws=D), repeat)
+            per_it = t / (iterations + 1)
+            base = per_it if base is None else base
+            print(f"{name}, D = {D}: {N * D + D:5d} rollouts per iteration: {per_it:7.3f} s "
+                  f"per iteration (x{per_it / base:.2f} of D = 1; x{per_it / base / D:.2f} of "
+                  f"linear in D; best of {repeat})")
+        theta = np.zeros((s.T, s.m))
+        evaluate(s, theta, runs=10, conditions=s.deployment)
+        t = best(lambda: evaluate(s, theta, runs=1000, conditions=s.deployment), repeat)
+        print(f"{name}: evaluate --deployment --runs 1000: {t:7.2f} s (best of {repeat})")
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--deployment-only", action="store_true",
+                    help="only the section of issue #16 (training for the deployment)")
     args = ap.parse_args()
+    if args.deployment_only:
+        deployment_section(args.repeat)
+        return
     s = load_scenario(ROOT / "config" / "consensus.yaml")
     t0 = time.perf_counter()
     train(s, iterations=1, samples=2)                     # JIT compile (or load the cache)
@@ -207,6 +238,7 @@ def main():
     for label, key, target, unit in TARGETS:
         print(f"  {label + ':':34s}{got[key]:8.2f} {unit:2s} target <= {target:g} {unit}: "
               f"{'met' if got[key] <= target else 'not met'} (x{got[key] / target:.2f})")
+    deployment_section(args.repeat)
 
 
 if __name__ == "__main__":

@@ -6,6 +6,7 @@ names it; bad parameters must be refused with a reason.
 """
 
 import json
+import re
 import time
 from dataclasses import replace
 
@@ -362,6 +363,28 @@ def test_two_shards_give_the_training_of_one(make_graph, tmp_path, scenario, lea
     assert summary["shards"] == 2 and summary["learning"] == learning
     # both simulators worked: rows 0..3 on shard 0 and 4..7 on shard 1 of every training batch
     assert all(s.epoch == 2 for s in g.sims[1:]) and g.sims[0].epoch == 3
+
+
+@pytest.mark.parametrize("scenario, learning, shards", [("navigation_deploy.yaml", "central", 2),
+                                                        ("consensus_deploy.yaml", "robots", 1)])
+def test_deployment_training_through_the_graph_equals_train(make_graph, config_dir, tmp_path,
+                                                            scenario, learning, shards):
+    """train_under: deployment through the graph: each row's start and noise and the latency
+    (the simulator shows the controllers each state d steps late) give train's bits."""
+    path = config_dir / scenario
+    if learning == "robots":            # risk.draws > 1 needs learning: central
+        path = tmp_path / scenario
+        path.write_text(re.sub(r"risk: \{draws: \d+", "risk: {draws: 1",
+                               (config_dir / scenario).read_text()))
+    g = make_graph(scenario=str(path), shards=shards, learning=learning,
+                   learner=[P("iterations", 2), P("samples", 4)])
+    g.spin_until(lambda: g.learner.done, timeout=400)
+    assert g.learner.status == "finished", g.learner.error
+    assert g.learner.trainer.conditions is not None
+    reference = stl_pi2_ros.train(
+        g.scenario, seed=SEED, iterations=2, samples=4,
+        cov_structure="per_robot" if learning == "robots" else None)
+    assert_same_training(g.learner.trainer.result(), reference)
 
 
 def test_a_controller_lost_on_a_shard_with_learning_on_the_robots(make_graph, tmp_path):
