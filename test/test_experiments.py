@@ -291,7 +291,7 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
                                                "deployment"}
         assert all(r["runs_per_seed"] == 50 for r in t)
         targets = json.loads((out / "tables" / "robustness_targets.json").read_text())
-        assert [r["scenario"] for r in targets] == ["consensus_deploy", "navigation_deploy"]
+        assert [r["scenario"] for r in targets] == ["navigation_deploy", "consensus_deploy"]
         rec = json.loads(next((out / "runs").glob("consensus_margin-*.json")).read_text())
         assert rec["rho_min"] == 0.04 and rec["deployment"]["deployment"]["conditions"] == {
             "latency": 0.05, "noise_std": 0.1, "start_offset": 0.02}

@@ -1,6 +1,6 @@
 """``robustness``: policies judged under deployment conditions (issue #16's target table).
 
-For each deployment scenario (``consensus_deploy.yaml``, ``navigation_deploy.yaml``) three
+For each deployment scenario (``navigation_deploy.yaml``, ``consensus_deploy.yaml``) three
 policies are learned over the seeds and each is run ``RUNS`` times (``stl-pi2 evaluate
 --runs 1000``, seed 0) under every condition of ``sweep.conditions_of``: none, each of the
 scenario's disturbances alone, and all of them (``deployment``):
@@ -38,8 +38,8 @@ from .tables import markdown, write_table
 #: (paper file, deployment file, rho_min the margin policy is trained for, cost target)
 #: cost target: ``("ratio", 1.15)`` is 1.15 x the nominal policy's mean C under the same
 #: conditions; ``("seconds", 4.3)`` an absolute bound
-SCENARIOS = (("consensus.yaml", "consensus_deploy.yaml", 0.04, ("ratio", 1.15)),
-             ("navigation.yaml", "navigation_deploy.yaml", 0.10, ("seconds", 4.3)))
+SCENARIOS = (("navigation.yaml", "navigation_deploy.yaml", 0.10, ("seconds", 4.3)),
+             ("consensus.yaml", "consensus_deploy.yaml", 0.04, ("ratio", 1.15)))
 POLICIES = ("nominal", "margin", "robust")
 RUNS = 1000
 SHARE_TARGET = 0.95
