@@ -1,7 +1,7 @@
 # The navigation task of navigation.yaml (the same STL task, rho_min and cost) deployed under
 # velocity noise of 0.2 m/s and starts up to 0.1 m off (docs/robustness.md). Two changes make
 # the policy hold there: it is trained under those conditions with a chance constraint (pi2:
-# train_under, risk: each sample rolled out 8 times, its constraint on the 5 % quantile of
+# train_under, risk: each sample rolled out 4 times, its constraint on the 5 % quantile of
 # their robustness), with the PI2 settings of navigation_noisy.yaml (K = 50, elite 50 %, lam
 # linear to 50000, Nesterov off); and the obstacle's funnel keeps a margin (gamma = 0.1
 # instead of rho_min = 0.05), so that the PPC feedback, which sees the noise, holds the robot
@@ -42,6 +42,6 @@ pi2:
   nesterov: false
   cov_center: new
   train_under: deployment
-  risk: {draws: 8, quantile: 0.05}
+  risk: {draws: 4, quantile: 0.05}
 recording: {every: 5}
 deployment: {latency: 0.0, noise_std: 0.2, start_offset: 0.1}

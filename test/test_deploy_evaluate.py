@@ -146,3 +146,20 @@ def test_deployment_flag_takes_the_section_and_flags_replace_values(config_dir):
         "latency": 0.2, "noise_std": 0.1, "start_offset": 0.3}))
     assert deployment_conditions(d, deployment=True) == Conditions(0.2, 0.1, 0.3)
     assert deployment_conditions(d, deployment=True, noise="0") == Conditions(0.2, 0.0, 0.3)
+
+
+def test_a_judge_scenario_scores_the_runs_with_its_rho_min():
+    two = dict(json.loads(json.dumps(STILL)))
+    two["task"] = two["task"][:2]
+    s = Scenario.from_dict(two)
+    judge = Scenario.from_dict(dict(json.loads(json.dumps(two)), rho_min=0.2))
+    theta = np.zeros((s.T, s.m))
+    a = evaluate(s, theta, runs=200, seed=1, conditions=s.deployment)
+    b = evaluate(s, theta, runs=200, seed=1, conditions=s.deployment, judge=judge)
+    assert a["robustness"] == b["robustness"]                # the same rollouts and task
+    rho = np.array(b["robustness"])[[i for i in range(200) if i not in b["infeasible_runs"]]]
+    assert b["share_rho_min"] == pytest.approx(np.mean(rho >= 0.2))
+    assert a["share_rho_min"] == pytest.approx(np.mean(rho >= 0.1))
+    assert a["share_rho_min"] > b["share_rho_min"] > 0
+    with pytest.raises(Exception, match="another task"):
+        evaluate(s, theta, runs=2, judge=Scenario.from_dict(json.loads(json.dumps(STILL))))

@@ -280,13 +280,19 @@ def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
         if dep.deployment is None:
             raise ConfigError(f"{deploy_file}: no deployment: section to judge the policies by")
         deploy_runs = min(deploy_runs, QUICK_DEPLOY_RUNS) if quick else int(deploy_runs)
-        deploy = {"scenario": deploy_dict, "runs": deploy_runs}
+        # what judges: the conditions, rho_min, the cost and the task (not the deployment
+        # file's own training settings, which only its own runs use)
+        deploy = {"deployment": dep.deployment.as_dict(), "rho_min": dep.rho_min,
+                  "cost": deploy_dict.get("cost"), "stl": dep.stl, "runs": deploy_runs}
     scenario_dict = canonical_scenario(text, path)
     try:
         scenario = Scenario.from_dict(scenario_dict, source=str(path))
     except ConfigError as e:
         raise ConfigError(f"{path}: {e}") from None
     own = dict(vars(scenario.pi2))
+    if deploy is not None and dep.stl != scenario.stl:
+        raise ConfigError(f"{deploy_file}: its task is not that of {path}; a deployment "
+                          f"scenario judges policies of the same task")
     specs = []
     for v in variants:
         overrides = {**(common or {}), **v.overrides}

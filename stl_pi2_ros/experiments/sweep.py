@@ -80,7 +80,8 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
         deployment = None
         if spec.deploy_runs:
             dep = Scenario.from_dict(yaml.safe_load(spec.deploy_text))
-            deployment = deployment_runs(dep, res.theta, spec.base_law, spec.deploy_runs)
+            deployment = deployment_runs(scenario, dep, res.theta, spec.base_law,
+                                         spec.deploy_runs)
     record = {"key": spec.key, "scenario": spec.scenario_name,
               "scenario_file": spec.scenario_file, "variant": spec.variant,
               "base_law": spec.base_law, "settings": spec.settings, "seed": spec.seed,
@@ -116,12 +117,15 @@ def conditions_of(scenario) -> dict:
     return out
 
 
-def deployment_runs(scenario, theta, base_law: str, runs: int) -> dict:
-    """``evaluate`` (seed 0, as ``stl-pi2 evaluate``) under each of ``conditions_of``: every
-    statistic and the robustness of every run, by condition name."""
+def deployment_runs(scenario, deploy, theta, base_law: str, runs: int) -> dict:
+    """``evaluate`` (seed 0, as ``stl-pi2 evaluate``) under each of ``conditions_of(deploy)``:
+    every statistic and the robustness of every run, by condition name. The rollouts are the
+    training ``scenario``'s (its base law and funnels); ``deploy`` scores them (its task,
+    cost and ``rho_min``)."""
     out = {}
-    for name, c in conditions_of(scenario).items():
-        ev = evaluate(scenario, theta, base_law=base_law, runs=runs, seed=0, conditions=c)
+    for name, c in conditions_of(deploy).items():
+        ev = evaluate(scenario, theta, base_law=base_law, runs=runs, seed=0, conditions=c,
+                      judge=deploy)
         ev.pop("cost")
         out[name] = ev
     return out

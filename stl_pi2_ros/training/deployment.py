@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..core.conditions import Conditions
+from ..errors import ConfigError
 from ..core.streams import evaluation_offset_rng, evaluation_rng
 
 
@@ -61,7 +62,8 @@ def starts(scenario, conditions: Conditions, rng: np.random.Generator, runs: int
 
 
 def evaluate(scenario, theta: np.ndarray, *, base_law=None, runs: int = 30, seed: int = 0,
-             trajectories: bool = False, conditions: Conditions | None = None) -> dict:
+             trajectories: bool = False, conditions: Conditions | None = None,
+             judge=None) -> dict:
     """Run a learned policy ``runs`` times under ``conditions``; its statistics (module doc).
 
     Parameters
@@ -75,6 +77,10 @@ def evaluate(scenario, theta: np.ndarray, *, base_law=None, runs: int = 30, seed
     conditions : Conditions or None
         None: the scenario's process noise alone (``nominal_conditions``), the plain
         ``evaluate`` of before, bit for bit.
+    judge : Scenario, optional
+        The scenario whose task, cost and ``rho_min`` score the runs (the rollouts are always
+        ``scenario``'s: its base law and funnels); the same task over the same steps. A policy
+        trained for ``rho_min + delta`` is judged by the scenario it is deployed in.
     """
     if conditions is None:
         conditions = nominal_conditions(scenario)
@@ -84,14 +90,19 @@ def evaluate(scenario, theta: np.ndarray, *, base_law=None, runs: int = 30, seed
     x0 = starts(scenario, conditions, evaluation_offset_rng(seed), runs)
     kff = np.cumsum(np.broadcast_to(theta, (runs,) + theta.shape), axis=1)
     x, u = scenario.model.rollout(kff, noise, law.code, law.gain, x0=x0, latency=d)
-    rho_psi = scenario.task.psi_robustness(x)
-    sub, rho = scenario.task._from_psi(rho_psi)
-    C = scenario.cost(x, u, rho_psi=rho_psi)
-    bad_start = infeasible_at_start(scenario, rho_psi)
+    if judge is None:
+        judge = scenario
+    elif judge.stl != scenario.stl or (judge.T, judge.dt) != (scenario.T, scenario.dt):
+        raise ConfigError(f"evaluate: the judging scenario {judge.name!r} has another task or "
+                          f"step than {scenario.name!r}")
+    rho_psi = judge.task.psi_robustness(x)
+    sub, rho = judge.task._from_psi(rho_psi)
+    C = judge.cost(x, u, rho_psi=rho_psi)
+    bad_start = infeasible_at_start(judge, rho_psi)
     ok = ~bad_start
     out = {"runs": runs, "seed": seed, "noise": bool(noise is not None),
            "conditions": conditions.as_dict(), "latency_steps": d}
-    out.update(summarize(scenario, C[ok], rho[ok], sub[ok]))
+    out.update(summarize(judge, C[ok], rho[ok], sub[ok]))
     out.update({"infeasible_at_start": int(bad_start.sum()),
                 "infeasible_runs": np.flatnonzero(bad_start).tolist(),
                 "cost": C.tolist(), "robustness": rho.tolist()})

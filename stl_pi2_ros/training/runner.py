@@ -565,12 +565,13 @@ def train(scenario: Scenario, *, base_law=None, seed: int = 0, callback=None,
 
 
 def evaluate(scenario: Scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,
-             seed: int = 0, trajectories: bool = False, conditions=None) -> dict:
+             seed: int = 0, trajectories: bool = False, conditions=None, judge=None) -> dict:
     """Run a learned policy ``runs`` times with the scenario's noise (or under deployment
     ``conditions``, a ``core.conditions.Conditions``); mean and std of C and rho, shares,
     quantiles and the runs infeasible at start (``deployment.evaluate``).
 
-    With ``trajectories=True`` the result also holds the states ``"x"``, ``(runs, T+1, n)``.
+    With ``trajectories=True`` the result also holds the states ``"x"``, ``(runs, T+1, n)``;
+    ``judge``, a scenario of the same task, scores the runs (its cost and ``rho_min``).
     """
     return deployment.evaluate(scenario, theta, base_law=base_law, runs=runs, seed=seed,
-                               trajectories=trajectories, conditions=conditions)
+                               trajectories=trajectories, conditions=conditions, judge=judge)
