@@ -1,6 +1,14 @@
-# The three robots of consensus.yaml (the paper's task, every value the same) deployed as real
-# robots are: commands 50 ms late (5 steps), velocity noise 0.1 m/s, each start up to 0.02 m
-# off. The policy is trained under those conditions with a chance constraint (docs/robustness.md).
+# The three robots of consensus.yaml (the same STL task, rho_min and cost) deployed with
+# commands 50 ms late (5 steps), velocity noise 0.1 m/s and each start up to 0.02 m off
+# (docs/robustness.md). Under that latency the shipped PPC law chatters at the edge of its
+# funnels (its gain there, up to B = 6, is too high for a 50 ms loop delay) and no feedforward
+# holds the task; three changes make the policy hold:
+# - the funnels whose floor is rho_min = 0.02 keep a margin: gamma = 0.06, so the PPC
+#   feedback, which sees the noise, acts before the task's bound;
+# - the transforms of phi3..phi7 reach S(1) = B = 3 instead of 6, a gain the delayed loop
+#   tolerates;
+# - it is trained under those conditions with a chance constraint (pi2: train_under: deployment,
+#   risk: each sample rolled out twice, its constraint on the 5 % quantile of the two).
 name: consensus_deploy
 description: >-
   Two ground robots reach goals within 7 s keeping 1 +/- 0.1 m apart and 1.2 m from an
@@ -17,38 +25,38 @@ task:
   - name: phi1
     temporal: "F[0,7] G[0,inf]"
     psi: [{type: point, robot: 1, op: within, center: [2.0, 4.2], radius: 0.1}]
-    funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: rho_min, t_c: 7.0}
+    funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: 0.06, t_c: 7.0}
     transform: {beta: 2.0, B: 6.0, xi_c: 0.5}
   - name: phi2
     temporal: "F[0,7] G[0,inf]"
     psi: [{type: point, robot: 2, op: within, center: [3.0, 4.2], radius: 0.1}]
-    funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: rho_min, t_c: 7.0}
+    funnel: {rho_max: 0.1, gamma_0: -4.0, gamma_inf: 0.06, t_c: 7.0}
     transform: {beta: 2.0, B: 6.0, xi_c: 0.5}
   - name: phi3
     temporal: "G[0,inf]"
     psi: [{type: pair, robots: [1, 2], op: at_most, distance: 1.1}]
-    funnel: {rho_max: 0.1, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
-    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+    funnel: {rho_max: 0.1, gamma_0: 0.06, gamma_inf: 0.06, t_c: 10.0}
+    transform: {beta: 0.2, B: 3.0, xi_c: 0.8}
   - name: phi4
     temporal: "G[0,inf]"
     psi: [{type: pair, robots: [1, 2], op: at_least, distance: 0.9}]
-    funnel: {rho_max: 0.1, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
-    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+    funnel: {rho_max: 0.1, gamma_0: 0.06, gamma_inf: 0.06, t_c: 10.0}
+    transform: {beta: 0.2, B: 3.0, xi_c: 0.8}
   - name: phi5
     temporal: "G[0,inf]"
     psi: [{type: point, robot: 1, op: outside, center: [2.5, 2.5], radius: 1.2}]
-    funnel: {rho_max: 1.0, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
-    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+    funnel: {rho_max: 1.0, gamma_0: 0.06, gamma_inf: 0.06, t_c: 10.0}
+    transform: {beta: 0.2, B: 3.0, xi_c: 0.8}
   - name: phi6
     temporal: "G[0,inf]"
     psi: [{type: point, robot: 2, op: outside, center: [2.5, 2.5], radius: 1.2}]
-    funnel: {rho_max: 1.0, gamma_0: rho_min, gamma_inf: rho_min, t_c: 10.0}
-    transform: {beta: 0.2, B: 6.0, xi_c: 0.8}
+    funnel: {rho_max: 1.0, gamma_0: 0.06, gamma_inf: 0.06, t_c: 10.0}
+    transform: {beta: 0.2, B: 3.0, xi_c: 0.8}
   - name: phi7
     temporal: "F[0,3] G[0,inf]"
     psi: [{type: centroid, robot: 3, others: [1, 2], op: within, radius: 0.1}]
-    funnel: {rho_max: 0.1, gamma_0: -2.0, gamma_inf: rho_min, t_c: 3.0}
-    transform: {beta: 1.0, B: 6.0, xi_c: 0.8}
+    funnel: {rho_max: 0.1, gamma_0: -2.0, gamma_inf: 0.06, t_c: 3.0}
+    transform: {beta: 1.0, B: 3.0, xi_c: 0.8}
 cost: {name: energy}
 base_law: {type: ppc, gain: 1.0}
 pi2:
@@ -66,6 +74,6 @@ pi2:
   nesterov_restart: false
   cov_center: new
   train_under: deployment
-  risk: {draws: 4, quantile: 0.05}
+  risk: {draws: 2, quantile: 0.05}
 recording: {every: 10}
 deployment: {latency: 0.05, noise_std: 0.1, start_offset: 0.02}
