@@ -13,8 +13,10 @@ Commands::
 
 ``--set`` overrides any PI^2 setting (``iterations``, ``samples``, ``elite``, ``h``,
 ``cov_init``, ``cov_min``, ``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``,
-``nesterov_restart``, ``cov_center``, ``sample_cov``); values are read as YAML 1.2
-(``--set cov_min=2e-7``). Every other setting is the scenario's; ``summary.json`` records
+``nesterov_restart``, ``cov_center``, ``sample_cov``, ``train_under``, ``risk_draws``,
+``risk_quantile``, ...); values are read as YAML 1.2 (``--set cov_min=2e-7``). ``evaluate``'s
+``--deployment``, ``--latency``, ``--noise`` and ``--start-offset`` judge the policy under
+deployment conditions (docs/robustness.md). Every other setting is the scenario's; ``summary.json`` records
 where each one came from.
 
 Bad input ends with one line ``stl-pi2: error: ...`` on stderr and exit code 2, before
