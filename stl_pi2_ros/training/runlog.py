@@ -142,7 +142,9 @@ class RunRecorder:
         k = entry["iteration"]
         self._collect()
         if self.wants(k):
-            self.write_episode(entry, x[-1], u[-1], trainer.entry_samples)
+            # the mean policy's rollout (its first row: train_under deployment has several)
+            row = min(batch.n_samples, x.shape[0] - 1) if batch is not None else x.shape[0] - 1
+            self.write_episode(entry, x[row], u[row], trainer.entry_samples)
             self._write_theta()
         self._write_summary("running")
 
