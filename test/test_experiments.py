@@ -286,7 +286,7 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
     if name == "robustness":
         t = json.loads((out / "tables" / "robustness.json").read_text())
         # consensus: none, latency, noise, offset, all; navigation: no latency; 3 policies
-        assert len(t) == 3 * 5 + 3 * 4 and n_runs == 2 * 3 * 2
+        assert len(t) == 4 * 5 + 4 * 4 and n_runs == 2 * 4 * 2
         assert {r["condition"] for r in t} == {"nominal", "latency", "noise", "start_offset",
                                                "deployment"}
         assert all(r["runs_per_seed"] == 50 for r in t)
@@ -374,7 +374,7 @@ def test_condition_and_target_rows_by_hand():
     assert r["train_cost_median"] == 9.0 and r["seeds"] == "0,1,2"
     nominal = dict(r, cost_mean_median=8.0)
     rows = {("deployment", "nominal"): nominal, ("deployment", "margin"): r,
-            ("deployment", "robust"): r}
+            ("deployment", "deploy_nominal"): r, ("deployment", "robust"): r}
     t = target_row("s", rows, ("ratio", 1.15))
     assert t["share_met"] and not t["cost_met"]             # 9.5 > 1.15 x 8.0 = 9.2
     assert target_row("s", rows, ("seconds", 9.5))["cost_met"]

@@ -11,6 +11,8 @@ policy      how it is trained
 nominal     the paper's scenario file as shipped (``consensus.yaml``, ``navigation.yaml``)
 margin      the same, trained for ``rho_min + delta`` (``MARGIN``: the file's ``rho_min``, so
             also its funnels' ``rho_min``, replaced); judged against the real ``rho_min``
+deploy_     the deployment file's base law (its funnels and transforms) trained without the
+nominal     conditions (``train_under: nominal``, one draw): what the base law alone gives
 robust      the deployment file as shipped: ``train_under: deployment`` with its ``risk``
 ==========  ===================================================================================
 
@@ -40,10 +42,13 @@ from .tables import markdown, write_table
 #: conditions; ``("seconds", 4.3)`` an absolute bound
 SCENARIOS = (("navigation.yaml", "navigation_deploy.yaml", 0.10, ("seconds", 4.3)),
              ("consensus.yaml", "consensus_deploy.yaml", 0.04, ("ratio", 1.15)))
-POLICIES = ("nominal", "margin", "robust")
+POLICIES = ("nominal", "margin", "deploy_nominal", "robust")
+#: the deployment file trained without its conditions
+DEPLOY_NOMINAL = {"train_under": "nominal", "risk_draws": 1}
 RUNS = 1000
 SHARE_TARGET = 0.95
-COLORS = {"nominal": "tab:gray", "margin": "tab:blue", "robust": "tab:red"}
+COLORS = {"nominal": "tab:gray", "margin": "tab:blue", "deploy_nominal": "tab:green",
+          "robust": "tab:red"}
 
 ROW_COLUMNS = ["scenario", "condition", "policy", "seeds", "runs_per_seed", "rho_min",
                "share_rho_min_median", "share_rho_min_min", "share_rho_min_max",
@@ -53,7 +58,8 @@ ROW_COLUMNS = ["scenario", "condition", "policy", "seeds", "runs_per_seed", "rho
 TARGET_COLUMNS = ["scenario", "share_target", "share_rho_min_median", "share_met",
                   "cost_target", "cost_mean_median", "nominal_cost_mean_median",
                   "nominal_train_cost_median", "cost_met", "margin_share_rho_min_median",
-                  "margin_cost_mean_median", "nominal_share_rho_min_median"]
+                  "margin_cost_mean_median", "nominal_share_rho_min_median",
+                  "deploy_nominal_share_rho_min_median", "deploy_nominal_cost_mean_median"]
 
 
 def margin_text(text: str, rho_min: float) -> str:
@@ -75,19 +81,21 @@ class Robustness(Experiment):
         for paper, deploy, margin, _ in SCENARIOS:
             p, d = config_dir() / paper, config_dir() / deploy
             common = dict(opts.common)
-            for policy, path, text in (("nominal", p, None),
-                                       ("margin", p, margin_text(p.read_text(), margin)),
-                                       ("robust", d, None)):
-                specs = build_specs(path, [Variant(policy, {})], opts.seeds, common=common,
-                                    quick=opts.quick, text=text, deploy_file=d, deploy_runs=RUNS)
-                lines.append(Line(str(path), Variant(policy, {}), specs, label=policy))
+            for policy, path, text, over in (
+                    ("nominal", p, None, {}),
+                    ("margin", p, margin_text(p.read_text(), margin), {}),
+                    ("deploy_nominal", d, None, DEPLOY_NOMINAL), ("robust", d, None, {})):
+                v = Variant(policy, over)
+                specs = build_specs(path, [v], opts.seeds, common=common, quick=opts.quick,
+                                    text=text, deploy_file=d, deploy_runs=RUNS)
+                lines.append(Line(str(path), v, specs, label=policy))
         return lines
 
     def report(self, lines, by_key, out, opts):
         files, _ = self.common_tables(lines, by_key, out)
         rows, targets, figs = [], [], []
         for g, (paper, deploy, margin, cost_target) in enumerate(SCENARIOS):
-            group = lines[3 * g:3 * g + 3]
+            group = lines[len(POLICIES) * g:len(POLICIES) * (g + 1)]
             recs = {ln.variant.name: ln.records(by_key) for ln in group}
             scen = Path(deploy).stem
             conds = list(recs["robust"][0]["deployment"])
@@ -140,7 +148,7 @@ def condition_row(scenario: str, cond: str, policy: str, recs: list[dict]) -> di
 
 def target_row(scenario: str, rows: dict, cost_target) -> dict:
     """The issue's target under ``deployment`` against the robust policy's medians."""
-    nom, mar, rob = (rows[("deployment", p)] for p in POLICIES)
+    nom, mar, dn, rob = (rows[("deployment", p)] for p in POLICIES)
     kind, value = cost_target
     bound = value * nom["cost_mean_median"] if kind == "ratio" else value
     share = rob["share_rho_min_median"]
@@ -154,7 +162,9 @@ def target_row(scenario: str, rows: dict, cost_target) -> dict:
             "cost_met": rob["cost_mean_median"] is not None and rob["cost_mean_median"] <= bound,
             "margin_share_rho_min_median": mar["share_rho_min_median"],
             "margin_cost_mean_median": mar["cost_mean_median"],
-            "nominal_share_rho_min_median": nom["share_rho_min_median"]}
+            "nominal_share_rho_min_median": nom["share_rho_min_median"],
+            "deploy_nominal_share_rho_min_median": dn["share_rho_min_median"],
+            "deploy_nominal_cost_mean_median": dn["cost_mean_median"]}
 
 
 def _pct(v):
@@ -189,7 +199,10 @@ def targets_markdown(rows) -> str:
                    f"{_num(r['nominal_cost_mean_median'], '.3f')} "
                    f"({_num(r['nominal_train_cost_median'], '.3f')})"),
         ("margin: share, mean C", lambda r: f"{_pct(r['margin_share_rho_min_median'])}, "
-                                            f"{_num(r['margin_cost_mean_median'], '.3f')}")])
+                                            f"{_num(r['margin_cost_mean_median'], '.3f')}"),
+        ("deploy_nominal: share, mean C",
+         lambda r: f"{_pct(r['deploy_nominal_share_rho_min_median'])}, "
+                   f"{_num(r['deploy_nominal_cost_mean_median'], '.3f')}")])
 
 
 def rho_figure(scenario: str, conds: list[str], recs: dict):
@@ -218,11 +231,12 @@ def rho_figure(scenario: str, conds: list[str], recs: dict):
 
 def _curves(lines, by_key, out: Path) -> list[Path]:
     paths = []
-    for g in range(len(lines) // 3):
-        group = lines[3 * g:3 * g + 3]
-        panel = [(Path(group[2].scenario_file).stem,
+    k = len(POLICIES)
+    for g in range(len(lines) // k):
+        group = lines[k * g:k * (g + 1)]
+        panel = [(Path(group[-1].scenario_file).stem,
                   [(ln.label, ln.records(by_key), COLORS[ln.variant.name], "-") for ln in group])]
         rho_min = group[0].records(by_key)[0]["rho_min"]
         fig = figures.plot_curve_panels(panel, rho_min)
-        paths.append(figures.save(fig, out / "figures" / f"curves_{group[2].scenario}.png"))
+        paths.append(figures.save(fig, out / "figures" / f"curves_{group[-1].scenario}.png"))
     return paths
