@@ -11,7 +11,8 @@ paper                  code            meaning
 ``C_t^(k)``            ``cov``         per-step sampling covariance, ``(T, m, m)`` (block
                                        diagonal, ``(T, 2, 2)`` per robot, with ``per_robot``)
 ``C_t,min``            ``cov_min``     covariance floor added at every update
-``N``, ``K``           ``samples``, ``iterations``
+``N``                  ``samples``     samples per iteration
+``K``                  ``iterations``  iterations
 ``J_i``                ``J``           objective ``C(tau_i) + P^lam(rho_i)``, ``(N,)``
 ``lam``                ``lam``         penalty weight, scheduled over the iterations
 ``rho_min``            ``rho_min``     required robustness
@@ -22,7 +23,7 @@ paper                  code            meaning
 =====================  ==============  ========================================================
 
 Decisions (docs/decisions.md)
-------------------------
+-----------------------------
 * Weights (§2): ``w_i ∝ exp(-h (J_i - J_min) / (J_eps - J_min))``, so the best sample
   gets the largest weight. If ``J_eps == J_min`` (ties, common with the time cost), the
   denominator falls back to ``J_max - J_min``; if all finite costs are equal the weights are
@@ -92,7 +93,7 @@ class PI2Config:
     cov_center: str = "new"
     sample_cov: str = "current"
     cov_structure: str = "full"
-    # beyond the paper (README "Beyond the paper"); the defaults are the paper's method
+    # beyond the paper (docs/scenarios.md); the defaults are the paper's method
     weighting: str = "trajectory"
     temperature: str = "fixed"
     ess_target: float = 0.2
@@ -297,7 +298,7 @@ def update_reference(samples: np.ndarray, w: np.ndarray, center: np.ndarray | No
 _STEP_BLOCK = 64
 
 # The two kernels are serial: each takes 1-4 ms, and on the shared 2-core machine a parallel
-# version lost more waiting for a descheduled worker thread than it gained (docs: README Speed;
+# version lost more waiting for a descheduled worker thread than it gained (docs/performance.md;
 # remeasured 2026-12-17 for the sample kernel: a parallel one was 4 % faster alone and no
 # faster in a training, 6 alternating pairs)
 
@@ -371,6 +372,30 @@ def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_mi
 def nesterov_alpha(alpha_prev: float) -> float:
     """``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``."""
     return (1.0 + math.sqrt(4.0 * alpha_prev * alpha_prev + 1.0)) / 2.0
+
+
+def nesterov_step(theta_new: np.ndarray, theta_old: np.ndarray, alpha: float, *,
+                  restart: bool, nesterov: bool) -> tuple[np.ndarray, float]:
+    """The point the next samples are drawn around, and the next ``alpha``, after an update.
+
+    .. math:: \\hat\\theta^{(k)} = \\theta^{(k)} + \\frac{\\alpha^{(k-1)} - 1}{\\alpha^{(k)}}
+              (\\theta^{(k)} - \\theta^{(k-1)})
+
+    with ``alpha^(k-1) = 1`` on a restart; without Nesterov ``hat theta = theta`` and ``alpha``
+    stays. The one formula of ``Exploration.apply`` and of a block rebuilt from its reports
+    (``decentral.BlockCopies``), so both give the same bits.
+
+    Returns
+    -------
+    theta_hat : (T, d) array
+    alpha : float
+    """
+    if restart:
+        alpha = 1.0
+    if not nesterov:
+        return theta_new, alpha
+    alpha_new = nesterov_alpha(alpha)
+    return theta_new + (alpha - 1.0) * (theta_new - theta_old) / alpha_new, alpha_new
 
 
 def _sqrt_cov(cov: np.ndarray) -> tuple[np.ndarray, bool]:
@@ -480,15 +505,33 @@ class Exploration:
         samples = np.ascontiguousarray(samples)
         center = None if self.config.cov_center == "new" else self.theta_hat
         theta_new, self.cov = update(samples, w, center, self.cov_min)
-        if restart:
-            self.alpha = 1.0
-        if self.config.nesterov:
-            alpha_new = nesterov_alpha(self.alpha)
-            self.theta_hat = theta_new + (self.alpha - 1.0) * (theta_new - self.theta) / alpha_new
-            self.alpha = alpha_new
-        else:
-            self.theta_hat = theta_new
+        self.theta_hat, self.alpha = nesterov_step(theta_new, self.theta, self.alpha,
+                                                   restart=restart,
+                                                   nesterov=self.config.nesterov)
         self.theta = theta_new
+
+    def state(self) -> tuple[dict, dict]:
+        """Everything ``apply`` and ``ask`` read, as ``(scalars, arrays)``: ``alpha`` and the
+        generator's ``bit_generator.state`` (JSON-able), ``theta``, ``theta_hat`` and ``cov``
+        (copies). ``restore`` puts them back; the next ``ask`` then draws the same numbers."""
+        return ({"alpha": self.alpha, "rng": self.rng.bit_generator.state},
+                {"theta": self.theta.copy(), "theta_hat": self.theta_hat.copy(),
+                 "cov": self.cov.copy()})
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned (shapes are checked)."""
+        for name in ("theta", "theta_hat"):
+            if np.shape(arrays[name]) != self.theta.shape:
+                raise ShapeError(f"Exploration.restore: {name} has shape "
+                                 f"{np.shape(arrays[name])}, expected {self.theta.shape}")
+        if np.shape(arrays["cov"]) != self.cov.shape:
+            raise ShapeError(f"Exploration.restore: cov has shape {np.shape(arrays['cov'])}, "
+                             f"expected {self.cov.shape}")
+        self.theta = np.array(arrays["theta"], dtype=float)
+        self.theta_hat = np.array(arrays["theta_hat"], dtype=float)
+        self.cov = np.array(arrays["cov"], dtype=float)
+        self.alpha = float(scalars["alpha"])
+        self.rng.bit_generator.state = scalars["rng"]
 
 
 class PI2:
@@ -624,6 +667,34 @@ class PI2:
                                       [(N,) + b.theta.shape for b in self.blocks],
                                       out=[b.normals_buffer(N) for b in self.blocks])
         return out
+
+    def state(self) -> tuple[dict, dict]:
+        """The whole PI^2 state as ``(scalars, arrays)``, JSON-able scalars and copies of arrays:
+        the counts ``k`` and ``restarts``, the temperature ``last_h``, the penalty schedule
+        ``lam`` (a dual schedule rewrites it) and every block's ``Exploration.state`` (arrays
+        named ``block<i>.<name>``). A prefetch under way draws from copies of the generators,
+        so the states saved are those the next ``ask`` starts from."""
+        scalars = {"k": self.k, "restarts": self.restarts,
+                   "last_h": np.asarray(self.last_h, dtype=float).tolist(), "blocks": []}
+        arrays = {"lam": self._lam.copy()}
+        for i, b in enumerate(self.blocks):
+            sc, ar = b.state()
+            scalars["blocks"].append(sc)
+            arrays.update({f"block{i}.{k}": v for k, v in ar.items()})
+        return scalars, arrays
+
+    def restore(self, scalars: dict, arrays: dict) -> None:
+        """Put back what ``state`` returned. A prefetch under way is not used: its generator
+        states no longer match (``Prefetch.take``), so the next ``ask`` draws afresh."""
+        if len(scalars["blocks"]) != len(self.blocks):
+            raise ShapeError(f"PI2.restore: {len(scalars['blocks'])} blocks saved, this PI2 has "
+                             f"{len(self.blocks)}")
+        for i, (b, sc) in enumerate(zip(self.blocks, scalars["blocks"])):
+            b.restore(sc, {k: arrays[f"block{i}.{k}"] for k in ("theta", "theta_hat", "cov")})
+        self.k, self.restarts = int(scalars["k"]), int(scalars["restarts"])
+        h = np.asarray(scalars["last_h"], dtype=float)
+        self.last_h = float(h) if h.ndim == 0 else h
+        self._lam = np.array(arrays["lam"], dtype=float)
 
     def weigh(self, J: np.ndarray) -> np.ndarray:
         """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples.
