@@ -96,7 +96,8 @@ def evaluate(scenario, theta: np.ndarray, *, base_law=None, runs: int = 30, seed
         raise ConfigError(f"evaluate: the judging scenario {judge.name!r} has another task or "
                           f"step than {scenario.name!r}")
     rho_psi = judge.task.psi_robustness(x)
-    sub, rho = judge.task._from_psi(rho_psi)
+    sub = judge.task.subtask_robustness(rho_psi=rho_psi)
+    rho = judge.task.robustness(rho_psi=rho_psi)
     C = judge.cost(x, u, rho_psi=rho_psi)
     bad_start = infeasible_at_start(judge, rho_psi)
     ok = ~bad_start
