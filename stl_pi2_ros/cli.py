@@ -8,6 +8,7 @@ Commands::
     stl-pi2 inspect FILE.mcap
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
+    stl-pi2 scenario NAME --robots M --out FILE
     stl-pi2 experiment NAME [SCENARIO ...] [--seeds 0-9] [--jobs J] [--out DIR] [--quick] ...
 
 ``--set`` overrides any PI^2 setting (``iterations``, ``samples``, ``elite``, ``h``,
@@ -204,6 +205,15 @@ def cmd_check(args) -> int:
     return 0
 
 
+def cmd_scenario(args) -> int:
+    from .scenario.families import write
+
+    path = write(args.name, args.robots, args.out)
+    s = load_scenario(path)
+    print(f"{path}: {s.name}, {s.R} robot(s), {len(s.subtasks)} subtasks")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stl-pi2", description=__doc__.split("\n")[0])
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -245,6 +255,14 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a scenario and show the base law alone")
     c.add_argument("config")
     c.set_defaults(func=cmd_check)
+
+    from .scenario.families import FAMILIES
+    sc = sub.add_parser("scenario", help="write a scenario of a family parametric in the "
+                                         "robot count")
+    sc.add_argument("name", choices=sorted(FAMILIES), help="the family")
+    sc.add_argument("--robots", type=int, required=True, metavar="M", help="robot count M")
+    sc.add_argument("--out", required=True, help="scenario YAML file to write")
+    sc.set_defaults(func=cmd_scenario)
 
     from .experiments import add_parser as add_experiment_parser
     add_experiment_parser(sub)

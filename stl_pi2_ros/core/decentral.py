@@ -95,7 +95,8 @@ class RobotLearner:
         updates : int
             Updates the block must have applied before drawing. One more than it has: apply
             ``w``, the weights of the previous batch's samples, first.
-        w : (N,) array or None
+        w : (N,) array, (R, N) (``weighting: per_robot``: row ``robot`` is this robot's),
+            or None
         restart : bool
             The previous iteration's adaptive-restart decision.
 
@@ -109,6 +110,8 @@ class RobotLearner:
             self._start(run, seed)
         if batch == self.batch:
             return False                                # a retry: the same rows again
+        if w is not None and np.ndim(w) == 2:       # weighting: per_robot, a row per robot
+            w = np.asarray(w)[self.robot]
         if updates == self.updates + 1:
             if w is None or self._samples is None or len(w) != self._samples.shape[0]:
                 have = None if self._samples is None else self._samples.shape[0]

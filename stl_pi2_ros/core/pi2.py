@@ -139,10 +139,14 @@ class PI2Config:
             bad("sample_cov", "'current' or 'initial'")
         if self.cov_structure not in ("full", "per_robot"):
             bad("cov_structure", "'full' or 'per_robot'")
-        if self.weighting not in ("trajectory", "per_step"):
-            bad("weighting", "'trajectory' or 'per_step'")
+        if self.weighting not in ("trajectory", "per_step", "per_robot"):
+            bad("weighting", "'trajectory', 'per_step' or 'per_robot'")
         if self.temperature not in ("fixed", "ess"):
             bad("temperature", "'fixed' or 'ess'")
+        if self.weighting == "per_robot" and self.cov_structure != "per_robot":
+            raise ConfigError(f"pi2.weighting = 'per_robot' updates each robot's block with its "
+                              f"own weights: it needs pi2.cov_structure = 'per_robot', got "
+                              f"{self.cov_structure!r}")
         if self.funnel_adapt not in ("off", "shift"):
             bad("funnel_adapt", "'off' or 'shift'")
 
@@ -618,11 +622,24 @@ class PI2:
         """Update every block from already computed weights (what a robot does with its block)."""
         if restart:
             self.restarts += 1
+        ws = self.block_weights(w)
         if len(self.blocks) == 1:
-            self.blocks[0].apply(samples, w, restart=restart)
+            self.blocks[0].apply(samples, ws[0], restart=restart)
         else:
-            for g, cols, b in zip(self.groups, self._slices, self.blocks):
+            for g, cols, b, wb in zip(self.groups, self._slices, self.blocks, ws):
                 # a slice is a view (apply copies it once); an index array copies in an order
                 # that leaves the indexed axis outermost, and apply would copy it again
-                b.apply(samples[:, :, g if cols is None else cols], w, restart=restart)
+                b.apply(samples[:, :, g if cols is None else cols], wb, restart=restart)
         self.k += 1
+
+    def block_weights(self, w: np.ndarray) -> list:
+        """The weights each block applies: row ``r`` of ``w (R, N)`` for block ``r`` with
+        ``weighting: per_robot`` (``credit``), the same ``w`` for every block otherwise."""
+        w = np.asarray(w, dtype=float)
+        if self.config.weighting != "per_robot":
+            return [w] * len(self.blocks)
+        N = self.config.samples
+        if w.shape != (len(self.blocks), N):
+            raise ValueError(f"weighting per_robot: expected weights ({len(self.blocks)}, {N}),"
+                             f" one row per robot, got {w.shape}")
+        return list(w)

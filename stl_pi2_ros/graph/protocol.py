@@ -391,9 +391,9 @@ def check_update(h: RobotUpdate, w: np.ndarray) -> RobotUpdate:
             and 0 <= h.first_row and h.first_row + h.size <= h.batch_size and h.updates >= 0):
         raise ProtocolError(f"update of batch {h.batch}: rows {h.first_row}..+{h.size} of "
                             f"{h.batch_size} with {h.draws} samples, {h.updates} updates")
-    if w.ndim != 1 or (w.size and not np.all(np.isfinite(w))):
+    if w.ndim not in (1, 2) or (w.size and not np.all(np.isfinite(w))):
         raise ProtocolError(f"update of batch {h.batch}: weights of shape {w.shape} "
-                            f"(expected (N,), finite)")
+                            f"(expected (N,) or, weighting per_robot, (R, N); finite)")
     return h
 
 

@@ -27,7 +27,7 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
           # beyond the paper, all off by default (README "Beyond the paper"):
-          # weighting: trajectory | per_step; temperature: fixed | ess, ess_target: 0.2;
+          # weighting: trajectory | per_step | per_robot; temperature: fixed | ess, ess_target: 0.2;
           # lam: {schedule: dual, start, step, min, max, margin};
           # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5
     recording: {every: 10}              # which iterations the CLI and learner record
@@ -55,6 +55,7 @@ from . import checks
 from . import yaml12
 from ..core.control_laws import BaseLaw
 from ..core.costs import COSTS, make_cost
+from ..core.credit import subtask_robots
 from ..core.dynamics import drift_matrix
 from ..errors import ConfigError, ShapeError
 from ..core.funnel import Funnel, Transform
@@ -238,6 +239,12 @@ class Scenario:
             return self.robots.index(name)
         except ValueError:
             raise ConfigError(f"robot {name!r} is not one of {list(self.robots)}") from None
+
+    @cached_property
+    def robot_map(self) -> np.ndarray:
+        """The subtask-to-robot map ``(number of subtasks, R)`` bool: robot ``r`` takes part in
+        subtask ``j`` (``credit.subtask_robots``; what ``weighting: per_robot`` weighs by)."""
+        return subtask_robots(self.task.flat, len(self.subtasks))
 
     # ----- the compiled model ----------------------------------------------------------------
     @cached_property

@@ -47,6 +47,7 @@ except ImportError:                  # pragma: no cover
 from . import memory
 from ..core.adapt import Adaptation
 from ..core.costtogo import step_objective
+from ..core.credit import local_objective
 from ..errors import ConfigError
 from ..core.decentral import GatheredPI2, robot_columns
 from ..core.pi2 import PI2, penalty
@@ -105,11 +106,12 @@ def learning_config(config, learning: str, explicit_cov_structure: str | None = 
             f"learning = 'robots' needs pi2.cov_structure = 'per_robot' (each robot owns its "
             f"covariance block), but pi2.cov_structure = {explicit_cov_structure!r} was set "
             f"explicitly; remove it or set it to 'per_robot'")
-    if config.weighting != "trajectory" or config.funnel_adapt != "off":
+    if config.weighting == "per_step" or config.funnel_adapt != "off":
         raise ConfigError(
             f"learning = 'robots' broadcasts one weight per sample and the robots keep the "
             f"scenario's funnels: pi2.weighting = {config.weighting!r} and pi2.funnel_adapt = "
-            f"{config.funnel_adapt!r} need learning = 'central' (or 'trajectory' and 'off')")
+            f"{config.funnel_adapt!r} need learning = 'central' (or 'trajectory' or 'per_robot', "
+            f"and 'off')")
     return config.with_overrides(cov_structure="per_robot")
 
 
@@ -198,7 +200,8 @@ class Scores:
 class Update:
     """What every exploration block needs to update itself after a batch of samples.
 
-    ``w (N,)`` are the sample weights and ``restart`` the adaptive-restart decision of the
+    ``w (N,)`` are the sample weights (``(R, N)``, a row per robot, with ``weighting:
+    per_robot``) and ``restart`` the adaptive-restart decision of the
     iteration ``batch`` (1..K); ``lam`` is its penalty weight (for the record).
     """
 
@@ -311,6 +314,22 @@ class Trainer:
         N = batch.n_samples
         return scores.C[:N] + penalty(scores.rho[:N], self.scenario.rho_min, batch.lam)
 
+    @property
+    def per_robot(self) -> bool:
+        """Whether each robot's block is updated with its own weights (``weighting``)."""
+        return self.config.weighting == "per_robot"
+
+    def _weigh_robots(self, J_r: np.ndarray) -> np.ndarray:
+        """``weighting: per_robot``: the weights ``(R, N)`` of each robot's local objective
+        ``J_r (R, N)`` (``credit.local_objective``), one robot at a time; ``last_h`` keeps
+        each robot's temperature."""
+        rows, hs = [], []
+        for J in J_r:
+            rows.append(self.pi2.weigh(J))
+            hs.append(self.pi2.last_h)
+        self.pi2.last_h = np.array(hs, dtype=float)
+        return np.stack(rows)
+
     def restart_now(self, lam: float) -> bool:
         """Adaptive restart: the mean's objective (scored with ``lam``) rose over the last entry."""
         if not (self.config.nesterov and self.config.nesterov_restart and len(self.history) > 1):
@@ -354,10 +373,13 @@ class Trainer:
             J = self.objective(batch, sc)
             restart = self.restart_now(batch.lam)
             if self.config.weighting == "per_step":
-                J_w = step_objective(s, x[:N], u[:N], batch.lam, rho_psi=sc.rho_psi[:N])
+                w = self.pi2.weigh(step_objective(s, x[:N], u[:N], batch.lam,
+                                                  rho_psi=sc.rho_psi[:N]))
+            elif self.config.weighting == "per_robot":
+                w = self._weigh_robots(local_objective(s, x[:N], u[:N], sc.sub[:N],
+                                                       sc.rho_psi[:N], batch.lam))
             else:
-                J_w = J
-            w = self.pi2.weigh(J_w)
+                w = self.pi2.weigh(J)
             self.update = Update(batch=batch.index, w=w, restart=restart, lam=float(batch.lam))
             self.pi2.tell_weights(None if batch.theta is None else batch.theta[:N], w,
                                   restart=restart)
@@ -369,7 +391,9 @@ class Trainer:
                 "C_mean": float(np.mean(C)), "C_std": float(np.std(C)),
                 "rho_mean": float(np.mean(rho)), "rho_std": float(np.std(rho)),
                 "satisfied_frac": float(np.mean(rho >= s.rho_min)),
-                "w_max": float(np.max(w)), "ess": float(np.mean(1.0 / np.sum(w * w, axis=0))),
+                "w_max": float(np.max(w)),
+                # per robot (R, N): each robot's ESS; per step (N, T) or (N,): over the samples
+                "ess": float(np.mean(1.0 / np.sum(w * w, axis=-1 if self.per_robot else 0))),
                 "restart": bool(restart),
             }
             if self.config.temperature == "ess":

@@ -1,0 +1,120 @@
+"""Scenario families (``stl-pi2 scenario NAME --robots M``): valid scenarios for M = 1 .. 64."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from stl_pi2_ros import load_scenario
+from stl_pi2_ros.cli import main
+from stl_pi2_ros.errors import ConfigError
+from stl_pi2_ros.scenario.families import FAMILIES, generate, squads, write
+from stl_pi2_ros.scenario.loader import Scenario
+
+M_RANGE = st.integers(min_value=1, max_value=64)
+
+
+def built(M, name="squads"):
+    return Scenario.from_dict(generate(name, M))
+
+
+@settings(max_examples=25, deadline=None)
+@given(M=M_RANGE)
+def test_squads_is_a_valid_scenario_with_unique_names(M):
+    s = built(M)
+    assert s.R == M
+    assert len(set(s.robots)) == M and len(set(s.subtask_names)) == len(s.subtasks)
+    assert s.x0.shape == (2 * M,)
+    # every robot takes part in a subtask; no robot is coupled to another squad's robots
+    # except through a lane subtask
+    assert s.robot_map.any(axis=0).all()
+    # the robots' starts are distinct points
+    p = s.x0.reshape(M, 2)
+    d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(M) * 1e9
+    assert d.min() > 0.5
+
+
+@settings(max_examples=25, deadline=None)
+@given(M=M_RANGE)
+def test_squads_every_goal_is_reachable_by_its_deadline(M):
+    """Every eventually-subtask's target can be reached at the input bound before its
+    deadline ``b``: a point goal from the robot's start, a centroid within reach of the
+    follower's start by where the others can be at ``b``."""
+    s = built(M)
+    p0 = s.x0.reshape(M, 2)
+    for st_, row in zip(s.subtasks, s.robot_map):
+        f = st_.formula
+        if not f.is_eventually:
+            continue
+        for pred in f.psi.predicates:
+            w = np.array(pred.weights)
+            robots = np.flatnonzero(w)
+            # |v(x0)| - r is how far v must travel; each robot moves at most umax * b, and v
+            # is a combination with weights w: it moves at most sum |w_r| umax_r b
+            v0 = w @ p0 - np.array(pred.center)
+            reach = float(np.sum(np.abs(w[robots]) * s.input_bound[robots])) * f.b
+            assert np.linalg.norm(v0) - pred.radius < reach, (st_.name, M)
+        assert row.sum() >= 1
+
+
+@settings(max_examples=25, deadline=None)
+@given(M=M_RANGE)
+def test_squads_no_subtask_is_infeasible_at_time_zero(M):
+    """At ``t = 0`` every state is inside its funnel (``rho^psi(x0) > gamma(0)``, so the PPC
+    law is defined) and every always-subtask from 0 already holds with ``rho_min``."""
+    s = built(M)
+    x = np.broadcast_to(s.x0, (s.T + 1, s.n))
+    rho0 = s.task.psi_robustness(x)[0]
+    for i, st_ in enumerate(s.subtasks):
+        gamma0 = float(st_.funnel.gamma(np.array([0.0]))[0])
+        assert rho0[i] > gamma0, (st_.name, rho0[i], gamma0)
+        if not st_.formula.is_eventually and st_.formula.a == 0:
+            assert rho0[i] >= s.rho_min, (st_.name, rho0[i])
+
+
+def test_three_robots_are_the_papers_consensus_task(config_dir):
+    """M = 3 is config/consensus.yaml's task, dynamics and start (the base law's numbers)."""
+    s, c = built(3), load_scenario(config_dir / "consensus.yaml")
+    assert s.stl == c.stl
+    assert np.array_equal(s.model.F, c.model.F) and np.array_equal(s.x0, c.x0)
+    xs, us = s.rollout()
+    xc, uc = c.rollout()
+    assert np.array_equal(xs, xc) and np.array_equal(us, uc)
+
+
+def test_squads_counts_for_hand_checked_sizes():
+    # 7 subtasks per full squad, a lane per neighbouring pair of a row; a pair squad has 6
+    # (2 goals, near, apart, 2 avoid), a scout 2 (goal, avoid)
+    assert len(built(1).subtasks) == 2
+    assert len(built(2).subtasks) == 6
+    assert len(built(6).subtasks) == 7 + 1 + 7
+    assert len(built(7).subtasks) == 7 + 1 + 7 + 1 + 2
+    # 18 robots = 6 squads in one row (5 lanes); the 7th squad starts a new row (no lane)
+    assert len(built(21).subtasks) == 7 * 7 + 5
+
+
+def test_squads_refuses_a_bad_robot_count():
+    for bad in (0, -1, 2.5, True, 10 ** 6):
+        with pytest.raises(ConfigError, match="--robots"):
+            squads(bad)
+    with pytest.raises(ConfigError, match="family"):
+        generate("nope", 3)
+
+
+def test_the_written_file_loads_to_the_same_scenario(tmp_path):
+    for name in FAMILIES:
+        path = write(name, 5, tmp_path / f"{name}.yaml")
+        a, b = load_scenario(path), built(5, name)
+        assert a.stl == b.stl and a.pi2 == b.pi2 and np.array_equal(a.x0, b.x0)
+        assert math.isclose(a.horizon, b.horizon)
+
+
+def test_cli_scenario_writes_a_loadable_file(tmp_path, capsys):
+    out = tmp_path / "s12.yaml"
+    assert main(["scenario", "squads", "--robots", "12", "--out", str(out)]) == 0
+    assert "12 robot(s)" in capsys.readouterr().out
+    assert load_scenario(out).R == 12
+    assert main(["scenario", "squads", "--robots", "0", "--out", str(out)]) == 2
+    assert "--robots" in capsys.readouterr().err
