@@ -343,3 +343,17 @@ def test_an_episode_that_fails_at_close_fails_the_run(consensus):
     assert "disk full" in m.error
     assert graph.closed == ["finished", "failed"]
     assert any(level == "error" and "disk full" in text for level, text in graph.logged)
+
+
+@pytest.mark.parametrize("S", [1, 2])
+def test_per_robot_weighting_on_the_robots_equals_central(consensus, S):
+    """weighting: per_robot: the learner sends each robot its row of w (R, N); the robots'
+    blocks end where the central per-robot blocks do, to the bit."""
+    kw = dict(cov_structure="per_robot", weighting="per_robot", **KW)
+    ref = train(consensus, seed=3, **kw)
+    graph, m, clock = make(consensus, S=S, learning="robots", **kw)
+    drive(graph, clock, lambda: m.done)
+    assert m.status == "finished", m.error
+    assert m.trainer.update is None and m.trainer.history[1]["ess"] > 0
+    np.testing.assert_array_equal(m.trainer.result().theta, ref.theta)
+    assert strip(m.trainer.history) == strip(ref.history)

@@ -61,8 +61,11 @@ def cost_shares(scenario, x, u, rho_psi) -> np.ndarray:
     if s.R == 1:                      # the very call of Scenario.cost: the same bits
         return fn(x, u, **kw)[:, None]
     if s.cost_name == "energy":
-        d = s.m // s.R
-        return np.stack([fn(x, u[..., d * r:d * (r + 1)], **kw) for r in range(s.R)], axis=-1)
+        # dt sum_t |u_{t,r}|^2 of every robot in one pass over u (one call per robot on a
+        # strided slice took longer than the rollouts at M = 12)
+        u = np.asarray(u, dtype=float)
+        sq = (u * u).reshape(u.shape[:-1] + (s.R, s.m // s.R)).sum(axis=-1)   # (B, T, R)
+        return s.dt * sq.sum(axis=-2)
     # a cost of one subtask: each of its robots carries it in full
     C = fn(x, u, **kw)
     who = s.robot_map[s.cost_params["subtask"] - 1]
