@@ -97,3 +97,20 @@ def test_per_robot_weighting_needs_per_robot_blocks():
     with pytest.raises(ConfigError, match="weighting"):
         PI2Config(weighting="robots")
     assert PI2Config().weighting == "trajectory"          # the default stays global
+
+
+@pytest.mark.parametrize("temperature", ["fixed", "ess"])
+def test_per_robot_temperatures_are_one_per_robot(consensus, temperature):
+    """last_h holds one temperature per robot, iteration after iteration (it once nested the
+    previous iteration's array into the next)."""
+    tr = Trainer(consensus, seed=1, iterations=3, samples=8, cov_structure="per_robot",
+                 weighting="per_robot", temperature=temperature)
+    for _ in range(4):
+        batch = tr.ask()
+        x, u = consensus.model.rollout(batch.theta, None, tr.law.code, tr.law.gain,
+                                       cumulative=True)
+        tr.tell(batch, x, u)
+        if tr.update is not None:
+            assert np.shape(tr.pi2.last_h) == (3,)
+    if temperature == "fixed":
+        assert np.all(tr.pi2.last_h == consensus.pi2.h)

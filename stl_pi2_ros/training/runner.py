@@ -326,8 +326,9 @@ class Trainer:
         rows, hs = [], []
         for J in J_r:
             rows.append(self.pi2.weigh(J))
-            hs.append(self.pi2.last_h)
-        self.pi2.last_h = np.array(hs, dtype=float)
+            hs.append(float(self.pi2.last_h) if self.config.temperature == "ess"
+                      else self.config.h)
+        self.pi2.last_h = np.array(hs)
         return np.stack(rows)
 
     def restart_now(self, lam: float) -> bool:
