@@ -2,6 +2,7 @@
 
     python benchmarks/bench_scale.py [--robots 3 6 12 24 48] [--iterations 4] [--samples 100]
                                      [--set cov_structure=full ...] [--figure docs/img/scale.png]
+    python benchmarks/bench_scale.py --base-law     # the PPC law alone against M (§20)
 
 For each M: ``stl-pi2 scenario squads --robots M`` (in memory), one untimed iteration (the
 kernels compile), then ``--iterations`` timed ones of the one-process runner
@@ -54,6 +55,24 @@ def measure(M: int, iterations: int, samples: int, overrides: dict) -> dict:
             "estimate_mib": est / 2**20}
 
 
+def base_law_table(robots) -> None:
+    """The base law alone (theta = 0) against M, for both ``base_law.mix`` (§20): the worst
+    robustness, the share of violated subtasks, the energy per robot and the share of
+    robot-steps whose command is at the input bound (saturated)."""
+    print(f"{'mix':>9} {'M':>3} {'rho':>7} {'violated':>9} {'C / robot':>9} {'saturated':>9}")
+    for mix in ("uniform", "per_robot"):
+        for M in robots:
+            d = generate("squads", M)
+            d["base_law"]["mix"] = mix
+            s = Scenario.from_dict(d)
+            x, u = s.rollout()
+            sub = s.task.subtask_robustness(x)[0]
+            speed = np.linalg.norm(u[0].reshape(s.T, s.R, 2), axis=-1)
+            sat = float(np.mean(speed >= s.input_bound[None, :] * (1 - 1e-9)))
+            print(f"{mix:>9} {M:3d} {sub.min():7.3f} {np.mean(sub < s.rho_min):9.0%} "
+                  f"{float(s.cost(x, u)[0]) / M:9.3f} {sat:9.1%}", flush=True)
+
+
 def slope(xs, ys) -> float:
     lx, ly = np.log(xs), np.log(ys)
     return float(np.polyfit(lx, ly, 1)[0])
@@ -66,7 +85,12 @@ def main() -> None:
     ap.add_argument("--samples", type=int, default=100)
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--figure", default=None, help="write the log-log figure here (PNG)")
+    ap.add_argument("--base-law", action="store_true",
+                    help="print the base law alone against M instead (docs/decisions.md §20)")
     args = ap.parse_args()
+    if args.base_law:
+        base_law_table(args.robots)
+        return
     overrides = {}
     for item in args.set:
         k, v = item.split("=", 1)

@@ -75,8 +75,11 @@ def test_squads_no_subtask_is_infeasible_at_time_zero(M):
 
 
 def test_three_robots_are_the_papers_consensus_task(config_dir):
-    """M = 3 is config/consensus.yaml's task, dynamics and start (the base law's numbers)."""
-    s, c = built(3), load_scenario(config_dir / "consensus.yaml")
+    """M = 3 is config/consensus.yaml's task, dynamics and start; with the paper's mix, its
+    base law to the bit."""
+    d = generate("squads", 3)
+    d["base_law"]["mix"] = "uniform"
+    s, c = Scenario.from_dict(d), load_scenario(config_dir / "consensus.yaml")
     assert s.stl == c.stl
     assert np.array_equal(s.model.F, c.model.F) and np.array_equal(s.x0, c.x0)
     xs, us = s.rollout()
@@ -118,3 +121,33 @@ def test_cli_scenario_writes_a_loadable_file(tmp_path, capsys):
     assert load_scenario(out).R == 12
     assert main(["scenario", "squads", "--robots", "0", "--out", str(out)]) == 2
     assert "--robots" in capsys.readouterr().err
+
+
+def test_base_law_mix_per_robot_by_hand():
+    """squads with 4 robots: a squad (robots 1-3) and a scout (4) sharing a lane with robot 1.
+    Subtasks per robot n = [6, 5, 1, 3]; beta_i = 1 / max over the subtask's robots."""
+    s = built(4)
+    assert s.subtask_names == ("s1_goal_a", "s1_goal_b", "s1_near", "s1_apart", "s1_avoid_a",
+                               "s1_avoid_b", "s1_follow", "s1_lane", "s2_goal_a", "s2_avoid_a")
+    assert s.robot_map.sum(axis=0).tolist() == [6, 5, 1, 3]
+    want = [1 / 6, 1 / 5, 1 / 6, 1 / 6, 1 / 6, 1 / 5, 1 / 6, 1 / 6, 1 / 3, 1 / 3]
+    assert [st.weight for st in s.subtasks] == want
+    assert np.array_equal(s.model.mix, want)
+
+
+def test_base_law_mix_is_checked(config_dir):
+    from stl_pi2_ros.scenario import yaml12
+
+    d = yaml12.load_file(config_dir / "consensus.yaml")
+    assert [st.weight for st in Scenario.from_dict(d).subtasks] == [1 / 7] * 7   # default
+    d["base_law"]["mix"] = "per_robot"
+    # robots 1 and 2 take part in five subtasks each: every beta_i is 1/5
+    assert [st.weight for st in Scenario.from_dict(d).subtasks] == [1 / 5] * 7
+    d["base_law"]["mix"] = "global"
+    with pytest.raises(ConfigError, match="base_law.mix = 'global'"):
+        Scenario.from_dict(d)
+    d["base_law"]["mix"] = "per_robot"
+    for t in d["task"]:
+        t["weight"] = 1 / 7
+    with pytest.raises(ConfigError, match="task\\[\\*\\].weight"):
+        Scenario.from_dict(d)

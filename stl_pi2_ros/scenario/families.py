@@ -16,14 +16,18 @@ at least ``LANE_GAP`` apart at all times (one pair subtask per neighbouring pair
 dynamics are the paper's consensus drift (coupling 0.1) within each squad, none between
 squads. With ``M mod 3`` robots left over, the last squad is incomplete: two robots form a
 pair without a drone (goals, obstacle, pair distance), one robot is a scout (goal and
-obstacle). ``M = 3`` is ``config/consensus.yaml``'s task and dynamics.
+obstacle). ``M = 3`` is ``config/consensus.yaml``'s task and dynamics (with ``mix: uniform``, its
+base law too).
 
 So a squad's robots are coupled through its own pair, centroid and lane subtasks only: the
 subtask-to-robot map is sparse, which is what ``weighting: per_robot`` exploits
 (docs/decisions.md §19). The generated file asks for ``cov_structure: per_robot`` and
 ``weighting: per_robot``: a full ``(2M, 2M)`` covariance per step costs ``O(M^2)`` memory and
 ``O(M^3)`` per Cholesky factor (benchmarks/bench_scale.py), so it has no place at scale. The
-other PI^2 settings are consensus.yaml's.
+other PI^2 settings are consensus.yaml's. The base law mixes the subtasks with
+``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_r``, docs/decisions.md §20): with the
+paper's ``beta_i = 1/M`` every robot's base command shrinks as ``1/M`` with the number of
+squads, and the law all but vanishes at ``M = 48``.
 
 Symbols: ``M`` robots (``robot1..robotM``), ``Q = ceil(M / 3)`` squads, 1-based robot numbers
 as in scenario files.
@@ -142,7 +146,7 @@ def squads(M: int) -> dict:
         "dt": 0.01, "horizon": 10.0, "robots": robots, "initial_state": x0,
         "dynamics": {"coupling": 0.1, "graph": edges or "none"},
         "input_bound": 1.0, "process_noise": {"std": 0.0}, "rho_min": 0.02,
-        "task": task, "cost": {"name": "energy"}, "base_law": {"type": "ppc", "gain": 1.0},
+        "task": task, "cost": {"name": "energy"}, "base_law": {"type": "ppc", "gain": 1.0, "mix": "per_robot"},
         "pi2": {"iterations": 50, "samples": 100, "elite": 80.0, "h": 10.0,
                 "cov_init": 2.0e-4, "cov_min": 2.0e-7,
                 "lam": {"schedule": "log", "start": 2.0, "end": 10000.0},

@@ -22,7 +22,8 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
         transform: {beta: 2.0, B: 6.0, xi_c: 0.5}
         weight: 0.142857                # optional beta_i; default 1/M for every subtask
     cost: {name: energy}                # or {name: time_to_reach, subtask: 1}
-    base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none
+    base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none;
+                                        # mix: uniform (beta_i = 1/M) | per_robot (§20)
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
@@ -412,7 +413,8 @@ class Scenario:
 
         cost_name, cost_params = make_cost(d["cost"], len(subtasks))
         bl = d.get("base_law", {"type": "ppc"}) or {}
-        _keys(bl, "base_law", {"type", "gain"})
+        _keys(bl, "base_law", {"type", "gain", "mix"})
+        subtasks = _mixed(subtasks, task, bl.get("mix", "uniform"), any(given_weights))
         if not isinstance(bl.get("type", "ppc"), str):
             raise ConfigError(f"base_law.type = {bl['type']!r}: expected one of "
                               f"['lin', 'none', 'ppc']")
@@ -430,6 +432,33 @@ class Scenario:
                    subtasks=tuple(subtasks), task=task, cost_name=cost_name,
                    cost_params=cost_params, base_law=base_law, pi2=pi2, record_every=every,
                    source=source)
+
+
+#: Values of ``base_law.mix``: how the PPC law's ``beta_i`` are chosen (docs/decisions.md §20).
+MIXES = ("uniform", "per_robot")
+
+
+def _mixed(subtasks: list, task: Task, mix, given: bool) -> list:
+    """The subtasks with the ``beta_i`` of ``base_law.mix``.
+
+    ``uniform`` (the paper): ``beta_i = 1/M`` (or the file's ``weight``s). ``per_robot``:
+    ``beta_i = 1 / max_{r in R_i} n_r`` with ``R_i`` the robots of subtask ``i`` and ``n_r``
+    the number of subtasks robot ``r`` takes part in, so that a robot's own subtasks carry a
+    total weight of at most one whatever the rest of the task (the paper's ``1/M`` when every
+    robot takes part in every subtask).
+    """
+    if not isinstance(mix, str) or mix not in MIXES:
+        raise ConfigError(f"base_law.mix = {mix!r}: expected one of {list(MIXES)}")
+    if mix == "uniform":
+        return subtasks
+    if given:
+        raise ConfigError("base_law.mix = 'per_robot' sets every beta_i: remove task[*].weight "
+                          "or base_law.mix")
+    rmap = subtask_robots(task.flat, len(subtasks))
+    load = rmap.sum(axis=0)
+    from dataclasses import replace
+    return [replace(st, weight=1.0 / float(load[rmap[i]].max()))
+            for i, st in enumerate(subtasks)]
 
 
 def _subtask_names(tasks: list) -> list[str]:
