@@ -47,6 +47,7 @@ setup(
             "stl-pi2 = stl_pi2_ros.cli:main",
             "simulator = stl_pi2_ros.nodes.simulator:main",
             "controller = stl_pi2_ros.nodes.controller:main",
+            "controllers = stl_pi2_ros.nodes.controllers:main",
             "learner = stl_pi2_ros.nodes.learner:main",
             "deploy_controller = stl_pi2_ros.nodes.deploy_controller:main",
             "plant = stl_pi2_ros.nodes.plant:main",

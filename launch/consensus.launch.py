@@ -3,14 +3,15 @@
     ros2 launch stl_pi2_ros consensus.launch.py [seed:=1] [iterations:=50] [samples:=100]
         [base_law:=ppc|lin|none] [record_every:=10] [out_dir:=runs/mine] [deploy:=true]
         [learning:=central|robots] [shards:=1] [executor:=events|single]
-        [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml]
+        [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml] [robots_per_process:=1]
 
 The robots are read from the scenario file when the launch runs, so a scenario with other
 robots needs no other launch file. ``shards:=S`` starts S simulators, each with its own
 controllers, in the namespaces ``/shard_0 .. /shard_{S-1}`` (``S = 1``: no namespace), and the
 learner splits every batch across them; ``learning:=robots`` lets every controller learn its
 own robot's part (the learner sends only the sample weights). Every node is one process, as
-``ros2 run stl_pi2_ros <node> --ros-args ...`` would start it. Controllers and the learner run
+``ros2 run stl_pi2_ros <node> --ros-args ...`` would start it; with ``robots_per_process:=R``
+the controllers of R robots share one process and executor (``nodes.controllers``). Controllers and the learner run
 on sim time (the simulator's /clock). One source of truth: the scenario file holds the method,
 the params file only node and ROS settings; a learner argument left empty keeps the scenario's
 value (or the node's default), one given is an explicit override that ``summary.json``
@@ -50,6 +51,8 @@ GRAPH_ARGS = {
     "shards": ("1", "simulators S, each with its own controllers, in /shard_0 .. /shard_{S-1}"),
     "executor": ("", "executor of every node: events or single (empty: the params file's, "
                      "else events)"),
+    "robots_per_process": ("1", "controllers per process (one executor): 1 is one process per "
+                                "robot; R > 1 starts ceil(M / R) 'controllers' processes"),
 }
 
 
@@ -106,6 +109,13 @@ def _graph(context):
         shards = 0
     if shards < 1:
         raise RuntimeError(f"shards:={text!r}: expected an integer >= 1")
+    text = LaunchConfiguration("robots_per_process").perform(context)
+    try:
+        per_process = int(text)
+    except ValueError:
+        per_process = 0
+    if per_process < 1:
+        raise RuntimeError(f"robots_per_process:={text!r}: expected an integer >= 1")
     learner = {**common, "use_sim_time": True, "shards": shards}
     for name, (kind, _, _) in LEARNER_ARGS.items():
         text = LaunchConfiguration(name).perform(context)
@@ -117,11 +127,20 @@ def _graph(context):
         nodes.append(Node(package=PACKAGE, executable="simulator", name="simulator",
                           namespace=ns or None, output="screen",
                           parameters=[params_file, {**common, "publish_clock": k == 0}]))
-        for robot in robots_of(scenario):
-            nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
-                              namespace=f"{ns}/{robot}", output="screen",
-                              parameters=[params_file, {**common, "robot": robot,
-                                                        "use_sim_time": True}]))
+        if per_process == 1:
+            for robot in robots_of(scenario):
+                nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
+                                  namespace=f"{ns}/{robot}", output="screen",
+                                  parameters=[params_file, {**common, "robot": robot,
+                                                            "use_sim_time": True}]))
+            continue
+        from stl_pi2_ros.graph.shards import robot_groups
+        for group in robot_groups(robots_of(scenario), per_process):
+            # each node's namespace is <ns>/<robot> (set by the process: a launch namespace
+            # would remap every node of it), its robot taken from the namespace
+            nodes.append(Node(package=PACKAGE, executable="controllers", output="screen",
+                              arguments=["--robots", ",".join(group), "--namespace", ns],
+                              parameters=[params_file, {**common, "use_sim_time": True}]))
     nodes.append(Node(package=PACKAGE, executable="learner", name="learner", output="screen",
                       parameters=[params_file, learner],
                       on_exit=Shutdown(reason="the learner has exited")))

@@ -81,3 +81,12 @@ class ShardAssembly:
         if len(parts) == 1:
             return np.ascontiguousarray(parts[0][0]), np.ascontiguousarray(parts[0][1])
         return (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts]))
+
+
+def robot_groups(robots, per_process: int) -> list[list[str]]:
+    """The robots cut into consecutive groups of ``per_process`` (the last may be smaller):
+    the controllers that share one process and one executor (``robots_per_process``)."""
+    robots = list(robots)
+    if isinstance(per_process, bool) or not isinstance(per_process, int) or per_process < 1:
+        raise ValueError(f"robots_per_process = {per_process!r}: expected an integer >= 1")
+    return [robots[i:i + per_process] for i in range(0, len(robots), per_process)]

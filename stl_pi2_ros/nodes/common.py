@@ -363,31 +363,47 @@ def spin_node(name: str, factory, args=None) -> int:
 
     Returns 0, or 2 when the node refused its parameters at startup.
     """
+    return spin_nodes(name, [factory], args)
+
+
+def spin_nodes(name: str, factories, args=None) -> int:
+    """``spin_node`` for several nodes in one process and one executor (the first node's
+    ``executor`` kind): ``controllers``, several robots' controllers per process.
+
+    Returns 0, or 2 when a node refused its parameters at startup (the others are destroyed).
+    """
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
     rclpy.init(args=args)
+    nodes = []
     try:
-        node = factory()
+        for factory in factories:
+            nodes.append(factory())
     except (ParameterException, ValueError) as e:
         report_refusal(name, e)
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         return 2
-    executor = make_executor(node.get_parameter("executor").value, logger=node.get_logger())
+    first = nodes[0]
+    executor = make_executor(first.get_parameter("executor").value, logger=first.get_logger())
     try:
-        executor.add_node(node)
-        spin_while(executor, node.context, lambda: True)
+        for node in nodes:
+            executor.add_node(node)
+        spin_while(executor, first.context, lambda: True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_further_interrupts()
         executor.shutdown()
-        node.destroy_node()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-__all__ = ["spin_node", "spin_while", "ignore_further_interrupts", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
+__all__ = ["spin_node", "spin_nodes", "spin_while", "ignore_further_interrupts", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",
