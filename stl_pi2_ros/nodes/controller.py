@@ -33,6 +33,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, String
 
 from ..core.control_laws import LAW_CODES
+from ..training.runner import single_threaded_blas
 from ..core.decentral import RobotLearner, SyncError
 from ..graph.lockstep import ControllerState
 from ..graph.protocol import (
@@ -221,8 +222,12 @@ class ControllerNode(Node):
             config = self.scenario.pi2.with_overrides(cov_structure="per_robot")
             self.learner = RobotLearner(self.T, self.index, config)
         try:
-            self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size, h.updates,
-                                 w if w.size else None, h.restart)
+            # BLAS on one thread, as the one-process runner and the learner do: the weighted
+            # mean of the update is a BLAS product, whose threaded kernels may split its sums
+            # differently (docs/decisions.md §21)
+            with single_threaded_blas():
+                self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size, h.updates,
+                                     w if w.size else None, h.restart)
         except SyncError as e:
             self._refuse(h, what, str(e))
             return
