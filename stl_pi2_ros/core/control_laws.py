@@ -109,6 +109,16 @@ def ppc_cols(X, t, kind, W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix,
     for i in range(M):
         j0 = sub_start[i]
         j1 = sub_start[i + 1]
+        # a subtask none of the robots [r_lo, r_hi) takes part in adds nothing to their rows:
+        # a controller node of one robot among M skips the others' subtasks (O(its own)
+        # instead of O(M) per step); the rollout of all robots skips none
+        mine = False
+        for j in range(j0, j1):
+            for r in range(r_lo, r_hi):
+                if W[j, r] != 0.0:
+                    mine = True
+        if not mine:
+            continue
         for j in range(j0, j1):
             predicate_v_cols(X, j, W, C, vx, vy)
             k = kind[j]

@@ -69,7 +69,7 @@ def euler_cols(X, U, Wn, dt, F, has_drift, has_noise, out):
 
     All arrays ``(n, L)``; ``Wn`` is read only ``if has_noise``. ``out`` must not be ``X``.
     Each column gets the arithmetic of one state alone: the drift is summed over ``j`` in
-    order from 0, then the input and the noise are added.
+    order from 0 (the non-zero entries of ``F``), then the input and the noise are added.
     """
     n, L = X.shape
     for e in range(n):
@@ -78,8 +78,12 @@ def euler_cols(X, U, Wn, dt, F, has_drift, has_noise, out):
                 out[e, b] = 0.0
             for j in range(n):
                 f = F[e, j]
-                for b in range(L):
-                    out[e, b] += f * X[j, b]
+                # a zero entry adds +-0 to a sum that is never -0 (it starts at +0): skipping
+                # it keeps the bits, and a graph of M robots costs O(edges), not O(M^2), per
+                # step (only a non-finite state, already lost, would have spread NaN wider)
+                if f != 0.0:
+                    for b in range(L):
+                        out[e, b] += f * X[j, b]
             for b in range(L):
                 out[e, b] = out[e, b] + U[e, b]
         else:

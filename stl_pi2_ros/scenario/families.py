@@ -23,8 +23,11 @@ So a squad's robots are coupled through its own pair, centroid and lane subtasks
 subtask-to-robot map is sparse, which is what ``weighting: per_robot`` exploits
 (docs/decisions.md §19). The generated file asks for ``cov_structure: per_robot`` and
 ``weighting: per_robot``: a full ``(2M, 2M)`` covariance per step costs ``O(M^2)`` memory and
-``O(M^3)`` per Cholesky factor (benchmarks/bench_scale.py), so it has no place at scale. The
-other PI^2 settings are consensus.yaml's. The base law mixes the subtasks with
+``O(M^3)`` per Cholesky factor (benchmarks/bench_scale.py), so it has no place at scale. It
+also asks for the penalty weight by dual ascent (``lam: {schedule: dual}``) and the ESS
+temperature (``temperature: ess``), the "beyond the paper" options that reach ``rho_min``
+soonest (docs/scaling.md: with the paper's log schedule ``lam`` is still small when the
+iteration budget of the targets runs out). The other PI^2 settings are consensus.yaml's. The base law mixes the subtasks with
 ``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_r``, docs/decisions.md §20): with the
 paper's ``beta_i = 1/M`` every robot's base command shrinks as ``1/M`` with the number of
 squads, and the law all but vanishes at ``M = 48``.
@@ -149,9 +152,9 @@ def squads(M: int) -> dict:
         "task": task, "cost": {"name": "energy"}, "base_law": {"type": "ppc", "gain": 1.0, "mix": "per_robot"},
         "pi2": {"iterations": 50, "samples": 100, "elite": 80.0, "h": 10.0,
                 "cov_init": 2.0e-4, "cov_min": 2.0e-7,
-                "lam": {"schedule": "log", "start": 2.0, "end": 10000.0},
+                "lam": {"schedule": "dual", "start": 2.0},
                 "nesterov": False, "nesterov_restart": False, "cov_center": "new",
-                "cov_structure": "per_robot", "weighting": "per_robot"},
+                "cov_structure": "per_robot", "weighting": "per_robot", "temperature": "ess"},
         "recording": {"every": 10},
     }
 
