@@ -64,8 +64,8 @@ def cost_shares(scenario, x, u, rho_psi) -> np.ndarray:
         # dt sum_t |u_{t,r}|^2 of every robot in one pass over u (one call per robot on a
         # strided slice took longer than the rollouts at M = 12)
         u = np.asarray(u, dtype=float)
-        sq = (u * u).reshape(u.shape[:-1] + (s.R, s.m // s.R)).sum(axis=-1)   # (B, T, R)
-        return s.dt * sq.sum(axis=-2)
+        per_input = (u * u).sum(axis=-2)                        # (B, m): over t, row by row
+        return s.dt * per_input.reshape(per_input.shape[:-1] + (s.R, s.m // s.R)).sum(axis=-1)
     # a cost of one subtask: each of its robots carries it in full
     C = fn(x, u, **kw)
     who = s.robot_map[s.cost_params["subtask"] - 1]
