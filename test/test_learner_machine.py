@@ -357,3 +357,19 @@ def test_per_robot_weighting_on_the_robots_equals_central(consensus, S):
     assert m.trainer.update is None and m.trainer.history[1]["ess"] > 0
     np.testing.assert_array_equal(m.trainer.result().theta, ref.theta)
     assert strip(m.trainer.history) == strip(ref.history)
+
+
+def test_twelve_squad_robots_on_the_robots_train_to_the_bits_of_one_process():
+    """issue #18: M = 12 of the squads family with its own settings (per-robot weights, dual
+    lam, ESS temperature), learning on the robots across two shards = one process."""
+    from stl_pi2_ros.scenario.families import generate
+    from stl_pi2_ros.scenario.loader import Scenario
+
+    s = Scenario.from_dict(generate("squads", 12))
+    kw = dict(iterations=2, samples=6)
+    ref = train(s, seed=3, **kw)
+    graph, m, clock = make(s, S=2, learning="robots", **kw)
+    drive(graph, clock, lambda: m.done)
+    assert m.status == "finished", m.error
+    np.testing.assert_array_equal(m.trainer.result().theta, ref.theta)
+    assert strip(m.trainer.history) == strip(ref.history)
