@@ -321,15 +321,21 @@ class Trainer:
 
     def _weigh_robots(self, J_r: np.ndarray) -> np.ndarray:
         """``weighting: per_robot``: the weights ``(R, N)`` of each robot's local objective
-        ``J_r (R, N)`` (``credit.local_objective``), one robot at a time; ``last_h`` keeps
-        each robot's temperature."""
-        rows, hs = [], []
-        for J in J_r:
-            rows.append(self.pi2.weigh(J))
-            hs.append(float(self.pi2.last_h) if self.config.temperature == "ess"
-                      else self.config.h)
-        self.pi2.last_h = np.array(hs)
-        return np.stack(rows)
+        ``J_r (R, N)`` (``credit.local_objective``); ``last_h`` keeps each robot's
+        temperature ``(R,)``.
+
+        One robot: the weights of ``J_0`` as the global weighting computes them (the same
+        bits). More: every robot's column at once, as the per-step weights are computed
+        (``adapt.sample_weights``: the same normalisation, temperature and NaN rule per
+        column), one vectorised ESS solve for all robots instead of ``R``.
+        """
+        if J_r.shape[0] == 1:
+            w = self.pi2.weigh(J_r[0])[None]
+        else:
+            w = np.ascontiguousarray(self.pi2.weigh(np.ascontiguousarray(J_r.T)).T)
+        h = self.pi2.last_h if self.config.temperature == "ess" else self.config.h
+        self.pi2.last_h = np.broadcast_to(np.asarray(h, dtype=float), (J_r.shape[0],)).copy()
+        return w
 
     def restart_now(self, lam: float) -> bool:
         """Adaptive restart: the mean's objective (scored with ``lam``) rose over the last entry."""
