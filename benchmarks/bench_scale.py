@@ -119,6 +119,7 @@ def main() -> None:
         import matplotlib
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
+        import matplotlib.ticker
 
         fig, ax = plt.subplots(figsize=(5.5, 4))
         ax.loglog(Ms, [r["s_per_it"] for r in rows], "o-", label="time per iteration (s)")
@@ -127,6 +128,7 @@ def main() -> None:
         ax.loglog(Ms, lin, "k:", label="linear in M (from M = 3)")
         ax.set_xlabel("robots M")
         ax.set_xticks(Ms, [str(M) for M in Ms])
+        ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
         ax.set_title(f"squads family, N = {args.samples}, one process")
         ax.legend(fontsize=8)
         ax.grid(True, which="both", alpha=0.3)
