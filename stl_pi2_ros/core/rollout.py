@@ -20,7 +20,7 @@ the same bits however the rollouts are grouped (docs/decisions.md §14):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import numba
@@ -175,6 +175,30 @@ class Model:
                     self.mix, self.umax)
             self._law_cache[key] = args
         return args
+
+    def from_step(self, s: int, x_s: np.ndarray) -> "Model":
+        """The model of the remaining horizon: start ``x_s`` at step ``s``, ``T - s`` steps.
+
+        Step ``j`` of the returned model is step ``s + j`` of this one (its funnel edges
+        ``gamma[s + j]``), so a rollout of it from ``x_s`` with the feedforward rows
+        ``k_s..k_{T-1}`` continues a rollout of this model to the bit: the kernels apply the
+        same functions in the same order to each state, whatever step they start from (the
+        replanner, ``deploy.replan``, scores its samples with it).
+
+        Parameters
+        ----------
+        s : int
+            First step, ``0 <= s < T``.
+        x_s : (n,) array
+            State at step ``s``.
+        """
+        if not (isinstance(s, (int, np.integer)) and 0 <= s < self.T):
+            raise ValueError(f"first step {s!r} outside 0..{self.T - 1}")
+        x_s = np.array(x_s, dtype=float)
+        if x_s.shape != (self.n,):
+            raise ShapeError(f"state must have shape ({self.n},), got {x_s.shape}")
+        return replace(self, x0=x_s, T=self.T - int(s),
+                       gamma=np.ascontiguousarray(self.gamma[int(s):]))
 
     def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0,
                 *, cumulative: bool = False, out: tuple[np.ndarray, np.ndarray] | None = None):

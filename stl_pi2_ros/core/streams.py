@@ -9,6 +9,9 @@ spawn key           function                what it draws
 ``(0,)``            ``sampler_rng(seed)``   the parameter samples of all columns
 ``(3, r)``          ``sampler_rng(seed, r)``  the parameter samples of robot ``r``
 ``(1, b, row)``     ``noise_rng(seed, b, row)``  process noise of row ``row`` of batch ``b``
+``(4, run, c)``     ``replan_rng(seed, c, run=run)``  replanning cycle ``c``'s samples (all
+                                                   columns) of deployment run ``run``
+``(5, run, c, r)``  ``replan_rng(seed, c, r, run)``   the same, robot ``r``'s block
 ==================  ======================  ===========================================
 """
 
@@ -26,3 +29,14 @@ def sampler_rng(seed: int, robot: int | None = None) -> np.random.Generator:
 def noise_rng(seed: int, batch_index: int, row: int = 0) -> np.random.Generator:
     """Generator of the process noise of row ``row`` of batch ``batch_index`` of a run."""
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index, row)))
+
+
+def replan_rng(seed: int, cycle: int, robot: int | None = None,
+               run: int = 0) -> np.random.Generator:
+    """Generator of the parameter samples of replanning cycle ``cycle`` (``deploy.replan``).
+
+    One stream per cycle (and per robot with separate covariance blocks), so a replanner that
+    restarts, or a node that runs one cycle of a one-process evaluation, draws the same numbers.
+    """
+    key = (4, int(run), int(cycle)) if robot is None else (5, int(run), int(cycle), int(robot))
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))

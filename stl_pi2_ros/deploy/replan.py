@@ -1,0 +1,335 @@
+"""Online replanning: receding-horizon PI^2 of the remaining feedforward from the measured state.
+
+Offline training finds one feedforward ``k_t`` for one start state and one set of conditions.
+``Replanner`` re-optimises what is left of it while the policy runs (the online form of
+path-integral control, as MPPI, but scored on the STL robustness of the whole trace). One cycle,
+at step ``k`` (every ``replan_period`` seconds):
+
+1. **The trace so far.** The observed states ``x_0..x_j`` (``j <= k``, the latest pose's step)
+   and the commands ``u_0..u_{k-1}`` the controllers sent.
+2. **Latency compensation.** The plan takes effect at step ``s = k + a`` (``a`` =
+   ``replan_delay / dt`` rounded up, at least 1: the time a cycle takes to compute and deliver).
+   ``x_{j+1}..x_k`` are predicted by integrating the commands already sent from the latest pose
+   (``Model.integrate``, no noise); the steps ``k..s-1``, whose commands are not yet sent, run
+   the current plan through the model. Every sample rolls out from step ``k``, with the current
+   plan in its rows ``k..s-1`` (identical in every sample) and its own feedforward from ``s``.
+3. **PI^2 over the remaining horizon.** ``replan_iterations`` iterations of
+   ``replan_samples`` rollouts (``core.pi2.PI2``, ``core.rollout.Model.from_step``), warm-
+   started from the current plan shifted: the samples are
+   ``k~_t = k_t^plan + sum_{s <= t' <= t} dtheta~_t'``, ``t = s..T-1``, with the increments
+   ``dtheta~`` drawn as training draws ``theta`` (per-step covariance ``replan_cov I``; with
+   ``learning: robots`` one ``(2, 2)`` block per robot, each from its own stream, as in
+   training), so ``dtheta = 0`` is the current plan itself.
+4. **The score**, the training's: ``J = C(tau) + P^lam(rho(tau))`` of the whole trace ``tau`` =
+   the past followed by the predicted future, with the scenario's cost, ``P^lam`` the cubic
+   penalty below ``rho_min + replan_margin`` and ``lam`` the training's last (``lam_end``).
+   ``rho(tau)`` is ``Task.robustness`` of the concatenated trace (the test checks it).
+5. **Hand on** the best plan seen: a candidate (every sample and mean of the cycle) replaces
+   the incumbent, the current plan, only if it is better under that score
+   (``better``): a lower ``J`` that does not take the predicted robustness below
+   ``min(rho_incumbent, rho_min + replan_margin)``. A plan already optimal is not made worse,
+   and robustness is never traded for cost below the requirement.
+
+Randomness: cycle ``c`` of run ``r`` draws from ``streams.replan_rng(seed, c, run=r)`` (one
+stream per robot block with ``learning: robots``), so a cycle is reproducible alone.
+
+What a per-robot replanner would need (docs/replanning.md): the robots' blocks are already
+separable given the sample weights (``decentral``), so each robot could draw its own block and
+apply the update; it would still need every robot's sampled feedforward (or its rollout) to
+score a joint sample, i.e. either the whole batch ``(N, T - s, m)`` on every robot each cycle
+or one scorer that broadcasts the ``N`` weights back, as the decentralised training does.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..core.decentral import robot_columns
+from ..core.pi2 import PI2, penalty
+from ..core.streams import replan_rng
+from ..errors import ConfigError, ShapeError
+
+
+@dataclass(frozen=True)
+class ReplanSettings:
+    """The replanner's parameters; checked on construction (one line naming the key).
+
+    Parameters
+    ----------
+    replan_period : float
+        Seconds between cycles (> 0); rounded to whole steps, at least one.
+    replan_iterations : int
+        PI^2 iterations per cycle (>= 1).
+    replan_samples : int
+        Rollouts per iteration (>= 2).
+    replan_delay : float
+        Seconds from the poses a cycle starts from to the step its plan takes effect at
+        (>= 0; rounded up to whole steps, at least one).
+    replan_cov : float or None
+        Per-step covariance ``c I`` of the sampled increments (> 0); None: the scenario's
+        ``pi2.cov_min`` (the floor the training's covariance ends near).
+    replan_margin : float
+        ``delta >= 0``: the replanner's constraint is ``rho >= rho_min + delta`` (headroom for
+        the noise until the next cycle); 0 is the training's constraint.
+    replan_lam : float or None
+        Penalty weight (> 0); None: the training's last, ``pi2.lam_end``.
+    """
+
+    replan_period: float = 0.2
+    replan_iterations: int = 3
+    replan_samples: int = 50
+    replan_delay: float = 0.05
+    replan_cov: float | None = None
+    replan_margin: float = 0.0
+    replan_lam: float | None = None
+
+    def __post_init__(self):
+        def real(v):
+            return (isinstance(v, (int, float, np.integer, np.floating))
+                    and not isinstance(v, bool) and math.isfinite(v))
+
+        def integer(v):
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+
+        checks = [
+            ("replan_period", real(self.replan_period) and self.replan_period > 0,
+             "a finite number of seconds > 0"),
+            ("replan_iterations", integer(self.replan_iterations) and self.replan_iterations >= 1,
+             "an integer >= 1"),
+            ("replan_samples", integer(self.replan_samples) and self.replan_samples >= 2,
+             "an integer >= 2"),
+            ("replan_delay", real(self.replan_delay) and self.replan_delay >= 0,
+             "a finite number of seconds >= 0"),
+            ("replan_cov", self.replan_cov is None or (real(self.replan_cov)
+                                                        and self.replan_cov > 0),
+             "a finite number > 0 (or null: pi2.cov_min)"),
+            ("replan_margin", real(self.replan_margin) and self.replan_margin >= 0,
+             "a finite number >= 0"),
+            ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
+                                                        and self.replan_lam > 0),
+             "a finite number > 0 (or null: pi2.lam_end)"),
+        ]
+        for key, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"{key} = {getattr(self, key)!r}: expected {expected}")
+
+    def period_steps(self, dt: float) -> int:
+        """Steps between cycles: ``replan_period / dt`` rounded, at least 1."""
+        return max(1, int(round(self.replan_period / dt)))
+
+    def delay_steps(self, dt: float) -> int:
+        """``a``: ``replan_delay / dt`` rounded up (to 1e-9), at least 1."""
+        return max(1, int(math.ceil(self.replan_delay / dt - 1e-9)))
+
+
+@dataclass
+class Plan:
+    """A feedforward for the steps ``first_step..T-1``.
+
+    Attributes
+    ----------
+    plan_id : int
+        Increasing per replanner (0 is the learned plan).
+    first_step : int
+        The step its first row applies to.
+    kff : (T - first_step, m) array
+        ``k_t`` for ``t = first_step..T-1``.
+    pose_step : int
+        The step of the latest pose it was planned from (-1 for the learned plan).
+    stamp_ns : int
+        When its poses were taken (ns on the node's clock; the plan latency counts from it).
+    predicted : dict
+        ``J``, ``cost``, ``robustness`` of the predicted whole trace, ``improved`` (whether a
+        candidate replaced the incumbent) and the incumbent's ``J0``, ``robustness0``.
+    """
+
+    plan_id: int
+    first_step: int
+    kff: np.ndarray
+    pose_step: int = -1
+    stamp_ns: int = 0
+    predicted: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        self.kff = np.asarray(self.kff, dtype=float)
+        if self.kff.ndim != 2 or self.first_step < 0:
+            raise ShapeError(f"plan {self.plan_id}: kff must be (T - first_step, m) with "
+                             f"first_step >= 0, got {self.kff.shape} from {self.first_step}")
+
+    @property
+    def last_step(self) -> int:
+        """One past the last step it covers (``T``)."""
+        return self.first_step + self.kff.shape[0]
+
+
+def better(J_a: float, rho_a: float, J_b: float, rho_b: float, rho_req: float) -> bool:
+    """Whether candidate ``a`` replaces ``b``: ``J_a < J_b`` and ``rho_a >= min(rho_b, rho_req)``.
+
+    ``rho_req = rho_min + replan_margin``. NaN never replaces anything.
+    """
+    if not (math.isfinite(J_a) and math.isfinite(rho_a)):
+        return False
+    if not math.isfinite(J_b):
+        return True
+    return J_a < J_b and rho_a >= min(rho_b, rho_req)
+
+
+class Replanner:
+    """Receding-horizon PI^2 of one deployment (see the module docstring).
+
+    Parameters
+    ----------
+    scenario : Scenario
+    law : BaseLaw
+        The base law the policy was trained with.
+    kff : (T, m) array
+        The learned feedforward ``k_t`` (``DeployedRun.kff``): plan 0.
+    settings : ReplanSettings
+    seed : int
+    run : int
+        Index of the deployment run (its own random streams).
+    learning : {'central', 'robots'}
+        ``'robots'``: one covariance block (and stream) per robot, as in training.
+    """
+
+    def __init__(self, scenario, law, kff: np.ndarray, settings: ReplanSettings | None = None,
+                 *, seed: int = 0, run: int = 0, learning: str = "central"):
+        s = scenario
+        self.scenario = s
+        self.law = law
+        self.settings = settings or ReplanSettings()
+        kff = np.array(kff, dtype=float)
+        if kff.shape != (s.T, s.m):
+            raise ShapeError(f"kff must be (T, m) = ({s.T}, {s.m}), got {kff.shape}")
+        if learning not in ("central", "robots"):
+            raise ConfigError(f"learning = {learning!r}: expected 'central' or 'robots'")
+        self.learning = learning
+        self.seed = int(seed)
+        self.run = int(run)
+        st = self.settings
+        self.period = st.period_steps(s.dt)
+        self.delay = st.delay_steps(s.dt)
+        self.lam = float(s.pi2.lam_end if st.replan_lam is None else st.replan_lam)
+        self.rho_req = float(s.rho_min + st.replan_margin)
+        overrides = dict(iterations=st.replan_iterations, samples=st.replan_samples,
+                         cov_init=float(s.pi2.cov_min if st.replan_cov is None
+                                        else st.replan_cov),
+                         nesterov=False, weighting="trajectory", funnel_adapt="off",
+                         lam_schedule="linear", lam_start=self.lam, lam_end=self.lam)
+        if learning == "robots":
+            overrides["cov_structure"] = "per_robot"
+        self.config = s.pi2.with_overrides(**overrides)
+        #: the plan in force, as a full-horizon (T, m) array (rows before its first step are
+        #: those of earlier plans: what was applied there)
+        self.kff = kff
+        self.plan = Plan(0, 0, kff.copy())
+        self.cycles = 0
+        self.improved = 0
+
+    # ----- the trace ---------------------------------------------------------------------------
+    def predict_to(self, x_obs: np.ndarray, u_sent: np.ndarray) -> np.ndarray:
+        """States ``x_0..x_k (k + 1, n)``: the observed ones, then the sent commands integrated.
+
+        Parameters
+        ----------
+        x_obs : (j + 1, n) array
+            Observed states of steps ``0..j``.
+        u_sent : (k, m) array
+            Commands sent for steps ``0..k-1``, ``k >= j``.
+        """
+        s = self.scenario
+        x_obs = np.asarray(x_obs, dtype=float)
+        u_sent = np.asarray(u_sent, dtype=float).reshape(-1, s.m)
+        j, k = x_obs.shape[0] - 1, u_sent.shape[0]
+        if x_obs.ndim != 2 or x_obs.shape[1] != s.n or j < 0 or k < j:
+            raise ShapeError(f"x_obs must be (j + 1, {s.n}) and u_sent (k, {s.m}) with k >= j; "
+                             f"got {x_obs.shape} and {u_sent.shape}")
+        x = np.empty((k + 1, s.n))
+        x[:j + 1] = x_obs
+        for t in range(j, k):
+            x[t + 1] = s.model.integrate(x[t][None], u_sent[t][None], None)[0]
+        return x
+
+    def score(self, x_past: np.ndarray, u_past: np.ndarray, xs: np.ndarray,
+              us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(J, C, rho)`` of the past ``x_0..x_k``, ``u_0..u_{k-1}`` followed by each rollout.
+
+        ``xs (B, T - k + 1, n)`` starts with ``x_k`` (its first row is the past's last); ``us``
+        is ``(B, T - k, m)``. The traces are concatenated and scored as training scores its
+        rollouts: ``Task.evaluate``, the scenario's cost, the cubic penalty.
+        """
+        s = self.scenario
+        k = x_past.shape[0] - 1
+        B = xs.shape[0]
+        x = np.empty((B, s.T + 1, s.n))
+        u = np.empty((B, s.T, s.m))
+        x[:, :k] = x_past[:k]
+        x[:, k:] = xs
+        u[:, :k] = u_past[:k]
+        u[:, k:] = us
+        rho_psi, _, rho = s.task.evaluate(x)
+        C = s.cost(x, u, rho_psi=rho_psi)
+        return C + penalty(rho, self.rho_req, self.lam), C, rho
+
+    # ----- one cycle ---------------------------------------------------------------------------
+    def replan(self, x_obs: np.ndarray, u_sent: np.ndarray) -> Plan | None:
+        """One cycle at step ``k = len(u_sent)``; the new plan from ``s = k + a``, or None.
+
+        None when ``s >= T`` (nothing left to plan). See the module docstring.
+        """
+        s = self.scenario
+        x_past = self.predict_to(x_obs, u_sent)
+        k = x_past.shape[0] - 1
+        first = k + self.delay
+        if first >= s.T:
+            return None
+        u_past = np.asarray(u_sent, dtype=float).reshape(-1, s.m)
+        model = s.model.from_step(k, x_past[k])
+        N = self.config.samples
+        head = first - k                                  # rows k..s-1: the current plan
+        Tr = s.T - first
+        base = self.kff[first:]                           # the incumbent's rows s..T-1
+        if self.learning == "robots":
+            rngs = [replan_rng(self.seed, self.cycles, r, self.run) for r in range(s.R)]
+            pi2 = PI2(np.zeros((Tr, s.m)), self.config, rngs, groups=robot_columns(s))
+        else:
+            pi2 = PI2(np.zeros((Tr, s.m)), self.config,
+                      replan_rng(self.seed, self.cycles, run=self.run))
+        rows = np.empty((N + 1, s.T - k, s.m))
+        rows[:, :head] = self.kff[k:first]
+        best = None                                       # (J, rho, C, kff rows s..T-1)
+        J0 = rho0 = None
+        for it in range(self.config.iterations + 1):
+            last = it == self.config.iterations
+            if last:                                      # the final mean alone
+                samples, B = None, 1
+                rows[0, head:] = base + np.cumsum(pi2.theta, axis=0)
+            else:
+                samples, B = pi2.ask(), N + 1
+                rows[:N, head:] = base + np.cumsum(samples, axis=1)
+                # the mean row: the incumbent itself in the first iteration (dtheta = 0)
+                rows[N, head:] = base if it == 0 else base + np.cumsum(pi2.theta, axis=0)
+            xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain)
+            J, C, rho = self.score(x_past, u_past, xs, us)
+            if it == 0:
+                J0, rho0 = float(J[N]), float(rho[N])
+                best = (J0, rho0, float(C[N]), None)
+            for b in range(B):
+                if better(float(J[b]), float(rho[b]), best[0], best[1], self.rho_req):
+                    best = (float(J[b]), float(rho[b]), float(C[b]), rows[b, head:].copy())
+            if not last:
+                pi2.tell(samples, J[:N])
+        self.cycles += 1
+        improved = best[3] is not None
+        if improved:
+            self.improved += 1
+            self.kff = self.kff.copy()
+            self.kff[first:] = best[3]
+        self.plan = Plan(self.plan.plan_id + 1, first, self.kff[first:].copy(),
+                         pose_step=np.asarray(x_obs).shape[0] - 1,
+                         predicted={"J": best[0], "robustness": best[1], "cost": best[2],
+                                    "improved": improved, "J0": J0, "robustness0": rho0})
+        return self.plan
