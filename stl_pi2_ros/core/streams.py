@@ -9,9 +9,16 @@ spawn key           function                what it draws
 ``(0,)``            ``sampler_rng(seed)``   the parameter samples of all columns
 ``(3, r)``          ``sampler_rng(seed, r)``  the parameter samples of robot ``r``
 ``(1, b, row)``     ``noise_rng(seed, b, row)``  process noise of row ``row`` of batch ``b``
-``(4, run, c)``     ``replan_rng(seed, c, run=run)``  replanning cycle ``c``'s samples (all
+                                            (``train_under: deployment``: the deployment's)
+``(2,)``            ``evaluation_rng(seed)``  the noise of ``evaluate``'s runs
+``(4, b, row)``     ``offset_rng(seed, b, row)``  start offsets of row ``row`` of batch ``b``
+``(5,)``            ``evaluation_offset_rng(seed)``  the start offsets of ``evaluate``'s runs
+``(6, j)``          ``fixed_noise_rng(seed, j)``  noise of the mean policy's draw ``j``, the
+                                            same in every iteration (``train_under``)
+``(7, j)``          ``fixed_offset_rng(seed, j)``  start offsets of the mean's draw ``j``
+``(8, run, c)``     ``replan_rng(seed, c, run=run)``  replanning cycle ``c``'s samples (all
                                                    columns) of deployment run ``run``
-``(5, run, c, r)``  ``replan_rng(seed, c, r, run)``   the same, robot ``r``'s block
+``(9, run, c, r)``  ``replan_rng(seed, c, r, run)``   the same, robot ``r``'s block
 ==================  ======================  ===========================================
 """
 
@@ -31,6 +38,35 @@ def noise_rng(seed: int, batch_index: int, row: int = 0) -> np.random.Generator:
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=(1, batch_index, row)))
 
 
+def _rng(seed: int, *key: int) -> np.random.Generator:
+    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=tuple(int(k) for k in key)))
+
+
+def evaluation_rng(seed: int) -> np.random.Generator:
+    """Generator of the noise of ``evaluate``'s runs."""
+    return _rng(seed, 2)
+
+
+def offset_rng(seed: int, batch_index: int, row: int) -> np.random.Generator:
+    """Generator of the start offsets of row ``row`` of batch ``batch_index``."""
+    return _rng(seed, 4, batch_index, row)
+
+
+def evaluation_offset_rng(seed: int) -> np.random.Generator:
+    """Generator of the start offsets of ``evaluate``'s runs."""
+    return _rng(seed, 5)
+
+
+def fixed_noise_rng(seed: int, draw: int) -> np.random.Generator:
+    """Generator of the noise of the mean policy's draw ``draw`` (the same every iteration)."""
+    return _rng(seed, 6, draw)
+
+
+def fixed_offset_rng(seed: int, draw: int) -> np.random.Generator:
+    """Generator of the start offsets of the mean policy's draw ``draw``."""
+    return _rng(seed, 7, draw)
+
+
 def replan_rng(seed: int, cycle: int, robot: int | None = None,
                run: int = 0) -> np.random.Generator:
     """Generator of the parameter samples of replanning cycle ``cycle`` (``deploy.replan``).
@@ -38,5 +74,6 @@ def replan_rng(seed: int, cycle: int, robot: int | None = None,
     One stream per cycle (and per robot with separate covariance blocks), so a replanner that
     restarts, or a node that runs one cycle of a one-process evaluation, draws the same numbers.
     """
-    key = (4, int(run), int(cycle)) if robot is None else (5, int(run), int(cycle), int(robot))
-    return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
+    if robot is None:
+        return _rng(seed, 8, run, cycle)
+    return _rng(seed, 9, run, cycle, robot)
