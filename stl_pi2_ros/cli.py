@@ -206,8 +206,26 @@ def cmd_evaluate(args) -> int:
     conditions = deployment_conditions(scenario, deployment=args.deployment,
                                        latency=args.latency, noise=args.noise,
                                        start_offset=args.start_offset)
-    res = evaluate(scenario, theta, base_law=summary["base_law"], runs=args.runs, seed=args.seed,
-                   conditions=conditions)
+    if args.replan:
+        from .deploy.closed_loop import evaluate_replan
+        from .deploy.replan import ReplanSettings
+
+        given = {k: getattr(args, k) for k in ("replan_period", "replan_iterations",
+                                               "replan_samples", "replan_delay", "replan_cov",
+                                               "replan_margin", "replan_lam",
+                                               "replan_initial_iterations")
+                 if getattr(args, k) is not None}
+        settings = ReplanSettings(**given)
+        bar = _progress(args.runs, args.quiet)
+        res = evaluate_replan(scenario, theta, base_law=summary["base_law"], runs=args.runs,
+                              seed=args.seed, conditions=conditions, settings=settings,
+                              learning=summary.get("learning", "central"),
+                              progress=None if bar is None else (lambda i: bar.update(1)))
+        if bar is not None:
+            bar.close()
+    else:
+        res = evaluate(scenario, theta, base_law=summary["base_law"], runs=args.runs,
+                       seed=args.seed, conditions=conditions)
     (run_dir / "evaluation.json").write_text(json.dumps(res, indent=1))
     print(format_evaluation(scenario, summary["base_law"], res))
     print(f"  saved {run_dir / 'evaluation.json'}")
@@ -239,6 +257,14 @@ def format_evaluation(scenario, base_law: str, res: dict) -> str:
         f"  worst_subtask   = {res['worst_subtask']}"
         + ("" if res["worst_subtask"] is None else
            f" (rho_i < rho_min in {res['subtask_failures'][res['worst_subtask']]} runs)")]
+    rp = res.get("replan")
+    if rp:
+        lat = rp["plan_latency_ms"]
+        lines.append(f"  replanning every {rp['replan_period']} s ({rp['replan_iterations']} x "
+                     f"{rp['replan_samples']} rollouts, margin {rp['replan_margin']}): "
+                     f"{rp['replans']:.1f} plans applied per run, "
+                     f"{100 * rp['improved_share']:.0f}% of cycles improved the plan, "
+                     f"plan latency median {lat['median']} ms, max {lat['max']} ms")
     return "\n".join(lines)
 
 
@@ -305,6 +331,19 @@ def build_parser() -> argparse.ArgumentParser:
                    help="metres: each start drawn uniformly in a disc of radius R")
     e.add_argument("--deployment", action="store_true",
                    help="the scenario's deployment: section (flags replace single values)")
+    e.add_argument("--replan", action="store_true",
+                   help="replan online in the simulated deployment (deploy.replan)")
+    for flag, kind, text in (
+            ("--replan-period", float, "seconds between cycles (default 0.2)"),
+            ("--replan-iterations", int, "PI2 iterations per cycle (default 3)"),
+            ("--replan-samples", int, "rollouts per iteration (default 50)"),
+            ("--replan-delay", float, "seconds from poses to the plan's first step (0.05)"),
+            ("--replan-cov", float, "per-step covariance of the samples (pi2.cov_init / 10)"),
+            ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 0)"),
+            ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),
+            ("--replan-initial-iterations", int, "iterations of the cycle before the start (30)")):
+        e.add_argument(flag, type=kind, default=None, help=text)
+    e.add_argument("--quiet", action="store_true", help="no progress bar (--replan)")
     e.set_defaults(func=cmd_evaluate)
 
     i = sub.add_parser("inspect", help="topics, counts and metadata of an episode MCAP")

@@ -64,10 +64,12 @@ def _chunks(B: int) -> int:
 
 
 @kernel(parallel=True, error_model="numpy")
-def _rollout_kernel(x0, kff, cumulative, noise, delay, nc, dt, F, has_drift, law, K, kind, W, C,
-                    Rr, A, sub_start, gamma, rho_max, tparams, mix, umax, xs, us):
+def _rollout_kernel(x0, kff, cumulative, noise, delay, hist, nc, dt, F, has_drift, law, K, kind,
+                    W, C, Rr, A, sub_start, gamma, rho_max, tparams, mix, umax, xs, us):
     # x0 (1, n) for one start or (B, n) for one per rollout; the command of step t is computed
-    # from the state of step max(t - delay, 0), read back from xs (already written)
+    # from the state of step max(t - delay, 0), read back from xs (already written), or for
+    # t < delay from hist (H, n), the states of steps -H..-1 before the start, where it has them
+    # (a rollout that continues a trace: Model.from_step)
     B, T, n = kff.shape
     P = kind.shape[0]
     nR = W.shape[1]
@@ -102,10 +104,16 @@ def _rollout_kernel(x0, kff, cumulative, noise, delay, nc, dt, F, has_drift, law
                     if has_noise:
                         Wc[e, b] = noise[b0 + b, t, e]
             if delay > 0:
-                s = t - delay if t >= delay else 0
-                for b in range(L):
-                    for e in range(n):
-                        Xd[e, b] = xs[b0 + b, s, e]
+                H = hist.shape[0]
+                if t >= delay or H < delay - t:
+                    s = t - delay if t >= delay else 0
+                    for b in range(L):
+                        for e in range(n):
+                            Xd[e, b] = xs[b0 + b, s, e]
+                else:
+                    for b in range(L):
+                        for e in range(n):
+                            Xd[e, b] = hist[H - delay + t, e]
                 _command_cols(Xd, t, Kc, law, K, kind, W, C, Rr, A, sub_start, gamma, rho_max,
                               tparams, mix, umax, 0, nR, work, vec, U_hat, Uc)
             else:
@@ -215,7 +223,8 @@ class Model:
 
     def rollout(self, kff: np.ndarray, noise: np.ndarray | None, law: int, gain: float = 1.0,
                 *, cumulative: bool = False, out: tuple[np.ndarray, np.ndarray] | None = None,
-                x0: np.ndarray | None = None, latency: int = 0):
+                x0: np.ndarray | None = None, latency: int = 0,
+                history: np.ndarray | None = None):
         """Simulate ``B`` rollouts, optionally from their own starts and with a latency.
 
         Under a latency of ``d`` steps the command of step ``t`` is computed from the state of
@@ -241,6 +250,10 @@ class Model:
             Each rollout's start; None starts every one at the scenario's ``x0``.
         latency : int
             ``d >= 0``, in steps. ``d = 0`` and ``x0=None`` are the nominal rollout, bit for bit.
+        history : (H, n) array, optional
+            The states of the ``H`` steps before the start, ``x_{-H}..x_{-1}`` (the rollout
+            continues a trace, ``from_step``): a command of step ``t < d`` then uses
+            ``x_{t-d}`` from it where ``H >= d - t``. None (or too short): the start state.
 
         Returns
         -------
@@ -275,7 +288,14 @@ class Model:
                 raise ShapeError(f"starts x0 must have shape ({B}, {self.n}), got {x0.shape}")
         if isinstance(latency, bool) or not isinstance(latency, (int, np.integer)) or latency < 0:
             raise ValueError(f"latency = {latency!r}: expected a whole number of steps >= 0")
-        _rollout_kernel(x0, kff, bool(cumulative), noise, int(latency), _chunks(B), self.dt,
+        if history is None:
+            history = np.empty((0, self.n))
+        else:
+            history = np.ascontiguousarray(history, dtype=float)
+            if history.ndim != 2 or history.shape[1] != self.n:
+                raise ShapeError(f"history must have shape (H, {self.n}), got {history.shape}")
+        _rollout_kernel(x0, kff, bool(cumulative), noise, int(latency), history, _chunks(B),
+                        self.dt,
                         self.F, self.has_drift,
                         *self._law_args(law, gain), xs, us)
         return xs, us

@@ -3,7 +3,8 @@
 One run is a closed loop of the plant, the controllers and the replanner on simulated time,
 step by step (``k = 0..T-1``):
 
-1. **Replanning.** At every ``k`` that is a multiple of the replan period (``k = 0`` included),
+1. **Replanning.** Once before the start, from the measured start, for a plan from step 0
+   (the robots wait for it), then at every ``k`` that is a multiple of the replan period,
    the replanner takes the trace observed so far, the states ``x_0..x_j`` with
    ``j = max(k - d, 0)`` (the latest pose, ``d`` steps old under a latency of ``d`` steps) and
    the commands ``u_0..u_{k-1}`` sent, and hands on a plan that takes effect at ``k + a``
@@ -65,7 +66,8 @@ def closed_loop(scenario, law, kff: np.ndarray, *, x0: np.ndarray | None = None,
     inbox: dict[int, list] = {}                       # step -> plans arriving then
     for k in range(s.T):
         if replanner is not None and k % replanner.period == 0:
-            plan = replanner.replan(x[:max(k - d, 0) + 1], u[:k])
+            plan = replanner.replan(x[:max(k - d, 0) + 1], u[:k],
+                                    first_step=0 if k == 0 else None)
             if plan is not None:
                 plan.stamp_ns = k * step_ns
                 inbox.setdefault(plan.first_step, []).append(plan)
@@ -77,3 +79,69 @@ def closed_loop(scenario, law, kff: np.ndarray, *, x0: np.ndarray | None = None,
         w = None if noise is None else noise[k][None]
         x[k + 1] = model.integrate(x[k][None], u[k][None], w)[0]
     return x, u, book
+
+
+def evaluate_replan(scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,
+                    seed: int = 0, conditions=None, settings=None, replan: bool = True,
+                    learning: str = "central", progress=None) -> dict:
+    """``runs`` simulated deployments under ``conditions``, with (or without) replanning.
+
+    The draws are those of ``training.deployment.evaluate`` for the same seed (the noise from
+    ``evaluation_rng(seed)``, the starts from ``evaluation_offset_rng(seed)``), so
+    ``replan=False`` gives its figures (the closed loop is the fused rollout step by step) and
+    the two are compared on the same runs. The result has every field of that ``evaluate``
+    (``summarize``; infeasible starts left out alike) plus ``replan``: the settings, the mean
+    count of plans applied per run (``replans``), the share of cycles that improved the plan
+    and ``plan_latency_ms`` ``{median, max}`` over all runs.
+
+    ``progress(i)`` is called after run ``i``.
+    """
+    from dataclasses import asdict
+
+    from ..core.streams import evaluation_offset_rng, evaluation_rng
+    from ..training.deployment import (infeasible_at_start, nominal_conditions, starts,
+                                       summarize)
+    from .replan import ReplanSettings
+
+    s = scenario
+    if conditions is None:
+        conditions = nominal_conditions(s)
+    d = conditions.check(s.dt, s.R).latency_steps(s.dt)
+    law = s.law(base_law)
+    settings = settings or ReplanSettings()
+    noise = conditions.noise(evaluation_rng(seed), runs, s.T, s.R)
+    x0 = starts(s, conditions, evaluation_offset_rng(seed), runs)
+    kff = np.cumsum(np.asarray(theta, dtype=float), axis=0)
+    x = np.empty((runs, s.T + 1, s.n))
+    u = np.empty((runs, s.T, s.m))
+    replans, improved, cycles, latencies = [], 0, 0, []
+    for i in range(runs):
+        rp = (Replanner(s, law, kff, settings, seed=seed, run=i, learning=learning,
+                        latency_steps=d) if replan else None)
+        x[i], u[i], book = closed_loop(s, law, kff, x0=None if x0 is None else x0[i],
+                                       noise=None if noise is None else noise[i],
+                                       latency_steps=d, replanner=rp)
+        replans.append(book.replans)
+        latencies += book.latencies_ms
+        if rp is not None:
+            improved += rp.improved
+            cycles += rp.cycles
+        if progress is not None:
+            progress(i)
+    rho_psi, sub, rho = s.task.evaluate(x)
+    C = s.cost(x, u, rho_psi=rho_psi)
+    bad = infeasible_at_start(s, rho_psi)
+    ok = ~bad
+    out = {"runs": runs, "seed": seed, "noise": bool(noise is not None),
+           "conditions": conditions.as_dict(), "latency_steps": d}
+    out.update(summarize(s, C[ok], rho[ok], sub[ok]))
+    lat = np.asarray(latencies)
+    out["replan"] = None if not replan else {
+        **asdict(settings), "learning": learning, "replans": float(np.mean(replans)),
+        "improved_share": improved / cycles if cycles else 0.0,
+        "plan_latency_ms": {"median": float(np.median(lat)) if lat.size else None,
+                            "max": float(lat.max()) if lat.size else None}}
+    out.update({"infeasible_at_start": int(bad.sum()),
+                "infeasible_runs": np.flatnonzero(bad).tolist(),
+                "cost": C.tolist(), "robustness": rho.tolist()})
+    return out

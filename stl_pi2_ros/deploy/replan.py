@@ -11,7 +11,8 @@ at step ``k`` (every ``replan_period`` seconds):
    ``replan_delay / dt`` rounded up, at least 1: the time a cycle takes to compute and deliver).
    ``x_{j+1}..x_k`` are predicted by integrating the commands already sent from the latest pose
    (``Model.integrate``, no noise); the steps ``k..s-1``, whose commands are not yet sent, run
-   the current plan through the model. Every sample rolls out from step ``k``, with the current
+   the current plan through the model (with the controllers' latency ``d``: the command of
+   step ``t`` sees ``x_{t-d}``, from the trace where ``t - d < k``). Every sample rolls out from step ``k``, with the current
    plan in its rows ``k..s-1`` (identical in every sample) and its own feedforward from ``s``.
 3. **PI^2 over the remaining horizon.** ``replan_iterations`` iterations of
    ``replan_samples`` rollouts (``core.pi2.PI2``, ``core.rollout.Model.from_step``), warm-
@@ -20,15 +21,17 @@ at step ``k`` (every ``replan_period`` seconds):
    ``dtheta~`` drawn as training draws ``theta`` (per-step covariance ``replan_cov I``; with
    ``learning: robots`` one ``(2, 2)`` block per robot, each from its own stream, as in
    training), so ``dtheta = 0`` is the current plan itself.
-4. **The score**, the training's: ``J = C(tau) + P^lam(rho(tau))`` of the whole trace ``tau`` =
-   the past followed by the predicted future, with the scenario's cost, ``P^lam`` the cubic
-   penalty below ``rho_min + replan_margin`` and ``lam`` the training's last (``lam_end``).
-   ``rho(tau)`` is ``Task.robustness`` of the concatenated trace (the test checks it).
+4. **The score**, the training's cost and constraint: ``J = C(tau) + sum_i P^lam(rho_i(tau))``
+   of the whole trace ``tau`` = the past followed by the predicted future, with the scenario's
+   cost and ``P^lam`` the cubic penalty below ``rho_min + replan_margin`` of each subtask's
+   robustness ``rho_i`` (``rho = min_i rho_i``: the same constraint as training's
+   ``P^lam(rho)``, but a violation already in the past, which no plan can undo, leaves the
+   other subtasks' constraints in force). ``rho(tau)`` is ``Task.robustness`` of the
+   concatenated trace (the test checks it).
 5. **Hand on** the best plan seen: a candidate (every sample and mean of the cycle) replaces
-   the incumbent, the current plan, only if it is better under that score
-   (``better``): a lower ``J`` that does not take the predicted robustness below
-   ``min(rho_incumbent, rho_min + replan_margin)``. A plan already optimal is not made worse,
-   and robustness is never traded for cost below the requirement.
+   the incumbent, the current plan, only if it is better under that score and not less robust
+   (``better``: a lower ``J`` and a predicted robustness at least the incumbent's). A plan
+   already optimal is not made worse, and robustness is never traded for cost.
 
 Randomness: cycle ``c`` of run ``r`` draws from ``streams.replan_rng(seed, c, run=r)`` (one
 stream per robot block with ``learning: robots``), so a cycle is reproducible alone.
@@ -69,13 +72,20 @@ class ReplanSettings:
         Seconds from the poses a cycle starts from to the step its plan takes effect at
         (>= 0; rounded up to whole steps, at least one).
     replan_cov : float or None
-        Per-step covariance ``c I`` of the sampled increments (> 0); None: the scenario's
-        ``pi2.cov_min`` (the floor the training's covariance ends near).
+        Per-step covariance ``c I`` of the sampled increments (> 0); None: a tenth of the
+        scenario's ``pi2.cov_init`` (training's first exploration explores the whole plan; a
+        cycle refines one that is nearly right).
     replan_margin : float
         ``delta >= 0``: the replanner's constraint is ``rho >= rho_min + delta`` (headroom for
         the noise until the next cycle); 0 is the training's constraint.
     replan_lam : float or None
-        Penalty weight (> 0); None: the training's last, ``pi2.lam_end``.
+        Penalty weight (> 0); None: ``100 pi2.lam_end``, a hundred times the training's last
+        (the same constraint, held harder: a cycle has a few iterations to meet it, not the
+        whole schedule).
+    replan_initial_iterations : int
+        Iterations of the cycle run before the start (``first_step=0``), while the robots wait
+        for their first plan (>= 1): the plan of the measured start, which no later cycle can
+        correct for the steps before it takes effect.
     """
 
     replan_period: float = 0.2
@@ -85,6 +95,7 @@ class ReplanSettings:
     replan_cov: float | None = None
     replan_margin: float = 0.0
     replan_lam: float | None = None
+    replan_initial_iterations: int = 30
 
     def __post_init__(self):
         def real(v):
@@ -101,16 +112,18 @@ class ReplanSettings:
              "an integer >= 1"),
             ("replan_samples", integer(self.replan_samples) and self.replan_samples >= 2,
              "an integer >= 2"),
+            ("replan_initial_iterations", integer(self.replan_initial_iterations)
+             and self.replan_initial_iterations >= 1, "an integer >= 1"),
             ("replan_delay", real(self.replan_delay) and self.replan_delay >= 0,
              "a finite number of seconds >= 0"),
             ("replan_cov", self.replan_cov is None or (real(self.replan_cov)
                                                         and self.replan_cov > 0),
-             "a finite number > 0 (or null: pi2.cov_min)"),
+             "a finite number > 0 (or null: pi2.cov_init / 10)"),
             ("replan_margin", real(self.replan_margin) and self.replan_margin >= 0,
              "a finite number >= 0"),
             ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
                                                         and self.replan_lam > 0),
-             "a finite number > 0 (or null: pi2.lam_end)"),
+             "a finite number > 0 (or null: 100 pi2.lam_end)"),
         ]
         for key, ok, expected in checks:
             if not ok:
@@ -165,16 +178,18 @@ class Plan:
         return self.first_step + self.kff.shape[0]
 
 
-def better(J_a: float, rho_a: float, J_b: float, rho_b: float, rho_req: float) -> bool:
-    """Whether candidate ``a`` replaces ``b``: ``J_a < J_b`` and ``rho_a >= min(rho_b, rho_req)``.
+def better(J_a: float, rho_a: float, J_b: float, rho_b: float) -> bool:
+    """Whether candidate ``a`` replaces ``b``: a lower ``J`` and a robustness not lower.
 
-    ``rho_req = rho_min + replan_margin``. NaN never replaces anything.
+    ``J_a < J_b and rho_a >= rho_b``: the score decides, but predicted robustness is never
+    traded for cost (without noise the predictions come true, so the deployed robustness never
+    falls below the learned plan's). A non-finite candidate never replaces anything.
     """
     if not (math.isfinite(J_a) and math.isfinite(rho_a)):
         return False
-    if not math.isfinite(J_b):
+    if not (math.isfinite(J_b) and math.isfinite(rho_b)):
         return True
-    return J_a < J_b and rho_a >= min(rho_b, rho_req)
+    return J_a < J_b and rho_a >= rho_b
 
 
 class Replanner:
@@ -193,10 +208,14 @@ class Replanner:
         Index of the deployment run (its own random streams).
     learning : {'central', 'robots'}
         ``'robots'``: one covariance block (and stream) per robot, as in training.
+    latency_steps : int
+        ``d``: the controllers' command of step ``t`` sees the state of step ``max(t - d, 0)``
+        (``core.conditions``); the predictions run the model with that latency.
     """
 
     def __init__(self, scenario, law, kff: np.ndarray, settings: ReplanSettings | None = None,
-                 *, seed: int = 0, run: int = 0, learning: str = "central"):
+                 *, seed: int = 0, run: int = 0, learning: str = "central",
+                 latency_steps: int = 0):
         s = scenario
         self.scenario = s
         self.law = law
@@ -207,15 +226,19 @@ class Replanner:
         if learning not in ("central", "robots"):
             raise ConfigError(f"learning = {learning!r}: expected 'central' or 'robots'")
         self.learning = learning
+        if isinstance(latency_steps, bool) or not isinstance(latency_steps, (int, np.integer)) \
+                or latency_steps < 0:
+            raise ConfigError(f"latency_steps = {latency_steps!r}: expected an integer >= 0")
+        self.latency = int(latency_steps)
         self.seed = int(seed)
         self.run = int(run)
         st = self.settings
         self.period = st.period_steps(s.dt)
         self.delay = st.delay_steps(s.dt)
-        self.lam = float(s.pi2.lam_end if st.replan_lam is None else st.replan_lam)
+        self.lam = float(100.0 * s.pi2.lam_end if st.replan_lam is None else st.replan_lam)
         self.rho_req = float(s.rho_min + st.replan_margin)
         overrides = dict(iterations=st.replan_iterations, samples=st.replan_samples,
-                         cov_init=float(s.pi2.cov_min if st.replan_cov is None
+                         cov_init=float(s.pi2.cov_init / 10.0 if st.replan_cov is None
                                         else st.replan_cov),
                          nesterov=False, weighting="trajectory", funnel_adapt="off",
                          lam_schedule="linear", lam_start=self.lam, lam_end=self.lam)
@@ -270,40 +293,52 @@ class Replanner:
         x[:, k:] = xs
         u[:, :k] = u_past[:k]
         u[:, k:] = us
-        rho_psi, _, rho = s.task.evaluate(x)
+        rho_psi, sub, rho = s.task.evaluate(x)
         C = s.cost(x, u, rho_psi=rho_psi)
-        return C + penalty(rho, self.rho_req, self.lam), C, rho
+        # one penalty per subtask: a violation already in the past (which no plan can undo)
+        # leaves the others' constraints in force, which the penalty of the minimum would not
+        return C + np.sum(penalty(sub, self.rho_req, self.lam), axis=-1), C, rho
 
     # ----- one cycle ---------------------------------------------------------------------------
-    def replan(self, x_obs: np.ndarray, u_sent: np.ndarray) -> Plan | None:
+    def replan(self, x_obs: np.ndarray, u_sent: np.ndarray, *,
+               first_step: int | None = None) -> Plan | None:
         """One cycle at step ``k = len(u_sent)``; the new plan from ``s = k + a``, or None.
 
-        None when ``s >= T`` (nothing left to plan). See the module docstring.
+        ``first_step`` overrides ``s`` (``>= k``): ``0`` for the cycle run before the start,
+        from the measured start, while the robots wait. None when ``s >= T`` (nothing left to
+        plan). See the module docstring.
         """
         s = self.scenario
         x_past = self.predict_to(x_obs, u_sent)
         k = x_past.shape[0] - 1
-        first = k + self.delay
+        first = k + self.delay if first_step is None else int(first_step)
+        if first < k:
+            raise ValueError(f"first_step {first} is before the current step {k}")
         if first >= s.T:
             return None
         u_past = np.asarray(u_sent, dtype=float).reshape(-1, s.m)
         model = s.model.from_step(k, x_past[k])
+        d = self.latency
+        # x_{k-d}..x_{k-1} for the delayed commands of steps k..k+d-1 (x_0 before the start)
+        history = x_past[np.clip(np.arange(k - d, k), 0, None)]
         N = self.config.samples
         head = first - k                                  # rows k..s-1: the current plan
         Tr = s.T - first
         base = self.kff[first:]                           # the incumbent's rows s..T-1
+        config = self.config
+        if first == 0:
+            config = config.with_overrides(iterations=self.settings.replan_initial_iterations)
         if self.learning == "robots":
             rngs = [replan_rng(self.seed, self.cycles, r, self.run) for r in range(s.R)]
-            pi2 = PI2(np.zeros((Tr, s.m)), self.config, rngs, groups=robot_columns(s))
+            pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=robot_columns(s))
         else:
-            pi2 = PI2(np.zeros((Tr, s.m)), self.config,
-                      replan_rng(self.seed, self.cycles, run=self.run))
+            pi2 = PI2(np.zeros((Tr, s.m)), config, replan_rng(self.seed, self.cycles, run=self.run))
         rows = np.empty((N + 1, s.T - k, s.m))
         rows[:, :head] = self.kff[k:first]
         best = None                                       # (J, rho, C, kff rows s..T-1)
         J0 = rho0 = None
-        for it in range(self.config.iterations + 1):
-            last = it == self.config.iterations
+        for it in range(config.iterations + 1):
+            last = it == config.iterations
             if last:                                      # the final mean alone
                 samples, B = None, 1
                 rows[0, head:] = base + np.cumsum(pi2.theta, axis=0)
@@ -312,13 +347,14 @@ class Replanner:
                 rows[:N, head:] = base + np.cumsum(samples, axis=1)
                 # the mean row: the incumbent itself in the first iteration (dtheta = 0)
                 rows[N, head:] = base if it == 0 else base + np.cumsum(pi2.theta, axis=0)
-            xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain)
+            xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain, latency=d,
+                                   history=history)
             J, C, rho = self.score(x_past, u_past, xs, us)
             if it == 0:
                 J0, rho0 = float(J[N]), float(rho[N])
                 best = (J0, rho0, float(C[N]), None)
             for b in range(B):
-                if better(float(J[b]), float(rho[b]), best[0], best[1], self.rho_req):
+                if better(float(J[b]), float(rho[b]), best[0], best[1]):
                     best = (float(J[b]), float(rho[b]), float(C[b]), rows[b, head:].copy())
             if not last:
                 pi2.tell(samples, J[:N])
