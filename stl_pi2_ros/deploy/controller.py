@@ -11,7 +11,9 @@ decides whether a command is due and which:
 2. **Zero** after the horizon (``k >= T``) and whenever a needed pose is stale (``PoseBook``);
    the robots that became stale or fresh again are reported, for the node to warn.
 3. **Drive.** The state ``x`` from the needed robots' task points (the pose, or in unicycle mode
-   its look-ahead point), the policy's velocity (``DeployPolicy.velocity``), then the robot's
+   its look-ahead point), the policy's velocity (``DeployPolicy.velocity``) with the feedforward
+   of the plan in force (``PlanBook``: the learned plan until a replanner's plan arrives,
+   ``on_plan``; plans switch at step boundaries), then the robot's
    command: holonomic ``(v_x, v_y)`` in the robot's frame (``cmd_frame = 'body'``, REP 103) or
    the world frame; unicycle ``(v, omega)`` of the look-ahead transformation.
 """
@@ -23,6 +25,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import ConfigError
+from .planbook import PlanBook
 from .policy import DeployPolicy
 from .run import DeployedRun
 from .timing import PoseBook, StaleWatch, StepClock, step_of_poses
@@ -124,11 +127,16 @@ class ControllerCore:
         self.watch = StaleWatch()
         #: commands decided, by mode
         self.counts = {"drive": 0, "stale": 0, "horizon": 0}
+        #: the plans to follow (``deploy.replan``); the learned plan until one arrives
+        self.plans = PlanBook(run.kff)
 
     # ----- events ----------------------------------------------------------------------------
     def on_start(self, t0_ns: int) -> bool:
-        """A start message; True if it (re)starts the policy."""
-        return self.clock.start(t0_ns)
+        """A start message; True if it (re)starts the policy (and the learned plan)."""
+        new = self.clock.start(t0_ns)
+        if new:
+            self.plans = PlanBook(self.policy.run.kff)
+        return new
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
                 now_ns: int) -> Command | None:
@@ -139,6 +147,10 @@ class ControllerCore:
         if not self.sync or robot not in self.needed:
             return None
         return self._due(self._pose_step(), now_ns)
+
+    def on_plan(self, plan) -> bool:
+        """A replanner's ``Plan``; True if kept (a command adopts it at its step boundary)."""
+        return self.plans.offer(plan)
 
     def on_tick(self, now_ns: int) -> Command | None:
         """A timer tick; by the clock, the command of the current step if it is new."""
@@ -178,7 +190,7 @@ class ControllerCore:
             return cmd
         idx = {name: i for i, name in enumerate(self.scenario.robots)}
         x = self.policy.state({idx[r]: self.task_point(r) for r in self.needed})
-        u = self.policy.velocity(x, k)
+        u = self.policy.velocity(x, k, self.plans.feedforward(k, now_ns))
         cmd.u = u
         own = self.poses.poses[self.robot]
         st = self.settings

@@ -112,7 +112,7 @@ class DeployPolicy:
             x[2 * r:2 * r + 2] = positions[r]
         return x
 
-    def command(self, x: np.ndarray, t: int) -> np.ndarray:
+    def command(self, x: np.ndarray, t: int, kff_t: np.ndarray | None = None) -> np.ndarray:
         """``u_{i,t}``, shape (2,): the training rollout's command; zero outside ``0 <= t < T``.
 
         Parameters
@@ -121,6 +121,8 @@ class DeployPolicy:
             Positions of all robots (metres); only the needed ones matter.
         t : int
             Step since the start (``t dt`` seconds).
+        kff_t : (m,) array, optional
+            The feedforward ``k_t`` of a replanned plan (``PlanBook``); None: the learned one.
         """
         if not 0 <= t < self.T:
             return np.zeros(2)
@@ -128,20 +130,21 @@ class DeployPolicy:
         if x.shape != (self.scenario.n,):
             raise ShapeError(f"expected a state of shape ({self.scenario.n},), got {x.shape}")
         law = self.run.law
-        return self.model.commands(x[None], t, self.run.kff[t][None], law.code, law.gain,
+        k_t = self.run.kff[t] if kff_t is None else np.asarray(kff_t, dtype=float)
+        return self.model.commands(x[None], t, k_t[None], law.code, law.gain,
                                    robots=self._range)[0]
 
     def drift(self, x: np.ndarray) -> np.ndarray:
         """``f_i(x)``, shape (2,): this robot's consensus drift (m/s)."""
         return self._F_rows @ np.asarray(x, dtype=float)
 
-    def velocity(self, x: np.ndarray, t: int) -> np.ndarray:
+    def velocity(self, x: np.ndarray, t: int, kff_t: np.ndarray | None = None) -> np.ndarray:
         """The velocity to send, (2,): ``f_i(x) + u_{i,t}`` with ``add_drift``, else ``u_{i,t}``.
 
         Zero outside ``0 <= t < T``: the policy ends at the horizon, and so does the drift
         compensation (the robot stops).
         """
-        u = self.command(x, t)
+        u = self.command(x, t, kff_t)
         if self.add_drift and 0 <= t < self.T:
             return self.drift(x) + u
         return u
