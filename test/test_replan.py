@@ -1,0 +1,271 @@
+"""Online replanning (``deploy.replan``, ``deploy.planbook``, ``deploy.closed_loop``) without ROS.
+
+The checks of the issue: without noise, latency or offsets replanning from the learned plan
+keeps rho >= the training's rho - 1e-3; the past-plus-future robustness equals
+``Task.robustness`` of the concatenated trace; plan switching at step boundaries, late plans and
+a stopped replanner against an injected clock. Besides: the continued rollout, the latency-aware
+prediction coming true, reproducibility, the per-robot blocks and the settings' errors.
+"""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from stl_pi2_ros.core.conditions import Conditions
+from stl_pi2_ros.deploy.closed_loop import closed_loop, evaluate_replan
+from stl_pi2_ros.deploy.controller import CommandSettings, ControllerCore
+from stl_pi2_ros.deploy.planbook import PlanBook
+from stl_pi2_ros.deploy.replan import Plan, ReplanSettings, Replanner, better
+from stl_pi2_ros.deploy.run import load_run
+from stl_pi2_ros.deploy.timing import StepClock, seconds_to_ns
+from stl_pi2_ros.errors import ConfigError
+from stl_pi2_ros.training.deployment import evaluate
+
+#: a short cycle, enough for the checks
+FAST = dict(replan_iterations=2, replan_samples=8, replan_initial_iterations=2)
+
+
+# ----- the continued rollout ------------------------------------------------------------------
+@pytest.mark.parametrize("d", [0, 1, 5])
+def test_from_step_continues_the_rollout_to_the_bit(consensus, d):
+    m = consensus.model
+    rng = np.random.default_rng(0)
+    kff = np.cumsum(rng.normal(0, 1e-3, (2, consensus.T, consensus.n)), axis=1)
+    x, u = m.rollout(kff, None, 1, latency=d)
+    for k in (0, 3, 400, consensus.T - 1):
+        hist = x[0][np.clip(np.arange(k - d, k), 0, None)]
+        xs, us = m.from_step(k, x[0, k]).rollout(kff[:1, k:], None, 1, latency=d, history=hist)
+        assert np.array_equal(xs[0], x[0, k:]) and np.array_equal(us[0], u[0, k:])
+
+
+def test_from_step_refuses_bad_input(consensus):
+    with pytest.raises(ValueError, match="first step"):
+        consensus.model.from_step(consensus.T, consensus.x0)
+    with pytest.raises(Exception, match="shape"):
+        consensus.model.from_step(0, consensus.x0[:2])
+
+
+# ----- the score --------------------------------------------------------------------------------
+@settings(max_examples=25, deadline=None)
+@given(k=st.integers(0, 200), seed=st.integers(0, 2**16), B=st.integers(1, 3))
+def test_past_plus_future_robustness_is_that_of_the_concatenated_trace(navigation, k, seed, B):
+    s = navigation
+    rng = np.random.default_rng(seed)
+    rp = Replanner(s, s.base_law, np.zeros((s.T, s.m)), ReplanSettings(**FAST))
+    x_past = s.x0 + np.cumsum(rng.normal(0, 0.05, (k + 1, s.n)), axis=0)
+    u_past = rng.normal(0, 0.5, (k, s.m))
+    xs = x_past[-1] + np.cumsum(rng.normal(0, 0.05, (B, s.T - k + 1, s.n)), axis=1)
+    xs[:, 0] = x_past[-1]
+    us = rng.normal(0, 0.5, (B, s.T - k, s.m))
+    J, C, rho = rp.score(x_past, u_past, xs, us)
+    x = np.concatenate([np.broadcast_to(x_past[:k], (B, k, s.n)), xs], axis=1)
+    u = np.concatenate([np.broadcast_to(u_past, (B, k, s.m)), us], axis=1)
+    assert np.array_equal(rho, s.task.robustness(x))
+    assert np.array_equal(C, s.cost(x, u))
+    sub = s.task.subtask_robustness(x)
+    gap = np.maximum(rp.rho_req - sub, 0.0)
+    np.testing.assert_allclose(J, C + rp.lam * np.sum(gap ** 3, axis=-1), rtol=1e-12, atol=0)
+
+
+def test_better_never_trades_robustness_for_cost():
+    assert better(1.0, 0.03, 2.0, 0.03)              # cheaper, as robust
+    assert not better(1.0, 0.029, 2.0, 0.03)         # cheaper, less robust
+    assert not better(2.0, 0.05, 1.0, 0.03)          # more robust, dearer: J decides
+    assert not better(1.0, 0.03, 1.0, 0.03)          # a tie keeps the incumbent
+    assert not better(float("nan"), 0.1, 1.0, 0.0)
+    assert better(5.0, -1.0, float("nan"), float("nan"))
+
+
+# ----- without noise, latency or offsets --------------------------------------------------------
+def test_closed_loop_without_replanning_is_the_training_rollout(consensus_run):
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    x, u, book = closed_loop(s, run.law, run.kff)
+    xr, ur = s.rollout(run.theta, base_law=run.law)
+    assert np.array_equal(x, xr[0]) and np.array_equal(u, ur[0])
+    assert book.replans == 0
+
+
+@pytest.mark.parametrize("which", ["nav_run", "consensus_run"])
+def test_nominal_replanning_keeps_the_learned_robustness(which, request):
+    run = load_run(request.getfixturevalue(which)[0])
+    s = run.scenario
+    rho_train = run.expected["robustness"]
+    rp = Replanner(s, run.law, run.kff, ReplanSettings(**FAST), seed=0)
+    x, u, book = closed_loop(s, run.law, run.kff, replanner=rp)
+    rho = float(s.task.robustness(x))
+    assert rho >= rho_train - 1e-3
+    # the predictions come true: the last plan's predicted whole trace is the one driven
+    assert rp.plan.predicted["robustness"] == pytest.approx(rho, abs=1e-12)
+    assert float(s.cost(x, u)) <= run.expected["cost"] + 1e-9 or rho > rho_train
+    assert book.replans == rp.cycles >= s.T // rp.period - 1
+
+
+def test_a_plan_already_optimal_is_kept_bit_for_bit(nav_run):
+    # one cycle whose candidates are all worse: the incumbent is handed on unchanged
+    run = load_run(nav_run[0])
+    s = run.scenario
+    rp = Replanner(s, run.law, run.kff, ReplanSettings(replan_cov=10.0, **FAST), seed=0)
+    plan = rp.replan(s.x0[None], np.zeros((0, s.m)))
+    assert not plan.predicted["improved"]
+    assert np.array_equal(plan.kff, run.kff[plan.first_step:])
+    assert plan.predicted["J"] == plan.predicted["J0"]
+
+
+def test_latency_prediction_comes_true(consensus_run):
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    rp = Replanner(s, run.law, run.kff, ReplanSettings(**FAST), latency_steps=3)
+    x, u, _ = closed_loop(s, run.law, run.kff, latency_steps=3, replanner=rp)
+    assert rp.plan.predicted["robustness"] == pytest.approx(float(s.task.robustness(x)),
+                                                            abs=1e-12)
+
+
+def test_predict_to_integrates_the_sent_commands(navigation):
+    s = navigation
+    rp = Replanner(s, s.base_law, np.zeros((s.T, s.m)), ReplanSettings(**FAST))
+    rng = np.random.default_rng(1)
+    u = rng.normal(0, 0.5, (7, s.m))
+    x = rp.predict_to(s.x0[None], u)
+    ref = [s.x0]
+    for t in range(7):
+        ref.append(ref[-1] + s.dt * u[t])          # no drift on the navigation task
+    np.testing.assert_allclose(x, np.array(ref), rtol=0, atol=1e-15)
+
+
+# ----- reproducibility, per-robot blocks, settings ---------------------------------------------
+def test_a_cycle_is_reproducible_and_its_own_stream(consensus_run):
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    plans = []
+    for cycle in (0, 0, 1):
+        rp = Replanner(s, run.law, run.kff, ReplanSettings(**FAST), seed=3)
+        rp.cycles = cycle
+        x_obs = s.x0[None] + 0.01
+        plans.append(rp.replan(x_obs, np.zeros((0, s.m))))
+    assert np.array_equal(plans[0].kff, plans[1].kff)
+    assert plans[0].predicted["improved"] and not np.array_equal(plans[0].kff, plans[2].kff)
+
+
+def test_learning_robots_keeps_each_robot_block_separate(consensus_run):
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    rp = Replanner(s, run.law, run.kff, ReplanSettings(**FAST), learning="robots")
+    assert rp.config.cov_structure == "per_robot"
+    plan = rp.replan(s.x0[None] + 0.01, np.zeros((0, s.m)))
+    assert plan.kff.shape == (s.T - rp.delay, s.m)
+    central = Replanner(s, run.law, run.kff, ReplanSettings(**FAST))
+    assert not np.array_equal(plan.kff, central.replan(s.x0[None] + 0.01,
+                                                       np.zeros((0, s.m))).kff)
+
+
+@pytest.mark.parametrize("key,value", [("replan_period", 0), ("replan_iterations", 0),
+                                       ("replan_samples", 1), ("replan_cov", -1.0),
+                                       ("replan_margin", -0.1), ("replan_delay", float("nan")),
+                                       ("replan_lam", 0.0), ("replan_initial_iterations", 1.5)])
+def test_bad_settings_are_refused_naming_the_key(key, value):
+    with pytest.raises(ConfigError, match=f"^{key} = "):
+        ReplanSettings(**{key: value})
+
+
+def test_period_and_delay_in_steps():
+    st_ = ReplanSettings(replan_period=0.2, replan_delay=0.05)
+    assert st_.period_steps(0.01) == 20 and st_.delay_steps(0.01) == 5
+    assert st_.period_steps(0.05) == 4 and st_.delay_steps(0.05) == 1
+    assert ReplanSettings(replan_delay=0.0).delay_steps(0.01) == 1
+    assert ReplanSettings(replan_delay=0.051).delay_steps(0.01) == 6
+
+
+# ----- the plan book, against an injected clock ------------------------------------------------
+def _plan(pid, first, T=10, m=2, value=None, stamp_ns=0):
+    kff = np.full((T - first, m), float(pid if value is None else value))
+    kff[:, 1] = np.arange(first, T)                 # column 1 names the step a row is for
+    return Plan(pid, first, kff, stamp_ns=stamp_ns)
+
+
+def test_plans_switch_at_step_boundaries_only():
+    dt, T = 0.01, 10
+    clock = StepClock(dt, T)
+    clock.start(1_000)
+    book = PlanBook(np.zeros((T, 2)))
+    now = clock.stamp_ns(2)
+    assert book.feedforward(clock.step_at(now), now)[0] == 0.0
+    # a plan for step 3 arrives in the middle of step 2: step 2 keeps the learned plan
+    assert book.offer(_plan(1, 3, stamp_ns=clock.stamp_ns(1)))
+    mid = now + seconds_to_ns(dt / 2)
+    assert book.feedforward(clock.step_at(mid), mid)[0] == 0.0
+    k3 = clock.stamp_ns(3)
+    row = book.feedforward(clock.step_at(k3), k3)
+    assert row[0] == 1.0 and row[1] == 3.0
+    assert book.replans == 1 and book.latency_stats() == {"median": 20.0, "max": 20.0}
+
+
+def test_a_late_plan_is_used_from_the_current_step_with_its_first_rows_dropped():
+    book = PlanBook(np.zeros((10, 2)))
+    book.offer(_plan(1, 2, stamp_ns=0))
+    row = book.feedforward(6, seconds_to_ns(0.06))    # arrived after its step 2: used at 6
+    assert row[0] == 1.0 and row[1] == 6.0
+    assert book.feedforward(7, seconds_to_ns(0.07))[1] == 7.0
+    assert book.latency_stats()["max"] == pytest.approx(60.0)
+
+
+def test_newest_due_plan_wins_and_stale_plans_are_ignored():
+    book = PlanBook(np.zeros((10, 2)))
+    assert book.offer(_plan(2, 1)) and book.offer(_plan(3, 2)) and book.offer(_plan(4, 8))
+    assert not book.offer(_plan(3, 2))                # not newer than a pending one
+    assert book.feedforward(2, 0)[0] == 3.0           # 3 beats 2; 4 waits for step 8
+    assert [p.plan_id for p in book.pending] == [4]
+    assert not book.offer(_plan(1, 5))                # older than the one in force
+    assert not book.offer(_plan(9, 5, T=12))          # another horizon
+    assert book.refused == 3
+    assert book.feedforward(7, 0)[0] == 3.0 and book.feedforward(8, 0)[0] == 4.0
+
+
+def test_a_stopped_replanner_leaves_the_last_plan_to_the_horizon():
+    book = PlanBook(np.zeros((10, 2)))
+    book.offer(_plan(1, 2))
+    rows = [book.feedforward(k, k) for k in range(10)]    # no plan after the first
+    assert [r[0] for r in rows] == [0.0, 0.0] + [1.0] * 8
+    assert [r[1] for r in rows[2:]] == list(range(2, 10))
+    with pytest.raises(ValueError):
+        book.feedforward(1, 0)                             # time does not run backwards
+
+
+def test_controller_core_follows_the_plans(nav_run):
+    run = load_run(nav_run[0])
+    s = run.scenario
+    core = ControllerCore(run, s.robots[0], CommandSettings(cmd_frame="world"), add_drift=False,
+                          pose_timeout=1.0, topics={r: f"/{r}/pose" for r in s.robots},
+                          sync=False)
+    t0 = 10 ** 9
+    core.on_start(t0)
+    step = seconds_to_ns(s.dt)
+    core.on_pose(s.robots[0], *s.x0, 0.0, t0, t0)
+    base = core.on_tick(t0).u
+    np.testing.assert_array_equal(base, core.policy.command(s.x0, 0))
+    plan_kff = run.kff[1:] + 0.3
+    assert core.on_plan(Plan(1, 1, plan_kff, stamp_ns=t0))
+    core.on_pose(s.robots[0], *s.x0, 0.0, t0 + step, t0 + step)
+    u1 = core.on_tick(t0 + step).u
+    np.testing.assert_array_equal(u1, core.policy.command(s.x0, 1, plan_kff[0]))
+    assert core.plans.replans == 1
+    core.on_start(t0 + 10 ** 9)                            # a new start: the learned plan
+    assert core.plans.current.plan_id == 0
+
+
+# ----- the one-process evaluation ----------------------------------------------------------------
+def test_evaluate_replan_without_replanning_gives_evaluates_figures(nav_run):
+    run = load_run(nav_run[0])
+    s = run.scenario
+    cond = Conditions(latency=0.05, noise_std=0.1, start_offset=0.05)
+    a = evaluate(s, run.theta, runs=4, seed=2, conditions=cond)
+    b = evaluate_replan(s, run.theta, runs=4, seed=2, conditions=cond, replan=False)
+    np.testing.assert_allclose(b["robustness"], a["robustness"], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(b["cost"], a["cost"], rtol=0, atol=1e-12)
+    assert b["replan"] is None
+    c = evaluate_replan(s, run.theta, runs=2, seed=2, conditions=cond,
+                        settings=ReplanSettings(**FAST))
+    assert c["replan"]["replans"] >= s.T // 4 - 1
+    assert c["replan"]["plan_latency_ms"]["max"] == pytest.approx(50.0)
+    assert set(a) - {"x"} <= set(c)
