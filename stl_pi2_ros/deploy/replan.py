@@ -46,6 +46,7 @@ or one scorer that broadcasts the ``N`` weights back, as the decentralised train
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -251,6 +252,9 @@ class Replanner:
         self.plan = Plan(0, 0, kff.copy())
         self.cycles = 0
         self.improved = 0
+        self._buffers = None
+        #: seconds spent per phase, summed over the cycles (``benchmarks/bench_replan.py``)
+        self.timings = {"ask": 0.0, "rollout": 0.0, "score": 0.0, "tell": 0.0}
 
     # ----- the trace ---------------------------------------------------------------------------
     def predict_to(self, x_obs: np.ndarray, u_sent: np.ndarray) -> np.ndarray:
@@ -287,11 +291,19 @@ class Replanner:
         s = self.scenario
         k = x_past.shape[0] - 1
         B = xs.shape[0]
-        x = np.empty((B, s.T + 1, s.n))
-        u = np.empty((B, s.T, s.m))
-        x[:, :k] = x_past[:k]
+        # the traces live in buffers kept between calls (a fresh (B, T+1, n) array costs the
+        # first touch of its pages, more than the copy); the past is written once per cycle
+        buf = self._buffers
+        if buf is None or buf[0].shape[0] < B:
+            buf = self._buffers = (np.empty((B, s.T + 1, s.n)), np.empty((B, s.T, s.m)),
+                                   [None])
+        xb, ub, past_of = buf
+        if past_of[0] is not x_past:
+            xb[:, :k] = x_past[:k]
+            ub[:, :k] = u_past[:k]
+            past_of[0] = x_past
+        x, u = xb[:B], ub[:B]
         x[:, k:] = xs
-        u[:, :k] = u_past[:k]
         u[:, k:] = us
         rho_psi, sub, rho = s.task.evaluate(x)
         C = s.cost(x, u, rho_psi=rho_psi)
@@ -337,8 +349,10 @@ class Replanner:
         rows[:, :head] = self.kff[k:first]
         best = None                                       # (J, rho, C, kff rows s..T-1)
         J0 = rho0 = None
+        clock, spent = time.perf_counter, self.timings
         for it in range(config.iterations + 1):
             last = it == config.iterations
+            t0 = clock()
             if last:                                      # the final mean alone
                 samples, B = None, 1
                 rows[0, head:] = base + np.cumsum(pi2.theta, axis=0)
@@ -347,9 +361,15 @@ class Replanner:
                 rows[:N, head:] = base + np.cumsum(samples, axis=1)
                 # the mean row: the incumbent itself in the first iteration (dtheta = 0)
                 rows[N, head:] = base if it == 0 else base + np.cumsum(pi2.theta, axis=0)
+            t1 = clock()
             xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain, latency=d,
                                    history=history)
+            t2 = clock()
             J, C, rho = self.score(x_past, u_past, xs, us)
+            t3 = clock()
+            spent["ask"] += t1 - t0
+            spent["rollout"] += t2 - t1
+            spent["score"] += t3 - t2
             if it == 0:
                 J0, rho0 = float(J[N]), float(rho[N])
                 best = (J0, rho0, float(C[N]), None)
@@ -357,7 +377,9 @@ class Replanner:
                 if better(float(J[b]), float(rho[b]), best[0], best[1]):
                     best = (float(J[b]), float(rho[b]), float(C[b]), rows[b, head:].copy())
             if not last:
+                t4 = clock()
                 pi2.tell(samples, J[:N])
+                spent["tell"] += clock() - t4
         self.cycles += 1
         improved = best[3] is not None
         if improved:

@@ -1,0 +1,68 @@
+"""Speed of one replanning cycle (``deploy.replan.Replanner.replan``) on one core.
+
+    python benchmarks/bench_replan.py [--repeat 5] [--run-dir RUN_DIR] [--steps 0,500]
+
+The issue's case: the three robots, the remaining horizon up to 1,000 steps (a cycle at step
+``k = 0`` plans steps ``a..T-1``, ``a`` = 5 steps of ``replan_delay``), N = 50 rollouts,
+3 iterations, each sample scored on the robustness of the full trace. numba and BLAS run on one
+thread (``numba.set_num_threads(1)``, ``threadpoolctl``). Prints, per cycle, the wall time and
+the CPU time of this process (the CPU time is the honest figure on a shared machine: it does
+not count the time the process waits for a core), best and median of ``--repeat`` cycles, and
+the phases (drawing the samples, rolling out, scoring, the PI^2 update). Figures, no pass/fail.
+Without ``--run-dir`` the plan is the base law alone (theta = 0): the same work per cycle.
+"""
+
+import argparse
+import time
+from pathlib import Path
+
+import numba
+import numpy as np
+from threadpoolctl import threadpool_limits
+
+from stl_pi2_ros import load_scenario
+from stl_pi2_ros.deploy.replan import ReplanSettings, Replanner
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def main():
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--repeat", type=int, default=5)
+    p.add_argument("--run-dir", default=None)
+    p.add_argument("--steps", default="0,500", help="cycle steps k, comma-separated")
+    p.add_argument("--latency", type=int, default=0, help="controllers' latency in steps")
+    args = p.parse_args()
+    numba.set_num_threads(1)
+    if args.run_dir:
+        from stl_pi2_ros.deploy.run import load_run
+        run = load_run(args.run_dir)
+        s, law, kff = run.scenario, run.law, run.kff
+    else:
+        s = load_scenario(ROOT / "config" / "consensus.yaml")
+        law, kff = s.base_law, np.zeros((s.T, s.m))
+    settings = ReplanSettings()
+    x, u = s.model.rollout(kff[None], None, law.code, law.gain)
+    print(f"{s.name}: T = {s.T}, m = {s.m}, N = {settings.replan_samples}, "
+          f"{settings.replan_iterations} iterations, latency {args.latency} steps, one thread")
+    with threadpool_limits(limits=1):
+        for k in (int(v) for v in args.steps.split(",")):
+            rp = Replanner(s, law, kff, settings, latency_steps=args.latency)
+            rp.replan(x[0, :k + 1], u[0, :k])           # compile / warm up
+            walls, cpus = [], []
+            rp.timings = dict.fromkeys(rp.timings, 0.0)
+            for _ in range(args.repeat):
+                w0, c0 = time.perf_counter(), time.process_time()
+                plan = rp.replan(x[0, :k + 1], u[0, :k])
+                walls.append(time.perf_counter() - w0)
+                cpus.append(time.process_time() - c0)
+            phases = ", ".join(f"{name} {1e3 * v / args.repeat:.1f}"
+                               for name, v in rp.timings.items())
+            print(f"k = {k:4d} (plans {plan.kff.shape[0]} steps): wall best "
+                  f"{1e3 * min(walls):.1f} ms, median {1e3 * np.median(walls):.1f} ms; CPU best "
+                  f"{1e3 * min(cpus):.1f} ms, median {1e3 * np.median(cpus):.1f} ms; phases (wall, "
+                  f"ms per cycle): {phases}")
+
+
+if __name__ == "__main__":
+    main()
