@@ -253,6 +253,7 @@ class Replanner:
         self.cycles = 0
         self.improved = 0
         self._buffers = None
+        self._flat: dict[str, np.ndarray] = {}
         #: seconds spent per phase, summed over the cycles (``benchmarks/bench_replan.py``)
         self.timings = {"ask": 0.0, "rollout": 0.0, "score": 0.0, "tell": 0.0}
 
@@ -312,6 +313,19 @@ class Replanner:
         return C + np.sum(penalty(sub, self.rho_req, self.lam), axis=-1), C, rho
 
     # ----- one cycle ---------------------------------------------------------------------------
+    def _work(self, name: str, shape: tuple) -> np.ndarray:
+        """A C-contiguous work array of ``shape`` on a flat buffer kept between cycles.
+
+        The horizon only shrinks, so the buffers of the first cycle serve every later one, and
+        their pages are touched once (a fresh array of a three-robot batch costs the first touch
+        of its pages, a third of the rollout's time).
+        """
+        size = int(np.prod(shape))
+        buf = self._flat.get(name)
+        if buf is None or buf.size < size:
+            buf = self._flat[name] = np.empty(size)
+        return buf[:size].reshape(shape)
+
     def replan(self, x_obs: np.ndarray, u_sent: np.ndarray, *,
                first_step: int | None = None) -> Plan | None:
         """One cycle at step ``k = len(u_sent)``; the new plan from ``s = k + a``, or None.
@@ -345,8 +359,9 @@ class Replanner:
             pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=robot_columns(s))
         else:
             pi2 = PI2(np.zeros((Tr, s.m)), config, replan_rng(self.seed, self.cycles, run=self.run))
-        rows = np.empty((N + 1, s.T - k, s.m))
+        rows = self._work("rows", (N + 1, s.T - k, s.m))
         rows[:, :head] = self.kff[k:first]
+        out = (self._work("xs", (N + 1, s.T - k + 1, s.n)), self._work("us", (N + 1, s.T - k, s.n)))
         best = None                                       # (J, rho, C, kff rows s..T-1)
         J0 = rho0 = None
         clock, spent = time.perf_counter, self.timings
@@ -357,13 +372,16 @@ class Replanner:
                 samples, B = None, 1
                 rows[0, head:] = base + np.cumsum(pi2.theta, axis=0)
             else:
-                samples, B = pi2.ask(), N + 1
-                rows[:N, head:] = base + np.cumsum(samples, axis=1)
+                samples, B = pi2.ask(out=self._work("samples", (N, Tr, s.m))), N + 1
+                # k~ = k_plan + cumsum(dtheta~), summed in place (no fresh temporaries)
+                np.cumsum(samples, axis=1, out=rows[:N, head:])
+                rows[:N, head:] += base
                 # the mean row: the incumbent itself in the first iteration (dtheta = 0)
                 rows[N, head:] = base if it == 0 else base + np.cumsum(pi2.theta, axis=0)
             t1 = clock()
             xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain, latency=d,
-                                   history=history)
+                                   history=history,
+                                   out=(out[0][:B], out[1][:B]))
             t2 = clock()
             J, C, rho = self.score(x_past, u_past, xs, us)
             t3 = clock()
