@@ -3,24 +3,7 @@
 Separate processes (the learner, each controller, each shard) build the same generator from
 ``(seed, key)``, so that they draw the same numbers as the one-process run:
 
-==================  ======================  ===========================================
-spawn key           function                what it draws
-==================  ======================  ===========================================
-``(0,)``            ``sampler_rng(seed)``   the parameter samples of all columns
-``(3, r)``          ``sampler_rng(seed, r)``  the parameter samples of robot ``r``
-``(1, b, row)``     ``noise_rng(seed, b, row)``  process noise of row ``row`` of batch ``b``
-                                            (``train_under: deployment``: the deployment's)
-``(2,)``            ``evaluation_rng(seed)``  the noise of ``evaluate``'s runs
-``(4, b, row)``     ``offset_rng(seed, b, row)``  start offsets of row ``row`` of batch ``b``
-``(5,)``            ``evaluation_offset_rng(seed)``  the start offsets of ``evaluate``'s runs
-``(6, j)``          ``fixed_noise_rng(seed, j)``  noise of the mean policy's draw ``j``, the
-                                            same in every iteration (``train_under``)
-``(7, j)``          ``fixed_offset_rng(seed, j)``  start offsets of the mean's draw ``j``
-``(8, run, c)``     ``replan_rng(seed, c, run=run)``  replanning cycle ``c``'s samples (all
-                                                   columns) of deployment run ``run``
-``(9, run, c, r)``  ``replan_rng(seed, c, r, run)``   the same, robot ``r``'s block
-==================  ======================  ===========================================
-"""
+==================  ======================  ===================================="""
 
 from __future__ import annotations
 

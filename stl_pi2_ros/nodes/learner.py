@@ -58,12 +58,14 @@ from ..graph.protocol import (
     TOPIC_UPDATE,
     BatchSpec,
     BlockReport,
+    BlockRestore,
     Feedforward,
     ProtocolError,
     RobotUpdate,
     Trajectory,
     check_seed,
     encode,
+    restore_payload,
     robot_topic,
     scenario_fingerprint,
     split_block,
@@ -193,6 +195,11 @@ class LearnerNode(Node):
             "max_retries", 2, "Tries of a failed batch after the first, before the run stops "
             "as failed", read_only=False, check=at_least(0),
             apply=lambda v: self._set("max_retries", v))
+        p["resume"] = params.declare(
+            "resume", False, "Continue the interrupted run of out_dir from its last complete "
+            "iteration (its checkpoint.npz; the same scenario and settings, else refused), "
+            "as stl-pi2 train --resume does; with learning: robots every controller gets its "
+            "block back from the checkpoint")
         p["deploy"] = params.declare(
             "deploy", False, "After training, keep running the final mean policy with process "
             "noise (one rollout at a time) for inspection")
@@ -239,6 +246,7 @@ class LearnerNode(Node):
         self._prefixes = [shard_prefix(k, self.S) for k in range(self.S)]
         self._spec_pubs, self._ff_pubs, self._update_pubs = [], [], []
         self._traj_subs, self._block_subs, self._run_clis, self._reset_clis = [], [], [], []
+        self._restore_pubs = []
         for k, P in enumerate(self._prefixes):
             self._spec_pubs.append(self.create_publisher(Float64MultiArray, P + TOPIC_BATCH,
                                                          LATCHED_QOS))
@@ -248,6 +256,9 @@ class LearnerNode(Node):
                 self._block_subs.append([self.create_subscription(
                     Float64MultiArray, robot_topic(r, "block", P),
                     lambda m, k=k: self._on_block(k, m), LATCHED_QOS) for r in self.robots])
+                self._restore_pubs.append([self.create_publisher(
+                    Float64MultiArray, robot_topic(r, "restore", P), LATCHED_QOS)
+                    for r in self.robots])
             else:
                 self._ff_pubs.append([self.create_publisher(
                     Float64MultiArray, robot_topic(r, "feedforward", P), LATCHED_QOS)
@@ -259,7 +270,8 @@ class LearnerNode(Node):
                                      lambda m, k=k: self._on_status(k, m), EVENTS_QOS)
             for r in self.robots:
                 self.create_subscription(String, robot_topic(r, "status", P),
-                                         self._on_controller_status, EVENTS_QOS)
+                                         lambda m, k=k: self._on_controller_status(k, m),
+                                         EVENTS_QOS)
             self._run_clis.append(self.create_client(Trigger, P + SERVICE_RUN_BATCH))
             self._reset_clis.append(self.create_client(Trigger, P + SERVICE_RESET))
         self._progress_pub = self.create_publisher(String, TOPIC_PROGRESS, EVENTS_QOS)
@@ -270,11 +282,17 @@ class LearnerNode(Node):
         self._run_pub.publish(String(data=json.dumps(
             {"run": self.run_id, "scenario": s.name, "scenario_file": str(s.source),
              "fingerprint": self.fingerprint, "learning": self.learning, "shards": self.S,
-             "seed": self.trainer.seed, "robots": list(self.robots)})))
+             "seed": self.trainer.seed, "robots": list(self.robots),
+             # new for every learner process: tells a restart with a fixed run_id from a replay
+             "session": random.SystemRandom().randrange(1, 2 ** 53)})))
 
-        self.recorder = RunRecorder(self.run_dir, self.trainer, record_every=p["record_every"],
-                                    sources=sources,
-                                    extra={"learning": self.learning, "shards": self.S})
+        try:
+            self.recorder = RunRecorder(self.run_dir, self.trainer,
+                                        record_every=p["record_every"], sources=sources,
+                                        extra={"learning": self.learning, "shards": self.S},
+                                        resume=p["resume"])
+        except ConfigError as e:
+            raise ParameterException(str(e), ["resume", "out_dir"]) from None
         self.machine = LearnerMachine(
             self.trainer, self, run=self.run_id, shards=self.S, clock=time.monotonic,
             startup_timeout=p["startup_timeout"], batch_timeout=p["batch_timeout"],
@@ -334,15 +352,18 @@ class LearnerNode(Node):
         self.machine.on_sim_event(shard, event)
         self._check_done()
 
-    def _on_controller_status(self, msg) -> None:
+    def _on_controller_status(self, shard: int, msg) -> None:
         try:
             event = json.loads(msg.data)
         except ValueError:
             return
-        if (isinstance(event, dict) and event.get("event") == "refused"
-                and event.get("run") == self.run_id):
+        if not isinstance(event, dict) or event.get("run") != self.run_id:
+            return
+        if event.get("event") == "refused":
             self.machine.on_refusal(str(event.get("robot")), str(event.get("reason")))
             self._check_done()
+        elif event.get("event") == "lost_state" and event.get("robot") in self.robots:
+            self.machine.on_lost_state(shard, self.robots.index(event["robot"]))
 
     # ----- machine -> ROS (LearnerIO) --------------------------------------------------------
     def peers_missing(self) -> list[str]:
@@ -395,6 +416,14 @@ class LearnerNode(Node):
                              fingerprint=self.fingerprint)
             self._spec_pubs[k].publish(to_msg(*encode(spec)))
 
+    def send_restore(self, shard: int, robot: int, batch: int, updates: int, draws: int,
+                     size: int, theta, theta_hat, cov, alpha: float) -> None:
+        header = BlockRestore(run=self.run_id, batch=batch, updates=updates, robot=robot,
+                              draws=draws, batch_size=size, alpha=float(alpha),
+                              seed=check_seed(self.trainer.seed), fingerprint=self.fingerprint)
+        self._restore_pubs[shard][robot].publish(
+            to_msg(*encode(header, restore_payload(theta, cov, theta_hat))))
+
     def call_run(self, shard: int, ident: tuple) -> None:
         future = self._run_clis[shard].call_async(Trigger.Request())
         future.add_done_callback(lambda f: self._after_run(shard, ident, f))
@@ -423,7 +452,8 @@ class LearnerNode(Node):
                     "iterations": self.trainer.K, "batch": batch.index, "cost": entry["cost"],
                     "robustness": entry["robustness"], "lam": entry["lam"],
                     "satisfied": entry["robustness"] >= self.scenario.rho_min,
-                    "tries": tries, "batch_wall_s": wall_s, "wall_s": entry["wall_s"]}
+                    "tries": tries, "batch_wall_s": wall_s, "wall_s": entry["wall_s"],
+                    "ignored": self.machine.ignored, "restores": self.machine.restores}
         self._progress_pub.publish(String(data=json.dumps(progress)))
         self._cost_pub.publish(Float64(data=float(entry["cost"])))
         self._rho_pub.publish(Float64(data=float(entry["robustness"])))
