@@ -269,3 +269,20 @@ def test_evaluate_replan_without_replanning_gives_evaluates_figures(nav_run):
     assert c["replan"]["replans"] >= s.T // 4 - 1
     assert c["replan"]["plan_latency_ms"]["max"] == pytest.approx(50.0)
     assert set(a) - {"x"} <= set(c)
+
+
+def test_cli_evaluate_replan(nav_run, run_copy, capsys):
+    import json
+
+    from stl_pi2_ros import cli
+
+    run_dir = run_copy(nav_run[0])
+    assert cli.main(["evaluate", str(run_dir), "--runs", "2", "--noise", "0.1", "--replan",
+                     "--replan-iterations", "1", "--replan-samples", "4",
+                     "--replan-initial-iterations", "1", "--quiet"]) == 0
+    res = json.loads((run_dir / "evaluation.json").read_text())
+    assert res["replan"]["replan_samples"] == 4 and res["replan"]["replans"] > 0
+    assert "replanning every 0.2 s" in capsys.readouterr().out
+    assert cli.main(["evaluate", str(run_dir), "--replan", "--replan-period", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == ["stl-pi2: error: replan_period = 0.0: expected a finite number of seconds > 0"]
