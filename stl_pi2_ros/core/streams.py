@@ -18,6 +18,10 @@ spawn key          function                          what it draws
                                                      same in every iteration (``train_under``)
 ``(7, j)``         ``fixed_offset_rng(seed, j)``     start offsets of the mean's draw ``j``
 =================  ================================  ==========================================
+
+Replanning (``deploy.replan``): ``(8, run, c)``, ``replan_rng(seed, c, run=run)``, the samples
+of cycle ``c`` of deployment run ``run`` (all columns); ``(9, run, c, r)``,
+``replan_rng(seed, c, r, run)``, robot ``r``'s block of them.
 """
 
 from __future__ import annotations
@@ -63,3 +67,15 @@ def fixed_noise_rng(seed: int, draw: int) -> np.random.Generator:
 def fixed_offset_rng(seed: int, draw: int) -> np.random.Generator:
     """Generator of the start offsets of the mean policy's draw ``draw``."""
     return _rng(seed, 7, draw)
+
+
+def replan_rng(seed: int, cycle: int, robot: int | None = None,
+               run: int = 0) -> np.random.Generator:
+    """Generator of the parameter samples of replanning cycle ``cycle`` (``deploy.replan``).
+
+    One stream per cycle (and per robot with separate covariance blocks), so a replanner that
+    restarts, or a node that runs one cycle of a one-process evaluation, draws the same numbers.
+    """
+    if robot is None:
+        return _rng(seed, 8, run, cycle)
+    return _rng(seed, 9, run, cycle, robot)
