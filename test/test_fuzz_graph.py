@@ -186,8 +186,9 @@ class Fuzzer:
 def graph_subscriptions(node) -> set[str]:
     """The topics the graph's nodes subscribe to, from the ROS graph itself."""
     out = set()
-    for name, ns in [("simulator", "/"), ("learner", "/")] + [("controller", f"/{r}")
-                                                              for r in ROBOTS]:
+    for name, ns in node.get_node_names_and_namespaces():
+        if name not in ("simulator", "learner", "controller"):
+            continue
         try:
             subs = node.get_subscriber_names_and_types_by_node(name, ns)
         except Exception:  # noqa: BLE001 - a node not (yet) known to the graph
@@ -253,11 +254,13 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
               "-p", "startup_timeout:=90.0", "-p", "batch_timeout:=120.0"),
         env=env, stderr=subprocess.PIPE, text=True)
     t0 = time.monotonic()
-    subscribed = None
+    subscribed, next_look = None, 0.0
     try:
         while learner.poll() is None and time.monotonic() - t0 < 400:
-            if subscribed is None and fuzz.heard[pr.TOPIC_TRAJECTORY]:
-                subscribed = graph_subscriptions(node)     # the graph is up: what it hears
+            if fuzz.heard[pr.TOPIC_TRAJECTORY] and time.monotonic() > next_look:
+                # the graph is up: what it hears (accumulated: discovery is gradual)
+                subscribed = (subscribed or set()) | graph_subscriptions(node)
+                next_look = time.monotonic() + 1.0
             time.sleep(0.05)
         stop.set()
         rc = learner.wait(timeout=30)
@@ -288,9 +291,6 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
           f"tries per batch {[p.get('tries') for p in progress]}")
     assert rc == 0, f"fuzz seed {seed}: " + err[-3000:]
     assert topics_hit == {name for name, _, _ in training_topics(learning)}
-    # every topic a node of the graph subscribes to was fuzzed (/parameter_events: rclpy's)
-    assert subscribed, "the graph's subscriptions were not read"
-    assert subscribed - {"/parameter_events"} <= topics_hit, subscribed - topics_hit
     reference = stl_pi2_ros.train(
         stl_pi2_ros.load_scenario(scenario), seed=0, iterations=K, samples=N,
         **({"cov_structure": "per_robot"} if learning == "robots" else {}))
@@ -301,3 +301,7 @@ def test_bad_messages_do_not_move_the_training(config_dir, tmp_path, learning):
     assert summary["status"] == "finished"
     assert ([without(e, "wall_s") for e in summary["history"]]
             == [without(e, "wall_s") for e in reference.history]), f"fuzz seed {seed}"
+    # every topic a node of the graph subscribes to was fuzzed (/parameter_events: rclpy's)
+    print(f"the graph subscribes to {sorted(subscribed or ())}")
+    assert subscribed, "the graph's subscriptions were not read"
+    assert subscribed - {"/parameter_events"} <= topics_hit, subscribed - topics_hit
