@@ -199,6 +199,7 @@ def test_training_across_a_lossy_network_equals_one_host(netns, config_dir, tmp_
     p = start("--scenario", scenario, "--out", tmp_path / "netns", "--seed", 0,
               "--iterations", 2, "--samples", 8, "--loss", 20, "--timeout", 500,
               "--param", f"learning:={learning}", "--keep-logs",
+              "--", "-p", "startup_timeout:=300.0",         # node start-up on a loaded machine
               domain=DOMAIN + 3 + (learning == "robots"))
     out, _ = p.communicate(timeout=600)
     wall = time.perf_counter() - t0
