@@ -8,7 +8,7 @@
 # - the transforms of phi3..phi7 reach S(1) = B = 3 instead of 6, a gain the delayed loop
 #   tolerates;
 # - it is trained under those conditions with a chance constraint (pi2: train_under: deployment,
-#   risk: each sample rolled out twice, its constraint on the 5 % quantile of the two).
+#   risk: each sample rolled out four times, its constraint on the 5 % quantile of the four).
 name: consensus_deploy
 description: >-
   Two ground robots reach goals within 7 s keeping 1 +/- 0.1 m apart and 1.2 m from an
@@ -74,6 +74,6 @@ pi2:
   nesterov_restart: false
   cov_center: new
   train_under: deployment
-  risk: {draws: 2, quantile: 0.05}
+  risk: {draws: 4, quantile: 0.05}
 recording: {every: 10}
 deployment: {latency: 0.05, noise_std: 0.1, start_offset: 0.02}

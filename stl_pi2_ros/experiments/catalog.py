@@ -28,27 +28,16 @@ records); the sweep between them is ``sweep.run_sweep``.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError
 from ..scenario.loader import load_scenario
 from . import figures
-from .spec import RunSpec, Variant, build_specs
-from .tables import (CURVE_COLUMNS, SUMMARY_COLUMNS, curve_rows, evaluation_row,
-                     evaluation_seed_rows, markdown, never, pm, summary_row, write_table)
-
-
-def config_dir() -> Path:
-    """The shipped scenarios: the source tree's ``config/``, else the installed share's."""
-    src = Path(__file__).resolve().parents[2] / "config"
-    if (src / "consensus.yaml").is_file():
-        return src
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("stl_pi2_ros")) / "config"
-    except Exception:                               # no ROS, or not installed there
-        return Path("config")
+from .base import Experiment, Line, Options, config_dir  # noqa: F401 (re-exported)
+from .robustness import Robustness
+from .spec import Variant
+from .tables import (SUMMARY_COLUMNS, evaluation_row, evaluation_seed_rows, markdown, never, pm,
+                     summary_row, write_table)
 
 
 #: The paper's reported numbers (the captions of Figs. 2, 4 and 6; docs/decisions.md).
@@ -59,68 +48,6 @@ PAPER = {
     "three-robots": {"initial": {"rho": -2.39, "cost": 4.87},
                      "ppc": {"rho": 0.020, "cost": 8.01}, "lin": {"rho": -0.041, "cost": 11.37}},
 }
-
-
-@dataclass
-class Line:
-    """One scenario and variant over the seeds: what a curve, a table row is made of."""
-
-    scenario_file: str
-    variant: Variant
-    specs: list[RunSpec]
-    label: str = ""
-
-    @property
-    def scenario(self) -> str:
-        return self.specs[0].scenario_name
-
-    def records(self, by_key: dict) -> list[dict]:
-        return [by_key[s.key] for s in self.specs]
-
-
-@dataclass
-class Options:
-    """What the command line gives an experiment."""
-
-    seeds: list[int]
-    quick: bool = False
-    common: dict = field(default_factory=dict)       # --set, for every run
-    scenarios: list[str] = field(default_factory=list)
-    variants: list[Variant] = field(default_factory=list)
-    cost_target: float | None = None
-    eval_runs: int = 0                                # compare: noisy runs of each learned policy
-
-
-class Experiment:
-    name = ""
-    help = ""
-    default_seeds = "0-9"
-    takes_scenarios = False
-
-    def plan(self, opts: Options) -> list[Line]:
-        raise NotImplementedError
-
-    def report(self, lines: list[Line], by_key: dict, out: Path, opts: Options) -> dict:
-        raise NotImplementedError
-
-    # ----- what every experiment writes -------------------------------------------------------
-    @staticmethod
-    def lines_of(scenario_file, variants, opts: Options, *, eval_runs=0, labels=None) -> list[Line]:
-        specs = build_specs(scenario_file, variants, opts.seeds, common=opts.common,
-                            eval_runs=eval_runs, quick=opts.quick)
-        n = len(opts.seeds)
-        return [Line(str(scenario_file), v, specs[i * n:(i + 1) * n],
-                     (labels or {}).get(v.name, v.name)) for i, v in enumerate(variants)]
-
-    @staticmethod
-    def common_tables(lines, by_key, out: Path, cost_target=None) -> tuple[list, list[dict]]:
-        rows = [summary_row(ln.scenario, ln.variant.name, ln.records(by_key), cost_target)
-                for ln in lines]
-        crow = [r for ln in lines for r in curve_rows(ln.scenario, ln.variant.name,
-                                                      ln.records(by_key))]
-        files = write_table(out / "tables", "summary", rows, SUMMARY_COLUMNS)
-        files += write_table(out / "tables", "curves", crow, CURVE_COLUMNS)
-        return files, rows
 
 
 def _median_seed(records: list[dict]) -> dict:
@@ -368,9 +295,5 @@ class Compare(Experiment):
         return {"tables": files, "figures": figs, "markdown": md}
 
 
-EXPERIMENTS = {e.name: e for e in (Convergence(), Noise(), ThreeRobots(), Compare())}
-
-# issue #16's table lives in its own module (it imports Experiment from here)
-from .robustness import Robustness  # noqa: E402
-
-EXPERIMENTS[Robustness.name] = Robustness()
+EXPERIMENTS = {e.name: e for e in (Convergence(), Noise(), ThreeRobots(), Compare(),
+                                   Robustness())}

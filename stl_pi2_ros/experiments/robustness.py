@@ -33,7 +33,7 @@ import numpy as np
 
 from ..plotting import _new_figure
 from . import figures
-from .catalog import Experiment, Line, config_dir
+from .base import Experiment, Line, config_dir
 from .spec import Variant, build_specs
 from .tables import markdown, write_table
 
