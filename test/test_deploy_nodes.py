@@ -374,7 +374,11 @@ def test_bad_poses_from_a_second_publisher_move_nothing(context, nav_run):
         finally:
             g.close()
     clean, attacked = verdicts
-    assert clean["satisfied"] and attacked["satisfied"], verdicts
+    # the verdict of the attacked run is the clean run's (real time: within the jitter). The
+    # clean real-time run itself is not always satisfied on a loaded 2-core machine (seen:
+    # rho = 0.0392 against rho_min 0.05; issue #17), so the check is "as clean", not "satisfied"
+    assert attacked["satisfied"] == clean["satisfied"], verdicts
+    assert abs(attacked["robustness"] - clean["robustness"]) < 5e-3, verdicts
     assert np.abs(ends[1] - ends[0]).max() < 0.05, ends
     assert len(sent) >= 100                                         # 5 s or more of it
     assert all(counts[k] > 0 for k in ("non_finite", "frame", "future", "jump")), counts
@@ -432,13 +436,18 @@ def test_the_deploy_controllers_lifecycle(graph, nav_run, run_copy):
     graph.spin_until(lambda: len(ears.cmd) >= 5, 10, "commands")
     assert any(c.twist.linear.x or c.twist.linear.y for c in ears.cmd)
     # deactivate: one zero command, then silence
+    graph.spin_until(lambda: ears.cmd[-1].twist.linear.x or ears.cmd[-1].twist.linear.y, 5,
+                     "driving")
+    before = ctrl.published
     assert ctrl.trigger_deactivate() == R.SUCCESS
-    n = ctrl.published
-    graph.spin_until(lambda: len(ears.cmd) >= n, 5, "the last command")
+    assert ctrl.published == before + 1                             # the one zero command
+    graph.spin_until(lambda: not (ears.cmd[-1].twist.linear.x or ears.cmd[-1].twist.linear.y),
+                     5, "the zero command")
+    n = len(ears.cmd)
     t_end = time.monotonic() + 0.5
     while time.monotonic() < t_end:
         graph.executor.spin_once(timeout_sec=0.02)
-    assert ctrl.published == n and len(ears.cmd) == n
+    assert ctrl.published == before + 1 and len(ears.cmd) == n      # then silence
     last = ears.cmd[-1].twist
     assert (last.linear.x, last.linear.y, last.angular.z) == (0.0, 0.0, 0.0)
     # cleanup releases everything; configure again reloads and checks the run directory
