@@ -96,7 +96,7 @@ class ReplanSettings:
     replan_cov: float | None = None
     replan_margin: float = 0.0
     replan_lam: float | None = None
-    replan_initial_iterations: int = 30
+    replan_initial_iterations: int = 100
 
     def __post_init__(self):
         def real(v):
