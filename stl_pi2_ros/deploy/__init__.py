@@ -23,9 +23,11 @@ from .monitor import MonitorCore, OnlineMonitor
 from .barrier import CommandBarrier, StartGate
 from .plant import HeldCommands, PlantCore
 from .pose_filter import PoseFilter
+from .planbook import PlanBook
 from .policy import DeployPolicy, needed_robots
+from .replan import Plan, ReplanSettings, Replanner
 from .run import DeployedRun, load_run
 
 __all__ = ["CommandSettings", "ControllerCore", "MonitorCore", "OnlineMonitor",
            "CommandBarrier", "StartGate", "HeldCommands", "PlantCore", "PoseFilter", "DeployPolicy", "needed_robots",
-           "DeployedRun", "load_run"]
+           "DeployedRun", "load_run", "Plan", "PlanBook", "ReplanSettings", "Replanner"]
