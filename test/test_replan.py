@@ -98,7 +98,11 @@ def test_nominal_replanning_keeps_the_learned_robustness(which, request):
     assert rho >= rho_train - 1e-3
     # the predictions come true: the last plan's predicted whole trace is the one driven
     assert rp.plan.predicted["robustness"] == pytest.approx(rho, abs=1e-12)
-    assert float(s.cost(x, u)) <= run.expected["cost"] + 1e-9 or rho > rho_train
+    # and the score never rose: each cycle's incumbent is the previous cycle's choice
+    xl, ul = s.rollout(run.theta, base_law=run.law)
+    J_learned = rp.score(xl[0, :1], ul[0, :0], xl, ul)[0][0]
+    J_final = rp.score(x[:1], u[:0], x[None], u[None])[0][0]
+    assert J_final <= J_learned
     assert book.replans == rp.cycles >= s.T // rp.period - 1
 
 
