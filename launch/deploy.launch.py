@@ -4,7 +4,8 @@
         [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \\
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \\
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \\
-        [use_sim_time:=false] [seed:=0] [latency:=0.0] [autostart:=true] [respawn:=false]
+        [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \\
+        [autostart:=true] [respawn:=false]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -57,6 +58,10 @@ ARGUMENTS = {
                           "exactly when the plant adds the coupling"),
     "use_sim_time": ("false", "nodes on /clock (forced true with lockstep)"),
     "seed": ("0", "plant: seed of the noise"),
+    "noise_std": ("-1.0", "plant: noise std (m/s); negative: the scenario's process_noise.std, "
+                          "or 0.2 m/s if it has none"),
+    "start_offset": ("0.0", "plant: metres; each start drawn uniformly in a disc of this "
+                            "radius (as stl-pi2 evaluate --start-offset), seeded by seed"),
     "latency": ("0.0", "plant: seconds (a whole number of steps) by which the controllers see "
                        "the state late"),
     "autostart": ("true", "configure and activate the (lifecycle) deploy controllers at once; "
@@ -173,6 +178,8 @@ def _nodes(context):
             parameters=[{"run_dir": run_dir, "robot_model": mode,
                          "add_drift": plant_adds_drift, "noise": noise, "lockstep": lockstep,
                          "seed": int(arg["seed"]), "latency": latency,
+                         "noise_std": _float("noise_std", arg["noise_std"]),
+                         "start_offset": _float("start_offset", arg["start_offset"]),
                          "use_sim_time": False if lockstep else sim_time,
                          "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
     return nodes

@@ -9,6 +9,7 @@ import pytest
 from stl_pi2_ros.deploy.controller import CommandSettings
 from stl_pi2_ros.deploy.barrier import MONITOR, CommandBarrier, StartGate
 from stl_pi2_ros.deploy.plant import HeldCommands, PlantCore, latency_steps, lockstep_rollout
+from stl_pi2_ros.core.conditions import Conditions
 from stl_pi2_ros.deploy.run import load_run
 from stl_pi2_ros.errors import ConfigError
 
@@ -79,6 +80,28 @@ def test_noise_is_drawn_from_the_generator(nav_run):
     np.testing.assert_allclose(a.x, s.x0 + s.dt * (np.array([0.5, 0.0]) + w), atol=1e-15)
     with pytest.raises(ValueError, match="Generator"):
         PlantCore(s, noise_std=0.2)
+
+
+def test_start_offset_is_evaluates_disc_draw_before_the_noise(consensus):
+    s, r0 = consensus, 0.02
+    p = PlantCore(s, add_drift=False, noise_std=0.1, rng=np.random.default_rng(7),
+                  start_offset=r0)
+    rng = np.random.default_rng(7)
+    offset = Conditions(start_offset=r0).offsets(rng, 1, s.R)[0]
+    np.testing.assert_array_equal(p.x, s.x0 + offset)
+    np.testing.assert_array_equal(p.x0, p.x)
+    dist = np.hypot(*(p.x - s.x0).reshape(s.R, 2).T)
+    assert np.all(dist <= r0) and np.all(dist > 0)
+    # the noise comes after the offset from the same generator
+    w = rng.standard_normal(2 * s.R) * 0.1
+    p.step([(0.0, 0.0, 0.0)] * s.R)
+    np.testing.assert_allclose(p.x, s.x0 + offset + s.dt * w, atol=1e-15)
+    np.testing.assert_array_equal(PlantCore(s, rng=np.random.default_rng(7)).x, s.x0)
+    for bad in (-0.1, float("nan")):
+        with pytest.raises(ConfigError, match="start_offset"):
+            PlantCore(s, rng=np.random.default_rng(7), start_offset=bad)
+    with pytest.raises(ValueError, match="Generator"):
+        PlantCore(s, start_offset=r0)
 
 
 def test_the_rollout_ends_at_T(nav_run):

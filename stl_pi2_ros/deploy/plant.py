@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.conditions import Conditions
+from ..core.conditions import Conditions, disc_offsets
 from ..errors import ConfigError
 from ..scenario.loader import Scenario
 from .barrier import MONITOR, CommandBarrier
@@ -86,12 +86,16 @@ class PlantCore:
         Frame of holonomic commands.
     latency_steps : int
         ``d >= 0``: ``seen_pose`` lags ``pose`` by ``d`` steps (see the module docstring).
+    start_offset : float
+        ``R_0 >= 0`` (m): each robot's start is ``p_i(0)`` moved by a point uniform in the disc
+        of that radius, drawn from ``rng`` before any noise with the draw of
+        ``stl-pi2 evaluate --start-offset`` (``core.conditions.disc_offsets``); 0: none.
     """
 
     def __init__(self, scenario: Scenario, *, robot_model: str = "holonomic",
                  add_drift: bool = True, noise_std=0.0, rng=None, initial_yaw=None,
                  look_ahead: float = 0.0, cmd_frame: str = "body",
-                 latency_steps: int = 0):
+                 latency_steps: int = 0, start_offset: float = 0.0):
         if robot_model not in ROBOT_MODELS:
             raise ConfigError(f"robot_model = {robot_model!r}: expected one of "
                               f"{list(ROBOT_MODELS)}")
@@ -125,10 +129,18 @@ class PlantCore:
             raise ConfigError(f"initial_yaw = {list(np.ravel(initial_yaw))!r}: expected {R} "
                               f"finite headings (rad), or none")
         self.yaw = yaw.copy()
-        self.x = scenario.x0.copy()
+        if isinstance(start_offset, bool) or not np.isfinite(start_offset) or start_offset < 0:
+            raise ConfigError(f"start_offset = {start_offset!r}: expected a number >= 0 (m)")
+        if start_offset > 0 and rng is None:
+            raise ValueError("a start offset needs a numpy.random.Generator")
+        #: the start of the task points, ``p(0)`` plus the drawn offset, ``(n,)``
+        self.x0 = scenario.x0.copy()
+        if start_offset > 0:
+            self.x0 += disc_offsets(rng, 1, R, float(start_offset))[0]
+        self.x = self.x0.copy()
         if robot_model == "unicycle":
             for i in range(R):
-                self.x[2 * i:2 * i + 2] = axle_of_point(scenario.x0[2 * i:2 * i + 2],
+                self.x[2 * i:2 * i + 2] = axle_of_point(self.x0[2 * i:2 * i + 2],
                                                         yaw[i], look_ahead)
         #: steps taken; the rollout ends at T
         self.t = 0

@@ -110,7 +110,11 @@ class PlantNode(Node):
         noise_std = params.declare(
             "noise_std", -1.0, f"Noise std (m/s); negative: the scenario's process_noise.std, "
             f"or {DEFAULT_NOISE_STD} if the scenario has none")
-        seed = params.declare("seed", 0, "Seed of the noise")
+        seed = params.declare("seed", 0, "Seed of the noise and of the start offset")
+        start_offset = params.declare(
+            "start_offset", 0.0, "Metres: each robot starts at a point drawn uniformly in the "
+            "disc of this radius around its start (as stl-pi2 evaluate --start-offset); 0: "
+            "none", check=lambda v: None if v >= 0 else "expected a number >= 0 (m)")
         self.lockstep = params.declare("lockstep", False, "Own /clock and wait for every "
                                        "robot's command of each step (sim time, as fast as "
                                        "the commands come); false: real time")
@@ -157,7 +161,8 @@ class PlantNode(Node):
         self.core = PlantCore(s, robot_model=model, add_drift=add_drift, noise_std=std,
                               rng=np.random.default_rng(seed), initial_yaw=yaw,
                               look_ahead=look_ahead, cmd_frame=cmd_frame,
-                              latency_steps=latency_steps(latency, s.dt))
+                              latency_steps=latency_steps(latency, s.dt),
+                              start_offset=start_offset)
         self.clock = StepClock(s.dt, s.T)
         self.gate = StartGate(s.robots + ((MONITOR,) if wait_monitor else ()))
         acks = (MONITOR,) if wait_monitor and self.lockstep else ()
@@ -193,7 +198,8 @@ class PlantNode(Node):
         self.get_logger().info(
             f"plant of {s.name} ({run.run_dir}): {s.R} {model} robot(s), "
             f"{'lockstep on /clock' if self.lockstep else 'real time'}, noise std "
-            f"{np.max(self.core.noise_std):g} m/s, add_drift={add_drift}, latency "
+            f"{np.max(self.core.noise_std):g} m/s, add_drift={add_drift}, start offset "
+            f"{start_offset:g} m, latency "
             f"{self.core.latency_steps} step(s); waiting for {', '.join(self.gate.missing)}")
 
     @staticmethod
