@@ -62,7 +62,10 @@ def deploy_processes(run_dir, *, mode="holonomic", lockstep=True, look_ahead=0.1
 
 def run_deployment(run_dir, *, timeout=300, busy=True, **kw):
     """Start every node in its own process (and a busy one), wait for the verdict."""
-    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id()), "PYTHONPATH": str(ROOT)}
+    # ROOT first, then the ROS paths of the sourced setup (rclpy, the message packages)
+    env = {**os.environ, "ROS_DOMAIN_ID": str(domain_id()),
+           "PYTHONPATH": os.pathsep.join(filter(None, [str(ROOT),
+                                                       os.environ.get("PYTHONPATH")]))}
     ctx = rclpy.context.Context()
     rclpy.init(context=ctx, domain_id=domain_id())
     node = rclpy.create_node("verdict_listener", context=ctx)
