@@ -114,3 +114,24 @@ def test_per_robot_temperatures_are_one_per_robot(consensus, temperature):
             assert np.shape(tr.pi2.last_h) == (3,)
     if temperature == "fixed":
         assert np.all(tr.pi2.last_h == consensus.pi2.h)
+
+
+def test_a_robot_takes_its_row_of_flattened_per_robot_weights(consensus):
+    """The RobotUpdate payload has one axis: per-robot weights travel as (R N,) robot-major;
+    each robot's learner applies the same update from them as from (R, N)."""
+    from stl_pi2_ros.core.decentral import RobotLearner, SyncError
+
+    cfg = consensus.pi2.with_overrides(cov_structure="per_robot", weighting="per_robot",
+                                       samples=4)
+    w = np.random.default_rng(0).dirichlet(np.ones(4), size=3)        # (3, 4)
+    for r in range(3):
+        a, b = RobotLearner(consensus.T, r, cfg), RobotLearner(consensus.T, r, cfg)
+        for rl, ww in ((a, w), (b, w.ravel())):
+            rl.prepare(1, 5, 1, 4, 5, 0)
+            rl.prepare(1, 5, 2, 4, 5, 1, ww)
+        np.testing.assert_array_equal(a.block.theta, b.block.theta)
+        assert np.any(a.block.theta != 0)
+    c = RobotLearner(consensus.T, 2, cfg)
+    c.prepare(1, 5, 1, 4, 5, 0)
+    with pytest.raises(SyncError, match="2 robots"):
+        c.prepare(1, 5, 2, 4, 5, 1, w[:2].ravel())

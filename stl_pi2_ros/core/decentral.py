@@ -103,8 +103,8 @@ class RobotLearner:
         updates : int
             Updates the block must have applied before drawing. One more than it has: apply
             ``w``, the weights of the previous batch's samples, first.
-        w : (N,) array, (R, N) (``weighting: per_robot``: row ``robot`` is this robot's),
-            or None
+        w : (N,) array, (R, N) or its flattening (R N,) (``weighting: per_robot``: row
+            ``robot`` is this robot's), or None
         restart : bool
             The previous iteration's adaptive-restart decision.
 
@@ -120,8 +120,7 @@ class RobotLearner:
             return None                                 # stale: the block has moved on
         if batch == self.batch:
             return False                                # a retry: the same rows again
-        if w is not None and np.ndim(w) == 2:       # weighting: per_robot, a row per robot
-            w = np.asarray(w)[self.robot]
+        w = None if w is None else self._own_weights(np.asarray(w, dtype=float))
         if updates == self.updates + 1:
             if w is None or self._samples is None or len(w) != self._samples.shape[0]:
                 have = None if self._samples is None else self._samples.shape[0]
@@ -143,6 +142,19 @@ class RobotLearner:
         self.kff = np.cumsum(self.theta, axis=1)
         self.batch = int(batch)
         return True
+
+    def _own_weights(self, w: np.ndarray) -> np.ndarray:
+        """This robot's weights: ``w (N,)`` itself, or its row of ``weighting: per_robot``'s
+        ``(R, N)``, given as such or flattened robot-major (``(R N,)``, as a ``RobotUpdate``
+        carries it: its payload has one axis)."""
+        n = None if self._samples is None else self._samples.shape[0]
+        if w.ndim == 1 and n and w.size != n and w.size % n == 0:
+            w = w.reshape(-1, n)
+        if w.ndim == 2:
+            if not 0 <= self.robot < w.shape[0]:
+                raise SyncError(f"robot {self.robot}: per-robot weights of {w.shape[0]} robots")
+            return w[self.robot]
+        return w
 
     def report(self) -> tuple[int, np.ndarray, np.ndarray]:
         """``(updates, theta (T, 2), cov (T, 2, 2))`` of the block now."""

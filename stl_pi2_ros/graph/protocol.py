@@ -19,7 +19,7 @@ topic                       kind  header fields (after ``kind``)               p
                                   fingerprint
 ``P/<robot>/feedforward``   2     ``Feedforward``: run, batch, robot,          ``k`` (B, T, 2)
                                   first_row, law_code, gain, fingerprint
-``P/learner/update``        3     ``RobotUpdate``: run, batch, attempt,        ``w`` (N,) or (0,)
+``P/learner/update``        3     ``RobotUpdate``: run, batch, attempt,        ``w`` (N,), (R·N,) or (0,)
                                   first_row, size, batch_size, draws,
                                   updates, restart, lam, law_code, gain,
                                   seed, fingerprint

@@ -402,7 +402,9 @@ class LearnerNode(Node):
                     restart=bool(up is not None and up.restart), lam=float(b.lam),
                     law_code=law.code, gain=float(law.gain), seed=seed,
                     fingerprint=self.fingerprint)
-                w = np.zeros(0) if up is None else up.w
+                # (N,), or weighting per_robot's (R, N) flattened robot-major: the payload
+                # has one axis; each controller takes its row (RobotLearner)
+                w = np.zeros(0) if up is None else np.ravel(up.w)
                 self._update_pubs[k].publish(to_msg(*encode(header, w)))
             else:
                 for r, pub in enumerate(self._ff_pubs[k]):
