@@ -2,7 +2,7 @@
 
     python benchmarks/bench_scale.py [--robots 3 6 12 24 48] [--iterations 4] [--samples 100]
                                      [--set cov_structure=full ...] [--figure docs/img/scale.png]
-    python benchmarks/bench_scale.py --base-law     # the PPC law alone against M (§21)
+    python benchmarks/bench_scale.py --base-law     # the PPC law alone against M (§22)
 
 For each M: ``stl-pi2 scenario squads --robots M`` (in memory), one untimed iteration (the
 kernels compile), then ``--iterations`` timed ones of the one-process runner
@@ -56,7 +56,7 @@ def measure(M: int, iterations: int, samples: int, overrides: dict) -> dict:
 
 
 def base_law_table(robots) -> None:
-    """The base law alone (theta = 0) against M, for both ``base_law.mix`` (§21): the worst
+    """The base law alone (theta = 0) against M, for both ``base_law.mix`` (§22): the worst
     robustness, the share of violated subtasks, the energy per robot and the share of
     robot-steps whose command is at the input bound (saturated)."""
     print(f"{'mix':>9} {'M':>3} {'rho':>7} {'violated':>9} {'C / robot':>9} {'saturated':>9}")
@@ -86,7 +86,7 @@ def main() -> None:
     ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--figure", default=None, help="write the log-log figure here (PNG)")
     ap.add_argument("--base-law", action="store_true",
-                    help="print the base law alone against M instead (docs/decisions.md §21)")
+                    help="print the base law alone against M instead (docs/decisions.md §22)")
     args = ap.parse_args()
     if args.base_law:
         base_law_table(args.robots)

@@ -4,7 +4,7 @@ With the global weighting (``trajectory``, the paper) every robot's parameters a
 with the weights of one objective ``J_i = C(tau_i) + P^lam(rho_i)``: the exploration noise of
 all ``R`` robots enters the cost of every sample, so a sample's weight says little about any
 single robot's part in it, and the signal a robot gets shrinks as ``R`` grows. The local
-objective of robot ``r`` keeps only what ``r`` takes part in (docs/decisions.md §20):
+objective of robot ``r`` keeps only what ``r`` takes part in (docs/decisions.md §21):
 
 .. math:: J_{r,i} = C_r(\\tau_i) + P^{\\lambda}(\\rho_{r,i}), \\qquad
           \\rho_{r,i} = \\min_{j:\\, r \\in \\mathcal R_j} \\rho^{\\phi_j}(\\tau_i)

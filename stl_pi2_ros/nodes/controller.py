@@ -249,7 +249,7 @@ class ControllerNode(Node):
         try:
             # BLAS on one thread, as the one-process runner and the learner do: the weighted
             # mean of the update is a BLAS product, whose threaded kernels may split its sums
-            # differently (docs/decisions.md §22)
+            # differently (docs/decisions.md §23)
             with single_threaded_blas():
                 fresh = self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size,
                                              h.updates, w if w.size else None, h.restart)

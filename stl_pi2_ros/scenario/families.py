@@ -21,14 +21,14 @@ base law too).
 
 So a squad's robots are coupled through its own pair, centroid and lane subtasks only: the
 subtask-to-robot map is sparse, which is what ``weighting: per_robot`` exploits
-(docs/decisions.md §20). The generated file asks for ``cov_structure: per_robot`` and
+(docs/decisions.md §21). The generated file asks for ``cov_structure: per_robot`` and
 ``weighting: per_robot``: a full ``(2M, 2M)`` covariance per step costs ``O(M^2)`` memory and
 ``O(M^3)`` per Cholesky factor (benchmarks/bench_scale.py), so it has no place at scale. It
 also asks for the penalty weight by dual ascent (``lam: {schedule: dual}``) and the ESS
 temperature (``temperature: ess``), the "beyond the paper" options that reach ``rho_min``
 soonest (docs/scaling.md: with the paper's log schedule ``lam`` is still small when the
 iteration budget of the targets runs out). The other PI^2 settings are consensus.yaml's. The base law mixes the subtasks with
-``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_r``, docs/decisions.md §21): with the
+``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_r``, docs/decisions.md §22): with the
 paper's ``beta_i = 1/M`` every robot's base command shrinks as ``1/M`` with the number of
 squads, and the law all but vanishes at ``M = 48``.
 

@@ -23,7 +23,7 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
         weight: 0.142857                # optional beta_i; default 1/M for every subtask
     cost: {name: energy}                # or {name: time_to_reach, subtask: 1}
     base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none;
-                                        # mix: uniform (beta_i = 1/M) | per_robot (§21)
+                                        # mix: uniform (beta_i = 1/M) | per_robot (§22)
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
@@ -448,7 +448,7 @@ class Scenario:
                    source=source, deployment=deployment)
 
 
-#: Values of ``base_law.mix``: how the PPC law's ``beta_i`` are chosen (docs/decisions.md §21).
+#: Values of ``base_law.mix``: how the PPC law's ``beta_i`` are chosen (docs/decisions.md §22).
 MIXES = ("uniform", "per_robot")
 
 
