@@ -32,7 +32,7 @@ setup(
         "threadpoolctl>=3.1",
         "joblib>=1.3",
     ],
-    extras_require={"test": ["pytest>=7", "hypothesis>=6.80", "PyYAML>=6.0"]},
+    extras_require={"test": ["pytest>=7", "hypothesis>=6.80"]},
     zip_safe=True,
     # a team, not a person; the address is a placeholder under the reserved example.com domain
     # (catkin_pkg needs a well-formed e-mail), see README "Package metadata"

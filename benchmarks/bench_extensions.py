@@ -64,13 +64,13 @@ def parse_seeds(s: str) -> list[int]:
 
 
 def parse_variant(spec: str) -> tuple[str, dict]:
-    import yaml
+    from stl_pi2_ros.scenario import yaml12
 
     name, _, body = spec.partition(":")
     out = {}
     for item in filter(None, body.split(",")):
         k, _, v = item.partition("=")
-        out[k.strip()] = yaml.safe_load(v)
+        out[k.strip()] = yaml12.load_value(v, f"--variant {spec}: {k.strip()}")
     return name, out
 
 

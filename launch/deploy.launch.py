@@ -18,7 +18,6 @@ If a node refuses its parameters (a bad run directory), the whole launch stops.
 
 import os
 
-import yaml
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -78,8 +77,12 @@ def robots_of(run_dir: str) -> list:
     path = os.path.join(run_dir, "scenario.yaml")
     if not os.path.isfile(path):
         raise RuntimeError(f"refusing to deploy: {path}: no such file")
-    with open(path) as f:
-        data = yaml.safe_load(f)
+    from stl_pi2_ros.scenario.yaml12 import load_file       # YAML 1.2, as the nodes read it
+
+    try:
+        data = load_file(path)
+    except ValueError as e:
+        raise RuntimeError(f"refusing to deploy: {e}") from None
     robots = data.get("robots") if isinstance(data, dict) else None
     if not robots or not all(isinstance(r, str) for r in robots):
         raise RuntimeError(f"refusing to deploy: {path}: expected a list of robot names")

@@ -45,9 +45,7 @@ def _parse_set(items) -> dict:
             raise ConfigError(f"--set {it!r}: expected KEY=VALUE")
         k, v = it.split("=", 1)
         k = k.strip()
-        value = yaml12.load(v, f"--set {it}")
-        if value is None:
-            raise ConfigError(f"--set {it!r}: expected a value after '='")
+        value = yaml12.load_value(v, f"--set {it!r}")
         if k in out and out[k] != value:
             raise ConfigError(f"--set {k} given twice ({out[k]!r} and {value!r}); give it once")
         out[k] = value

@@ -203,11 +203,10 @@ def test_new_settings_are_validated(kw, key):
 
 
 def test_scenario_file_takes_the_new_settings(config_dir):
-    import yaml
-
     from stl_pi2_ros import Scenario
+    from stl_pi2_ros.scenario import yaml12
 
-    d = yaml.safe_load((config_dir / "navigation.yaml").read_text())
+    d = yaml12.load_file(config_dir / "navigation.yaml")
     d["pi2"].update(weighting="per_step", temperature="ess", ess_target=0.3,
                     funnel_adapt="shift", funnel_step=0.1, funnel_max=0.4)
     d["pi2"]["lam"] = {"schedule": "dual", "start": 5.0, "step": 0.3, "min": 1.0, "max": 1e6,

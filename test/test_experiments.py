@@ -63,6 +63,50 @@ def test_variant_syntax(tmp_path):
         load_variants_file(j)
 
 
+def test_yaml_1_2_values_mean_the_same_to_train_and_experiment(config_dir, tmp_path):
+    """``off``, ``yes`` and ``2e-7`` (YAML 1.1: False, True and a string) read alike everywhere.
+
+    ``train`` reads the scenario with ``load_scenario`` and ``--set`` with ``cli._parse_set``;
+    ``experiment`` reads the scenario in ``build_specs``/``compute_run`` and its overrides in
+    ``--variant`` and ``--variants``. All go through ``scenario/yaml12.py``.
+    """
+    from stl_pi2_ros import load_scenario
+    from stl_pi2_ros.cli import _parse_set
+    from stl_pi2_ros.experiments.spec import canonical_scenario
+    from stl_pi2_ros.scenario.loader import Scenario
+    from stl_pi2_ros.training.runner import Trainer
+
+    text = (config_dir / "consensus.yaml").read_text()
+    assert "cov_min: 2.0e-7" in text
+    f = tmp_path / "c.yaml"
+    f.write_text(text.replace("cov_min: 2.0e-7", "cov_min: 2e-7\n  funnel_adapt: off"))
+    by_train = load_scenario(f).pi2
+    by_experiment = Scenario.from_dict(canonical_scenario(f.read_text(), f)).pi2
+    assert by_train == by_experiment
+    assert (by_train.cov_min, by_train.funnel_adapt) == (2e-7, "off")
+    assert isinstance(by_train.cov_min, float)
+
+    given = {"funnel_adapt": "off", "cov_min": 2e-7, "lam_schedule": "linear"}
+    assert _parse_set(["funnel_adapt=off", "cov_min=2e-7", "lam_schedule=linear"]) == given
+    assert parse_variant("v:funnel_adapt=off,cov_min=2e-7,lam_schedule=linear").overrides == given
+    v = tmp_path / "v.yaml"
+    v.write_text("v: {funnel_adapt: off, cov_min: 2e-7, lam_schedule: linear}\n")
+    assert load_variants_file(v)[0].overrides == given
+    # the values equal the scenario's own, of the same type: no override, no other run key
+    spec, = build_specs(f, [Variant("v", {"funnel_adapt": "off", "cov_min": 2e-7})], [0])
+    assert spec.settings == {}
+    assert spec.key == build_specs(f, [Variant("plain", {})], [0])[0].key
+
+    # 'yes' is a string in YAML 1.2: refused the same way by both, naming the key
+    assert _parse_set(["nesterov=yes"]) == parse_variant("v:nesterov=yes").overrides \
+        == {"nesterov": "yes"}
+    s = load_scenario(f)
+    with pytest.raises(ConfigError, match=r"pi2.nesterov = 'yes': expected true or false"):
+        Trainer(s, **_parse_set(["nesterov=yes"]))
+    with pytest.raises(ConfigError, match=r"variant 'v': pi2.nesterov = 'yes'"):
+        build_specs(f, [parse_variant("v:nesterov=yes")], [0])
+
+
 def test_run_keys_follow_scenario_content_and_overrides(config_dir, tmp_path):
     nav = config_dir / "navigation.yaml"
     same = [Variant("a", {}), Variant("b", {"base_law": "ppc", "samples": 100}),

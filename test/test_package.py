@@ -69,3 +69,22 @@ def test_test_domains_are_exclusive_between_processes(monkeypatch):
     other = subprocess.run([sys.executable, "-c", "import ros_domain; print(ros_domain.domain_id())"],
                            env=env, capture_output=True, text=True, check=True)
     assert mine == domain_id() and int(other.stdout) != mine
+
+
+def test_pyyaml_is_no_dependency(config_dir):
+    """Every YAML goes through ``scenario/yaml12.py`` (YAML 1.2): no module, launch file, test
+    or benchmark imports PyYAML, and neither setup.py nor package.xml asks for it."""
+    root = config_dir.parent
+    files = [p for d in ("stl_pi2_ros", "launch", "test", "benchmarks", "tools")
+             for p in sorted((root / d).rglob("*.py"))]
+    assert len(files) > 50
+    importers = []
+    for path in files:
+        for node in ast.walk(ast.parse(path.read_text(), str(path))):
+            names = ([a.name for a in node.names] if isinstance(node, ast.Import)
+                     else [node.module or ""] if isinstance(node, ast.ImportFrom) else [])
+            if any(n == "yaml" or n.startswith("yaml.") for n in names):
+                importers.append(str(path.relative_to(root)))
+    assert importers == []
+    assert "pyyaml" not in (root / "setup.py").read_text().lower()
+    assert "python3-yaml<" not in (root / "package.xml").read_text()

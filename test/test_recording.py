@@ -573,10 +573,10 @@ def test_rosbag2_metadata_record_names_jazzy(written):
     path, _, _ = written
     with open(path, "rb") as f:
         records = {r.name: r.metadata for r in make_reader(f).iter_metadata()}
-    import yaml
+    from stl_pi2_ros.scenario import yaml12
     rec = records["rosbag2"]
     assert set(rec) == {"serialized_metadata", "ROS_DISTRO"} and rec["ROS_DISTRO"] == "jazzy"
-    meta = yaml.safe_load(rec["serialized_metadata"])
+    meta = yaml12.load(rec["serialized_metadata"], "rosbag2 metadata")
     assert meta["version"] == 9 and meta["storage_identifier"] == "mcap"
     assert meta["ros_distro"] == "jazzy" and meta["compression_mode"] == ""
     assert meta["duration"] == {"nanoseconds": 0} and meta["files"] == []

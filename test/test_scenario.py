@@ -4,10 +4,12 @@ import copy
 import math
 
 import numpy as np
+import io
+
 import pytest
-import yaml
 
 from stl_pi2_ros import ConfigError, load_scenario
+from stl_pi2_ros.scenario import yaml12
 
 
 def test_consensus_matches_the_paper(consensus):
@@ -50,8 +52,17 @@ def test_navigation_files_match_the_paper(navigation, navigation_noisy):
     np.testing.assert_array_equal(navigation_noisy.noise_std, [0.2])
 
 
+def dump(d) -> str:
+    """YAML 1.2 text of a scenario mapping (ruamel's safe dumper: ``.inf``, ``.nan``)."""
+    from ruamel.yaml import YAML
+
+    out = io.StringIO()
+    YAML(typ="safe", pure=True).dump(d, out)
+    return out.getvalue()
+
+
 def base(config_dir):
-    return yaml.safe_load((config_dir / "consensus.yaml").read_text())
+    return yaml12.load_file(config_dir / "consensus.yaml")
 
 
 def edit(d, path, value):
@@ -105,7 +116,7 @@ def edit(d, path, value):
 def test_config_errors_name_key_value_and_expectation(config_dir, tmp_path, path, value, pattern):
     d = edit(base(config_dir), path, value)
     f = tmp_path / "bad.yaml"
-    f.write_text(yaml.safe_dump(d))
+    f.write_text(dump(d))
     with pytest.raises(ConfigError, match=pattern):
         load_scenario(f)
 
@@ -146,7 +157,7 @@ def test_subtask_names_are_kept(config_dir, tmp_path, consensus):
     d["task"][0]["name"] = "goal_1"
     del d["task"][1]["name"]                    # unnamed: phi<i> of its position
     f = tmp_path / "named.yaml"
-    f.write_text(yaml.safe_dump(d))
+    f.write_text(dump(d))
     assert load_scenario(f).subtask_names == ("goal_1", "phi2", "phi3", "phi4", "phi5",
                                               "phi6", "phi7")
 
@@ -203,12 +214,12 @@ def test_subtask_weights_must_sum_to_one(config_dir, tmp_path):
     for t in d["task"]:
         t["weight"] = 0.2
     f = tmp_path / "w.yaml"
-    f.write_text(yaml.safe_dump(d))
+    f.write_text(dump(d))
     with pytest.raises(ConfigError, match="sum to 1.4"):
         load_scenario(f)
     for t, w in zip(d["task"], [0.4, 0.1, 0.1, 0.1, 0.1, 0.1, 0.1]):
         t["weight"] = w
-    f.write_text(yaml.safe_dump(d))
+    f.write_text(dump(d))
     assert [s.weight for s in load_scenario(f).subtasks][0] == 0.4
 
 

@@ -28,9 +28,8 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
 from ..errors import ConfigError
+from ..scenario import yaml12
 
 #: Variants usable by name alone.
 PRESETS = {"default": {}, "ppc": {"base_law": "ppc"}, "lin": {"base_law": "lin"},
@@ -84,19 +83,8 @@ def parse_assignments(text: str, where: str) -> dict:
 
 
 def parse_value(text: str, where: str):
-    """A YAML value, except that ``2e-5`` is the number YAML 1.1 would leave a string."""
-    try:
-        v = yaml.safe_load(text) if text.strip() else None
-    except yaml.YAMLError:
-        raise ConfigError(f"{where} = {text!r} is not a YAML value") from None
-    if v is None:
-        raise ConfigError(f"{where} has no value")
-    if isinstance(v, str):
-        try:
-            return float(v)
-        except ValueError:
-            pass
-    return v
+    """A YAML 1.2 value, read as ``train --set`` reads it (``yaml12.load_value``)."""
+    return yaml12.load_value(text, where)
 
 
 def _split_top_level(text: str) -> list[str]:
@@ -156,10 +144,7 @@ def parse_variant(text: str) -> Variant:
 def load_variants_file(path) -> list[Variant]:
     """A YAML or JSON file mapping variant names to overrides (``{}`` or null: as written)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())     # JSON is YAML
-    except yaml.YAMLError as e:
-        raise ConfigError(f"--variants {path}: not valid YAML or JSON: {e}".splitlines()[0]) from None
+    data = yaml12.load(path.read_text(encoding="utf-8"), f"--variants {path}")  # JSON is YAML
     if not isinstance(data, dict) or not data:
         raise ConfigError(f"--variants {path}: expected a mapping of variant names to settings, "
                           f"e.g. 'lin: {{base_law: lin}}'")
@@ -185,10 +170,7 @@ def unique_variants(variants: list[Variant]) -> list[Variant]:
 
 def canonical_scenario(text: str, path) -> dict:
     """The parsed scenario mapping (what the hash covers)."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}".splitlines()[0]) from None
+    return yaml12.load(text, str(path))
 
 
 @dataclass(frozen=True)

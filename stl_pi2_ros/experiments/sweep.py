@@ -38,7 +38,7 @@ import numpy as np
 from .._version import __version__
 from ..training.runner import evaluate, single_threaded_blas, train
 from ..scenario.loader import Scenario
-from .spec import RunSpec
+from .spec import RunSpec, canonical_scenario
 
 
 @contextmanager
@@ -66,10 +66,9 @@ def write_json_atomic(path: Path, data) -> None:
 
 def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
     """Train (and evaluate) one run; write ``runs_dir/<key>.json`` if given; return the record."""
-    import yaml
-
     t0 = time.perf_counter()
-    scenario = Scenario.from_dict(yaml.safe_load(spec.scenario_text), source=spec.scenario_file)
+    scenario = Scenario.from_dict(canonical_scenario(spec.scenario_text, spec.scenario_file),
+                                  source=spec.scenario_file)
     with one_thread():
         res = train(scenario, base_law=spec.base_law, seed=spec.seed, **spec.settings)
         ev = None

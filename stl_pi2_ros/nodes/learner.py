@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-import yaml
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -43,6 +42,7 @@ from std_srvs.srv import Trigger
 
 from ..core.control_laws import LAW_CODES
 from ..errors import ConfigError
+from ..scenario import yaml12
 from ..graph.learner_machine import LearnerMachine, Try
 from ..graph.protocol import (
     SERVICE_RESET,
@@ -98,10 +98,9 @@ TICK = 0.02
 def explicit_cov_structure(scenario) -> str | None:
     """The ``pi2.cov_structure`` written in the scenario's file, or None."""
     try:
-        with open(scenario.source) as f:
-            d = yaml.safe_load(f) or {}
+        d = yaml12.load_file(scenario.source) or {}
         return (d.get("pi2") or {}).get("cov_structure")
-    except (OSError, TypeError, AttributeError, yaml.YAMLError):
+    except (OSError, TypeError, AttributeError, ConfigError):
         return None
 
 

@@ -46,6 +46,23 @@ def load(text, where: str):
     return data
 
 
+def load_value(text: str, where: str):
+    """One ``KEY=VALUE`` value (``--set``, ``--variant``): YAML 1.2, and not empty.
+
+    The one reading of a value given on a command line, so that ``train --set`` and
+    ``experiment --variant`` agree (``off`` is the string ``'off'``, ``2e-7`` a float).
+
+    Raises
+    ------
+    ConfigError
+        If the text is not YAML or has no value; the message starts with ``where``.
+    """
+    value = load(text, where) if str(text).strip() else None
+    if value is None:
+        raise ConfigError(f"{where}: expected a value after '='")
+    return value
+
+
 def _check_acyclic(data, where: str) -> None:
     """Refuse an alias that contains itself (``&a [*a]``): nothing could validate it."""
     stack = [(data, ())]
