@@ -38,6 +38,7 @@ from dataclasses import replace
 import numpy as np
 
 from .funnel import Funnel
+from .options import FunnelAdapt, LamSchedule, Temperature
 
 #: largest temperature ``ess_temperature`` returns: at ``h = 1e4`` a sample with ``bar J > 0.01``
 #: weighs less than ``e^-100`` of the best, so this is ``h = inf`` for every purpose
@@ -154,7 +155,7 @@ def sample_weights(J, config) -> tuple[np.ndarray, object]:
     for ``ess_target * N`` samples.
     """
     Jbar = normalised_costs(J, config.elite)
-    if config.temperature == "ess":
+    if config.temperature is Temperature.ESS:
         h = ess_temperature(Jbar, config.ess_target * Jbar.shape[0])
     else:
         h = config.h
@@ -267,15 +268,15 @@ class Adaptation:
     def __init__(self, scenario, config):
         self.config = config
         self.funnel = (FunnelShift(scenario, config.funnel_step, config.funnel_max)
-                       if config.funnel_adapt == "shift" else None)
+                       if config.funnel_adapt is FunnelAdapt.SHIFT else None)
 
     @property
     def active(self) -> bool:
-        return self.funnel is not None or self.config.lam_schedule == "dual"
+        return self.funnel is not None or self.config.lam_schedule is LamSchedule.DUAL
 
     def after_iteration(self, pi2, scenario, *, lam: float, rho_mean: float, sub_rho_mean):
         c = self.config
-        if c.lam_schedule == "dual" and not pi2.done:
+        if c.lam_schedule is LamSchedule.DUAL and not pi2.done:
             pi2.lam = dual_lam(lam, rho_mean, scenario.rho_min, step=c.lam_step,
                                lam_min=c.lam_min, lam_max=c.lam_max, margin=c.lam_margin)
         if self.funnel is not None:

@@ -72,6 +72,8 @@ import numpy as np
 from ..errors import ConfigError, ShapeError
 from ..kernels.jit import fma, kernel
 from .normals import Prefetch
+from .options import (PI2_OPTIONS, CovCenter, CovStructure, FunnelAdapt, LamSchedule,
+                      SampleCov, Temperature, Weighting)
 
 
 @dataclass(frozen=True)
@@ -84,23 +86,23 @@ class PI2Config:
     h: float = 10.0
     cov_init: float = 2e-4
     cov_min: float = 2e-7
-    lam_schedule: str = "log"
+    lam_schedule: LamSchedule = LamSchedule.LOG
     lam_start: float = 2.0
     lam_end: float = 1e4
     nesterov: bool = True
     nesterov_restart: bool = False
-    cov_center: str = "new"
-    sample_cov: str = "current"
-    cov_structure: str = "full"
+    cov_center: CovCenter = CovCenter.NEW
+    sample_cov: SampleCov = SampleCov.CURRENT
+    cov_structure: CovStructure = CovStructure.FULL
     # beyond the paper (README "Beyond the paper"); the defaults are the paper's method
-    weighting: str = "trajectory"
-    temperature: str = "fixed"
+    weighting: Weighting = Weighting.TRAJECTORY
+    temperature: Temperature = Temperature.FIXED
     ess_target: float = 0.2
     lam_step: float = 0.5
     lam_min: float = 1e-2
     lam_max: float = 1e8
     lam_margin: float = 0.0
-    funnel_adapt: str = "off"
+    funnel_adapt: FunnelAdapt = FunnelAdapt.OFF
     funnel_step: float = 0.05
     funnel_max: float = 0.5
 
@@ -127,24 +129,12 @@ class PI2Config:
                 bad(key, "a finite number > 0")
         if not (real("cov_min") and self.cov_min >= 0):
             bad("cov_min", "a finite number >= 0")
-        if self.lam_schedule not in ("log", "linear", "dual"):
-            bad("lam_schedule", "'log', 'linear' or 'dual'")
         if not isinstance(self.nesterov, bool):
             bad("nesterov", "true or false")
         if not isinstance(self.nesterov_restart, bool):
             bad("nesterov_restart", "true or false")
-        if self.cov_center not in ("new", "old"):
-            bad("cov_center", "'new' or 'old'")
-        if self.sample_cov not in ("current", "initial"):
-            bad("sample_cov", "'current' or 'initial'")
-        if self.cov_structure not in ("full", "per_robot"):
-            bad("cov_structure", "'full' or 'per_robot'")
-        if self.weighting not in ("trajectory", "per_step"):
-            bad("weighting", "'trajectory' or 'per_step'")
-        if self.temperature not in ("fixed", "ess"):
-            bad("temperature", "'fixed' or 'ess'")
-        if self.funnel_adapt not in ("off", "shift"):
-            bad("funnel_adapt", "'off' or 'shift'")
+        for key, option in PI2_OPTIONS.items():       # a str becomes its member (core/options)
+            object.__setattr__(self, key, option.parse(getattr(self, key), f"pi2.{key}"))
 
         def number(key, ok, expected):
             v = getattr(self, key)
@@ -174,9 +164,9 @@ class PI2Config:
         ``dual``: ``lam_start`` throughout, to be replaced iteration by iteration (``adapt``).
         """
         K = self.iterations
-        if self.lam_schedule == "dual":
+        if self.lam_schedule is LamSchedule.DUAL:
             return np.full(K, float(self.lam_start))
-        if self.lam_schedule == "log":
+        if self.lam_schedule is LamSchedule.LOG:
             return np.geomspace(self.lam_start, self.lam_end, K)
         return np.linspace(self.lam_start, self.lam_end, K)
 
@@ -420,7 +410,7 @@ class Exploration:
         T, d = self.theta.shape
         if out is not None and out.shape != (N, T, d):
             raise ShapeError(f"Exploration.ask: out has shape {out.shape}, expected {(N, T, d)}")
-        if self.config.sample_cov == "initial":
+        if self.config.sample_cov is SampleCov.INITIAL:
             L, lower = self._L0, True
         else:
             L, lower = _sqrt_cov(self.cov)
@@ -438,7 +428,7 @@ class Exploration:
         # one memory layout whoever calls: the summation order of the update, and so its last
         # bits, depends on it (a robot's own samples and a slice of the batch must agree)
         samples = np.ascontiguousarray(samples)
-        center = None if self.config.cov_center == "new" else self.theta_hat
+        center = None if self.config.cov_center is CovCenter.NEW else self.theta_hat
         theta_new, self.cov = update(samples, w, center, self.cov_min)
         if restart:
             self.alpha = 1.0
@@ -593,7 +583,7 @@ class PI2:
         ``last_h``.
         """
         J = np.asarray(J)
-        if J.ndim == 1 and self.config.temperature == "fixed":
+        if J.ndim == 1 and self.config.temperature is Temperature.FIXED:
             return weights(J, self.config.h, self.config.elite)
         from .adapt import sample_weights
 

@@ -28,6 +28,7 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..core.options import Option
 from ..errors import ConfigError
 from ..scenario import yaml12
 
@@ -216,6 +217,14 @@ def run_key(scenario_name: str, scenario_dict: dict, base_law: str, settings: di
     return f"{scenario_name}-{base_law}-s{seed}-{digest}"
 
 
+def _same(own, value) -> bool:
+    """Whether an override repeats the scenario's own value: equal and of the same type
+    (``1`` is not ``1.0`` nor ``True``); an option (``core.options``) equals its string."""
+    if isinstance(own, Option):
+        return isinstance(value, str) and own == value
+    return own == value and type(own) is type(value)
+
+
 #: ``--quick``: a few iterations of a few samples, a few evaluation runs.
 QUICK_ITERATIONS, QUICK_SAMPLES_DIVISOR, QUICK_MIN_SAMPLES, QUICK_EVAL_RUNS = 3, 10, 4, 5
 
@@ -256,7 +265,7 @@ def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
                                        trainer.config.samples // QUICK_SAMPLES_DIVISOR)
         # a value equal to the scenario's own does not make another run
         settings = {k: val for k, val in sorted(overrides.items())
-                    if not (k in own and own[k] == val and type(own[k]) is type(val))}
+                    if not (k in own and _same(own[k], val))}
         runs = min(eval_runs, QUICK_EVAL_RUNS) if quick else eval_runs
         for seed in seeds:
             key = run_key(scenario.name, scenario_dict, trainer.law.kind, settings, seed, runs)

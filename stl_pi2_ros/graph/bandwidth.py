@@ -44,6 +44,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from ..core.options import Learning
 from . import protocol
 
 #: Default ``clock_every`` of the simulator: ``/clock`` every 10 steps and at batch start/end.
@@ -167,19 +168,18 @@ class Flow(NamedTuple):
         return self.copies * self.count * self.size
 
 
-def flows(mode: str, N: int, T: int, R: int, clock_every: int = CLOCK_EVERY) -> list[Flow]:
+def flows(mode: Learning | str, N: int, T: int, R: int, clock_every: int = CLOCK_EVERY) -> list[Flow]:
     """The flows of one batch (and, ``per = 'run'``, of a training) in ``mode``.
 
     Parameters
     ----------
-    mode : {'central', 'robots'}
+    mode : Learning or its value, {'central', 'robots'}
     N, T, R : int
         Samples, steps, robots (``B = N + 1``, ``n = 2 R``).
     clock_every : int
         The simulator's ``clock_every``.
     """
-    if mode not in ("central", "robots"):
-        raise ValueError(f"mode = {mode!r}: expected 'central' or 'robots'")
+    mode = Learning.parse(mode, "mode")
     B, n = N + 1, 2 * R
     out = [
         Flow(protocol.TOPIC_STATE, "simulator", "each controller", R, T, "step",
@@ -193,7 +193,7 @@ def flows(mode: str, N: int, T: int, R: int, clock_every: int = CLOCK_EVERY) -> 
         Flow(protocol.TOPIC_TRAJECTORY, "simulator", "learner", 1, 1, "batch",
              multiarray_bytes(*trajectory_message(B, T, n))),
     ]
-    if mode == "central":
+    if mode is Learning.CENTRAL:
         out.append(Flow(protocol.robot_topic("<robot>", "feedforward"), "learner",
                         "each controller", R, 1, "batch",
                         multiarray_bytes(*feedforward_message(B, T))))
@@ -254,7 +254,7 @@ def wire_batch_bytes(fl: list[Flow], framing: int = ETHERNET_FRAMING) -> int:
     return sum(f.copies * f.count * on_the_wire(f.size, framing) for f in fl if f.per != "run")
 
 
-def training_flows(mode: str, N: int, T: int, R: int, K: int,
+def training_flows(mode: Learning | str, N: int, T: int, R: int, K: int,
                    clock_every: int = CLOCK_EVERY) -> list[list[Flow]]:
     """The flows of every batch of a training: K batches of ``N + 1`` rollouts, then the
     final batch of the mean policy alone (``B = 1``), as ``runner.Trainer`` asks for them."""
@@ -279,7 +279,7 @@ def report(N: int = 100, T: int = 1000, R: int = 3, K: int = 50, step_ms: float 
     lines += ["| mode | topic | from → to | message | copies × count | per batch |",
               "| --- | --- | --- | --- | --- | --- |"]
     summary = []
-    for mode in ("central", "robots"):
+    for mode in Learning:
         fl = flows(mode, N, T, R, clock_every)
         for f in fl:
             where = {"step": "steps", "batch": "per batch", "run": "per training"}[f.per]

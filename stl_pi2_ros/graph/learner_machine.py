@@ -43,6 +43,7 @@ from typing import Callable, Protocol
 
 import numpy as np
 
+from ..core.options import Option
 from .lockstep import BatchBook
 from ..training.runner import Batch, Trainer, single_threaded_blas
 from .shards import ShardAssembly, split_rows
@@ -50,8 +51,39 @@ from .shards import ShardAssembly, split_rows
 #: Wait before asking a simulator again after it refused to start a batch (seconds).
 RECALL_DELAY = 0.05
 
+
+class Status(Option):
+    """``LearnerMachine.status``: where the run is (the diagram above); ``summary.json``'s
+    ``status`` and the learner's exit code come from it."""
+
+    WAITING = "waiting"
+    RUNNING = "running"
+    RETRYING = "retrying"
+    DEPLOYING = "deploying"
+    FINISHED = "finished"
+    FAILED = "failed"
+    INTERRUPTED = "interrupted"
+
+
+class Phase(Option):
+    """``LearnerMachine.phase``: what the current try waits for."""
+
+    IDLE = "idle"                # no try in flight
+    GATHERING = "gathering"      # the controllers' BlockReports (learning: robots)
+    CALLING = "calling"          # every shard's run_batch reply
+    RUNNING = "running"          # the shards' trajectories
+    RESETTING = "resetting"      # every shard's reset reply, before a retry
+    PAUSE = "pause"              # between two deployment rollouts
+
+
 #: The values of ``LearnerMachine.status``.
-STATUSES = ("waiting", "running", "retrying", "deploying", "finished", "failed", "interrupted")
+STATUSES = tuple(Status.choices())
+
+#: The phases a try's ``batch_timeout`` runs in.
+WAITING_FOR_PEERS = (Phase.GATHERING, Phase.CALLING, Phase.RUNNING, Phase.RESETTING)
+
+#: The statuses a run ends in.
+ENDED = (Status.FINISHED, Status.FAILED, Status.INTERRUPTED)
 
 
 class LearnerIO(Protocol):
@@ -147,8 +179,8 @@ class LearnerMachine:
         self.book = BatchBook(self.run, max_retries)
         self.deploy = bool(deploy)
         self.deploy_pause = float(deploy_pause)
-        self.status = "waiting"
-        self.phase = "idle"          # idle | gathering | calling | running | resetting | pause
+        self.status = Status.WAITING
+        self.phase = Phase.IDLE
         self.error: str | None = None
         self.job: Try | None = None
         self.deployed = 0
@@ -172,7 +204,7 @@ class LearnerMachine:
 
     @property
     def done(self) -> bool:
-        return self.status in ("finished", "failed", "interrupted")
+        return self.status in ENDED
 
     @property
     def max_retries(self) -> int:
@@ -188,29 +220,29 @@ class LearnerMachine:
         if self.done:
             return
         now = self.clock()
-        if self.status == "waiting":
+        if self.status is Status.WAITING:
             missing = self.io.peers_missing()
             if not missing:
-                self.status = "running"
+                self.status = Status.RUNNING
                 self.io.log("info", "simulators and controllers connected: training")
                 self._next_batch()
             elif now - self._t0 > self.startup_timeout:
                 self.fail(f"startup timeout after {self.startup_timeout} s: "
                           + "; ".join(missing))
             return
-        if self.phase in ("gathering", "calling", "running", "resetting") and now > self._deadline:
+        if self.phase in WAITING_FOR_PEERS and now > self._deadline:
             self._try_failed(self._timeout_reason())
             return
-        if self.phase == "gathering" and now > self._report_deadline:
+        if self.phase is Phase.GATHERING and now > self._report_deadline:
             self._try_failed(self._missing_reports(f"within report_timeout = "
                                                    f"{self.report_timeout} s"))
             return
-        if self.phase == "calling":
+        if self.phase is Phase.CALLING:
             for shard, at in list(self._recall.items()):
                 if now >= at:
                     del self._recall[shard]
                     self.io.call_run(shard, self._ident())
-        elif self.phase == "pause" and now >= self._resume_at:
+        elif self.phase is Phase.PAUSE and now >= self._resume_at:
             self._next_deployment()
 
     def _missing_reports(self, when: str) -> str:
@@ -221,12 +253,12 @@ class LearnerMachine:
 
     def _timeout_reason(self) -> str:
         why = f"no result within batch_timeout = {self.batch_timeout} s"
-        if self.phase == "gathering" and self._gather is not None:
+        if self.phase is Phase.GATHERING and self._gather is not None:
             return self._missing_reports(f"(no result within batch_timeout = "
                                          f"{self.batch_timeout} s)")
-        if self.phase == "calling" and self._refusal:
+        if self.phase is Phase.CALLING and self._refusal:
             return f"{why} (a simulator said: {self._refusal})"
-        if self.phase == "running" and self.job is not None:
+        if self.phase is Phase.RUNNING and self.job is not None:
             late = self.job.pieces.missing
             if self.S > 1:
                 return f"{why}: no trajectory from shard(s) {late}"
@@ -263,7 +295,7 @@ class LearnerMachine:
         self._started, self._recall = set(), {}
         self.io.send(job)
         if self.robots_mode and self._gathered_batch != batch.index:
-            self.phase = "gathering"
+            self.phase = Phase.GATHERING
             self._report_deadline = self.clock() + self.report_timeout
             self._gather = _Gather(batch.index, job.updates,
                                    {(k, r) for k in shards for r in range(self.R)})
@@ -271,19 +303,19 @@ class LearnerMachine:
             self._call_all()
 
     def _call_all(self) -> None:
-        self.phase = "calling"
+        self.phase = Phase.CALLING
         for shard in self.job.shards:
             self.io.call_run(shard, self._ident())
 
     # ----- inputs from the graph -----------------------------------------------------------
     def on_run_reply(self, shard: int, ident: tuple, ok: bool, message: str = "") -> None:
         """A simulator's ``run_batch`` reply (``ok``: it started the batch)."""
-        if self.done or self.job is None or ident != self._ident() or self.phase != "calling":
+        if self.done or self.job is None or ident != self._ident() or self.phase is not Phase.CALLING:
             return
         if ok:
             self._started.add(shard)
             if self._started >= set(self.job.shards):
-                self.phase = "running"
+                self.phase = Phase.RUNNING
             return
         self._refusal = message
         self._recall[shard] = self.clock() + RECALL_DELAY
@@ -291,7 +323,7 @@ class LearnerMachine:
     def on_block(self, shard: int, header, theta: np.ndarray, cov: np.ndarray) -> None:
         """A controller's ``BlockReport`` (header with run, batch, updates, robot)."""
         g = self._gather
-        if (self.done or g is None or self.phase != "gathering" or header.run != self.run
+        if (self.done or g is None or self.phase is not Phase.GATHERING or header.run != self.run
                 or header.batch != g.batch or not 0 <= header.robot < self.R):
             self.ignored += 1
             return
@@ -329,7 +361,7 @@ class LearnerMachine:
             return
         kind = event.get("event")
         where = f" (shard {shard})" if self.S > 1 else ""
-        if kind == "timeout" and self.phase in ("calling", "running"):
+        if kind == "timeout" and self.phase in (Phase.CALLING, Phase.RUNNING):
             self._try_failed(f"simulator step timeout{where} at step {event.get('step')}: "
                              f"{event.get('reason', 'missing ' + str(event.get('missing')))}")
         elif kind == "refused":
@@ -344,7 +376,7 @@ class LearnerMachine:
         """Shard ``shard``'s rows of the batch (header with run, batch, attempt, first_row)."""
         job = self.job
         if (self.done or job is None or not self.book.expects(header, self.T)
-                or self.phase not in ("calling", "running")):
+                or self.phase not in (Phase.CALLING, Phase.RUNNING)):
             self.ignored += 1
             return
         verdict = job.pieces.offer(shard, header.first_row, x, u)
@@ -356,10 +388,10 @@ class LearnerMachine:
         if verdict != "complete":
             return
         x, u = job.pieces.assemble()
-        self.phase = "idle"
-        if self.status == "deploying":
+        self.phase = Phase.IDLE
+        if self.status is Status.DEPLOYING:
             self.io.deployment(self.deployed, x, u)
-            self.phase, self._resume_at = "pause", self.clock() + self.deploy_pause
+            self.phase, self._resume_at = Phase.PAUSE, self.clock() + self.deploy_pause
             return
         self._told(job.batch, x, u)
 
@@ -394,7 +426,7 @@ class LearnerMachine:
     def _finish(self) -> None:
         try:
             # waits for the episodes still being written: one that failed surfaces here
-            self.io.close("finished")
+            self.io.close(Status.FINISHED)
         except Exception as e:  # noqa: BLE001 - the run directory says "failed" already
             self.fail(f"closing the run directory: {type(e).__name__}: {e}")
             return
@@ -402,18 +434,18 @@ class LearnerMachine:
         self.io.log("info", f"training finished: cost {last['cost']:.4f}, robustness "
                             f"{last['robustness']:.4f} (rho_min {self.trainer.scenario.rho_min})")
         if self.deploy:
-            self.status = "deploying"
+            self.status = Status.DEPLOYING
             self._next_deployment()
         else:
-            self.status = "finished"
-            self.phase = "idle"
+            self.status = Status.FINISHED
+            self.phase = Phase.IDLE
 
     # ----- failures ------------------------------------------------------------------------
     def _try_failed(self, reason: str) -> None:
-        self.phase, self._recall = "idle", {}
-        if self.status == "deploying":
+        self.phase, self._recall = Phase.IDLE, {}
+        if self.status is Status.DEPLOYING:
             self.io.log("warning", f"deployment rollout {self.deployed} failed: {reason}")
-            self.phase, self._resume_at = "pause", self.clock() + self.deploy_pause
+            self.phase, self._resume_at = Phase.PAUSE, self.clock() + self.deploy_pause
             return
         batch = self.book.batch
         if not self.book.fail(reason):
@@ -422,7 +454,7 @@ class LearnerMachine:
             return
         self.io.log("warning", f"batch {batch} try {self.book.attempt} failed: {reason}; "
                                f"retry {self.book.attempt} of {self.book.max_retries}")
-        self.status, self.phase = "retrying", "resetting"
+        self.status, self.phase = Status.RETRYING, Phase.RESETTING
         self._deadline = self.clock() + self.batch_timeout
         self._resets = set()
         self.job.attempt = self.book.attempt             # the identity the replies carry
@@ -431,11 +463,11 @@ class LearnerMachine:
 
     def on_reset_reply(self, shard: int, ident: tuple) -> None:
         """A simulator's ``reset`` reply."""
-        if self.done or self.phase != "resetting" or self.job is None or ident != self._ident():
+        if self.done or self.phase is not Phase.RESETTING or self.job is None or ident != self._ident():
             return
         self._resets.add(shard)
         if self._resets >= set(self.job.shards):
-            self.status = "running"
+            self.status = Status.RUNNING
             self._new_try(self.job.batch, self.book.attempt)
 
     def fail(self, reason: str) -> None:
@@ -443,10 +475,10 @@ class LearnerMachine:
         if self.done:
             return
         self.error = reason
-        self.status, self.phase = "failed", "idle"
+        self.status, self.phase = Status.FAILED, Phase.IDLE
         self.io.log("error", f"run {self.run} stops: {reason}")
         self._flush_deferred()
-        self.io.close("failed")
+        self.io.close(Status.FAILED)
 
     def _flush_deferred(self) -> None:
         """Record an entry still waiting for the robots' reports with what is known (its
@@ -461,11 +493,11 @@ class LearnerMachine:
 
     def interrupt(self) -> None:
         """Stop the run as ``interrupted`` (Ctrl-C, shutdown); keeps a finished run's status."""
-        if self.done or self.status == "deploying":
+        if self.done or self.status is Status.DEPLOYING:
             return
-        self.status, self.phase = "interrupted", "idle"
+        self.status, self.phase = Status.INTERRUPTED, Phase.IDLE
         self._flush_deferred()
-        self.io.close("interrupted")
+        self.io.close(Status.INTERRUPTED)
 
     # ----- deployment ----------------------------------------------------------------------
     def _next_deployment(self) -> None:

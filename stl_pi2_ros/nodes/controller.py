@@ -34,6 +34,7 @@ from std_msgs.msg import Float64MultiArray, String
 
 from ..core.control_laws import LAW_CODES
 from ..core.decentral import RobotLearner, SyncError
+from ..core.options import CovStructure
 from ..graph.lockstep import ControllerState
 from ..graph.protocol import (
     FRAME,
@@ -218,7 +219,7 @@ class ControllerNode(Node):
         if not (self._same_scenario(h, what) and self._law_ok(h, what)):
             return
         if self.learner is None:
-            config = self.scenario.pi2.with_overrides(cov_structure="per_robot")
+            config = self.scenario.pi2.with_overrides(cov_structure=CovStructure.PER_ROBOT)
             self.learner = RobotLearner(self.T, self.index, config)
         try:
             self.learner.prepare(h.run, h.seed, h.batch, h.draws, h.batch_size, h.updates,

@@ -41,9 +41,10 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from ..core.control_laws import LAW_CODES
+from ..core.options import Learning
 from ..errors import ConfigError
 from ..scenario import yaml12
-from ..graph.learner_machine import LearnerMachine, Try
+from ..graph.learner_machine import LearnerMachine, Status, Try
 from ..graph.protocol import (
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
@@ -70,7 +71,7 @@ from ..graph.protocol import (
     split_trajectory,
 )
 from ..training.runlog import RunRecorder
-from ..training.runner import LEARNING, Trainer
+from ..training.runner import Trainer
 from ..graph.shards import shard_prefix
 from ..signals import install_deferrable_sigint
 from .common import (
@@ -159,11 +160,11 @@ class LearnerNode(Node):
             f"Base law, one of {sorted(LAW_CODES)} (default: the scenario's)",
             check=lambda v: None if v in LAW_CODES else f"expected one of {sorted(LAW_CODES)}")
         p["learning"] = params.declare(
-            "learning", "central", "Where PI^2's samples live: central (the learner samples "
+            "learning", Learning.CENTRAL.value, "Where PI^2's samples live: central (the learner samples "
             "and sends every robot its feedforward) or robots (each controller owns its "
             "robot's exploration block; the learner sends the N weights per iteration; "
             "implies pi2.cov_structure: per_robot)",
-            check=lambda v: None if v in LEARNING else f"expected one of {list(LEARNING)}")
+            check=lambda v: None if v in Learning.choices() else f"expected {Learning.expected()}")
         p["shards"] = params.declare(
             "shards", 1, "Simulators S the rollouts of each batch are split across, in "
             "namespaces /shard_0 .. /shard_{S-1} (1: no namespace)", check=at_least(1))
@@ -223,7 +224,7 @@ class LearnerNode(Node):
         except ConfigError as e:
             raise ParameterException(f"{e} (scenario file {s.source})",
                                      ["learning", "iterations", "samples", "base_law"]) from None
-        self.learning, self.S = p["learning"], p["shards"]
+        self.learning, self.S = self.trainer.learning, p["shards"]
         # the next batch's normals are drawn while the graph runs this one (the same numbers;
         # with learning:=robots the robots sample and there is nothing to draw)
         self.trainer.pi2.prefetch(True)
@@ -234,7 +235,7 @@ class LearnerNode(Node):
         law = self.trainer.law
         self.run_dir = Path(p["out_dir"] or f"runs/{s.name}-{law.kind}-s{self.trainer.seed}")
 
-        remote = self.learning == "robots"
+        remote = self.learning is Learning.ROBOTS
         self._prefixes = [shard_prefix(k, self.S) for k in range(self.S)]
         self._spec_pubs, self._ff_pubs, self._update_pubs = [], [], []
         self._traj_subs, self._block_subs, self._run_clis, self._reset_clis = [], [], [], []
@@ -355,7 +356,7 @@ class LearnerNode(Node):
                   or self._traj_subs[k].get_publisher_count() == 0):
                 missing.append(f"the simulator{where} is not connected on {P + TOPIC_BATCH} "
                                f"and {P + TOPIC_TRAJECTORY}")
-            if self.learning == "robots":
+            if self.learning is Learning.ROBOTS:
                 robots = [r for r, sub in zip(self.robots, self._block_subs[k])
                           if sub.get_publisher_count() == 0]
                 topics = [robot_topic(r, "block", P) for r in robots]
@@ -372,7 +373,7 @@ class LearnerNode(Node):
         b, law, seed = job.batch, self.trainer.law, check_seed(self.trainer.seed)
         for k in job.shards:
             lo, hi = job.bounds[k]
-            if self.learning == "robots":
+            if self.learning is Learning.ROBOTS:
                 up = job.update
                 header = RobotUpdate(
                     run=self.run_id, batch=b.index, attempt=job.attempt, first_row=lo,
@@ -496,9 +497,9 @@ def main(args=None) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    if node.status in ("finished", "deploying"):
+    if node.status in (Status.FINISHED, Status.DEPLOYING):
         return 0
-    return 130 if node.status == "interrupted" else 1
+    return 130 if node.status is Status.INTERRUPTED else 1
 
 
 if __name__ == "__main__":

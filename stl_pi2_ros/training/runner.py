@@ -49,6 +49,7 @@ from ..core.adapt import Adaptation
 from ..core.costtogo import step_objective
 from ..errors import ConfigError
 from ..core.decentral import GatheredPI2, robot_columns
+from ..core.options import CovStructure, FunnelAdapt, Learning, Temperature, Weighting
 from ..core.pi2 import PI2, penalty
 from ..core.streams import noise_rng, sampler_rng
 from ..scenario.loader import Scenario
@@ -71,17 +72,17 @@ def single_threaded_blas():
 def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
     """The ``PI2`` of a run: one exploration block, or one per robot (``cov_structure``)."""
     theta0 = np.zeros((scenario.T, scenario.m))
-    if config.cov_structure == "per_robot":
+    if config.cov_structure is CovStructure.PER_ROBOT:
         return PI2(theta0, config, [sampler_rng(seed, r) for r in range(scenario.R)],
                    groups=robot_columns(scenario))
     return PI2(theta0, config, sampler_rng(seed))
 
 
-#: Settings of ``learning``.
-LEARNING = ("central", "robots")
+#: Settings of ``learning`` (the values of ``core.options.Learning``).
+LEARNING = tuple(Learning.choices())
 
 
-def learning_config(config, learning: str, explicit_cov_structure: str | None = None):
+def learning_config(config, learning, explicit_cov_structure: str | None = None):
     """The ``PI2Config`` a run with ``learning`` uses: ``'robots'`` implies ``per_robot``.
 
     Parameters
@@ -96,21 +97,19 @@ def learning_config(config, learning: str, explicit_cov_structure: str | None = 
     ConfigError
         For another ``learning``, or ``learning: robots`` with an explicit ``full``.
     """
-    if learning not in LEARNING:
-        raise ConfigError(f"learning = {learning!r}: expected one of {list(LEARNING)}")
-    if learning == "central":
+    if Learning.parse(learning, "learning") is Learning.CENTRAL:
         return config
-    if explicit_cov_structure not in (None, "per_robot"):
+    if explicit_cov_structure not in (None, CovStructure.PER_ROBOT):
         raise ConfigError(
             f"learning = 'robots' needs pi2.cov_structure = 'per_robot' (each robot owns its "
             f"covariance block), but pi2.cov_structure = {explicit_cov_structure!r} was set "
             f"explicitly; remove it or set it to 'per_robot'")
-    if config.weighting != "trajectory" or config.funnel_adapt != "off":
+    if config.weighting is not Weighting.TRAJECTORY or config.funnel_adapt is not FunnelAdapt.OFF:
         raise ConfigError(
             f"learning = 'robots' broadcasts one weight per sample and the robots keep the "
             f"scenario's funnels: pi2.weighting = {config.weighting!r} and pi2.funnel_adapt = "
             f"{config.funnel_adapt!r} need learning = 'central' (or 'trajectory' and 'off')")
-    return config.with_overrides(cov_structure="per_robot")
+    return config.with_overrides(cov_structure=CovStructure.PER_ROBOT)
 
 
 @dataclass(eq=False)
@@ -235,7 +234,8 @@ class Trainer:
     """
 
     def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0,
-                 learning: str = "central", explicit_cov_structure: str | None = None,
+                 learning: Learning | str = Learning.CENTRAL,
+                 explicit_cov_structure: str | None = None,
                  **pi2_overrides):
         self.scenario = scenario
         self.law = scenario.law(base_law)
@@ -243,11 +243,11 @@ class Trainer:
         config = scenario.pi2.with_overrides(**pi2_overrides)
         if explicit_cov_structure is None and pi2_overrides.get("cov_structure") is not None:
             explicit_cov_structure = pi2_overrides["cov_structure"]
-        self.config = learning_config(config, learning, explicit_cov_structure)
-        self.learning = learning
+        self.learning = Learning.parse(learning, "learning")
+        self.config = learning_config(config, self.learning, explicit_cov_structure)
         memory.check(memory.estimate(scenario.T, scenario.n, len(scenario.subtasks),
                                      self.config.samples, noise=scenario.has_noise))
-        if learning == "robots":
+        if self.learning is Learning.ROBOTS:
             self.pi2 = GatheredPI2(scenario, self.config)
         else:
             self.pi2 = make_pi2(scenario, self.config, self.seed)
@@ -273,7 +273,7 @@ class Trainer:
     @property
     def remote(self) -> bool:
         """Whether the robots hold the samples (``learning: robots``)."""
-        return self.learning == "robots"
+        return self.learning is Learning.ROBOTS
 
     @property
     def done(self) -> bool:
@@ -353,7 +353,7 @@ class Trainer:
             N = batch.n_samples
             J = self.objective(batch, sc)
             restart = self.restart_now(batch.lam)
-            if self.config.weighting == "per_step":
+            if self.config.weighting is Weighting.PER_STEP:
                 J_w = step_objective(s, x[:N], u[:N], batch.lam, rho_psi=sc.rho_psi[:N])
             else:
                 J_w = J
@@ -372,7 +372,7 @@ class Trainer:
                 "w_max": float(np.max(w)), "ess": float(np.mean(1.0 / np.sum(w * w, axis=0))),
                 "restart": bool(restart),
             }
-            if self.config.temperature == "ess":
+            if self.config.temperature is Temperature.ESS:
                 self._pending["h"] = float(np.mean(self.pi2.last_h))
             if self.adaptation.active:
                 self.scenario = self.adaptation.after_iteration(
