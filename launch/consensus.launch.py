@@ -53,22 +53,18 @@ GRAPH_ARGS = {
 }
 
 
-def share_dir() -> str:
+def resolve(name: str, context) -> str:
+    """A file argument (``scenario``, ``params_file``): a path, or a file name in the package's
+    config/ (``stl_pi2_ros.scenario.files``, the resolution the nodes use)."""
+    from stl_pi2_ros.errors import ConfigError
+    from stl_pi2_ros.scenario.files import resolve_params, resolve_scenario
+
+    value = LaunchConfiguration(name).perform(context)
     try:
-        from ament_index_python.packages import get_package_share_directory
-        return get_package_share_directory(PACKAGE)
-    except (ImportError, LookupError):
-        return os.path.dirname(os.path.dirname(os.path.realpath(__file__)))
-
-
-def resolve(value: str, share: str) -> str:
-    """A file argument: a path, or a file name in the package's config/."""
-    if os.path.isfile(value):
-        return os.path.abspath(value)
-    candidate = os.path.join(share, "config", value)
-    if os.path.isfile(candidate):
-        return candidate
-    raise RuntimeError(f"{value!r}: no such file, nor in {os.path.join(share, 'config')}")
+        path = (resolve_scenario if name == "scenario" else resolve_params)(value)
+    except ConfigError as e:
+        raise RuntimeError(f"{name}:={value!r}: {e}") from None
+    return os.path.abspath(path)
 
 
 def robots_of(scenario: str) -> list:
@@ -92,9 +88,8 @@ def _convert(kind, text: str):
 
 
 def _graph(context):
-    share = share_dir()
-    scenario = resolve(LaunchConfiguration("scenario").perform(context), share)
-    params_file = resolve(LaunchConfiguration("params_file").perform(context), share)
+    scenario = resolve("scenario", context)
+    params_file = resolve("params_file", context)
     common = {"scenario": scenario}
     executor = LaunchConfiguration("executor").perform(context)
     if executor:

@@ -33,3 +33,44 @@ def test_launch_arguments_override_only_when_given(config_dir):
     ld = mod.generate_launch_description()
     defaults = {a.name: a.default_value for a in ld.entities if hasattr(a, "default_value")}
     assert all(defaults[n] == [] or defaults[n][0].text == "" for n in mod.LEARNER_ARGS)
+
+
+def test_one_resolver_for_file_arguments(config_dir, tmp_path, monkeypatch):
+    """``scenario/files.py`` (no rclpy) resolves the nodes' and the launch files' file
+    arguments: a path, or a name in config/ with or without ``.yaml``."""
+    import subprocess
+    import sys
+
+    from stl_pi2_ros.errors import ConfigError
+    from stl_pi2_ros.scenario import files
+
+    assert files.config_dir() == config_dir                 # the source tree's, run from here
+    assert files.default_scenario() == str(config_dir / "consensus.yaml")
+    for name in ("navigation.yaml", "navigation", str(config_dir / "navigation.yaml")):
+        assert files.resolve_scenario(name).resolve() == (config_dir / "navigation.yaml")
+    assert files.resolve_params("consensus_params") == config_dir / "consensus_params.yaml"
+    mine = tmp_path / "navigation.yaml"
+    mine.write_text("x: 1\n")
+    monkeypatch.chdir(tmp_path)                             # a file here wins over config/'s
+    assert files.resolve_scenario("navigation.yaml") == mine.relative_to(tmp_path)
+    with pytest.raises(ConfigError, match=r"no such scenario file \(nor a scenario in .*"
+                                          r"'consensus.yaml', 'navigation.yaml'"):
+        files.resolve_scenario("consensus_noisy")
+    with pytest.raises(ConfigError, match=r"no such params file \(nor a params file in .*"
+                                          r"\['consensus_params.yaml', 'navigation_params.yaml'\]"):
+        files.resolve_params(str(tmp_path / "nope.yaml"))
+    with pytest.raises(ConfigError, match="expected the path of a scenario file"):
+        files.resolve_scenario("")
+    # importable without rclpy (the launch process imports it)
+    code = ("import sys; import stl_pi2_ros.scenario.files; "
+            "sys.exit('rclpy' in sys.modules or 'launch' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=config_dir.parent).returncode == 0
+
+    # the launch files and the nodes resolve nothing themselves
+    root = config_dir.parent
+    for path in sorted((root / "launch").glob("*.launch.py")) + [
+            root / "stl_pi2_ros" / "nodes" / "common.py"]:
+        assert "get_package_share_directory" not in path.read_text(), path
+    consensus = (root / "launch" / "consensus.launch.py").read_text()
+    assert "from stl_pi2_ros.scenario.files import" in consensus
+

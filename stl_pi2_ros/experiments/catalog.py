@@ -29,23 +29,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from ..errors import ConfigError
+from ..scenario.files import config_dir
 from ..scenario.loader import load_scenario
 from . import figures
 from .spec import RunSpec, Variant, build_specs
 from .tables import (CURVE_COLUMNS, SUMMARY_COLUMNS, curve_rows, evaluation_row,
                      evaluation_seed_rows, markdown, never, pm, summary_row, write_table)
-
-
-def config_dir() -> Path:
-    """The shipped scenarios: the source tree's ``config/``, else the installed share's."""
-    src = Path(__file__).resolve().parents[2] / "config"
-    if (src / "consensus.yaml").is_file():
-        return src
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("stl_pi2_ros")) / "config"
-    except Exception:                               # no ROS, or not installed there
-        return Path("config")
 
 
 #: The paper's reported numbers (the captions of Figs. 2, 4 and 6; docs/decisions.md).

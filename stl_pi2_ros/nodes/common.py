@@ -9,7 +9,6 @@ to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclp
 from __future__ import annotations
 
 import array
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -22,11 +21,10 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from ..scenario import load_scenario
+from ..scenario.files import PACKAGE, config_dir, default_scenario, resolve_scenario
 from ..errors import ConfigError
 from ..graph.protocol import ProtocolError
 from ..graph.protocol import decode as decode_flat
-
-PACKAGE = "stl_pi2_ros"
 
 # ----- QoS -----------------------------------------------------------------------------------
 #: Lockstep data (states, commands): reliable, volatile, enough depth for a burst.
@@ -200,43 +198,8 @@ def declare_executor(params: "CheckedParameters") -> str:
 
 
 # ----- scenarios -----------------------------------------------------------------------------
-def config_dir() -> Path:
-    """The package's ``config/``: the installed share directory, else the source tree's."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            return Path(get_package_share_directory(PACKAGE, print_warning=False)) / "config"
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    return Path(__file__).resolve().parents[2] / "config"
-
-
-def default_scenario() -> str:
-    """``share/stl_pi2_ros/config/consensus.yaml`` (or the source tree's)."""
-    return str(config_dir() / "consensus.yaml")
-
-
-def resolve_scenario(value: str) -> Path:
-    """A scenario parameter to a file: a path, or a file name in the package's ``config/``.
-
-    Raises
-    ------
-    ConfigError
-        Naming the value and the scenarios that exist.
-    """
-    if not isinstance(value, str) or not value:
-        raise ConfigError("expected the path of a scenario YAML file")
-    p = Path(value).expanduser()
-    if p.is_file():
-        return p
-    cfg = config_dir()
-    for cand in (cfg / value, cfg / f"{value}.yaml"):
-        if not p.is_absolute() and cand.is_file():
-            return cand
-    names = sorted(f.name for f in cfg.glob("*.yaml") if not f.name.endswith("_params.yaml"))
-    raise ConfigError(f"no such scenario file (nor a scenario in {cfg}: {names})")
+# config_dir, default_scenario and resolve_scenario: stl_pi2_ros.scenario.files (no rclpy; the
+# launch files resolve their file arguments there too)
 
 
 class ScenarioCache:
