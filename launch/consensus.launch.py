@@ -15,7 +15,7 @@ on sim time (the simulator's /clock). One source of truth: the scenario file hol
 the params file only node and ROS settings; a learner argument left empty keeps the scenario's
 value (or the node's default), one given is an explicit override that ``summary.json``
 records. When the learner exits (training finished or failed) the whole launch shuts down,
-unless it deploys. ``navigation.launch.py`` is this file with the navigation defaults.
+unless it deploys. ``navigation.launch.py`` includes this file with the navigation defaults.
 
 To add a launch argument for the learner, add a line to ``LEARNER_ARGS``.
 """
@@ -123,12 +123,11 @@ def _graph(context):
     return nodes
 
 
-def graph_launch_description(scenario: str, params_file: str) -> LaunchDescription:
-    """The launch description with these default scenario and params files."""
+def generate_launch_description():
     args = [
-        DeclareLaunchArgument("scenario", default_value=scenario,
+        DeclareLaunchArgument("scenario", default_value="consensus.yaml",
                               description="scenario YAML: a path or a file in config/"),
-        DeclareLaunchArgument("params_file", default_value=params_file,
+        DeclareLaunchArgument("params_file", default_value="consensus_params.yaml",
                               description="node parameters: a path or a file in config/"),
     ]
     args += [DeclareLaunchArgument(name, default_value="", description=f"{text} "
@@ -137,7 +136,3 @@ def graph_launch_description(scenario: str, params_file: str) -> LaunchDescripti
     args += [DeclareLaunchArgument(name, default_value=default, description=text)
              for name, (default, text) in GRAPH_ARGS.items()]
     return LaunchDescription(args + [OpaqueFunction(function=_graph)])
-
-
-def generate_launch_description():
-    return graph_launch_description("consensus.yaml", "consensus_params.yaml")

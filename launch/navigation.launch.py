@@ -2,21 +2,28 @@
 
     ros2 launch stl_pi2_ros navigation.launch.py [scenario:=navigation_noisy.yaml] [seed:=1] ...
 
-See ``consensus.launch.py`` for the arguments.
+It includes ``consensus.launch.py`` (``IncludeLaunchDescription``), passing it the navigation
+scenario and params file as the defaults of ``scenario`` and ``params_file``; every other
+argument is that file's (``ros2 launch stl_pi2_ros navigation.launch.py --show-args``).
 """
 
-import importlib.util
-import os
+from launch import LaunchDescription
+from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
+from launch.launch_description_sources import PythonLaunchDescriptionSource
+from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, ThisLaunchFileDir
 
-
-def _graph_launch():
-    here = os.path.dirname(os.path.realpath(__file__))
-    spec = importlib.util.spec_from_file_location(
-        "stl_pi2_ros_graph_launch", os.path.join(here, "consensus.launch.py"))
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+#: name -> (default, description): the arguments whose defaults differ from consensus.launch.py
+DEFAULTS = {
+    "scenario": ("navigation.yaml", "scenario YAML: a path or a file in config/"),
+    "params_file": ("navigation_params.yaml", "node parameters: a path or a file in config/"),
+}
 
 
 def generate_launch_description():
-    return _graph_launch().graph_launch_description("navigation.yaml", "navigation_params.yaml")
+    args = [DeclareLaunchArgument(name, default_value=default, description=text)
+            for name, (default, text) in DEFAULTS.items()]
+    graph = IncludeLaunchDescription(
+        PythonLaunchDescriptionSource(
+            PathJoinSubstitution([ThisLaunchFileDir(), "consensus.launch.py"])),
+        launch_arguments={name: LaunchConfiguration(name) for name in DEFAULTS}.items())
+    return LaunchDescription(args + [graph])

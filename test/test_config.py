@@ -74,3 +74,21 @@ def test_one_resolver_for_file_arguments(config_dir, tmp_path, monkeypatch):
     consensus = (root / "launch" / "consensus.launch.py").read_text()
     assert "from stl_pi2_ros.scenario.files import" in consensus
 
+
+def test_navigation_launch_includes_the_graph_launch(config_dir):
+    pytest.importorskip("launch")
+    pytest.importorskip("launch_ros")
+    from launch.actions import IncludeLaunchDescription
+
+    path = config_dir.parent / "launch" / "navigation.launch.py"
+    spec = importlib.util.spec_from_file_location("navigation_launch", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    ld = mod.generate_launch_description()
+    include, = [e for e in ld.entities if isinstance(e, IncludeLaunchDescription)]
+    assert [k for k, _ in include.launch_arguments] == ["scenario", "params_file"]
+    names = [a.name for a in ld.get_launch_arguments()]      # the included file's too
+    assert {"scenario", "params_file", "seed", "iterations", "shards", "learning"} <= set(names)
+    defaults = {a.name: a.default_value[0].text for a in ld.entities
+                if hasattr(a, "default_value")}
+    assert defaults == {"scenario": "navigation.yaml", "params_file": "navigation_params.yaml"}
