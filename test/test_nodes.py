@@ -6,6 +6,7 @@ names it; bad parameters must be refused with a reason.
 """
 
 import json
+import math
 import time
 from dataclasses import replace
 
@@ -266,11 +267,14 @@ def test_a_controller_missing_at_startup_is_named(make_graph, tmp_path):
 @pytest.mark.parametrize("cls, overrides, words", [
     (ControllerNode, [P("robot", "robot9")], ["robot9", "robot1"]),
     (ControllerNode, [P("scenario", "/no/such/file.yaml")], ["scenario", "no such"]),
-    (SimulatorNode, [P("step_timeout", -1.0)], ["step_timeout", "> 0"]),
-    (SimulatorNode, [P("clock_every", 0)], ["clock_every", ">= 1"]),
+    # numeric bounds are the descriptors' ranges: rclpy's words
+    (SimulatorNode, [P("step_timeout", -1.0)], ["step_timeout", "out of range", "Min: 0.001"]),
+    (SimulatorNode, [P("clock_every", 0)], ["clock_every", "out of range", "Min: 1"]),
     (LearnerNode, [P("base_law", "pid")], ["base_law", "ppc"]),
-    (LearnerNode, [P("iterations", 0)], ["iterations", ">= 1"]),
-    (LearnerNode, [P("batch_timeout", 0.0)], ["batch_timeout", "> 0"]),
+    (LearnerNode, [P("iterations", 0)], ["iterations", "out of range", "Min: 1"]),
+    (LearnerNode, [P("batch_timeout", 0.0)], ["batch_timeout", "out of range"]),
+    (LearnerNode, [P("seed", 2 ** 53)], ["seed", "out of range", f"Max: {2 ** 53 - 1}"]),
+    (LearnerNode, [P("learning", "swarm")], ["learning", "central", "robots"]),
 ])
 def test_invalid_parameters_are_refused_at_startup(context, tmp_path, cls, overrides, words):
     with pytest.raises(InvalidParameterValueException) as info:
@@ -293,7 +297,7 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
         assert ctrl.robot == "robot2" and ctrl.index == 1           # from the namespace
         bad, good = sim.set_parameters([P("step_timeout", -2.0)])[0], \
             sim.set_parameters([P("step_timeout", 0.75)])[0]
-        assert not bad.successful and "step_timeout" in bad.reason and "> 0" in bad.reason
+        assert not bad.successful and "step_timeout" in bad.reason and "out of range" in bad.reason
         assert good.successful and sim.watchdog.timeout == 0.75
         ro = sim.set_parameters([P("scenario", str(config_dir / "navigation.yaml"))])[0]
         assert not ro.successful and ro.reason                      # read-only
@@ -305,6 +309,36 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
         assert not r.successful and "display_every" in r.reason
         assert sim.get_parameter("step_timeout").value == 0.75
         assert learner.get_parameter("iterations").value == 50        # the scenario's K
+    finally:
+        for n in (sim, learner, ctrl):
+            n.destroy_node()
+
+
+def test_parameter_ranges_are_in_the_descriptors(context, tmp_path):
+    """``ros2 param describe`` shows the bounds: IntegerRange/FloatingPointRange, which rclpy
+    enforces (see the refusals above)."""
+    sim = SimulatorNode(context=context)
+    learner = LearnerNode(context=context, parameter_overrides=[P("out_dir", str(tmp_path))])
+    ctrl = ControllerNode(context=context, namespace="robot1")
+    try:
+        def bounds(node, name):
+            d = node.describe_parameter(name)
+            r = (d.integer_range or d.floating_point_range)[0]
+            return type(r).__name__, r.from_value, r.to_value
+        big = 2 ** 63 - 1
+        assert bounds(sim, "step_timeout") == ("FloatingPointRange", 1e-3, math.inf)
+        assert bounds(sim, "clock_every") == ("IntegerRange", 1, big)
+        assert bounds(ctrl, "display_every") == ("IntegerRange", 0, big)
+        assert bounds(learner, "seed") == ("IntegerRange", 0, 2 ** 53 - 1)
+        assert bounds(learner, "samples") == ("IntegerRange", 2, big)
+        assert bounds(learner, "record_every") == ("IntegerRange", -1, big)
+        assert bounds(learner, "run_id") == ("IntegerRange", 0, 2 ** 31 - 1)
+        assert bounds(learner, "deploy_pause") == ("FloatingPointRange", 0.0, math.inf)
+        d = learner.describe_parameter("iterations")
+        assert d.read_only and d.additional_constraints == ">= 1; read-only"
+        assert learner.describe_parameter("batch_timeout").additional_constraints == \
+            ">= 0.001; may be changed at run time"
+        assert not learner.describe_parameter("learning").integer_range
     finally:
         for n in (sim, learner, ctrl):
             n.destroy_node()

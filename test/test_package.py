@@ -88,3 +88,15 @@ def test_pyyaml_is_no_dependency(config_dir):
     assert importers == []
     assert "pyyaml" not in (root / "setup.py").read_text().lower()
     assert "python3-yaml<" not in (root / "package.xml").read_text()
+
+
+def test_nodes_use_no_private_rclpy_attributes(config_dir):
+    """The nodes read rclpy's public API only (``_parameter_overrides`` was read once)."""
+    import re
+
+    root = config_dir.parent
+    private = re.compile(r"\b_(parameter_overrides|parameters|descriptors|"
+                         r"on_set_parameters_callbacks|context|executor)\b")
+    found = [f"{p.name}: {m.group(0)}" for p in sorted((root / "stl_pi2_ros" / "nodes").glob("*.py"))
+             for m in private.finditer(p.read_text())]
+    assert found == []

@@ -9,19 +9,22 @@ to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclp
 from __future__ import annotations
 
 import array
-from typing import Any, Callable
+import math
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
+from rclpy.parameter import Parameter
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from ..scenario import load_scenario
-from ..scenario.files import PACKAGE, config_dir, default_scenario, resolve_scenario
+from ..scenario.files import config_dir, default_scenario, resolve_scenario
 from ..errors import ConfigError
 from ..graph.protocol import ProtocolError
 from ..graph.protocol import decode as decode_flat
@@ -194,7 +197,7 @@ def declare_executor(params: "CheckedParameters") -> str:
         "executor", EXECUTORS[0], f"Executor the node spins in when run as a process: "
         f"{' or '.join(EXECUTORS)} (events: rclpy.experimental.EventsExecutor, falling back to "
         f"the SingleThreadedExecutor where absent)",
-        check=lambda v: None if v in EXECUTORS else f"expected one of {list(EXECUTORS)}")
+        check=one_of(EXECUTORS))
 
 
 # ----- scenarios -----------------------------------------------------------------------------
@@ -236,14 +239,51 @@ def declare_scenario(params: "CheckedParameters"):
 # ----- parameters ----------------------------------------------------------------------------
 Check = Callable[[Any], "str | None"]
 
+#: The largest ``int64``: an integer range without an upper bound ends here.
+INT_MAX = 2 ** 63 - 1
+
+
+class Range(NamedTuple):
+    """Inclusive bounds of a numeric parameter, ``lo <= value <= hi`` (``hi`` None: none).
+
+    ``CheckedParameters.declare`` puts it in the descriptor as an ``IntegerRange`` (an int
+    default) or a ``FloatingPointRange`` (a float default), which is what ``ros2 param
+    describe`` shows and what rclpy enforces, at declaration and at every set.
+    """
+
+    lo: float
+    hi: float | None = None
+
+    def descriptor_fields(self, default) -> dict:
+        """``{'integer_range': [...]}`` or ``{'floating_point_range': [...]}`` for ``default``."""
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"a range needs an int or float default, not {default!r}")
+        if isinstance(default, int):
+            return {"integer_range": [IntegerRange(
+                from_value=int(self.lo), to_value=INT_MAX if self.hi is None else int(self.hi),
+                step=1)]}
+        return {"floating_point_range": [FloatingPointRange(
+            from_value=float(self.lo), to_value=math.inf if self.hi is None else float(self.hi),
+            step=0.0)]}
+
+    def text(self) -> str:
+        return f">= {self.lo:g}" if self.hi is None else f"in [{self.lo:g}, {self.hi:g}]"
+
+
+#: Wall-clock seconds of a timeout: at least a millisecond (the learner ticks every 20 ms).
+SECONDS = Range(1e-3)
+
 
 class CheckedParameters:
     """Declares parameters whose values are checked, at startup and whenever they are set.
 
-    The on-set callback is registered *before* anything is declared, because rclpy runs it at
-    declaration too: a bad value from a params file or ``parameter_overrides`` then makes
-    ``declare`` raise ``InvalidParameterValueException`` with the reason, and a bad value set
-    later is refused with ``SetParametersResult(successful=False, reason=...)``.
+    Numeric bounds are ``Range``s in the descriptors (rclpy enforces them and ``ros2 param
+    describe`` shows them); other rules (a choice of strings, a scenario file that loads) are
+    ``check`` callbacks. The on-set callback is registered *before* anything is declared,
+    because rclpy runs it at declaration too: a bad value from a params file or
+    ``parameter_overrides`` then makes ``declare`` raise ``InvalidParameterValueException``
+    with the reason, and a bad value set later is refused with
+    ``SetParametersResult(successful=False, reason=...)``.
 
     Parameters
     ----------
@@ -254,29 +294,61 @@ class CheckedParameters:
         self.node = node
         self._checks: dict[str, Check | None] = {}
         self._apply: dict[str, Callable[[Any], None]] = {}
+        #: names of the parameters ``declare_given`` found given explicitly
+        self.given: set[str] = set()
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
 
+    def _descriptor(self, default, description: str, read_only: bool,
+                    bounds: Range | None) -> ParameterDescriptor:
+        constraints = "read-only" if read_only else "may be changed at run time"
+        fields = {}
+        if bounds is not None:
+            fields = bounds.descriptor_fields(default)
+            constraints = f"{bounds.text()}; {constraints}"
+        return ParameterDescriptor(description=description, read_only=read_only,
+                                   additional_constraints=constraints, **fields)
+
     def declare(self, name: str, default, description: str, *, read_only: bool = True,
-                check: Check | None = None, apply: Callable[[Any], None] | None = None):
+                check: Check | None = None, apply: Callable[[Any], None] | None = None,
+                bounds: Range | None = None):
         """Declare ``name`` (typed by ``default``) and return its value.
 
-        ``check(value)`` returns None if the value is fine, else the reason; ``apply(value)``
-        is called after every successful set (a dynamic parameter's effect).
+        ``bounds`` is the value's ``Range``; ``check(value)`` returns None if the value is
+        fine, else the reason; ``apply(value)`` is called after every successful set (a
+        dynamic parameter's effect).
         """
         self._checks[name] = check
         if apply is not None:
             self._apply[name] = apply
-        constraints = "read-only" if read_only else "may be changed at run time"
         p = self.node.declare_parameter(
-            name, default, ParameterDescriptor(description=description, read_only=read_only,
-                                               additional_constraints=constraints))
+            name, default, self._descriptor(default, description, read_only, bounds))
         return p.value
+
+    def declare_given(self, name: str, default, description: str, *,
+                      check: Check | None = None, bounds: Range | None = None):
+        """A read-only parameter whose default stands for another source (the scenario's
+        value): return its value, and add ``name`` to ``given`` if it was given explicitly
+        (a params file, ``-p``, a launch argument, ``parameter_overrides``).
+
+        With rclpy's public API only: the parameter is first declared statically typed
+        without a default, which leaves it unset unless an override exists, then undeclared
+        and declared again with ``default`` (an override still wins), so that ``ros2 param
+        get`` shows the value in use.
+        """
+        self._checks[name] = check
+        kind = Parameter.Type.from_parameter_value(default)
+        probe = self.node.declare_parameter(
+            name, kind, self._descriptor(default, description, False, bounds))
+        if probe.type_ != Parameter.Type.NOT_SET:
+            self.given.add(name)
+        self.node.undeclare_parameter(name)
+        return self.declare(name, default, description, check=check, bounds=bounds)
 
     def _on_set(self, params) -> SetParametersResult:
         for p in params:
             check = self._checks.get(p.name)
-            if check is None:
+            if check is None or p.type_ == Parameter.Type.NOT_SET:
                 continue
             reason = check(p.value)
             if reason:
@@ -287,17 +359,16 @@ class CheckedParameters:
     def _post_set(self, params) -> None:
         for p in params:
             apply = self._apply.get(p.name)
-            if apply is not None:
+            if apply is not None and p.type_ != Parameter.Type.NOT_SET:
                 apply(p.value)
 
 
-def positive(value) -> str | None:
-    return None if value > 0 else "expected a number > 0 (seconds)"
+def one_of(choices) -> Check:
+    """A check that the value is one of ``choices`` (strings)."""
+    choices = list(choices)
 
-
-def at_least(lo: int) -> Check:
     def check(value):
-        return None if value >= lo else f"expected an integer >= {lo}"
+        return None if value in choices else f"expected one of {choices}"
     return check
 
 
@@ -354,5 +425,6 @@ __all__ = ["spin_node", "spin_while", "ignore_further_interrupts", "declare_scen
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",
-           "resolve_scenario", "ScenarioCache", "CheckedParameters", "positive", "at_least",
+           "resolve_scenario", "ScenarioCache", "CheckedParameters", "Range", "SECONDS", "INT_MAX",
+           "one_of",
            "report_refusal", "Float64MultiArray"]

@@ -59,7 +59,7 @@ from .common import (
     LATCHED_QOS,
     LOCKSTEP_QOS,
     CheckedParameters,
-    at_least,
+    Range,
     declare_executor,
     declare_scenario,
     decode,
@@ -112,7 +112,7 @@ class ControllerNode(Node):
             "robots); empty: the last part of the node's namespace", check=check_robot) or from_ns
         self.display_every = params.declare(
             "display_every", 10, "Publish P/<robot>/cmd_vel of the display rollout every this "
-            "many steps (0: never)", read_only=False, check=at_least(0),
+            "many steps (0: never)", read_only=False, bounds=Range(0),
             apply=lambda v: setattr(self, "display_every", v))
 
         s = self.scenario

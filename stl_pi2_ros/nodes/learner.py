@@ -78,14 +78,15 @@ from .common import (
     EVENTS_QOS,
     LATCHED_QOS,
     TRAJECTORY_QOS,
+    SECONDS,
     CheckedParameters,
-    at_least,
+    Range,
     declare_executor,
     declare_scenario,
     decode,
     ignore_further_interrupts,
     make_executor,
-    positive,
+    one_of,
     report_refusal,
     spin_while,
     steady_clock,
@@ -146,60 +147,61 @@ class LearnerNode(Node):
         p["scenario"], s = declare_scenario(params)
         self.scenario = s
         declare_executor(params)
-        p["seed"] = params.declare(
+        p["seed"] = params.declare_given(
             "seed", 0, "Seed of the parameter samples and the process noise (0 <= seed < 2^53)",
-            check=lambda v: None if 0 <= v < 2 ** 53 else "expected 0 <= seed < 2^53")
-        p["iterations"] = params.declare(
+            bounds=Range(0, 2 ** 53 - 1))
+        p["iterations"] = params.declare_given(
             "iterations", s.pi2.iterations, "PI^2 iterations K (default: the scenario's)",
-            check=at_least(1))
-        p["samples"] = params.declare(
+            bounds=Range(1))
+        p["samples"] = params.declare_given(
             "samples", s.pi2.samples, "Samples N per iteration (default: the scenario's)",
-            check=at_least(2))
-        p["base_law"] = params.declare(
+            bounds=Range(2))
+        p["base_law"] = params.declare_given(
             "base_law", s.base_law.kind,
             f"Base law, one of {sorted(LAW_CODES)} (default: the scenario's)",
-            check=lambda v: None if v in LAW_CODES else f"expected one of {sorted(LAW_CODES)}")
+            check=one_of(sorted(LAW_CODES)))
         p["learning"] = params.declare(
-            "learning", Learning.CENTRAL.value, "Where PI^2's samples live: central (the learner samples "
-            "and sends every robot its feedforward) or robots (each controller owns its "
+            "learning", Learning.CENTRAL.value, "Where PI^2's samples live: central (the learner "
+            "samples and sends every robot its feedforward) or robots (each controller owns its "
             "robot's exploration block; the learner sends the N weights per iteration; "
             "implies pi2.cov_structure: per_robot)",
-            check=lambda v: None if v in Learning.choices() else f"expected {Learning.expected()}")
+            check=one_of(Learning.choices()))
         p["shards"] = params.declare(
             "shards", 1, "Simulators S the rollouts of each batch are split across, in "
-            "namespaces /shard_0 .. /shard_{S-1} (1: no namespace)", check=at_least(1))
+            "namespaces /shard_0 .. /shard_{S-1} (1: no namespace)", bounds=Range(1))
         p["out_dir"] = params.declare(
             "out_dir", "", "Run directory (summary.json, theta.npz, episodes/); empty: "
             "runs/<scenario>-<base_law>-s<seed> in the working directory")
-        p["record_every"] = params.declare(
+        p["record_every"] = params.declare_given(
             "record_every", s.record_every, "Record iterations 0, 1, every E-th and the last "
-            "(-1: none; default: the scenario's recording.every)", check=at_least(-1))
+            "(-1: none; default: the scenario's recording.every)", bounds=Range(-1))
         p["run_id"] = params.declare(
             "run_id", 0, "Run id in every message (1 .. 2^31-1); 0: a random one",
-            check=lambda v: None if 0 <= v < 2 ** 31 else "expected 0 <= run_id < 2^31")
+            bounds=Range(0, 2 ** 31 - 1))
         p["startup_timeout"] = params.declare(
             "startup_timeout", 30.0, "Wall seconds to wait for the simulators and every "
-            "controller before giving up", read_only=False, check=positive,
+            "controller before giving up", read_only=False, bounds=SECONDS,
             apply=lambda v: self._set("startup_timeout", v))
         p["batch_timeout"] = params.declare(
             "batch_timeout", 120.0, "Wall seconds one try of a batch may take before it is "
-            "retried", read_only=False, check=positive,
+            "retried", read_only=False, bounds=SECONDS,
             apply=lambda v: self._set("batch_timeout", v))
         p["report_timeout"] = params.declare(
             "report_timeout", 5.0, "Wall seconds to wait for every controller's block report "
             "before a batch (learning: robots); then the try fails naming the robots",
-            read_only=False, check=positive, apply=lambda v: self._set("report_timeout", v))
+            read_only=False, bounds=SECONDS, apply=lambda v: self._set("report_timeout", v))
         p["max_retries"] = params.declare(
             "max_retries", 2, "Tries of a failed batch after the first, before the run stops "
-            "as failed", read_only=False, check=at_least(0),
+            "as failed", read_only=False, bounds=Range(0),
             apply=lambda v: self._set("max_retries", v))
         p["deploy"] = params.declare(
             "deploy", False, "After training, keep running the final mean policy with process "
             "noise (one rollout at a time) for inspection")
         p["deploy_pause"] = params.declare(
             "deploy_pause", 1.0, "Wall seconds between two deployment rollouts",
-            read_only=False, check=lambda v: None if v >= 0 else "expected a number >= 0",
+            read_only=False, bounds=Range(0.0),
             apply=lambda v: self._set("deploy_pause", v))
+        self._given = params.given
         return p
 
     def _set(self, name: str, value) -> None:
@@ -209,8 +211,7 @@ class LearnerNode(Node):
     def _explicit(self, names) -> dict:
         """``{name: "parameter"}`` for the parameters given explicitly (``-p``, params file,
         launch argument, ``parameter_overrides``) rather than defaulted to the scenario's."""
-        given = getattr(self, "_parameter_overrides", {})    # rclpy keeps them per node
-        return {name: "parameter" for name in names if name in given}
+        return {name: "parameter" for name in names if name in self._given}
 
     def _setup(self) -> None:
         p = self._declare()

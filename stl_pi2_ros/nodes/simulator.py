@@ -65,12 +65,12 @@ from .common import (
     LATCHED_QOS,
     LOCKSTEP_QOS,
     TRAJECTORY_QOS,
+    SECONDS,
     CheckedParameters,
-    at_least,
+    Range,
     declare_executor,
     declare_scenario,
     decode,
-    positive,
     quiet_publisher,
     quiet_subscription,
     shard_of,
@@ -111,18 +111,18 @@ class SimulatorNode(Node):
         self.watchdog = Watchdog(5.0)
         params.declare("step_timeout", 5.0,
                        "Wall seconds to wait for every robot's command of a step before the "
-                       "batch is aborted", read_only=False, check=positive,
+                       "batch is aborted", read_only=False, bounds=SECONDS,
                        apply=lambda v: setattr(self.watchdog, "timeout", v))
         self.clock_every = params.declare(
             "clock_every", 10, "Publish /clock every this many steps (and at batch start/end)",
-            read_only=False, check=at_least(1), apply=lambda v: setattr(self, "clock_every", v))
+            read_only=False, bounds=Range(1), apply=lambda v: setattr(self, "clock_every", v))
         self.display_every = params.declare(
             "display_every", 10, "Publish /<robot>/pose of the display rollout every this many "
             "steps, and add it to the path (0: only at the end)", read_only=False,
-            check=at_least(0), apply=lambda v: setattr(self, "display_every", v))
+            bounds=Range(0), apply=lambda v: setattr(self, "display_every", v))
         self.path_every = params.declare(
             "path_every", 100, "Publish /<robot>/path (every step so far, decimated to at most "
-            "251 poses) every this many steps (0: only at the end)", read_only=False, check=at_least(0),
+            "251 poses) every this many steps (0: only at the end)", read_only=False, bounds=Range(0),
             apply=lambda v: setattr(self, "path_every", v))
 
         s = self.scenario
