@@ -10,7 +10,7 @@ them), side by side:
 2. **the graph**: this package's ``simulator``, controllers and ``learner`` running a whole
    training (default: the consensus scenario, the paper's K = 50, N = 100, i.e. 51 batches
    of 1000 steps). The step latency is the simulator's own figure per batch (its
-   ``batch_finished`` events on ``/sim/status``); the training wall time is from the first
+   ``batch_finished`` events on ``/simulator/status``); the training wall time is from the first
    ``batch_started`` to the learner's exit, recording included.
 
 Both for every configuration asked for: ``S`` shards (S simulators, each with its own

@@ -98,10 +98,10 @@ def test_the_report_names_both_modes():
 def test_a_training_ends_with_the_mean_policy_alone():
     batches = bw.training_flows("central", N=8, T=20, R=2, K=3)
     assert len(batches) == 4
-    state = [f.size for f in batches[-1] if f.topic == "/sim/state"]
+    state = [f.size for f in batches[-1] if f.topic == "/simulator/state"]
     assert state == [cdr_multiarray(("rollout", "state"), 6 + 1 * 4)]      # B = 1, n = 4
     # the simulator sends 2 states a step and the trajectory per batch; nothing else is its own
     sim = bw.sent_by(batches, "simulator", framing=14)
     assert sim == sum(f.copies * f.count * bw.on_the_wire(f.size, 14)
                       for fl in batches for f in fl
-                      if f.topic in ("/sim/state", "/clock", "/sim/trajectory"))
+                      if f.topic in ("/simulator/state", "/clock", "/simulator/trajectory"))

@@ -136,6 +136,68 @@ class Listener:
                                       LOCKSTEP_QOS)
 
 
+# ----- (0) names --------------------------------------------------------------------------------
+#: rclpy's own: every node's parameter services, /rosout, /parameter_events, and /clock
+#: (subscribed with use_sim_time)
+ROS_OWN = ("describe_parameters", "get_parameter_types", "get_parameters", "list_parameters",
+           "set_parameters", "set_parameters_atomically", "get_type_description")
+
+
+def names_of(node):
+    """``{(kind, name)}`` of one node's publishers, subscriptions, services and clients,
+    without rclpy's own."""
+    n, ns = node.get_name(), node.get_namespace()
+    out = set()
+    for kind, get in (("pub", node.get_publisher_names_and_types_by_node),
+                      ("sub", node.get_subscriber_names_and_types_by_node),
+                      ("srv", node.get_service_names_and_types_by_node),
+                      ("cli", node.get_client_names_and_types_by_node)):
+        out |= {(kind, name) for name, _ in get(n, ns)
+                if name.rpartition("/")[2] not in ROS_OWN
+                and name not in ("/rosout", "/parameter_events", "/clock")}
+    return out
+
+
+@pytest.mark.parametrize("shards", [1, 2])
+def test_resolved_names_are_the_documented_ones(make_graph, shards):
+    """The node-relative names (``~/state``, ``command``, ...) resolve to the names users see:
+    one prefix per node (``/simulator/*``), the robots' topics in their namespaces."""
+    g = make_graph(shards=shards)
+    robots = g.scenario.robots
+    prefixes = [f"/shard_{k}" for k in range(shards)] if shards > 1 else [""]
+    want = {}
+    for k, P in enumerate(prefixes):
+        want[g.sims[k]] = {
+            ("pub", f"{P}/simulator/state"), ("pub", f"{P}/simulator/trajectory"),
+            ("pub", f"{P}/simulator/status"), ("sub", f"{P}/learner/batch"),
+            ("sub", "/learner/run"), ("srv", f"{P}/simulator/run_batch"),
+            ("srv", f"{P}/simulator/reset")} | {
+            x for r in robots for x in (("pub", f"{P}/{r}/pose"), ("pub", f"{P}/{r}/path"),
+                                        ("sub", f"{P}/{r}/command"))}
+        for r, ctrl in g.shard_controllers[k].items():
+            want[ctrl] = {
+                ("pub", f"{P}/{r}/command"), ("pub", f"{P}/{r}/block"),
+                ("pub", f"{P}/{r}/status"), ("pub", f"{P}/{r}/cmd_vel"),
+                ("sub", f"{P}/{r}/feedforward"), ("sub", f"{P}/learner/update"),
+                ("sub", f"{P}/simulator/state"), ("sub", "/learner/run")}
+    want[g.learner] = {("pub", f"/learner/{t}") for t in ("progress", "cost", "robustness",
+                                                          "lam", "run")} | {
+        x for P in prefixes for x in (
+            ("pub", f"{P}/learner/batch"), ("sub", f"{P}/simulator/trajectory"),
+            ("sub", f"{P}/simulator/status"), ("cli", f"{P}/simulator/run_batch"),
+            ("cli", f"{P}/simulator/reset"))} | {
+        x for P in prefixes for r in robots for x in (("pub", f"{P}/{r}/feedforward"),
+                                                      ("sub", f"{P}/{r}/status"))}
+    deadline = time.monotonic() + 20                 # the graph cache fills by discovery
+    while any(names_of(n) != w for n, w in want.items()) and time.monotonic() < deadline:
+        g.executor.spin_once(timeout_sec=0.1)
+    for node, names in want.items():
+        assert names_of(node) == names, node.get_fully_qualified_name()
+    for k, sim in enumerate(g.sims):
+        published = sim.get_publisher_names_and_types_by_node("simulator", sim.get_namespace())
+        assert (("/clock", ["rosgraph_msgs/msg/Clock"]) in published) == (k == 0)
+
+
 # ----- (1) the graph reproduces stl-pi2 train -------------------------------------------------
 def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_path):
     g = make_graph(learner=[P("iterations", 2), P("samples", 8)])

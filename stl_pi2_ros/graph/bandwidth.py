@@ -107,7 +107,7 @@ def clock_bytes() -> int:
 
 
 def state_message(B: int, n: int):
-    """``P/sim/state``: ``x_t`` of every rollout, ``(B, n)``."""
+    """``P/simulator/state``: ``x_t`` of every rollout, ``(B, n)``."""
     return protocol.encode(protocol.State(1, 1, 1, 0, 0.0), np.zeros((B, n)))[:2]
 
 
@@ -128,7 +128,7 @@ def spec_message(B: int):
 
 
 def trajectory_message(B: int, T: int, n: int):
-    """``P/sim/trajectory``: ``[x; u]`` of every rollout, ``(B, 2T + 1, n)``."""
+    """``P/simulator/trajectory``: ``[x; u]`` of every rollout, ``(B, 2T + 1, n)``."""
     payload = protocol.trajectory_payload(np.zeros((B, T + 1, n)), np.zeros((B, T, n)))
     return protocol.encode(protocol.Trajectory(1, 1, 0, 0, T), payload)[:2]
 

@@ -23,11 +23,11 @@ topic                       kind  header fields (after ``kind``)               p
                                   first_row, size, batch_size, draws,
                                   updates, restart, lam, law_code, gain,
                                   seed, fingerprint
-``P/sim/state``             4     ``State``: run, batch, epoch, step,          ``x_t`` (B, n)
+``P/simulator/state``       4     ``State``: run, batch, epoch, step,          ``x_t`` (B, n)
                                   sim_time
 ``P/<robot>/command``       5     ``Command``: run, batch, epoch, step,        ``u_t`` (B, 2)
                                   robot
-``P/sim/trajectory``        6     ``Trajectory``: run, batch, attempt,         ``[x; u]``
+``P/simulator/trajectory``  6     ``Trajectory``: run, batch, attempt,         ``[x; u]``
                                   first_row, steps                             (B, 2T+1, n)
 ``P/<robot>/block``         7     ``BlockReport``: run, batch, updates,        ``[theta, cov]``
                                   robot                                        (T, 6)
@@ -47,7 +47,7 @@ rows ``0..T`` are ``x_0..x_T`` and rows ``T+1..2T`` are ``u_0..u_{T-1}``.
 
 Two JSON topics complete it: ``/learner/run`` (latched ``std_msgs/String``) announces the run
 (run id, scenario file and fingerprint, learning, shards), so that a node refusing another
-scenario can name both files; ``P/sim/status`` and ``P/<robot>/status`` carry events.
+scenario can name both files; ``P/simulator/status`` and ``P/<robot>/status`` carry events.
 
 The rules about what a node does with a message (``StepBarrier``, ``ControllerState``,
 ``Watchdog``, ``BatchBook``) are in ``lockstep``.
@@ -63,13 +63,21 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 # ----- names ---------------------------------------------------------------------------------
+# Each node names what it publishes and serves relative to itself: the simulator ``~/state``
+# (in shard P: ``P/simulator/state``), the learner ``~/progress``, a controller ``command`` in
+# its robot's namespace (``P/<robot>/command``); one prefix per node (the simulator's topics
+# were ``/sim/*`` beside the services ``/simulator/*``: CHANGELOG.md). The constants are the
+# names as resolved with one shard (P empty), what ``ros2 topic list`` shows; ``relative``
+# gives the name within a shard's namespace.
+SIMULATOR = "simulator"
+LEARNER = "learner"
 TOPIC_CLOCK = "/clock"
 TOPIC_RUN = "/learner/run"
 TOPIC_BATCH = "/learner/batch"
 TOPIC_UPDATE = "/learner/update"
-TOPIC_STATE = "/sim/state"
-TOPIC_TRAJECTORY = "/sim/trajectory"
-TOPIC_STATUS = "/sim/status"
+TOPIC_STATE = "/simulator/state"
+TOPIC_TRAJECTORY = "/simulator/trajectory"
+TOPIC_STATUS = "/simulator/status"
 TOPIC_PROGRESS = "/learner/progress"
 TOPIC_COST = "/learner/cost"
 TOPIC_ROBUSTNESS = "/learner/robustness"
@@ -80,6 +88,13 @@ FRAME = "world"
 
 #: The ways a message can be dropped; each node counts them.
 DROP_REASONS = ("stale", "duplicate", "foreign", "unexpected", "malformed")
+
+
+def relative(name: str, prefix: str = "") -> str:
+    """A name of the constants above within shard ``prefix`` (``''`` or ``/shard_k``), as a
+    name relative to the root namespace: ``relative(TOPIC_BATCH, '/shard_1')`` is
+    ``'shard_1/learner/batch'``."""
+    return f"{prefix}{name}".lstrip("/")
 
 
 def robot_topic(robot: str, leaf: str, prefix: str = "") -> str:
@@ -178,7 +193,7 @@ class RobotUpdate(Header):
 
 @dataclass(frozen=True)
 class State(Header):
-    """The states ``x_t`` of a shard's rollouts (``P/sim/state``)."""
+    """The states ``x_t`` of a shard's rollouts (``P/simulator/state``)."""
 
     KIND: ClassVar[int] = 4
     LABELS: ClassVar[tuple[str, ...]] = ("rollout", "state")
@@ -204,7 +219,7 @@ class Command(Header):
 
 @dataclass(frozen=True)
 class Trajectory(Header):
-    """A shard's whole rollouts after ``steps`` steps (``P/sim/trajectory``)."""
+    """A shard's whole rollouts after ``steps`` steps (``P/simulator/trajectory``)."""
 
     KIND: ClassVar[int] = 6
     LABELS: ClassVar[tuple[str, ...]] = ("rollout", "x_then_u", "state")

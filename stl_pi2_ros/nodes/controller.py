@@ -1,6 +1,6 @@
 """The controller node of one robot: base law plus feedforward, for a whole batch.
 
-It answers each state ``x_t`` on ``P/sim/state`` with its robot's saturated command
+It answers each state ``x_t`` on ``P/simulator/state`` with its robot's saturated command
 
 .. math:: u_{r,t} = \\mathrm{sat}(\\hat u_r(x_t, t) + k_{r,t})
 
@@ -51,7 +51,7 @@ from ..graph.protocol import (
     check_update,
     encode,
     fingerprint_refusal,
-    robot_topic,
+    relative,
     scenario_fingerprint,
 )
 from .common import (
@@ -133,25 +133,33 @@ class ControllerNode(Node):
                             robots=self._robots)          # not within the first step's timeout
         pub, sub = quiet_publisher, quiet_subscription
         P, name = self.prefix, self.robot
-        self._cmd_pub = pub(self, Float64MultiArray, robot_topic(name, "command", P),
-                            LOCKSTEP_QOS)
-        self._block_pub = pub(self, Float64MultiArray, robot_topic(name, "block", P),
-                              LATCHED_QOS)
-        self._status_pub = pub(self, String, robot_topic(name, "status", P), EVENTS_QOS)
-        self._vel_pub = pub(self, TwistStamped, robot_topic(name, "cmd_vel", P), EVENTS_QOS)
+        # the robot's topics relative to the namespace (P/<robot>, or P with the robot given
+        # as a parameter); the shard's inputs (the simulator's states, the learner's update)
+        # are in P, above this namespace, so they are named in full
+        in_robot_ns = self.get_namespace() != (P or "/")
+
+        def mine(leaf: str) -> str:
+            return leaf if in_robot_ns else f"{name}/{leaf}"
+
+        self._cmd_pub = pub(self, Float64MultiArray, mine("command"), LOCKSTEP_QOS)
+        self._block_pub = pub(self, Float64MultiArray, mine("block"), LATCHED_QOS)
+        self._status_pub = pub(self, String, mine("status"), EVENTS_QOS)
+        self._vel_pub = pub(self, TwistStamped, mine("cmd_vel"), EVENTS_QOS)
         self._vel_watched = False
-        sub(self, Float64MultiArray, robot_topic(name, "feedforward", P), self._on_feedforward,
-            LATCHED_QOS)
-        sub(self, Float64MultiArray, P + TOPIC_UPDATE, self._on_update, LATCHED_QOS)
-        sub(self, Float64MultiArray, P + TOPIC_STATE, self._on_state, LOCKSTEP_QOS)
+        self._ff_sub = sub(self, Float64MultiArray, mine("feedforward"), self._on_feedforward,
+                           LATCHED_QOS)
+        self._update_sub = sub(self, Float64MultiArray, "/" + relative(TOPIC_UPDATE, P),
+                               self._on_update, LATCHED_QOS)
+        sub(self, Float64MultiArray, "/" + relative(TOPIC_STATE, P), self._on_state,
+            LOCKSTEP_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
         self._cmd_msg = Float64MultiArray()
         self._vel = TwistStamped()
         self._vel.header.frame_id = FRAME
         self.get_logger().info(
             f"{name} (robot {r + 1} of {s.R}) of scenario {s.name}"
-            f"{' in shard ' + P if P else ''}: waiting for {robot_topic(name, 'feedforward', P)}"
-            f" or {P + TOPIC_UPDATE}")
+            f"{' in shard ' + P if P else ''}: waiting for {self._ff_sub.topic_name}"
+            f" or {self._update_sub.topic_name}")
 
     # ----- checks ----------------------------------------------------------------------------
     def _on_run(self, msg) -> None:

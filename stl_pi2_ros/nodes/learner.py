@@ -49,11 +49,6 @@ from ..graph.protocol import (
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
     TOPIC_BATCH,
-    TOPIC_COST,
-    TOPIC_LAM,
-    TOPIC_PROGRESS,
-    TOPIC_ROBUSTNESS,
-    TOPIC_RUN,
     TOPIC_STATUS,
     TOPIC_TRAJECTORY,
     TOPIC_UPDATE,
@@ -65,7 +60,7 @@ from ..graph.protocol import (
     Trajectory,
     check_seed,
     encode,
-    robot_topic,
+    relative,
     scenario_fingerprint,
     split_block,
     split_trajectory,
@@ -241,33 +236,36 @@ class LearnerNode(Node):
         self._spec_pubs, self._ff_pubs, self._update_pubs = [], [], []
         self._traj_subs, self._block_subs, self._run_clis, self._reset_clis = [], [], [], []
         for k, P in enumerate(self._prefixes):
-            self._spec_pubs.append(self.create_publisher(Float64MultiArray, P + TOPIC_BATCH,
-                                                         LATCHED_QOS))
+            # a shard's names, relative to this node's namespace (the root): P/learner/batch,
+            # P/simulator/trajectory, P/<robot>/feedforward, ... (protocol.relative)
+            self._spec_pubs.append(self.create_publisher(
+                Float64MultiArray, relative(TOPIC_BATCH, P), LATCHED_QOS))
             if remote:
                 self._update_pubs.append(self.create_publisher(
-                    Float64MultiArray, P + TOPIC_UPDATE, LATCHED_QOS))
+                    Float64MultiArray, relative(TOPIC_UPDATE, P), LATCHED_QOS))
                 self._block_subs.append([self.create_subscription(
-                    Float64MultiArray, robot_topic(r, "block", P),
+                    Float64MultiArray, relative(f"/{r}/block", P),
                     lambda m, k=k: self._on_block(k, m), LATCHED_QOS) for r in self.robots])
             else:
                 self._ff_pubs.append([self.create_publisher(
-                    Float64MultiArray, robot_topic(r, "feedforward", P), LATCHED_QOS)
+                    Float64MultiArray, relative(f"/{r}/feedforward", P), LATCHED_QOS)
                     for r in self.robots])
             self._traj_subs.append(self.create_subscription(
-                Float64MultiArray, P + TOPIC_TRAJECTORY, lambda m, k=k: self._on_trajectory(k, m),
-                TRAJECTORY_QOS))
-            self.create_subscription(String, P + TOPIC_STATUS,
+                Float64MultiArray, relative(TOPIC_TRAJECTORY, P),
+                lambda m, k=k: self._on_trajectory(k, m), TRAJECTORY_QOS))
+            self.create_subscription(String, relative(TOPIC_STATUS, P),
                                      lambda m, k=k: self._on_status(k, m), EVENTS_QOS)
             for r in self.robots:
-                self.create_subscription(String, robot_topic(r, "status", P),
+                self.create_subscription(String, relative(f"/{r}/status", P),
                                          self._on_controller_status, EVENTS_QOS)
-            self._run_clis.append(self.create_client(Trigger, P + SERVICE_RUN_BATCH))
-            self._reset_clis.append(self.create_client(Trigger, P + SERVICE_RESET))
-        self._progress_pub = self.create_publisher(String, TOPIC_PROGRESS, EVENTS_QOS)
-        self._cost_pub = self.create_publisher(Float64, TOPIC_COST, EVENTS_QOS)
-        self._rho_pub = self.create_publisher(Float64, TOPIC_ROBUSTNESS, EVENTS_QOS)
-        self._lam_pub = self.create_publisher(Float64, TOPIC_LAM, EVENTS_QOS)
-        self._run_pub = self.create_publisher(String, TOPIC_RUN, LATCHED_QOS)
+            self._run_clis.append(self.create_client(Trigger, relative(SERVICE_RUN_BATCH, P)))
+            self._reset_clis.append(self.create_client(Trigger, relative(SERVICE_RESET, P)))
+        # the run's own topics: node-relative, /learner/*
+        self._progress_pub = self.create_publisher(String, "~/progress", EVENTS_QOS)
+        self._cost_pub = self.create_publisher(Float64, "~/cost", EVENTS_QOS)
+        self._rho_pub = self.create_publisher(Float64, "~/robustness", EVENTS_QOS)
+        self._lam_pub = self.create_publisher(Float64, "~/lam", EVENTS_QOS)
+        self._run_pub = self.create_publisher(String, "~/run", LATCHED_QOS)
         self._run_pub.publish(String(data=json.dumps(
             {"run": self.run_id, "scenario": s.name, "scenario_file": str(s.source),
              "fingerprint": self.fingerprint, "learning": self.learning, "shards": self.S,
@@ -348,23 +346,24 @@ class LearnerNode(Node):
     # ----- machine -> ROS (LearnerIO) --------------------------------------------------------
     def peers_missing(self) -> list[str]:
         missing = []
-        for k, P in enumerate(self._prefixes):
+        for k in range(self.S):
             where = f" of shard {k}" if self.S > 1 else ""
-            if not (self._run_clis[k].service_is_ready() and self._reset_clis[k].service_is_ready()):
-                missing.append(f"the simulator's services {P + SERVICE_RUN_BATCH} and "
-                               f"{P + SERVICE_RESET} are not available")
+            run, reset = self._run_clis[k], self._reset_clis[k]
+            if not (run.service_is_ready() and reset.service_is_ready()):
+                missing.append(f"the simulator's services {run.service_name} and "
+                               f"{reset.service_name} are not available")
             elif (self._spec_pubs[k].get_subscription_count() == 0
                   or self._traj_subs[k].get_publisher_count() == 0):
-                missing.append(f"the simulator{where} is not connected on {P + TOPIC_BATCH} "
-                               f"and {P + TOPIC_TRAJECTORY}")
+                missing.append(f"the simulator{where} is not connected on "
+                               f"{self._spec_pubs[k].topic_name} and "
+                               f"{self._traj_subs[k].topic_name}")
             if self.learning is Learning.ROBOTS:
-                robots = [r for r, sub in zip(self.robots, self._block_subs[k])
+                lonely = [(r, sub.topic_name) for r, sub in zip(self.robots, self._block_subs[k])
                           if sub.get_publisher_count() == 0]
-                topics = [robot_topic(r, "block", P) for r in robots]
             else:
-                robots = [r for r, pub in zip(self.robots, self._ff_pubs[k])
+                lonely = [(r, pub.topic_name) for r, pub in zip(self.robots, self._ff_pubs[k])
                           if pub.get_subscription_count() == 0]
-                topics = [robot_topic(r, "feedforward", P) for r in robots]
+            robots, topics = [r for r, _ in lonely], [t for _, t in lonely]
             if robots:
                 missing.append(f"no controller for {', '.join(robots)}{where} (nothing "
                                f"connected on {', '.join(topics)})")

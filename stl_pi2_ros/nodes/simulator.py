@@ -1,10 +1,10 @@
 """The simulator node: integrates its rollouts of a batch in lockstep with the controllers.
 
-For a batch it publishes ``x_t`` of every rollout on ``P/sim/state``, waits until every
+For a batch it publishes ``x_t`` of every rollout on ``P/simulator/state``, waits until every
 robot's controller has answered with its command on ``P/<robot>/command`` (a
 ``lockstep.StepBarrier``), integrates one step with ``Model.integrate`` and publishes
 ``x_{t+1}`` straight from the callback that completed step ``t``. After step ``T`` it
-publishes the whole batch on ``P/sim/trajectory``. Applied in this order the kernels give the
+publishes the whole batch on ``P/simulator/trajectory``. Applied in this order the kernels give the
 same bits as ``Model.rollout``, so a training through the graph equals ``stl-pi2 train``.
 
 ``P`` is the node's namespace (empty, or ``/shard_k`` for one of several shards): a shard
@@ -20,6 +20,11 @@ scenario is refused with a message naming both scenario files.
 
 Services: ``P/simulator/run_batch`` (``std_srvs/Trigger``) starts the batch whose spec came
 last on ``P/learner/batch``; ``P/simulator/reset`` aborts a running batch.
+
+Names: its own topics and services are node-relative (``~/state``, ``~/run_batch``, ...), the
+learner's batch and the robots' topics relative to its namespace (``learner/batch``,
+``<robot>/command``), so that the node in ``/shard_k`` needs no prefix of its own; ``/clock``
+and ``/learner/run`` are the graph's.
 """
 
 from __future__ import annotations
@@ -38,14 +43,9 @@ from std_srvs.srv import Trigger
 from ..graph.lockstep import StepBarrier, Watchdog
 from ..graph.protocol import (
     FRAME,
-    SERVICE_RESET,
-    SERVICE_RUN_BATCH,
     TOPIC_BATCH,
     TOPIC_CLOCK,
     TOPIC_RUN,
-    TOPIC_STATE,
-    TOPIC_STATUS,
-    TOPIC_TRAJECTORY,
     BatchSpec,
     Command,
     ProtocolError,
@@ -54,7 +54,7 @@ from ..graph.protocol import (
     check_spec,
     encode,
     fingerprint_refusal,
-    robot_topic,
+    relative,
     scenario_fingerprint,
 )
 from ..recording.display import DisplayTrack, due
@@ -130,7 +130,7 @@ class SimulatorNode(Node):
         self.robots = s.robots
         self.R, self.T, self.n, self.dt = s.R, s.T, s.n, s.dt
         self.fingerprint = scenario_fingerprint(s)
-        self.prefix = P = shard_of(self.get_namespace())
+        self.prefix = shard_of(self.get_namespace())
         x0 = np.ascontiguousarray(self.model.x0[None])     # load (or compile) the kernel now
         self.model.integrate(x0, np.zeros_like(x0), np.zeros_like(x0))
         self.barrier = StepBarrier(self.robots)
@@ -150,30 +150,29 @@ class SimulatorNode(Node):
         pub, sub = quiet_publisher, quiet_subscription
         self._clock_pub = pub(self, ClockMsg, TOPIC_CLOCK, CLOCK_QOS) \
             if self.publish_clock else None
-        self._state_pub = pub(self, Float64MultiArray, P + TOPIC_STATE, LOCKSTEP_QOS)
-        self._traj_pub = pub(self, Float64MultiArray, P + TOPIC_TRAJECTORY, TRAJECTORY_QOS)
-        self._status_pub = pub(self, String, P + TOPIC_STATUS, EVENTS_QOS)
-        self._pose_pubs = [pub(self, PoseStamped, robot_topic(r, "pose", P), EVENTS_QOS)
-                           for r in self.robots]
-        self._path_pubs = [pub(self, Path, robot_topic(r, "path", P), EVENTS_QOS)
-                           for r in self.robots]
+        self._state_pub = pub(self, Float64MultiArray, "~/state", LOCKSTEP_QOS)
+        self._traj_pub = pub(self, Float64MultiArray, "~/trajectory", TRAJECTORY_QOS)
+        self._status_pub = pub(self, String, "~/status", EVENTS_QOS)
+        self._pose_pubs = [pub(self, PoseStamped, f"{r}/pose", EVENTS_QOS) for r in self.robots]
+        self._path_pubs = [pub(self, Path, f"{r}/path", EVENTS_QOS) for r in self.robots]
         self._track = DisplayTrack(self.R)
         self._watched = False                         # someone subscribes to poses or paths
         self._pose_msgs: list[dict] = [{} for _ in self.robots]   # index in _track -> msg
-        sub(self, Float64MultiArray, P + TOPIC_BATCH, self._on_spec, LATCHED_QOS)
+        self._spec_sub = sub(self, Float64MultiArray, relative(TOPIC_BATCH), self._on_spec,
+                             LATCHED_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
-        self._cmd_subs = [sub(self, Float64MultiArray, robot_topic(name, "command", P),
+        self._cmd_subs = [sub(self, Float64MultiArray, f"{name}/command",
                               lambda msg, r=r: self._on_command(r, msg), LOCKSTEP_QOS)
                           for r, name in enumerate(self.robots)]
-        self.create_service(Trigger, P + SERVICE_RUN_BATCH, self._on_run_batch)
-        self.create_service(Trigger, P + SERVICE_RESET, self._on_reset)
+        self._run_srv = self.create_service(Trigger, "~/run_batch", self._on_run_batch)
+        self._reset_srv = self.create_service(Trigger, "~/reset", self._on_reset)
         self._timer = self.create_timer(TICK, self._on_tick, clock=steady_clock(),
                                         autostart=False)
         self._state_msg = Float64MultiArray()
         self.get_logger().info(
             f"scenario {s.name}: robots {list(self.robots)}, T={self.T} steps of "
-            f"{self.dt} s; waiting for batches on {P + TOPIC_BATCH} and "
-            f"{P + SERVICE_RUN_BATCH}")
+            f"{self.dt} s; waiting for batches on {self._spec_sub.topic_name} and "
+            f"{self._run_srv.service_name}")
 
     # ----- events ----------------------------------------------------------------------------
     def _event(self, event: str, **fields) -> dict:
@@ -202,7 +201,7 @@ class SimulatorNode(Node):
         except ProtocolError as e:
             self.spec_drops += 1
             self.get_logger().error(f"ignoring a malformed batch spec on "
-                                    f"{self.prefix + TOPIC_BATCH}: {e}")
+                                    f"{self._spec_sub.topic_name}: {e}")
             return
         if spec.fingerprint != self.fingerprint:
             self.spec_drops += 1
@@ -223,11 +222,11 @@ class SimulatorNode(Node):
         if self.running:
             response.success = False
             response.message = (f"busy with run {self.barrier.run} batch {self.barrier.batch} "
-                                f"(step {self.barrier.step}/{self.T}); call {SERVICE_RESET} "
+                                f"(step {self.barrier.step}/{self.T}); call {self._reset_srv.service_name} "
                                 f"first")
         elif spec is None:
             response.success = False
-            response.message = f"no batch spec received on {TOPIC_BATCH}"
+            response.message = f"no batch spec received on {self._spec_sub.topic_name}"
         elif spec.key == self._consumed:
             response.success = False
             response.message = (f"no new batch spec since run {spec.run} batch {spec.batch} "
@@ -311,7 +310,7 @@ class SimulatorNode(Node):
             missing = self._unconnected() or list(b.missing)
             why = (f"no controller connected for {', '.join(missing)} "
                    f"({self._state_pub.get_subscription_count()} of {self.R} subscribed to "
-                   f"{TOPIC_STATE})")
+                   f"{self._state_pub.topic_name})")
         else:
             missing = list(b.missing)
             why = f"no command from {', '.join(missing)}"
