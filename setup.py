@@ -32,7 +32,9 @@ setup(
         "threadpoolctl>=3.1",
         "joblib>=1.3",
     ],
-    extras_require={"test": ["pytest>=7", "hypothesis>=6.80"]},
+    extras_require={"test": ["pytest>=7", "hypothesis>=6.80"],
+                    # the ament linters' checks (setup.cfg [flake8]; .ci/run)
+                    "lint": ["flake8>=7", "flake8-docstrings>=1.7"]},
     zip_safe=True,
     # a team, not a person; the address is a placeholder under the reserved example.com domain
     # (catkin_pkg needs a well-formed e-mail), see README "Package metadata"

@@ -1,4 +1,4 @@
-"""Network traffic of the node graph per step, per batch and per training, in both modes.
+r"""Network traffic of the node graph per step, per batch and per training, in both modes.
 
 Computed from the protocol's own messages (``stl_pi2_ros.graph.bandwidth``), not measured::
 
@@ -12,7 +12,7 @@ and the lockstep time per step measured on the development machine (about 2 ms).
 --keep-logs``) puts the bytes each node sent through its bridge port beside the estimate for
 a training of the same ``--samples`` and ``--iterations`` (central mode)::
 
-    sudo -E env PATH="$PATH" tools/netns_graph.sh --out runs/bw --iterations 1 \\
+    sudo -E env PATH="$PATH" tools/netns_graph.sh --out runs/bw --iterations 1 \
         --samples 100 --keep-logs -- -p record_every:=-1
     python benchmarks/bench_bandwidth.py --iterations 1 --compare runs/bw/logs/bridge_traffic.txt
 """

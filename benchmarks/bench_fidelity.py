@@ -36,7 +36,8 @@ def fmt(vals, digits=3):
     vals = np.asarray(vals, dtype=float)
     if vals.size == 1:
         return f"{vals[0]:.{digits}f}"
-    return f"{vals.mean():.{digits}f} ± {vals.std():.{digits}f} [{vals.min():.{digits}f}, {vals.max():.{digits}f}]"
+    return (f"{vals.mean():.{digits}f} ± {vals.std():.{digits}f} "
+            f"[{vals.min():.{digits}f}, {vals.max():.{digits}f}]")
 
 
 def finals(records):
@@ -71,7 +72,8 @@ def main():
     x, u = cons.rollout()
     rows = [("three robots, PPC, theta = 0 (base law alone)",
              f"rho = {paper['initial']['rho']}, C = {paper['initial']['cost']}",
-             f"rho = {float(cons.task.robustness(x)[0]):.3f}, C = {float(cons.cost(x, u)[0]):.3f}")]
+             f"rho = {float(cons.task.robustness(x)[0]):.3f}, "
+             f"C = {float(cons.cost(x, u)[0]):.3f}")]
     notes = []
     for v, label, _ in CONSENSUS:
         recs = c["records"]["consensus", v]

@@ -226,7 +226,8 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
     """The bare protocol of ``shards`` simulators (each with ``robots`` controllers and its
     share of ``batch`` rows) at once; the step time is the slowest shard's. ``floor_with``
     ``protocol`` or ``maths`` adds the nodes' own header coding, then their maths (those of
-    ``scenario``)."""
+    ``scenario``).
+    """
     from stl_pi2_ros.graph.shards import split_rows
 
     env = _env(domain)
@@ -258,7 +259,8 @@ FLOOR_STAGES = ("bare", "protocol", "maths")
 def print_floor_stages(robots, batch, steps, domain, executor, shards, repeat,
                        scenario) -> None:
     """The floor bare, with the nodes' protocol coding, and with their maths too: each
-    repeat measures the three in turn, so a drift of the machine's speed hits all alike."""
+    repeat measures the three in turn, so a drift of the machine's speed hits all alike.
+    """
     runs = {stage: [] for stage in FLOOR_STAGES}
     for _ in range(repeat):
         for stage in FLOOR_STAGES:
@@ -369,7 +371,7 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
 
 
 def print_bandwidth(R: int, T: int, N: int) -> None:
-    """The traffic of both modes, from the protocol's own messages (``stl_pi2_ros.graph.bandwidth``)."""
+    """The traffic of both modes, from the protocol's own messages (``graph.bandwidth``)."""
     from stl_pi2_ros.graph.bandwidth import report
     print(report(N=N, T=T, R=R))
 

@@ -26,6 +26,7 @@ def recorded_training(s, iterations: int, N: int) -> None:
         run(tr, recorder.on_entry)
         recorder.close()
 
+
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 
 

@@ -63,7 +63,9 @@ def main(argv: list[str] | None = None) -> None:
     rng = np.random.default_rng(12345)
     configs = [(0, 1), (args.samples, 10), (args.samples, 1)]
     print(f"3 robots, M=7, T={args.steps} steps (dt 0.01 s), best of {args.repeat}")
-    print(f"{'samples N':>9} {'stride':>6} {'messages':>8} {'write [s]':>9} {'size [MiB]':>10} {'read [s]':>8}")
+    print(
+        f"{'samples N':>9} {'stride':>6} {'messages':>8} {'write [s]':>9} {'size [MiB]':>10} "
+        f"{'read [s]':>8}")
     with tempfile.TemporaryDirectory() as tmp:
         for n_samples, stride in configs:
             scene, ep = make_case(args.steps, n_samples, rng)

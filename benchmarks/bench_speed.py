@@ -72,7 +72,8 @@ def pi2_step(s, cov_structure, iterations=20):
 def normals_draw(s, iterations=20):
     """Median ms of one ask's standard normals ``(N, T, m)`` drawn by numpy, alone and with a
     second thread drawing as many from another generator at the same time (their ratio says
-    what two threads give on this machine)."""
+    what two threads give on this machine).
+    """
     import threading
 
     shape = (s.pi2.samples, s.T, s.m)
@@ -103,7 +104,8 @@ TARGETS = (  # issue #11, set on an earlier machine: (label, key, target, unit)
 
 def training_phases(s, repeat):
     """Milliseconds per iteration of each phase of the fastest of ``repeat`` trainings, with
-    the normals drawn ahead (``run(prefetch=True)``) and without (the default)."""
+    the normals drawn ahead (``run(prefetch=True)``) and without (the default).
+    """
     from stl_pi2_ros.training.runner import Trainer, run
 
     out = {}
@@ -164,19 +166,22 @@ def main():
 
     print("# three robots, paper settings (K=50, N=100, T=1000 steps, 7 subtasks)")
     print(f"first call (JIT compile or cache load):      {t_compile:8.2f} s")
-    print(f"training run, K=50 x (N+1)=101 rollouts:     {t_train:8.2f} s   (best of {args.repeat})")
+    print(
+        f"training run, K=50 x (N+1)=101 rollouts:     {t_train:8.2f} s   (best of {args.repeat})")
     print(f"one batch of 101 rollouts x 1000 steps:      {1e3 * t_roll:8.1f} ms")
     print(f"  the same on one thread:                    {1e3 * t_roll1:8.1f} ms")
-    print(f"rollout throughput:                          {101 * s.T / t_roll / 1e6:8.2f} M rollout-steps/s")
+    print(
+        f"rollout throughput:                          {101 * s.T / t_roll / 1e6:8.2f} "
+        f"M rollout-steps/s")
     ops = opcount.counts(s)
     taken = opcount.expm1_share(s, x_roll)
     cores = numba.get_num_threads()
     bound = opcount.bound_ns(ops, opcount.unit_costs())
-    print(f"arithmetic per rollout step:                 {ops['flops']:.0f} flops, {ops['div']:.0f} div, "
-          f"{ops['sqrt']:.0f} sqrt, {ops['expm1']:.0f} expm1 (in every lane; "
-          f"{taken:.1f} needed)")
-    print(f"  its bound on this machine:                 {bound:8.1f} ns per step on one core; a batch "
-          f">= {101 * s.T * bound / cores / 1e6:.2f} ms on {cores} cores; measured "
+    print(f"arithmetic per rollout step:                 {ops['flops']:.0f} flops, "
+          f"{ops['div']:.0f} div, {ops['sqrt']:.0f} sqrt, {ops['expm1']:.0f} expm1 "
+          f"(in every lane; {taken:.1f} needed)")
+    print(f"  its bound on this machine:                 {bound:8.1f} ns per step on one core; "
+          f"a batch >= {101 * s.T * bound / cores / 1e6:.2f} ms on {cores} cores; measured "
           f"{t_roll * 1e9 * cores / (101 * s.T * bound):.1f}x that")
     print(f"robustness, batch of 100 traces x 1001:      {1e3 * t_rob:8.2f} ms"
           f"  ({1e6 * t_rob / 100:.1f} µs/trace, median)")
@@ -197,10 +202,11 @@ def main():
     # in a training the next normals are drawn while the rollouts run: ask gets faster, the
     # rollout slower (they share the cores); tell includes scoring the batch
     for ahead, ph in training_phases(s, args.repeat).items():
-        label = "in a training, normals drawn ahead:" if ahead else "in a training, normals drawn in ask:"
+        label = ("in a training, normals drawn ahead:" if ahead
+                 else "in a training, normals drawn in ask:")
         print(f"{label:45s}ask {ph['ask']:5.2f} + rollout {ph['rollout']:5.2f} + tell "
-              f"{ph['tell']:5.2f} = {ph['ask'] + ph['rollout'] + ph['tell']:5.2f} ms per iteration "
-              f"(fastest of {args.repeat})")
+              f"{ph['tell']:5.2f} = {ph['ask'] + ph['rollout'] + ph['tell']:5.2f} ms per "
+              f"iteration (fastest of {args.repeat})")
     got = {"train": t_train, "batch": 1e3 * t_roll, "rob": 1e6 * t_rob / 100,
            "rob1": 1e6 * t_rob1, "pi2": 1e3 * t_pi2["full"]}
     print("# against the targets of issue #11 (set on an earlier, faster machine)")

@@ -135,7 +135,8 @@ def unit_costs(repeat: int = 5) -> dict[str, float]:
     a = rng.uniform(0.5, 1.5, L)
     b = rng.uniform(0.5, 1.5, L)
     return {"flops": best(_flops, 2, a, b, reps), "div": best(_div, 1, a, b, reps),
-            "sqrt": best(_sqrt, 1, a, reps), "expm1": best(_expm1, 1, rng.uniform(0.2, 3, L), reps),
+            "sqrt": best(_sqrt, 1, a, reps),
+            "expm1": best(_expm1, 1, rng.uniform(0.2, 3, L), reps),
             "exp": best(_exp, 1, a, reps), "log": best(_log, 1, a, reps)}
 
 

@@ -54,8 +54,11 @@ GRAPH_ARGS = {
 
 
 def resolve(name: str, context) -> str:
-    """A file argument (``scenario``, ``params_file``): a path, or a file name in the package's
-    config/ (``stl_pi2_ros.scenario.files``, the resolution the nodes use)."""
+    """Resolve the file argument ``name`` (``scenario`` or ``params_file``) to a path.
+
+    A path, or a file name in the package's config/ (``stl_pi2_ros.scenario.files``, the
+    resolution the nodes use).
+    """
     from stl_pi2_ros.errors import ConfigError
     from stl_pi2_ros.scenario.files import resolve_params, resolve_scenario
 

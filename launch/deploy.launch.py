@@ -1,9 +1,9 @@
-"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, and the plant.
+r"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, and the plant.
 
-    ros2 launch stl_pi2_ros deploy.launch.py run_dir:=runs/consensus-ppc-s0 \\
-        [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \\
-        [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \\
-        [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \\
+    ros2 launch stl_pi2_ros deploy.launch.py run_dir:=runs/consensus-ppc-s0 \
+        [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \
+        [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \
+        [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \
         [use_sim_time:=false] [seed:=0]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the

@@ -137,7 +137,8 @@ def cmd_train(args) -> int:
 def _load_run(run_dir: Path):
     summary_path = run_dir / "summary.json"
     if not summary_path.is_file():
-        raise ConfigError(f"{run_dir}: no summary.json; is this a run directory of 'stl-pi2 train'?")
+        raise ConfigError(
+            f"{run_dir}: no summary.json; is this a run directory of 'stl-pi2 train'?")
     try:
         summary = json.loads(summary_path.read_text())
     except (ValueError, UnicodeDecodeError) as e:

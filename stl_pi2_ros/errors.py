@@ -18,4 +18,5 @@ class ShapeError(ValueError):
 
 class RecordingError(ValueError):
     """An episode file cannot be read as one (not MCAP, not an episode, damaged), or an
-    ``EpisodeWriter`` is used out of order."""
+    ``EpisodeWriter`` is used out of order.
+    """

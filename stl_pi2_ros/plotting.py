@@ -64,8 +64,8 @@ PLOT_FILES = ("trajectories.png", "samples.png", "convergence.png", "funnels.png
 
 _DISC_STYLE = {
     "goal": dict(facecolor=(0.10, 0.70, 0.20, 0.25), edgecolor=(0.05, 0.45, 0.10), linewidth=1.2),
-    "obstacle": dict(facecolor=(0.85, 0.10, 0.10, 0.25), edgecolor=(0.60, 0.05, 0.05), linewidth=1.2,
-                     hatch="//"),
+    "obstacle": dict(facecolor=(0.85, 0.10, 0.10, 0.25), edgecolor=(0.60, 0.05, 0.05),
+                     linewidth=1.2, hatch="//"),
     "region": dict(facecolor=(0.20, 0.40, 0.90, 0.15), edgecolor=(0.15, 0.30, 0.70), linewidth=1.0,
                    linestyle="--"),
 }
@@ -170,11 +170,12 @@ def plot_trajectories(
     _draw_discs(ax, scene)
     colors = _robot_colors(scene.n_robots)
     for i, name in enumerate(scene.robot_names):
-        ax.plot(*_xy(xi, i), ls="--", lw=1.2, color=colors[i], alpha=0.7 if xf is not None else 1.0,
-                label=f"{name} {labels[0]}", zorder=3)
+        ax.plot(*_xy(xi, i), ls="--", lw=1.2, color=colors[i],
+                alpha=0.7 if xf is not None else 1.0, label=f"{name} {labels[0]}", zorder=3)
     if xf is not None:
         for i, name in enumerate(scene.robot_names):
-            ax.plot(*_xy(xf, i), ls="-", lw=1.8, color=colors[i], label=f"{name} {labels[1]}", zorder=4)
+            ax.plot(*_xy(xf, i), ls="-", lw=1.8,
+                    color=colors[i], label=f"{name} {labels[1]}", zorder=4)
     handles = [Line2D([], [], color=colors[i], lw=2.0, label=name)
                for i, name in enumerate(scene.robot_names)]
     handles.append(Line2D([], [], color="0.3", ls="--", lw=1.2, label=labels[0]))
@@ -232,11 +233,13 @@ def plot_samples(scene: Scene, episode: Episode, *, title: str | None = None) ->
     colors = _robot_colors(scene.n_robots)
     s = None if episode.samples_x is None else np.asarray(episode.samples_x, dtype=float)
     if s is not None and (s.ndim != 3 or s.shape[2] != 2 * scene.n_robots):
-        raise ValueError(f"episode.samples_x must have shape (N, T_s, {2 * scene.n_robots}), got {s.shape}")
+        raise ValueError(
+            f"episode.samples_x must have shape (N, T_s, {2 * scene.n_robots}), got {s.shape}")
     if s is not None:
         for i in range(scene.n_robots):
             segs = s[:, :, 2 * i:2 * i + 2]
-            ax.add_collection(LineCollection(list(segs), colors="0.55", linewidths=0.5, alpha=0.6, zorder=2))
+            ax.add_collection(LineCollection(list(segs), colors="0.55",
+                              linewidths=0.5, alpha=0.6, zorder=2))
     for i, name in enumerate(scene.robot_names):
         ax.plot(*_xy(x, i), color=colors[i], lw=2.0, label=f"{name} mean", zorder=4)
     _fit_limits(ax, scene, [x] + ([s] if s is not None else []))
@@ -280,7 +283,8 @@ def plot_convergence(summary: Mapping[str, Any]) -> Figure:
         cost = np.array([float(h["cost"]) for h in hist])
         rho = np.array([float(h["robustness"]) for h in hist])
     except (KeyError, TypeError, ValueError) as exc:
-        raise ValueError(f"summary history entries need 'iteration', 'cost', 'robustness': {exc}") from None
+        raise ValueError(
+            f"summary history entries need 'iteration', 'cost', 'robustness': {exc}") from None
     fig = _new_figure((6.4, 5.2))
     ax_c, ax_r = fig.subplots(2, 1, sharex=True)
     ax_c.plot(it, cost, "-o", ms=3, color="C0", label="cost C")
@@ -289,7 +293,8 @@ def plot_convergence(summary: Mapping[str, Any]) -> Figure:
     ax_r.plot(it, rho, "-o", ms=3, color="C1", label="robustness rho")
     rho_min = summary.get("rho_min")
     if rho_min is not None:
-        ax_r.axhline(float(rho_min), ls="--", color="k", lw=1.0, label=f"rho_min = {float(rho_min):g}")
+        ax_r.axhline(float(rho_min), ls="--", color="k", lw=1.0,
+                     label=f"rho_min = {float(rho_min):g}")
     ax_r.set_ylabel("robustness rho")
     ax_r.set_xlabel("iteration")
     ax_r.grid(True, alpha=0.3)
@@ -361,7 +366,8 @@ def _wrap(text: str, width: int) -> str:
 # run directory
 # --------------------------------------------------------------------------
 def _iteration_of(path: Path, ep: Episode | None = None) -> int:
-    it = ep.metadata.get("iteration") if ep is not None and isinstance(ep.metadata, Mapping) else None
+    it = ep.metadata.get("iteration") if ep is not None and isinstance(
+        ep.metadata, Mapping) else None
     if isinstance(it, (int, np.integer)) and not isinstance(it, bool):
         return int(it)
     m = re.search(r"(\d+)", path.stem)
@@ -392,7 +398,8 @@ def _try_read(path: Path, samples: bool):
         return None
 
 
-def load_run(run_dir: str | os.PathLike, *, samples: bool = True) -> tuple[dict, list[tuple[int, Scene, Episode]]]:
+def load_run(run_dir: str | os.PathLike, *,
+             samples: bool = True) -> tuple[dict, list[tuple[int, Scene, Episode]]]:
     """Read ``run_dir/summary.json`` and every readable ``run_dir/episodes/*.mcap``.
 
     Parameters
@@ -472,7 +479,8 @@ def plot_run(run_dir: str | os.PathLike, out_dir: str | os.PathLike | None = Non
         scene_s, ep_s = sceneN, epN
         for p in reversed(files):                       # last iteration that recorded samples
             try:
-                has = any(t["count"] and t["topic"].startswith("/samples/") for t in inspect(p)["topics"])
+                has = any(t["count"] and t["topic"].startswith("/samples/")
+                          for t in inspect(p)["topics"])
             except Exception:
                 has = False
             if has and (got := _try_read(p, True)) is not None:

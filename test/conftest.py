@@ -29,6 +29,7 @@ def navigation_noisy(config_dir):
     from stl_pi2_ros import load_scenario
     return load_scenario(config_dir / "navigation_noisy.yaml")
 
+
 @pytest.fixture
 def context():
     """An rclpy ``Context`` of its own on this process's DDS domain (``ros_domain``)."""

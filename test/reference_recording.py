@@ -74,7 +74,8 @@ def float64_multiarray_cdr(dims, data_offset, data) -> bytes:
 def path_cdr(stamp_ns, frame_id, stamps_ns, x, y, qz=0.0, qw=1.0) -> bytes:
     k = len(x)
     qz, qw = np.broadcast_to(qz, (k,)), np.broadcast_to(qw, (k,))
-    poses = [_pose_stamped(int(stamps_ns[j]), frame_id, x[j], y[j], qz[j], qw[j]) for j in range(k)]
+    poses = [_pose_stamped(int(stamps_ns[j]), frame_id, x[j], y[j], qz[j], qw[j])
+             for j in range(k)]
     return _ser(_m().Path(header=_header(stamp_ns, frame_id), poses=poses), T_PATH)
 
 
@@ -146,7 +147,8 @@ class ReferenceEpisodeWriter(EpisodeWriter):
         for i in range(self.scene.n_robots):
             poses = self._pose_msgs[i]
             sel = [poses[j] for j in self._track.path_indices(i)]
-            self._add(self._ch_path[i], t, self._m.Path(header=self._m.header(t), poses=sel), T_PATH)
+            self._add(self._ch_path[i], t, self._m.Path(
+                header=self._m.header(t), poses=sel), T_PATH)
         self._last_path_k = k
 
     def write_samples(self, samples_x, *, stride=1):
@@ -163,15 +165,16 @@ class ReferenceEpisodeWriter(EpisodeWriter):
                         m.pose_stamped(tk, s[j, k, 2 * i], s[j, k, 2 * i + 1], None)
                         for tk, k in zip(stamps, idx)
                     ]
-                    self._add(self._ch_samples[i], 0, m.Path(header=m.header(0), poses=poses), T_PATH)
+                    self._add(self._ch_samples[i], 0, m.Path(
+                        header=m.header(0), poses=poses), T_PATH)
             strips = []
             for i in range(self.scene.n_robots):
                 for j in range(s.shape[0]):
                     pts = [m.Point(x=float(s[j, k, 2 * i]), y=float(s[j, k, 2 * i + 1]), z=0.0)
                            for k in idx]
-                    strips.append(m.marker(f"samples/{self.scene.robot_names[i]}", j, MARKER_LINE_STRIP,
-                                           scale=(0.01, 0.0, 0.0), rgba=(0.5, 0.5, 0.5, 0.35),
-                                           points=pts))
+                    strips.append(m.marker(f"samples/{self.scene.robot_names[i]}", j,
+                                           MARKER_LINE_STRIP, scale=(0.01, 0.0, 0.0),
+                                           rgba=(0.5, 0.5, 0.5, 0.35), points=pts))
             ch = self._channel("/scene/samples", T_MARKERS, QOS_LATCHED)
             self._add(ch, 0, m.MarkerArray(markers=strips), T_MARKERS)
             self._samples_written = True
@@ -194,4 +197,3 @@ def write_episode_reference(path, scene, episode, *, sample_stride=1, path_strid
         for k in range(T + 1):
             w.write_step(k, x[k], u[k] if k < T else None, rho[k], gamma[k], rho_max)
     return w.path
-

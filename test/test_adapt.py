@@ -10,12 +10,13 @@ from hypothesis.extra.numpy import arrays
 from scipy.optimize import brentq
 
 from stl_pi2_ros.core.adapt import (H_MAX, FunnelShift, dual_lam, ess, ess_temperature,
-                               normalised_costs, sample_weights, tempered_weights)
+                                    normalised_costs, sample_weights, tempered_weights)
 from stl_pi2_ros.errors import ConfigError
 from stl_pi2_ros.core.pi2 import PI2, PI2Config, update, weights
 from stl_pi2_ros.core.rollout import _rollout_kernel
 
-costs = arrays(np.float64, st.integers(2, 40), elements=st.integers(-800, 800).map(lambda k: k / 8))
+costs = arrays(np.float64, st.integers(2, 40),
+               elements=st.integers(-800, 800).map(lambda k: k / 8))
 
 
 @settings(max_examples=100, deadline=None)

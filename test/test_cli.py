@@ -23,7 +23,8 @@ def test_train_writes_summary_theta_and_episodes(config_dir, tmp_path, capsys):
     summary = json.loads((out / "summary.json").read_text())
     assert summary["status"] == "finished"
     assert {"scenario", "base_law", "seed", "final", "history", "stl"} <= set(summary)
-    assert summary["scenario"] == "consensus" and summary["base_law"] == "ppc" and summary["seed"] == 2
+    assert summary["scenario"] == "consensus" and summary["base_law"] == "ppc"
+    assert summary["seed"] == 2
     assert {"cost", "robustness", "subtask_robustness"} <= set(summary["final"])
     assert [h["iteration"] for h in summary["history"]] == [0, 1, 2, 3]
     for h in summary["history"]:

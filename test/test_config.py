@@ -37,7 +37,8 @@ def test_launch_arguments_override_only_when_given(config_dir):
 
 def test_one_resolver_for_file_arguments(config_dir, tmp_path, monkeypatch):
     """``scenario/files.py`` (no rclpy) resolves the nodes' and the launch files' file
-    arguments: a path, or a name in config/ with or without ``.yaml``."""
+    arguments: a path, or a name in config/ with or without ``.yaml``.
+    """
     import subprocess
     import sys
 
@@ -57,7 +58,8 @@ def test_one_resolver_for_file_arguments(config_dir, tmp_path, monkeypatch):
                                           r"'consensus.yaml', 'navigation.yaml'"):
         files.resolve_scenario("consensus_noisy")
     with pytest.raises(ConfigError, match=r"no such params file \(nor a params file in .*"
-                                          r"\['consensus_params.yaml', 'navigation_params.yaml'\]"):
+                                          r"\['consensus_params.yaml', "
+                                          r"'navigation_params.yaml'\]"):
         files.resolve_params(str(tmp_path / "nope.yaml"))
     with pytest.raises(ConfigError, match="expected the path of a scenario file"):
         files.resolve_scenario("")

@@ -20,10 +20,12 @@ def one_subtask(psi, funnel, transform, robots=1, temporal="F[0,10]"):
         "task": [{"temporal": temporal, "psi": psi, "funnel": funnel, "transform": transform}]})
 
 
-GOAL = one_subtask([{"type": "point", "robot": 1, "op": "within", "center": [2.0, 1.0], "radius": 0.5}],
+GOAL = one_subtask([{"type": "point", "robot": 1, "op": "within", "center": [2.0, 1.0],
+                     "radius": 0.5}],
                    {"rho_max": 0.5, "gamma_0": -6.0, "gamma_inf": 0.1, "t_c": 10.0},
                    {"beta": 0.8, "B": 3.0, "xi_c": 0.5})
-AVOID = one_subtask([{"type": "point", "robot": 1, "op": "outside", "center": [0.0, 0.0], "radius": 1.0}],
+AVOID = one_subtask([{"type": "point", "robot": 1, "op": "outside", "center": [0.0, 0.0],
+                      "radius": 1.0}],
                     {"rho_max": 3.0, "gamma_0": -0.5, "gamma_inf": -0.5, "t_c": 10.0},
                     {"beta": 0.1, "B": 2.0, "xi_c": 0.8}, temporal="G[0,inf]")
 PAIR = one_subtask([{"type": "pair", "robots": [1, 2], "op": "at_least", "distance": 1.0},
@@ -36,7 +38,7 @@ PAIR = one_subtask([{"type": "pair", "robots": [1, 2], "op": "at_least", "distan
 @settings(max_examples=200, deadline=None)
 @given(data=st.data())
 def test_one_small_ppc_step_raises_rho_inside_the_funnel(sc, data):
-    """docs/decisions.md §1: with u = +eps g^T drho/dx and f = 0, rho^psi rises whenever 0 < xi <= 1."""
+    """docs/decisions.md §1: with u = +eps g^T drho/dx and f = 0, rho^psi rises if 0 < xi <= 1."""
     x = np.array(data.draw(st.lists(st.floats(-4, 4), min_size=sc.n, max_size=sc.n)))
     t = data.draw(st.integers(0, sc.T - 1))
     s = sc.subtasks[0]

@@ -8,9 +8,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from stl_pi2_ros.core.costs import energy, time_to_reach
-from stl_pi2_ros.core.costtogo import (cost_to_go, energy_to_go, fg_suffix_robustness, step_objective,
-                                  subtask_suffix_robustness, suffix_robustness,
-                                  suffix_robustness_reference, time_to_reach_to_go)
+from stl_pi2_ros.core.costtogo import (cost_to_go, energy_to_go, fg_suffix_robustness,
+                                       step_objective,
+                                       subtask_suffix_robustness, suffix_robustness,
+                                       suffix_robustness_reference, time_to_reach_to_go)
 from stl_pi2_ros.core.pi2 import penalty
 from stl_pi2_ros.core.stl import Conjunction, Predicate, Task, Temporal
 

@@ -131,7 +131,8 @@ def test_lockstep_monitor_samples_the_poses_of_each_step(nav_run):
 
 def test_a_robot_whose_topic_runs_ahead_does_not_shift_the_others(consensus):
     """The lockstep does not wait for the monitor: robot1's pose of step 1 can come before
-    robot3's pose of step 0. Step 0 must still be sampled from the poses of step 0."""
+    robot3's pose of step 0. Step 0 must still be sampled from the poses of step 0.
+    """
     step = 10 * MS
     mon = MonitorCore(consensus, {r: "" for r in consensus.robots}, sync=True)
     mon.on_start(0)

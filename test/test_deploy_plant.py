@@ -1,5 +1,6 @@
 """The plant, and the whole deployment loop without ROS: controllers, plant and monitor cores
-driven in lockstep by plain Python, as the nodes drive them with messages."""
+driven in lockstep by plain Python, as the nodes drive them with messages.
+"""
 
 import math
 
@@ -45,7 +46,8 @@ def test_controllers_adding_the_drift_to_a_plant_without_it(consensus_run):
 def unicycle_settings():
     """l = 0.1 m: with 4 rad/s the point moves sideways at up to l w_max = 0.4 m/s, enough once
     the robot faces its path; a smaller l saturates the turn rate (the point lags, rho drops),
-    a larger one moves the axle further from the funnel-following point (it is l away)."""
+    a larger one moves the axle further from the funnel-following point (it is l away).
+    """
     return CommandSettings(cmd_mode="unicycle", look_ahead=LOOK_AHEAD, max_linear=MAX_LINEAR,
                            max_angular=MAX_ANGULAR)
 

@@ -1,5 +1,6 @@
 """The deploy-mode command equals the training rollout's; the drift; the poses a robot needs;
-the unicycle look-ahead transformation against a plain numpy reference."""
+the unicycle look-ahead transformation against a plain numpy reference.
+"""
 
 import math
 
@@ -201,7 +202,8 @@ def _core(run, robot, **kw):
     settings_kw = {k: kw.pop(k) for k in list(kw) if k in CommandSettings.__dataclass_fields__}
     topics = {r: f"/{r}/pose" for r in run.scenario.robots}
     return ControllerCore(run, robot, CommandSettings(**settings_kw),
-                          add_drift=kw.pop("add_drift", False), pose_timeout=kw.pop("timeout", 0.5),
+                          add_drift=kw.pop("add_drift", False),
+                          pose_timeout=kw.pop("timeout", 0.5),
                           topics=topics, sync=kw.pop("sync", False))
 
 

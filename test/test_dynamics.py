@@ -13,7 +13,8 @@ def test_complete_graph_laplacian_is_the_papers():
 
 
 def test_edge_list_and_none():
-    np.testing.assert_array_equal(laplacian(3, [[1, 2], [2, 3]]), [[1, -1, 0], [-1, 2, -1], [0, -1, 1]])
+    np.testing.assert_array_equal(laplacian(3, [[1, 2], [2, 3]]), [
+                                  [1, -1, 0], [-1, 2, -1], [0, -1, 1]])
     np.testing.assert_array_equal(laplacian(2, "none"), np.zeros((2, 2)))
 
 

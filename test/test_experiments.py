@@ -248,7 +248,8 @@ def test_process_pool_gives_the_same_records(config_dir, tmp_path):
 def test_the_active_joblib_backend_runs_the_sweep(config_dir, tmp_path, counted):
     """No backend is named in the sweep, so joblib.parallel_config chooses it (Dask and Ray
     plug in the same way); here the threading backend, which runs in this process, so the
-    calls are counted (a loky worker's would not be)."""
+    calls are counted (a loky worker's would not be).
+    """
     import joblib
 
     specs = build_specs(config_dir / "navigation.yaml", [Variant("ppc", {})], [0, 1], quick=True)
@@ -313,7 +314,8 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
         assert len(rows) == 12 and n_runs == 24          # 6 settings x 2 laws, 2 seeds
     if name == "noise":
         cols = _columns(out / "tables" / "noise.csv")
-        assert {"paper_cost_mean", "paper_rho_std", "first_cost_mean", "rho_std_median"} <= set(cols)
+        assert {"paper_cost_mean", "paper_rho_std",
+                "first_cost_mean", "rho_std_median"} <= set(cols)
     if name == "three-robots":
         t = json.loads((out / "tables" / "three_robots.json").read_text())
         assert t[0]["rho_median"] == pytest.approx(-2.376, abs=1e-3)     # theta = 0

@@ -1,6 +1,7 @@
 """The node graph as separate processes (as ``ros2 launch`` runs it): a controller killed
 mid-batch stops the learner with exit code 1, status ``failed``, the robot named, and every
-MCAP file readable; in both learning modes. Slow (about half a minute each): ``-m slow``."""
+MCAP file readable; in both learning modes. Slow (about half a minute each): ``-m slow``.
+"""
 
 import json
 import os

@@ -63,7 +63,8 @@ def _uses_kernels(path: Path) -> bool:
     """A module that imports numba or this package's ``kernels.jit`` (by the AST, not by text)."""
     import ast
     for node in ast.walk(ast.parse(path.read_text())):
-        if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "numba" for a in node.names):
+        if isinstance(node, ast.Import) and any(a.name.split(".")[0] == "numba"
+                                                for a in node.names):
             return True
         if isinstance(node, ast.ImportFrom):
             mod = node.module or ""
@@ -110,7 +111,7 @@ def _probe(root: Path):
 
 @pytest.mark.slow
 def test_editing_an_inlined_helper_recompiles_its_callers(tmp_path):
-    """Compile, edit ``stl.predicate_v_cols`` (inlined into ``control_laws.ppc_cols``), run again."""
+    """Compile, edit ``stl.predicate_v_cols`` (inlined in ``control_laws.ppc_cols``), run again."""
     shutil.copytree(PKG, tmp_path / "stl_pi2_ros", ignore=shutil.ignore_patterns("__pycache__"))
     value, hits, cache1 = _probe(tmp_path)
     assert (value, hits) == (0.5, 0)

@@ -93,7 +93,8 @@ def test_no_import_cycle():
         for n in sorted(graph[m]):
             if state.get(n) == "open":
                 cycle = stack[stack.index(n):] + [n]
-                raise AssertionError("import cycle: " + " -> ".join(c or "stl_pi2_ros" for c in cycle))
+                raise AssertionError("import cycle: " +
+                                     " -> ".join(c or "stl_pi2_ros" for c in cycle))
             if n not in state:
                 visit(n)
         stack.pop()
@@ -112,8 +113,8 @@ def test_imports_run_downwards():
             if a == b:
                 continue
             if RANK[b] >= RANK[a]:
-                bad.append(f"{mod or 'stl_pi2_ros'} (layer {RANK[a]}) imports {n or 'stl_pi2_ros'} "
-                           f"(layer {RANK[b]})")
+                bad.append(f"{mod or 'stl_pi2_ros'} (layer {RANK[a]}) imports "
+                           f"{n or 'stl_pi2_ros'} (layer {RANK[b]})")
     assert not bad, "\n".join(sorted(bad))
 
 

@@ -1,5 +1,6 @@
 """The lockstep rules without ROS: barrier, controller state, watchdog, bookkeeping, and the
-whole lockstep through encoded messages equal to the rollout."""
+whole lockstep through encoded messages equal to the rollout.
+"""
 
 import dataclasses
 import math
@@ -240,7 +241,8 @@ def test_batch_book_without_retries():
 @pytest.mark.parametrize("name", ["consensus.yaml", "navigation_noisy.yaml"])
 def test_lockstep_through_the_protocol_equals_the_rollout(config_dir, name):
     """Messages encoded and decoded, a barrier, one ControllerState per robot, the kernels:
-    the bits of ``Model.rollout``, also with stray messages thrown in."""
+    the bits of ``Model.rollout``, also with stray messages thrown in.
+    """
     s = load_scenario(config_dir / name)
     m, T, n, R = s.model, s.T, s.n, s.R
     rng = np.random.default_rng(1)

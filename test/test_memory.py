@@ -47,7 +47,8 @@ def test_estimate_bounds_the_peak_of_a_recorded_run(consensus, tmp_path):
     recorder.close()
     peak = tracemalloc.get_traced_memory()[1]
     tracemalloc.stop()
-    assert estimate(consensus.T, consensus.n, len(consensus.subtasks), 30, noise=False).total >= peak
+    assert estimate(consensus.T, consensus.n, len(
+        consensus.subtasks), 30, noise=False).total >= peak
 
 
 def test_check_names_estimate_sizes_and_available():
@@ -63,7 +64,8 @@ def test_check_names_estimate_sizes_and_available():
 def test_trainer_refuses_a_horizon_that_does_not_fit(config_dir, tmp_path, monkeypatch):
     from stl_pi2_ros.training import memory
     monkeypatch.setattr(memory, "available_bytes", lambda: 8 * 2 ** 30)
-    text = (config_dir / "consensus.yaml").read_text().replace("horizon: 10.0", "horizon: 100000.0")
+    text = (config_dir / "consensus.yaml").read_text().replace("horizon: 10.0",
+                                                               "horizon: 100000.0")
     f = tmp_path / "long.yaml"
     f.write_text(text)
     s = load_scenario(f)                      # loading allocates nothing of size T

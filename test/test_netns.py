@@ -93,7 +93,8 @@ def test_bad_options_are_refused(args, words):
     assert r.returncode == 2 and words in r.stderr, r.stderr
 
 
-# ----- as root, for real --------------------------------------------------------------------------
+# ----- as root, for real
+# --------------------------------------------------------------------------
 def _requirements() -> str | None:
     if os.geteuid() != 0:
         return "needs root (network namespaces)"

@@ -32,7 +32,7 @@ from stl_pi2_ros.nodes.controller import ControllerNode  # noqa: E402
 from stl_pi2_ros.nodes.learner import LearnerNode  # noqa: E402
 from stl_pi2_ros.nodes.simulator import SimulatorNode  # noqa: E402
 from stl_pi2_ros.graph.protocol import (TOPIC_STATE, TOPIC_STATUS, Command, State,  # noqa: E402
-                                  encode)
+                                        encode)
 from stl_pi2_ros.recording import read_episode  # noqa: E402
 
 SEED = 3
@@ -145,7 +145,8 @@ ROS_OWN = ("describe_parameters", "get_parameter_types", "get_parameters", "list
 
 def names_of(node):
     """``{(kind, name)}`` of one node's publishers, subscriptions, services and clients,
-    without rclpy's own."""
+    without rclpy's own.
+    """
     n, ns = node.get_name(), node.get_namespace()
     out = set()
     for kind, get in (("pub", node.get_publisher_names_and_types_by_node),
@@ -161,7 +162,8 @@ def names_of(node):
 @pytest.mark.parametrize("shards", [1, 2])
 def test_resolved_names_are_the_documented_ones(make_graph, shards):
     """The node-relative names (``~/state``, ``command``, ...) resolve to the names users see:
-    one prefix per node (``/simulator/*``), the robots' topics in their namespaces."""
+    one prefix per node (``/simulator/*``), the robots' topics in their namespaces.
+    """
     g = make_graph(shards=shards)
     robots = g.scenario.robots
     prefixes = [f"/shard_{k}" for k in range(shards)] if shards > 1 else [""]
@@ -214,6 +216,7 @@ def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_pat
         assert episode.x.shape == (g.scenario.T + 1, g.scenario.n)
     assert sum(g.sim.dropped.values()) == 0
     # sim time never goes backwards; cmd_vel is stamped with it, in the world frame
+
     def finished():
         return [e["batch"] for e in ears.status if e["event"] == "batch_finished"]
 
@@ -236,7 +239,8 @@ def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_pat
 
 def test_an_unwatched_batch_builds_no_display_messages(make_graph):
     """Without a subscriber on the poses, paths and cmd_vel, the lockstep builds none of them
-    (they cost the simulator ~10 % of a step), and the training is the same."""
+    (they cost the simulator ~10 % of a step), and the training is the same.
+    """
     g = make_graph(learner=[P("iterations", 1), P("samples", 4)])
     g.spin_until(lambda: g.learner.done, timeout=240)
     assert g.learner.status == "finished", g.learner.error
@@ -300,6 +304,7 @@ def test_a_controller_lost_mid_run_stops_the_run_cleanly(make_graph, tmp_path):
     assert learner.status == "failed"
     assert "robot3" in learner.error and "robot1" not in learner.error
     assert "giving up" in learner.error and "try 2" in learner.error
+
     def timeouts():
         return [e for e in ears.status if e["event"] == "timeout"]
 
@@ -378,7 +383,8 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
 
 def test_parameter_ranges_are_in_the_descriptors(context, tmp_path):
     """``ros2 param describe`` shows the bounds: IntegerRange/FloatingPointRange, which rclpy
-    enforces (see the refusals above)."""
+    enforces (see the refusals above).
+    """
     sim = SimulatorNode(context=context)
     learner = LearnerNode(context=context, parameter_overrides=[P("out_dir", str(tmp_path))])
     ctrl = ControllerNode(context=context, namespace="robot1")
@@ -479,7 +485,7 @@ def test_a_controller_lost_on_a_shard_with_learning_on_the_robots(make_graph, tm
 
 
 def test_a_controller_of_another_scenario_refuses_naming_both_files(context, config_dir,
-                                                                     tmp_path):
+                                                                    tmp_path):
     g = Graph(context, config_dir, tmp_path / "run", robots=["robot2", "robot3"],
               learner=[P("iterations", 1), P("samples", 4)])
     try:

@@ -1,5 +1,8 @@
-"""The option Enums (core/options.py) and the learner's states: a typo is an error, and every
-value that reaches JSON, YAML, a message or the scenario fingerprint is the string it was."""
+"""The option Enums (core/options.py) and the learner's states.
+
+A typo is an error, and every value that reaches JSON, YAML, a message or the scenario
+fingerprint is the string it was.
+"""
 
 import json
 from dataclasses import fields

@@ -66,14 +66,16 @@ def test_test_domains_are_exclusive_between_processes(monkeypatch):
     env = dict(os.environ)
     env["PYTHONPATH"] = str(Path(__file__).parent)
     mine = domain_id()
-    other = subprocess.run([sys.executable, "-c", "import ros_domain; print(ros_domain.domain_id())"],
+    other = subprocess.run([sys.executable, "-c",
+                            "import ros_domain; print(ros_domain.domain_id())"],
                            env=env, capture_output=True, text=True, check=True)
     assert mine == domain_id() and int(other.stdout) != mine
 
 
 def test_pyyaml_is_no_dependency(config_dir):
     """Every YAML goes through ``scenario/yaml12.py`` (YAML 1.2): no module, launch file, test
-    or benchmark imports PyYAML, and neither setup.py nor package.xml asks for it."""
+    or benchmark imports PyYAML, and neither setup.py nor package.xml asks for it.
+    """
     root = config_dir.parent
     files = [p for d in ("stl_pi2_ros", "launch", "test", "benchmarks", "tools")
              for p in sorted((root / d).rglob("*.py"))]
@@ -97,6 +99,6 @@ def test_nodes_use_no_private_rclpy_attributes(config_dir):
     root = config_dir.parent
     private = re.compile(r"\b_(parameter_overrides|parameters|descriptors|"
                          r"on_set_parameters_callbacks|context|executor)\b")
-    found = [f"{p.name}: {m.group(0)}" for p in sorted((root / "stl_pi2_ros" / "nodes").glob("*.py"))
-             for m in private.finditer(p.read_text())]
+    nodes = sorted((root / "stl_pi2_ros" / "nodes").glob("*.py"))
+    found = [f"{p.name}: {m.group(0)}" for p in nodes for m in private.finditer(p.read_text())]
     assert found == []

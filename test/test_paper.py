@@ -39,7 +39,8 @@ def test_noisy_navigation_ppc_spread(navigation_noisy):
 
     Over seeds 0-4 (one training is one noise draw: seed 0 alone ends with a wide spread,
     see the README), the median seed keeps the paper's tight robustness spread and PPC's
-    spread stays below LIN's."""
+    spread stays below LIN's.
+    """
     ppc, lin = [], []
     for seed in range(5):
         for law, out in (("ppc", ppc), ("lin", lin)):

@@ -13,7 +13,7 @@ from hypothesis.extra.numpy import arrays
 from stl_pi2_ros.core import pi2 as pi2_module
 from stl_pi2_ros.errors import ConfigError, ShapeError
 from stl_pi2_ros.core.pi2 import (PI2, Exploration, PI2Config, nesterov_alpha, penalty, update,
-                             update_reference, weights)
+                                  update_reference, weights)
 
 
 def test_update_by_hand_on_three_rollouts():
@@ -42,7 +42,8 @@ def test_best_sample_gets_the_largest_weight():
 
 
 # costs on a grid of 1/8 so that a shift is exact in floating point
-costs = arrays(np.float64, st.integers(2, 30), elements=st.integers(-8000, 8000).map(lambda k: k / 8))
+costs = arrays(np.float64, st.integers(2, 30),
+               elements=st.integers(-8000, 8000).map(lambda k: k / 8))
 
 
 @settings(max_examples=200, deadline=None)
@@ -93,7 +94,8 @@ def test_nesterov_sequence_and_point():
     cfg = PI2Config(iterations=3, samples=2, cov_init=1e-2, cov_min=0.0, nesterov=True)
     opt = PI2(np.zeros((1, 1)), cfg, np.random.default_rng(0))
     s1 = np.array([1.0, 3.0]).reshape(2, 1, 1)
-    opt.tell(s1, np.array([0.0, 0.0]))                   # equal costs: mean 2, alpha 1 -> no momentum
+    # equal costs: mean 2, alpha 1 -> no momentum
+    opt.tell(s1, np.array([0.0, 0.0]))
     assert opt.theta[0, 0] == pytest.approx(2.0) and opt.theta_hat[0, 0] == pytest.approx(2.0)
     a1 = opt.alpha
     s2 = np.array([4.0, 6.0]).reshape(2, 1, 1)
@@ -118,6 +120,7 @@ def test_samples_use_the_current_covariance():
 
 def test_pi2_is_deterministic_for_a_seed():
     cfg = PI2Config(iterations=3, samples=10)
+
     def run(seed):
         opt = PI2(np.zeros((4, 2)), cfg, np.random.default_rng(seed))
         out = []
@@ -188,7 +191,8 @@ def _robot_blocks(T=5, R=3, seed=0, **kw):
 @pytest.mark.parametrize("nesterov", [False, True])
 def test_per_robot_mean_update_equals_the_full_one_given_the_same_samples(nesterov):
     """The decentralised update: same samples and costs give the same theta as the full PI2,
-    and each robot's covariance block is the corresponding diagonal block of the full one."""
+    and each robot's covariance block is the corresponding diagonal block of the full one.
+    """
     cfg, groups, blocks = _robot_blocks(nesterov=nesterov)
     full = PI2(np.zeros(blocks.shape), replace(cfg, cov_structure="full"),
                np.random.default_rng(9))

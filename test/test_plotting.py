@@ -34,7 +34,8 @@ LABELS = ("F[0,7] G[0,inf] (|p1 - (2.0, 4.2)| <= 0.1)", "G[0,inf] (|p1 - p2| <= 
 
 def make_scene() -> Scene:
     return Scene(("robot1", "robot2", "robot3"),
-                 (Disc((2.0, 4.2), 0.1, "goal", "goal 1"), Disc((2.5, 2.5), 1.2, "obstacle", "obstacle"),
+                 (Disc((2.0, 4.2), 0.1, "goal", "goal 1"),
+                  Disc((2.5, 2.5), 1.2, "obstacle", "obstacle"),
                   Disc((1.0, 1.0), 0.4, "region", "")),
                  ((0, 1), (0, 2)), LABELS, " & ".join(LABELS))
 
@@ -60,10 +61,11 @@ def run_dir(tmp_path_factory):
     scene = make_scene()
     write_episode(episode_path(d, 0), scene, make_episode(rng, 0, True))
     write_episode(episode_path(d, 5), scene, make_episode(rng, 5, False))
-    history = [{"iteration": k, "cost": 10.0 / (k + 1), "robustness": -0.5 + 0.1 * k, "lam": 2.0 * k,
-                "wall_s": 0.1 * k} for k in range(6)]
+    history = [{"iteration": k, "cost": 10.0 / (k + 1), "robustness": -0.5 + 0.1 * k,
+                "lam": 2.0 * k, "wall_s": 0.1 * k} for k in range(6)]
     summary = {"scenario": "synthetic", "stl": scene.task_label, "base_law": "ppc", "seed": 3,
-               "rho_min": 0.02, "final": {"cost": history[-1]["cost"], "robustness": history[-1]["robustness"],
+               "rho_min": 0.02, "final": {"cost": history[-1]["cost"],
+                                          "robustness": history[-1]["robustness"],
                                           "subtask_robustness": [0.0] * M}, "history": history}
     (d / "summary.json").write_text(json.dumps(summary))
     return d

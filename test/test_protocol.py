@@ -10,10 +10,11 @@ from hypothesis import strategies as st
 
 from stl_pi2_ros import load_scenario
 from stl_pi2_ros.graph.protocol import (HEADERS, BatchSpec, BlockReport, Command, Feedforward,
-                                  ProtocolError, RobotUpdate, State, Trajectory, block_payload,
-                                  check_seed, check_spec, check_update, decode, dims_of, encode,
-                                  fingerprint_refusal, scenario_fingerprint, split_block,
-                                  split_trajectory, trajectory_payload)
+                                        ProtocolError, RobotUpdate, State, Trajectory,
+                                        block_payload, check_seed, check_spec, check_update,
+                                        decode, dims_of, encode, fingerprint_refusal,
+                                        scenario_fingerprint, split_block, split_trajectory,
+                                        trajectory_payload)
 
 EXAMPLES = [
     (BatchSpec(run=99, batch=3, attempt=1, first_row=51, size=50, n_samples=100,

@@ -1,5 +1,6 @@
 """Tests of stl_pi2_ros.recording: MCAP round trip with two independent readers,
-ROS 2 (Jazzy) conventions, interruption safety, recording policy."""
+ROS 2 (Jazzy) conventions, interruption safety, recording policy.
+"""
 
 from __future__ import annotations
 
@@ -73,7 +74,8 @@ def make_episode(rng: np.random.Generator, *, samples: bool = True) -> Episode:
         rho_max=rng.uniform(0.1, 1.0, size=M),
         samples_x=rng.normal(size=(N, T + 1, 2 * R)) if samples else None,
         metadata={"scenario": "synthetic", "stl": "phi1 & phi2 & phi3", "seed": 7, "iteration": 3,
-                  "cost": 1.25, "robustness": -0.5, "lam": 2.0, "base_law": "ppc", "version": "0.1.0"},
+                  "cost": 1.25, "robustness": -0.5, "lam": 2.0, "base_law": "ppc",
+                  "version": "0.1.0"},
     )
 
 
@@ -90,7 +92,8 @@ def expected_counts() -> dict[str, int]:
     n_path = len(range(0, T + 1, 10)) + (0 if T % 10 == 0 else 1)
     counts = {"/episode/info": 1, "/scene": 1, "/scene/samples": 1, "/stl/robustness": T + 1}
     for r in ROBOTS:
-        counts |= {f"/{r}/pose": T + 1, f"/{r}/cmd_vel": T, f"/{r}/path": n_path, f"/samples/{r}": N}
+        counts |= {f"/{r}/pose": T + 1, f"/{r}/cmd_vel": T,
+                   f"/{r}/path": n_path, f"/samples/{r}": N}
     for i in range(M):
         counts[f"/stl/phi{i + 1}/funnel"] = T + 1
     return counts
@@ -141,7 +144,8 @@ def test_mcap_reader_roundtrip_exact(written):
                 assert msg.pose.position.z == 0.0
                 if k < T and np.hypot(*ep.u[k, 2 * i:2 * i + 2]) > 1e-12:
                     assert math.isclose(quat_yaw(msg.pose.orientation),
-                                        math.atan2(ep.u[k, 2 * i + 1], ep.u[k, 2 * i]), abs_tol=1e-12)
+                                        math.atan2(ep.u[k, 2 * i + 1], ep.u[k, 2 * i]),
+                                        abs_tol=1e-12)
             elif parts[-1] == "cmd_vel":
                 i = ROBOTS.index(parts[1])
                 cmds[k, 2 * i:2 * i + 2] = msg.twist.linear.x, msg.twist.linear.y
@@ -154,7 +158,8 @@ def test_mcap_reader_roundtrip_exact(written):
                 funnel[k, i] = msg.vector.x, msg.vector.y, msg.vector.z
             elif parts[1] == "samples":
                 assert message.log_time == 0
-                samples[parts[2]].append([(p.pose.position.x, p.pose.position.y) for p in msg.poses])
+                samples[parts[2]].append([(p.pose.position.x, p.pose.position.y)
+                                         for p in msg.poses])
                 for j, p in enumerate(msg.poses):
                     assert p.header.stamp.sec * 10**9 + p.header.stamp.nanosec == stamp_ns(j, DT)
             elif parts[-1] == "path":
@@ -224,12 +229,13 @@ def test_qos_metadata(written):
     for topic in ("/scene", "/scene/samples", "/episode/info"):
         assert "durability: transient_local" in qos[topic]
         assert "reliability: reliable" in qos[topic]
-    for topic in ("/robot1/pose", "/robot2/path", "/stl/robustness", "/stl/phi3/funnel", "/samples/robot1"):
+    for topic in ("/robot1/pose", "/robot2/path", "/stl/robustness", "/stl/phi3/funnel",
+                  "/samples/robot1"):
         assert "durability: volatile" in qos[topic]
         assert "history: keep_last" in qos[topic]
     text = qos["/robot1/pose"]
-    for key in ("history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
-                "liveliness_lease_duration", "avoid_ros_namespace_conventions"):
+    for key in ("history", "depth", "reliability", "durability", "deadline", "lifespan",
+                "liveliness", "liveliness_lease_duration", "avoid_ros_namespace_conventions"):
         assert f"{key}:" in text
     # exactly the layout of rosbag2 Jazzy's YAML::Dump (version-9, block style)
     assert text.startswith("- history: keep_last\n  depth: 10\n  reliability: reliable\n")
@@ -267,7 +273,8 @@ def test_rosbags_anyreader_roundtrip(written, typestore):
                 i = ROBOTS.index(parts[1])
                 cmds[k, 2 * i:2 * i + 2] = msg.twist.linear.x, msg.twist.linear.y
             elif parts[1] == "samples":
-                samples[parts[2]].append([(p.pose.position.x, p.pose.position.y) for p in msg.poses])
+                samples[parts[2]].append([(p.pose.position.x, p.pose.position.y)
+                                         for p in msg.poses])
     assert counts == expected_counts()
     np.testing.assert_array_equal(poses, ep.x)
     np.testing.assert_array_equal(cmds, ep.u)
@@ -288,14 +295,16 @@ def test_read_episode_roundtrip(written):
 def test_sample_stride_and_path_decimation(tmp_path):
     rng = np.random.default_rng(5)
     scene, ep = make_scene(), make_episode(rng)
-    path = write_episode(tmp_path / "s.mcap", scene, ep, sample_stride=7, path_stride=4, path_max_poses=8)
+    path = write_episode(tmp_path / "s.mcap", scene, ep, sample_stride=7,
+                         path_stride=4, path_max_poses=8)
     _, ep2 = read_episode(path)
     idx = sample_indices(T, 7)
     assert idx[0] == 0 and idx[-1] == T and np.all(np.diff(idx) <= 7)
     np.testing.assert_array_equal(ep2.samples_x, ep.samples_x[:, idx])
     with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
         msgs = [(m.log_time, d) for _, c, m, d in
-                make_reader(f, decoder_factories=[DecoderFactory()]).iter_decoded_messages(topics=["/robot2/path"])]
+                reader.iter_decoded_messages(topics=["/robot2/path"])]
     ks = [round(t / (DT * 1e9)) for t, _ in msgs]
     assert ks == list(range(0, T + 1, 4)) + [T]         # every 4 steps plus the last step
     for k, (_, d) in zip(ks, msgs):
@@ -335,7 +344,8 @@ def test_validation_errors(tmp_path):
         write_episode(tmp_path / "a.mcap", scene, bad)
     with pytest.raises(ValueError, match="JSON"):
         write_episode(tmp_path / "a.mcap", scene,
-                      Episode(ep.dt, ep.x, ep.u, ep.rho_psi, ep.gamma, ep.rho_max, None, {"f": object()}))
+                      Episode(ep.dt, ep.x, ep.u, ep.rho_psi, ep.gamma, ep.rho_max, None,
+                              {"f": object()}))
     with pytest.raises(ValueError, match="kind"):
         Disc((0, 0), 1.0, "wall", "")
     with pytest.raises(ValueError, match="radius"):
@@ -448,7 +458,8 @@ def test_inspect_survives_killed_writer(tmp_path):
     full = tmp_path / "full.mcap"
     with EpisodeWriter(full, scene, ep.metadata, dt=DT, chunk_size=4096) as w:
         for k in range(T + 1):
-            w.write_step(k, ep.x[k], ep.u[k] if k < T else None, ep.rho_psi[k], ep.gamma[k], ep.rho_max)
+            w.write_step(k, ep.x[k], ep.u[k] if k < T else None,
+                         ep.rho_psi[k], ep.gamma[k], ep.rho_max)
     data = full.read_bytes()
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(data[: len(data) // 2])
@@ -487,7 +498,8 @@ def test_episode_path_naming(tmp_path):
 def test_cdr_bytes_match_rclpy(written):
     pytest.importorskip("rclpy")
     from builtin_interfaces.msg import Time
-    from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Twist, TwistStamped, Vector3
+    from geometry_msgs.msg import (Point, Pose, PoseStamped, Quaternion, Twist, TwistStamped,
+                                   Vector3)
     from std_msgs.msg import Header
     from nav_msgs.msg import Path as PathMsg
     from rclpy.serialization import deserialize_message, serialize_message
@@ -508,12 +520,15 @@ def test_cdr_bytes_match_rclpy(written):
                 yaw = math.atan2(ep.u[0, 1], ep.u[0, 0])
                 msg = PoseStamped(header=header, pose=Pose(
                     position=Point(x=float(ep.x[0, 0]), y=float(ep.x[0, 1]), z=0.0),
-                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw), w=math.cos(0.5 * yaw))))
+                    orientation=Quaternion(x=0.0, y=0.0, z=math.sin(0.5 * yaw),
+                                           w=math.cos(0.5 * yaw))))
             if ch.topic == "/robot2/cmd_vel":
                 msg = TwistStamped(header=header, twist=Twist(
-                    linear=Vector3(x=float(ep.u[0, 2]), y=float(ep.u[0, 3]), z=0.0), angular=Vector3()))
+                    linear=Vector3(x=float(ep.u[0, 2]), y=float(ep.u[0, 3]), z=0.0),
+                    angular=Vector3()))
             if ch.topic == "/robot3/path":
-                assert [(p.pose.position.x, p.pose.position.y) for p in msg.poses] == [tuple(ep.x[0, 4:6])]
+                assert [(p.pose.position.x, p.pose.position.y)
+                        for p in msg.poses] == [tuple(ep.x[0, 4:6])]
             if ch.topic == "/scene":
                 assert len(msg.markers) > len(scene.discs)
             ours, theirs = bytes(m.data), bytes(serialize_message(msg))
@@ -537,7 +552,8 @@ def _layout_leaves(node):
 
 def test_foxglove_layout_matches_recorded_topics(tmp_path):
     layout = json.loads((REPO / "config" / "foxglove_layout.json").read_text())
-    assert set(layout) >= {"configById", "layout", "globalVariables", "userNodes", "playbackConfig"}
+    assert set(layout) >= {"configById", "layout",
+                           "globalVariables", "userNodes", "playbackConfig"}
     cfg = layout["configById"]
     for pid in _layout_leaves(layout["layout"]):
         assert pid in cfg, pid
@@ -554,9 +570,11 @@ def test_foxglove_layout_matches_recorded_topics(tmp_path):
     three_d = [c for pid, c in cfg.items() if pid.startswith("3D!")]
     assert len(three_d) == 1 and three_d[0]["followTf"] == "world"
     shown = set(three_d[0]["topics"])
-    assert shown == {"/scene", "/scene/samples"} | {f"/{r}/{s}" for r in ROBOTS for s in ("pose", "path")}
+    assert shown == {
+        "/scene", "/scene/samples"} | {f"/{r}/{s}" for r in ROBOTS for s in ("pose", "path")}
     assert shown - {"/scene/samples"} <= set(recorded)     # this episode has no samples
-    plot_paths = [p["value"] for pid, c in cfg.items() if pid.startswith("Plot!") for p in c["paths"]]
+    plot_paths = [p["value"] for pid, c in cfg.items() if pid.startswith("Plot!")
+                  for p in c["paths"]]
     funnel = {p for p in plot_paths if "/funnel." in p}
     assert funnel == {f"/stl/phi{i}/funnel.vector.{a}" for i in range(1, 8) for a in "xyz"}
     assert {p for p in plot_paths if p.startswith("/stl/robustness")} == {
@@ -609,7 +627,8 @@ def test_read_episode_without_samples_decodes_no_sample_message(written, monkeyp
     path, _, ep = written
     _, got = read_episode(path, samples=False)
     assert got.samples_x is None
-    assert "nav_msgs/msg/Path" not in decoded and "visualization_msgs/msg/MarkerArray" not in decoded
+    assert "nav_msgs/msg/Path" not in decoded
+    assert "visualization_msgs/msg/MarkerArray" not in decoded
     decoded.clear()
     _, got = read_episode(path, samples=True)
     assert decoded.count("nav_msgs/msg/Path") == N * R            # the sample paths only

@@ -1,5 +1,6 @@
 """stl_pi2_ros.recording.cdr: the bytes equal rosbags' serialisation of the message objects
-(reference_recording), message by message (property-tested) and as whole episode files."""
+(reference_recording), message by message (property-tested) and as whole episode files.
+"""
 
 from __future__ import annotations
 
@@ -94,7 +95,8 @@ def test_path_layout_by_hand():
 @settings(max_examples=200, deadline=None)
 @given(stamps, frames, f64, f64, f64, f64)
 def test_pose_stamped_equals_rosbags(t, frame, x, y, qz, qw):
-    same(cdr.pose_stamped_cdr(t, frame, x, y, qz, qw), ref.pose_stamped_cdr(t, frame, x, y, qz, qw))
+    same(cdr.pose_stamped_cdr(t, frame, x, y, qz, qw),
+         ref.pose_stamped_cdr(t, frame, x, y, qz, qw))
 
 
 @settings(max_examples=200, deadline=None)
@@ -113,7 +115,8 @@ def test_vector3_stamped_equals_rosbags(t, frame, x, y, z):
 @given(st.lists(st.tuples(frames, uint32, uint32), max_size=3), uint32,
        st.integers(0, 9).flatmap(f64s))
 def test_float64_multiarray_equals_rosbags(dims, offset, data):
-    same(cdr.float64_multiarray_cdr(dims, offset, data), ref.float64_multiarray_cdr(dims, offset, data))
+    same(cdr.float64_multiarray_cdr(dims, offset, data),
+         ref.float64_multiarray_cdr(dims, offset, data))
 
 
 @settings(max_examples=150, deadline=None)
@@ -121,7 +124,8 @@ def test_float64_multiarray_equals_rosbags(dims, offset, data):
            st.lists(frames, min_size=S, max_size=S),
            st.lists(st.integers(-(2**31), 2**31 - 1), min_size=S, max_size=S),
            st.integers(0, 7).flatmap(lambda k: st.tuples(
-               arrays(np.float64, (S, k), elements=f64), arrays(np.float64, (S, k), elements=f64))))),
+               arrays(np.float64, (S, k), elements=f64),
+               arrays(np.float64, (S, k), elements=f64))))),
        frames, f64, st.tuples(f32, f32, f32, f32))
 def test_line_strips_equal_rosbags(spec, frame, scale_x, rgba):
     ns, ids, (x, y) = spec
@@ -145,7 +149,7 @@ def test_stamps_out_of_int32_seconds_are_errors():
 @pytest.mark.parametrize("sample_stride, path_stride, path_max_poses",
                          [(1, 10, 250), (3, 1, 2), (7, 3, 7), (50, 4, 12)])
 def test_episode_file_bytes_equal_reference_writer(tmp_path, sample_stride, path_stride,
-                                                    path_max_poses):
+                                                   path_max_poses):
     scene, ep = make_scene(), make_episode(np.random.default_rng(sample_stride))
     kw = dict(sample_stride=sample_stride, path_stride=path_stride, path_max_poses=path_max_poses)
     a = write_episode(tmp_path / "new.mcap", scene, ep, **kw)
@@ -158,7 +162,8 @@ def test_interrupted_writer_bytes_equal_reference(tmp_path):
     scene, ep = make_scene(), make_episode(np.random.default_rng(5))
     files = []
     for cls, name in ((EpisodeWriter, "new.mcap"), (ref.ReferenceEpisodeWriter, "ref.mcap")):
-        with cls(tmp_path / name, scene, ep.metadata, dt=ep.dt, path_stride=7, path_max_poses=5) as w:
+        with cls(tmp_path / name, scene, ep.metadata, dt=ep.dt, path_stride=7,
+                 path_max_poses=5) as w:
             for k in range(23):
                 w.write_step(k, ep.x[k], ep.u[k], ep.rho_psi[k], ep.gamma[k], ep.rho_max)
             w.write_samples(ep.samples_x[:, :30], stride=4)

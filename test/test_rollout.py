@@ -86,7 +86,8 @@ def test_any_cut_of_the_batch_into_blocks_gives_the_same_bits(consensus, threads
 
 def test_non_finite_states_follow_the_scalar_rules(consensus):
     """NaN and inf in the state: the vectorised law keeps the per-state semantics (a subtask
-    with eps = 0 adds nothing even where its gradient is NaN; NaN stays NaN)."""
+    with eps = 0 adds nothing even where its gradient is NaN; NaN stays NaN).
+    """
     m = consensus.model
     x = np.tile(consensus.x0, (4, 1))
     x[1, 0] = np.nan
@@ -116,11 +117,12 @@ def test_input_bound_holds_everywhere(consensus):
     x, u = consensus.rollout(theta)
     speed = np.hypot(u[..., 0::2], u[..., 1::2])
     assert speed.max() <= 1.0 + 1e-12
-    assert x.shape == (3, consensus.T + 1, consensus.n) and u.shape == (3, consensus.T, consensus.m)
+    assert x.shape == (3, consensus.T + 1, consensus.n) and u.shape == (3,
+                                                                        consensus.T, consensus.m)
 
 
 def test_base_law_alone_calibration_point(consensus):
-    """docs/decisions.md §12: the choices of this package give rho = -2.376, C = 4.951 (paper: -2.39, 4.87)."""
+    """docs/decisions.md §12: this package gives rho = -2.376, C = 4.951 (paper: -2.39, 4.87)."""
     x, u = consensus.rollout()
     assert float(consensus.task.robustness(x)[0]) == pytest.approx(-2.376, abs=1e-3)
     assert float(consensus.cost(x, u)[0]) == pytest.approx(4.951, abs=1e-3)

@@ -100,7 +100,8 @@ def test_summary_lists_only_complete_episodes(consensus, tmp_path):
     try:
         runlog.write_episode = blocked
         batch = tr.ask()
-        x, u = tr.scenario.model.rollout(batch.theta, np.zeros((batch.size, tr.scenario.T, tr.scenario.n)),
+        x, u = tr.scenario.model.rollout(batch.theta,
+                                         np.zeros((batch.size, tr.scenario.T, tr.scenario.n)),
                                          tr.law.code, tr.law.gain)
         entry = tr.tell(batch, x, u)
         rec.write_episode(entry, x[-1], u[-1], None)
@@ -116,7 +117,7 @@ def test_summary_lists_only_complete_episodes(consensus, tmp_path):
 
 def test_back_pressure_holds_at_most_max_pending(consensus, tmp_path):
     tr = small(consensus)
-    active, most = [0], [0]
+    most = [0]
     lock = threading.Lock()
     real = runlog.write_episode
     rec = RunRecorder(tmp_path / "run", tr, record_every=1, max_pending=1)

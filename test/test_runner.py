@@ -23,7 +23,8 @@ def test_short_training_shapes_and_history(consensus):
         assert {"J_mean", "J_min", "C_mean", "rho_mean", "ess", "satisfied_frac"} <= set(h)
     # iteration 0 is the base law alone
     x, u = consensus.rollout()
-    assert r.history[0]["robustness"] == pytest.approx(float(consensus.task.robustness(x)[0]), abs=0)
+    assert r.history[0]["robustness"] == pytest.approx(
+        float(consensus.task.robustness(x)[0]), abs=0)
     # the final trajectory is the rollout of the final theta
     xf, uf = consensus.rollout(r.theta)
     np.testing.assert_array_equal(r.trajectory[0], xf[0])
@@ -36,7 +37,9 @@ def test_seeded_determinism(navigation_noisy):
     b = train(navigation_noisy, seed=3, iterations=3, samples=10)
     c = train(navigation_noisy, seed=4, iterations=3, samples=10)
     np.testing.assert_array_equal(a.theta, b.theta)
-    strip = lambda hist: [{k: v for k, v in h.items() if k != "wall_s"} for h in hist]
+
+    def strip(hist):
+        return [{k: v for k, v in h.items() if k != "wall_s"} for h in hist]
     assert strip(a.history) == strip(b.history)
     assert not np.array_equal(a.theta, c.theta)
 
@@ -59,7 +62,8 @@ def test_batch_layout_and_noise(navigation_noisy):
 @pytest.mark.parametrize("cov_structure", ["full", "per_robot"])
 def test_batch_samples_written_into_the_batch(consensus, cov_structure):
     """Batch 2 (a moved mean and Nesterov point): the samples are those of PI2.ask, the last
-    row the mean, and kff (built on demand) is np.cumsum of theta bit for bit."""
+    row the mean, and kff (built on demand) is np.cumsum of theta bit for bit.
+    """
     tr = Trainer(consensus, seed=3, iterations=2, samples=5, cov_structure=cov_structure)
     twin = Trainer(consensus, seed=3, iterations=2, samples=5, cov_structure=cov_structure)
     for t in (tr, twin):
@@ -97,7 +101,9 @@ def test_nesterov_restart_rule(consensus):
     from stl_pi2_ros.core.pi2 import penalty
     r = train(consensus, seed=0, iterations=8, samples=10, nesterov=True, nesterov_restart=True)
     H = r.history
-    J = lambda h, lam: h["cost"] + float(penalty(h["robustness"], consensus.rho_min, lam))
+
+    def J(h, lam):
+        return h["cost"] + float(penalty(h["robustness"], consensus.rho_min, lam))
     assert H[1]["restart"] is False
     flags = []
     for k in range(2, len(H)):
@@ -151,7 +157,8 @@ def test_rollout_into_given_buffers_equals_a_fresh_rollout(consensus):
 
 def test_the_buffer_ring_keeps_what_the_trainer_looks_back_at(navigation):
     """run() reuses three buffer pairs: the entry's samples recorded with batch k (those of
-    batch k - 1) are intact in the callback, and the result equals a loop with fresh arrays."""
+    batch k - 1) are intact in the callback, and the result equals a loop with fresh arrays.
+    """
     seen, copies = [], []
 
     def callback(trainer, batch, x, u, entry):

@@ -26,7 +26,8 @@ def test_consensus_matches_the_paper(consensus):
     assert [f.funnel.t_c for f in s.subtasks][:2] == [7.0, 7.0] and s.subtasks[6].funnel.t_c == 3.0
     assert all(f.weight == pytest.approx(1 / 7) for f in s.subtasks)
     p = s.pi2
-    assert (p.iterations, p.samples, p.elite, p.h, p.cov_init, p.cov_min) == (50, 100, 80, 10, 2e-4, 2e-7)
+    assert (p.iterations, p.samples, p.elite, p.h, p.cov_init,
+            p.cov_min) == (50, 100, 80, 10, 2e-4, 2e-7)
     assert (p.lam_schedule, p.lam_start, p.lam_end) == ("log", 2.0, 1e4)
     assert s.cost_name == "energy"
     assert s.subtasks[0].formula.text == "F[0,7] G[0,inf] (|p1 - (2.0, 4.2)| <= 0.1)"
@@ -45,9 +46,11 @@ def test_navigation_files_match_the_paper(navigation, navigation_noisy):
         assert s.cost_name == "time_to_reach" and s.cost_params == {"subtask": 1}
         assert s.pi2.cov_init == 2e-3 and s.pi2.cov_min == 2e-4
     p = navigation.pi2
-    assert (p.iterations, p.elite, p.lam_schedule, p.lam_end, p.nesterov) == (25, 25, "log", 2000, True)
+    assert (p.iterations, p.elite, p.lam_schedule, p.lam_end,
+            p.nesterov) == (25, 25, "log", 2000, True)
     p = navigation_noisy.pi2
-    assert (p.iterations, p.elite, p.lam_schedule, p.lam_end, p.nesterov) == (50, 50, "linear", 5e4, False)
+    assert (p.iterations, p.elite, p.lam_schedule, p.lam_end,
+            p.nesterov) == (50, 50, "linear", 5e4, False)
     assert navigation.has_noise is False and navigation_noisy.has_noise is True
     np.testing.assert_array_equal(navigation_noisy.noise_std, [0.2])
 
@@ -86,14 +89,18 @@ def edit(d, path, value):
     (("initial_state",), [[0, 0]], r"initial_state = .*expected 3 positions"),
     (("robots",), ["a", "a", "b"], r"robots = .*distinct names"),
     (("input_bound",), [1.0, 1.0], r"input_bound = .*expected one number or 3 numbers"),
-    (("task", 0, "psi", 0, "robot"), 4, r"task\[0\]\.psi\[0\]\.robot = 4: expected a robot number in 1..3"),
-    (("task", 0, "psi", 0, "op"), "inside", r"task\[0\]\.psi\[0\]\.op = 'inside': expected one of \['within', 'outside'\]"),
+    (("task", 0, "psi", 0, "robot"), 4,
+     r"task\[0\]\.psi\[0\]\.robot = 4: expected a robot number in 1..3"),
+    (("task", 0, "psi", 0, "op"), "inside",
+     r"task\[0\]\.psi\[0\]\.op = 'inside': expected one of \['within', 'outside'\]"),
     (("task", 0, "psi", 0, "type"), "ellipse", r"task\[0\]\.psi\[0\]\.type = 'ellipse'"),
     (("task", 0, "temporal"), "F[0,7] F[0,1]", r"task\[0\]\.temporal: .*not of the form"),
-    (("task", 0, "transform", "B"), 3.0, r"task\[0\]\.transform\.B = 3.0 must exceed beta / xi_c = 4"),
+    (("task", 0, "transform", "B"), 3.0,
+     r"task\[0\]\.transform\.B = 3.0 must exceed beta / xi_c = 4"),
     (("task", 0, "funnel", "rho_max"), -5.0, r"task\[0\]\.funnel: rho_max = -5.0 must lie above"),
     (("task", 0, "funnel", "wide"), 1.0, r"task\[0\]\.funnel: unknown key\(s\) \['wide'\]"),
-    (("cost", "name"), "fuel", r"cost.name = 'fuel': expected one of \['energy', 'time_to_reach'\]"),
+    (("cost", "name"), "fuel",
+     r"cost.name = 'fuel': expected one of \['energy', 'time_to_reach'\]"),
     (("base_law", "type"), "mpc", r"base_law.type = 'mpc'"),
     (("pi2", "samples"), 0, r"pi2.samples = 0: expected an integer >= 1"),
     (("pi2", "lam", "schedule"), "cubic", r"pi2.lam_schedule = 'cubic'"),
@@ -101,15 +108,19 @@ def edit(d, path, value):
     (("dynamics", "graph"), [[1, 5]], r"dynamics.graph edge \[1, 5\]"),
     (("task", 0, "weight"), 0.5, r"give a weight for every subtask or for none"),
     # every number is finite at load time (issue 9): .inf and .nan used to load
-    (("initial_state", 0), [math.inf, 0.8], r"initial_state\[0\] = \[inf, 0.8\]: expected \[x, y\]"),
-    (("initial_state", 1), [2.0, math.nan], r"initial_state\[1\] = \[2.0, nan\]: expected \[x, y\]"),
+    (("initial_state", 0), [math.inf, 0.8],
+     r"initial_state\[0\] = \[inf, 0.8\]: expected \[x, y\]"),
+    (("initial_state", 1), [2.0, math.nan],
+     r"initial_state\[1\] = \[2.0, nan\]: expected \[x, y\]"),
     (("task", 0, "psi", 0, "center"), [math.inf, 1.0], r"task\[0\]\.psi\[0\]\.center = \[inf"),
     (("dynamics", "coupling"), math.nan, r"dynamics.coupling = nan: expected a finite number"),
     (("pi2", "h"), math.inf, r"pi2.h = inf: expected a finite number"),
     (("pi2", "elite"), "abc", r"pi2.elite = 'abc': expected a finite number"),
     # a disc of radius 0 is refused here, by the rule the recorder's Disc uses (checks.radius)
-    (("task", 0, "psi", 0, "radius"), 0, r"task\[0\]\.psi\[0\]\.radius = 0: expected a number > 0"),
-    (("task", 6, "psi", 0, "radius"), 0.0, r"task\[6\]\.psi\[0\]\.radius = 0.0: expected a number > 0"),
+    (("task", 0, "psi", 0, "radius"), 0,
+     r"task\[0\]\.psi\[0\]\.radius = 0: expected a number > 0"),
+    (("task", 6, "psi", 0, "radius"), 0.0,
+     r"task\[6\]\.psi\[0\]\.radius = 0.0: expected a number > 0"),
     (("task", 1, "name"), "phi1", r"task\[1\]\.name = 'phi1': already the name of task\[0\]"),
     (("task", 1, "name"), "goal two", r"task\[1\]\.name = 'goal two': expected a name of letters"),
 ])

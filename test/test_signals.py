@@ -15,7 +15,8 @@ import time
 import pytest
 
 from stl_pi2_ros import signals
-from stl_pi2_ros.signals import deferred_signals, install_deferrable_sigint, install_sigterm_handler
+from stl_pi2_ros.signals import (deferred_signals, install_deferrable_sigint,
+                                 install_sigterm_handler)
 
 
 @pytest.fixture

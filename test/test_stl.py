@@ -17,7 +17,8 @@ R1 = 1
 
 def xtrace(values, y=0.0):
     """A one-robot trace whose x coordinate is ``values``: with the half-plane x >= 0 the
-    predicate's robustness trace is exactly ``values``."""
+    predicate's robustness trace is exactly ``values``.
+    """
     v = np.asarray(values, dtype=float)
     return np.stack([v, np.full_like(v, y)], axis=-1)
 
@@ -89,7 +90,8 @@ def test_stl_strings():
     assert f.text == "F[0,7] G[0,inf] (|p1 - (2.0, 4.2)| <= 0.1)"
     assert Predicate.pair_distance(0, 1, 1.1, 3).text == "|p1 - p2| <= 1.1"
     assert Predicate.near_centroid(2, [0, 1], 0.1, 3).text == "|p3 - (p1 + p2)/2| <= 0.1"
-    assert Predicate.near_point(1, (2.5, 2.5), 1.2, 3, within=False).text == "|p2 - (2.5, 2.5)| >= 1.2"
+    assert Predicate.near_point(1, (2.5, 2.5), 1.2, 3,
+                                within=False).text == "|p2 - (2.5, 2.5)| >= 1.2"
 
 
 ALL_PREDICATES = [
@@ -185,7 +187,8 @@ def ref_boolean(op, a, b, c, d, r, dt):
 @st.composite
 def formulas(draw):
     """Random formulas; bounds are multiples of dt or fall between samples (offset 0.3 dt,
-    0.7 dt), so windows may hold fewer samples than their length suggests."""
+    0.7 dt), so windows may hold fewer samples than their length suggests.
+    """
     op = draw(st.sampled_from(["G", "F", "FG"]))
     T = draw(st.integers(4, 25))
     dt = draw(st.sampled_from([1.0, 0.5, 0.1]))
@@ -224,7 +227,8 @@ def fmt(v):
 
 
 def make(op, a, b, c, d):
-    spec = f"F[{fmt(a)},{fmt(b)}] G[{fmt(c)},{fmt(d)}]" if op == "FG" else f"{op}[{fmt(a)},{fmt(b)}]"
+    spec = (f"F[{fmt(a)},{fmt(b)}] G[{fmt(c)},{fmt(d)}]" if op == "FG"
+            else f"{op}[{fmt(a)},{fmt(b)}]")
     return Temporal.parse(spec, HALF_X)
 
 
@@ -361,7 +365,8 @@ def predicates(draw, R):
 @st.composite
 def temporal_specs(draw, T):
     """``G``, ``F`` or ``FG`` on sample-index bounds (``dt = 1``): finite or ``inf`` ends,
-    outer windows past the horizon (clipped), inner windows that run off the end."""
+    outer windows past the horizon (clipped), inner windows that run off the end.
+    """
     op = draw(st.sampled_from(["G", "F", "FG"]))
     a = draw(st.integers(0, T))
     b = draw(st.one_of(st.just(math.inf), st.integers(a, a + 4), st.integers(a, T + 6)))
@@ -375,7 +380,8 @@ def temporal_specs(draw, T):
 @st.composite
 def signals(draw, shape, scale=3.0):
     """Distinct values (hypothesis' arrays repeat one fill value, where off-by-one windows
-    would agree), or small integers with ties."""
+    would agree), or small integers with ties.
+    """
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     if draw(st.booleans()):
         return rng.uniform(-scale, scale, shape)
@@ -385,7 +391,8 @@ def signals(draw, shape, scale=3.0):
 @st.composite
 def tasks_and_traces(draw):
     """A random task (1 to 4 subtasks, 1 to 3 predicates each, 1 to 3 robots) and a batch of
-    traces with a few NaN coordinates."""
+    traces with a few NaN coordinates.
+    """
     R = draw(st.integers(1, 3))
     T = draw(st.integers(1, 30))
     subs = tuple(Temporal.parse(draw(temporal_specs(T)),
@@ -444,7 +451,8 @@ def test_compiled_task_equals_numpy_reference(tx):
 @given(tasks_and_traces(), st.data())
 def test_compiled_temporal_operators_equal_numpy_on_any_rho_psi(tx, data):
     """From ``rho_psi`` directly, with infinities and NaN anywhere (a NaN in the samples an
-    operator reads makes it NaN, as numpy's min, max and minimum.accumulate do)."""
+    operator reads makes it NaN, as numpy's min, max and minimum.accumulate do).
+    """
     task, x = tx
     shape = (x.shape[0], task.T + 1, task.M)
     r = data.draw(signals(shape, scale=5.0))
@@ -464,7 +472,8 @@ def test_compiled_temporal_operators_equal_numpy_on_any_rho_psi(tx, data):
 def test_psi_robustness_has_the_bits_of_the_ppc_law(tx):
     """The PPC kernel's ``h_j`` (through ``predicate_v_cols``) and the robustness kernel's
     column arithmetic agree to the last bit, so the law acts on the robustness that is
-    evaluated."""
+    evaluated.
+    """
     task, x = tx
     f = task.flat
     P, M, S = f.kind.shape[0], task.M, task.T + 1

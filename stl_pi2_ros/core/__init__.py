@@ -1,2 +1,3 @@
 """The method, without ROS: STL robustness, funnels, base laws, dynamics, costs, rollouts and
-PI^2 (central and per robot)."""
+PI^2 (central and per robot).
+"""

@@ -110,10 +110,10 @@ def ess(w) -> np.ndarray:
 
 
 def ess_temperature(Jbar, target: float, *, steps: int = 64) -> np.ndarray:
-    """The temperature at which the weights' ESS equals ``target`` samples, per column.
+    r"""The temperature at which the weights' ESS equals ``target`` samples, per column.
 
-    .. math:: h^\\ast:\\quad \\mathrm{ESS}(h) = \\frac{(\\sum_i e^{-h \\bar J_i})^2}
-              {\\sum_i e^{-2 h \\bar J_i}} = \\mathrm{ESS}^\\ast
+    .. math:: h^\ast:\quad \mathrm{ESS}(h) = \frac{(\sum_i e^{-h \bar J_i})^2}
+              {\sum_i e^{-2 h \bar J_i}} = \mathrm{ESS}^\ast
 
     ``ESS`` falls monotonically in ``h``: ``d ln ESS / dh = 2 (E_{2h}[bar J] - E_h[bar J])``,
     where ``E_h`` is the mean under the weights of temperature ``h``, and ``E_h`` falls with
@@ -165,13 +165,13 @@ def sample_weights(J, config) -> tuple[np.ndarray, object]:
 # ----- the penalty weight by dual ascent ------------------------------------------------------
 def dual_lam(lam: float, rho_mean: float, rho_min: float, *, step: float, lam_min: float,
              lam_max: float, margin: float = 0.0) -> float:
-    """The next penalty weight of ``lam_schedule: dual``.
+    r"""The next penalty weight of ``lam_schedule: dual``.
 
-    .. math:: z_k = \\begin{cases} \\mathrm{clip}\\big((\\rho_{\\min} + \\delta - \\bar\\rho_k)
-              / \\delta, -1, 1\\big) & \\delta > 0 \\\\
-              \\mathrm{sgn}(\\rho_{\\min} - \\bar\\rho_k) & \\delta = 0 \\end{cases}, \\qquad
-              \\lambda_{k+1} = \\mathrm{clip}(\\lambda_k e^{\\eta z_k},
-              \\lambda_{\\min}, \\lambda_{\\max})
+    .. math:: z_k = \begin{cases} \mathrm{clip}\big((\rho_{\min} + \delta - \bar\rho_k)
+              / \delta, -1, 1\big) & \delta > 0 \\
+              \mathrm{sgn}(\rho_{\min} - \bar\rho_k) & \delta = 0 \end{cases}, \qquad
+              \lambda_{k+1} = \mathrm{clip}(\lambda_k e^{\eta z_k},
+              \lambda_{\min}, \lambda_{\max})
 
     a dual ascent on the constraint ``bar rho >= rho_min + delta`` (``delta = lam_margin``,
     ``eta = lam_step``) in ``ln lam``, so that ``lam`` stays positive and moves by factors: it
@@ -196,21 +196,21 @@ def dual_lam(lam: float, rho_mean: float, rho_min: float, *, step: float, lam_mi
 
 # ----- funnels that follow the learning ------------------------------------------------------
 class FunnelShift:
-    """``funnel_adapt: shift``: slide each subtask's funnel down while the mean meets it.
+    r"""``funnel_adapt: shift``: slide each subtask's funnel down while the mean meets it.
 
     Each subtask ``i`` keeps a shift ``f_i in [0, funnel_max]`` (a fraction of its funnel's width
     ``w_i = rho_max,i - gamma_inf,i`` in the scenario file), 0 at the start. After every iteration
     the mean trajectory's robustness ``bar rho^{phi_i}`` decides:
 
-    .. math:: f_i \\leftarrow \\mathrm{clip}\\big(f_i + s\\,\\mathrm{sgn}^+(\\bar\\rho^{\\phi_i}
-              - \\rho_{\\min}), 0, f_{\\max}\\big), \\qquad
-              \\mathrm{sgn}^+(v) = \\begin{cases} +1 & v \\ge 0 \\\\ -1 & v < 0 \\end{cases}
+    .. math:: f_i \leftarrow \mathrm{clip}\big(f_i + s\,\mathrm{sgn}^+(\bar\rho^{\phi_i}
+              - \rho_{\min}), 0, f_{\max}\big), \qquad
+              \mathrm{sgn}^+(v) = \begin{cases} +1 & v \ge 0 \\ -1 & v < 0 \end{cases}
 
     with ``s = funnel_step``, and the funnel used by the base law becomes, with
     ``delta_i = f_i w_i``,
 
-    .. math:: \\rho_{\\max}' = \\rho_{\\max} - \\delta_i, \\quad
-              \\gamma'(t) = \\gamma(t) - \\delta_i .
+    .. math:: \rho_{\max}' = \rho_{\max} - \delta_i, \quad
+              \gamma'(t) = \gamma(t) - \delta_i .
 
     Shifting both edges keeps the width, so ``xi'(rho) = xi(rho + delta_i)``: the law acts as if
     the robustness were ``delta_i`` higher; it asks ``delta_i`` less of a subtask the mean already

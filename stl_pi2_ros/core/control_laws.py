@@ -1,4 +1,4 @@
-"""Base control laws ``u_hat(x, t)``: PPC, LIN and none; the per-robot input bound.
+r"""Base control laws ``u_hat(x, t)``: PPC, LIN and none; the per-robot input bound.
 
 The policy of the paper is ``pi_theta(u_t | x_t, t) = u_hat(x_t, t) + k_t(theta)``.
 
@@ -18,16 +18,16 @@ paper              code           meaning
 
 PPC law (docs/decisions.md §1): the sign is ``+``,
 
-.. math:: \\hat u(x, t) = \\sum_i \\beta_i\\, S_i(\\xi_i(x, t))\\, g(x)^T
-          \\frac{\\partial \\tilde\\rho^{\\psi_i}}{\\partial x}, \\qquad
-          \\xi_i = \\frac{\\rho_{\\max,i} - \\tilde\\rho^{\\psi_i}}{\\rho_{\\max,i} - \\gamma_i(t)}
+.. math:: \hat u(x, t) = \sum_i \beta_i\, S_i(\xi_i(x, t))\, g(x)^T
+          \frac{\partial \tilde\rho^{\psi_i}}{\partial x}, \qquad
+          \xi_i = \frac{\rho_{\max,i} - \tilde\rho^{\psi_i}}{\rho_{\max,i} - \gamma_i(t)}
 
 because ``S >= 0`` and ``xi`` grows as ``rho`` falls, only ``+`` climbs the gradient of
 ``rho``. ``tilde rho`` is the smooth conjunction of the predicates of ``psi_i`` (equal to the
 predicate for a single one). The law never sees the drift ``f``.
 
-Input bound (docs/decisions.md §7): each robot's total command ``u_hat_i + k_t,i`` is projected onto the
-ball ``||u_i||_2 <= umax_i``.
+Input bound (docs/decisions.md §7): each robot's total command ``u_hat_i + k_t,i`` is projected
+onto the ball ``||u_i||_2 <= umax_i``.
 
 The kernels below work on a block of states held as columns ``(n, L)`` and a range of robots
 ``[r_lo, r_hi)``: the one-process rollout passes its rollouts, a controller node its robot and
@@ -70,7 +70,8 @@ class BaseLaw:
 
     def __post_init__(self):
         if self.kind not in LAW_CODES:
-            raise ConfigError(f"base_law.type = {self.kind!r}: expected one of {sorted(LAW_CODES)}")
+            raise ConfigError(
+                f"base_law.type = {self.kind!r}: expected one of {sorted(LAW_CODES)}")
         if not (math.isfinite(self.gain) and self.gain >= 0):
             raise ConfigError(f"base_law.gain = {self.gain!r} must be a finite number >= 0")
 

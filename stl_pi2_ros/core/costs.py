@@ -24,10 +24,10 @@ from ..errors import ConfigError
 
 
 def energy(x, u, *, rho_psi, dt, rho_min):
-    """Input energy ``sum_t dt * sum_i |u_{t,i}|^2`` (the inputs are held over each step).
+    r"""Input energy ``sum_t dt * sum_i |u_{t,i}|^2`` (the inputs are held over each step).
 
-    .. math:: C(\\tau) = \\sum_{i} \\int_0^T u_i^T u_i \\, dt
-              \\approx \\Delta t \\sum_{t=0}^{T-1} \\|u_t\\|^2
+    .. math:: C(\tau) = \sum_{i} \int_0^T u_i^T u_i \, dt
+              \approx \Delta t \sum_{t=0}^{T-1} \|u_t\|^2
     """
     u = np.asarray(u, dtype=float)
     return dt * np.sum(u * u, axis=(-2, -1))
@@ -74,5 +74,6 @@ def make_cost(spec: dict, n_subtasks: int):
     if "subtask" in params:
         j = params["subtask"]
         if not (isinstance(j, int) and not isinstance(j, bool) and 1 <= j <= n_subtasks):
-            raise ConfigError(f"cost.subtask = {j!r}: expected a subtask number in 1..{n_subtasks}")
+            raise ConfigError(
+                f"cost.subtask = {j!r}: expected a subtask number in 1..{n_subtasks}")
     return name, params

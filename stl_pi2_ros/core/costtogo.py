@@ -1,4 +1,4 @@
-"""Cost-to-go of a trajectory: what is left of the robustness and of the cost from step ``t`` on.
+r"""Cost-to-go of a trajectory: what is left of the robustness and of the cost from step ``t`` on.
 
 Per-time-step PI^2 (the paper's Remark 2, ``weighting: per_step``) weighs the sample ``theta_t,i``
 by what it can still change: the part of the objective decided by the remaining trajectory
@@ -29,9 +29,9 @@ still lies ahead at step ``t`` is ``I_t(t1) = I(t1) ∩ [t, T]``, and
 
 .. math::
 
-    \\rho^{\\phi}_{\\ge t} = \\max_{t_1 \\in [lo, hi],\\ I_t(t_1) \\ne \\emptyset}\\;
-                          \\min_{s \\in I_t(t_1)} r(s),
-    \\qquad \\rho^{\\phi}_{\\ge t} = +\\infty \\text{ if no } t_1 \\text{ is left.}
+    \rho^{\phi}_{\ge t} = \max_{t_1 \in [lo, hi],\ I_t(t_1) \ne \emptyset}\;
+                          \min_{s \in I_t(t_1)} r(s),
+    \qquad \rho^{\phi}_{\ge t} = +\infty \text{ if no } t_1 \text{ is left.}
 
 In words: what is already past is neutral. An always-obligation only counts the instants still
 ahead; an eventually-choice whose whole obligation is past is dropped (the remaining trajectory
@@ -75,7 +75,7 @@ from .stl import Task, Temporal, sliding_min
 
 
 def _rev_acc(ufunc, a: np.ndarray) -> np.ndarray:
-    """``ufunc.accumulate`` from the end along axis 0 (time first: numpy accumulates fast there)."""
+    """``ufunc.accumulate`` from the end along axis 0 (time first: numpy is fast there)."""
     return ufunc.accumulate(a[::-1], axis=0)[::-1]
 
 

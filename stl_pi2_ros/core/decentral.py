@@ -1,11 +1,11 @@
-"""Learning on the robots (``learning: robots``): each robot owns its part of PI^2.
+r"""Learning on the robots (``learning: robots``): each robot owns its part of PI^2.
 
 PI^2's update is separable over robots once the sample weights are known (see
 ``pi2.Exploration``): robot ``r`` keeps its mean ``theta_r (T, 2)``, its covariance blocks
 ``(T, 2, 2)``, its Nesterov point and its sampler (``streams.sampler_rng(seed, r)``), draws its
 own ``N`` samples, and given the ``N`` weights ``w`` and the restart flag of an iteration applies
 
-.. math:: \\theta_{r,t} \\leftarrow \\sum_i w_i \\tilde\\theta_{r,t,i}
+.. math:: \theta_{r,t} \leftarrow \sum_i w_i \tilde\theta_{r,t,i}
 
 and the matching covariance update itself. The learner only scores the batch
 (``runner.Trainer``), so per iteration it sends ``N + 1`` numbers instead of the
@@ -34,7 +34,8 @@ from .streams import sampler_rng
 
 def robot_columns(scenario) -> list[list[int]]:
     """The input columns of each robot of a ``Scenario``, ``[[0, 1], [2, 3], ...]`` (inputs stack
-    the robots)."""
+    the robots).
+    """
     d = scenario.m // scenario.R
     return [list(range(d * r, d * (r + 1))) for r in range(scenario.R)]
 
@@ -186,7 +187,8 @@ class GatheredPI2:
 
     def gather(self, robot: int, updates: int, theta: np.ndarray, cov: np.ndarray) -> None:
         """Take robot ``robot``'s report: its ``theta (T, 2)`` and ``cov (T, 2, 2)`` after
-        ``updates`` updates."""
+        ``updates`` updates.
+        """
         g = self.groups[robot]
         self._theta[:, g] = theta
         self._cov[:, g[:, None], g[None, :]] = cov

@@ -1,7 +1,7 @@
-"""Multi-robot single-integrator dynamics with an optional consensus drift.
+r"""Multi-robot single-integrator dynamics with an optional consensus drift.
 
-.. math:: x_{t+1} = x_t + \\Delta t\\,(f(x_t) + g(x_t) u_t + w_t), \\qquad
-          f(x) = -c\\,(L \\otimes I_2)\\,x, \\quad g(x) = I, \\quad w_t \\sim N(0, \\Sigma_w)
+.. math:: x_{t+1} = x_t + \Delta t\,(f(x_t) + g(x_t) u_t + w_t), \qquad
+          f(x) = -c\,(L \otimes I_2)\,x, \quad g(x) = I, \quad w_t \sim N(0, \Sigma_w)
 
 Symbols
 -------
@@ -15,9 +15,9 @@ paper          code           meaning
 ``dt``         ``dt``         seconds per Euler step
 =============  =============  ==============================================================
 
-Decision (docs/decisions.md §5): the noise is a velocity disturbance, added inside the bracket, so each step
-moves a robot by ``dt * w`` with ``w ~ N(0, sigma_w^2 I)``. The paper's ``Sigma_w = 0.2 I``,
-"20% of the input bound", is read as a standard deviation of 0.2 m/s (a covariance cannot be a
+Decision (docs/decisions.md §5): the noise is a velocity disturbance, added inside the bracket, so
+each step moves a robot by ``dt * w`` with ``w ~ N(0, sigma_w^2 I)``. The paper's ``Sigma_w = 0.2
+I``, "20% of the input bound", is read as a standard deviation of 0.2 m/s (a covariance cannot be a
 fraction of a velocity bound); the file key is ``process_noise.std``.
 """
 
@@ -46,7 +46,8 @@ def laplacian(n_robots: int, graph) -> np.ndarray:
     elif isinstance(graph, (list, tuple)):
         for e in graph:
             if (not isinstance(e, (list, tuple)) or len(e) != 2
-                    or not all(isinstance(k, int) and 1 <= k <= n_robots for k in e) or e[0] == e[1]):
+                    or not all(isinstance(k, int) and 1 <= k <= n_robots for k in e)
+                    or e[0] == e[1]):
                 raise ConfigError(
                     f"dynamics.graph edge {e!r} must be a pair of different robot numbers "
                     f"in 1..{n_robots}")

@@ -1,4 +1,4 @@
-"""Prescribed-performance funnels and the linear-exponential transform ``S``.
+r"""Prescribed-performance funnels and the linear-exponential transform ``S``.
 
 Symbols
 -------
@@ -20,18 +20,19 @@ paper            code             meaning
 
 .. math::
 
-    S(\\xi) = \\begin{cases} \\max(0, \\tfrac{\\beta}{\\xi_c}\\xi) & \\xi \\le \\xi_c \\\\
-              m + \\alpha (e^{\\kappa\\xi} - 1) & \\xi_c < \\xi \\le 1 \\\\
-              B & \\xi > 1 \\end{cases}
+    S(\xi) = \begin{cases} \max(0, \tfrac{\beta}{\xi_c}\xi) & \xi \le \xi_c \\
+              m + \alpha (e^{\kappa\xi} - 1) & \xi_c < \xi \le 1 \\
+              B & \xi > 1 \end{cases}
 
 The three conditions ``S(xi_c) = beta``, ``S'(xi_c) = beta / xi_c`` and ``S(1) = B`` give
 ``alpha = beta / (xi_c kappa e^{kappa xi_c})``, ``m = beta - alpha (e^{kappa xi_c} - 1)`` and
 the scalar equation ``(e^{kappa (1 - xi_c)} - 1) / kappa = (B - beta) xi_c / beta`` for
 ``kappa``. Its left side rises from ``1 - xi_c`` (``kappa -> 0``) to infinity, so a root
-``kappa > 0`` exists if and only if ``B > beta / xi_c``; it is found with ``scipy.optimize.brentq``.
+``kappa > 0`` exists if and only if ``B > beta / xi_c``; it is found with
+``scipy.optimize.brentq``.
 
-Decision (docs/decisions.md §4 and §12): beyond the lower edge (``xi > 1``) ``S`` is held at ``B``, so the law
-stays finite when exploration leaves the funnel; below zero it is 0.
+Decision (docs/decisions.md §4 and §12): beyond the lower edge (``xi > 1``) ``S`` is held at ``B``,
+so the law stays finite when exploration leaves the funnel; below zero it is 0.
 """
 
 from __future__ import annotations
@@ -76,9 +77,9 @@ class Funnel:
                 f"gamma_inf = {self.gamma_inf}")
 
     def gamma(self, t) -> np.ndarray:
-        """Lower edge at times ``t`` (seconds), same shape as ``t``.
+        r"""Lower edge at times ``t`` (seconds), same shape as ``t``.
 
-        .. math:: \\gamma(t) = \\gamma_0 + (\\gamma_\\infty - \\gamma_0)\\min(t / t_c, 1)
+        .. math:: \gamma(t) = \gamma_0 + (\gamma_\infty - \gamma_0)\min(t / t_c, 1)
         """
         s = np.clip(np.asarray(t, dtype=float) / self.t_c, 0.0, 1.0)
         return self.gamma_0 + (self.gamma_inf - self.gamma_0) * s

@@ -29,7 +29,8 @@ import numpy as np
 
 def _same(a, b) -> bool:
     """Equality of two bit-generator states (dicts that may hold numpy arrays: MT19937,
-    Philox and SFC64 keep theirs in arrays)."""
+    Philox and SFC64 keep theirs in arrays).
+    """
     if isinstance(a, dict) and isinstance(b, dict):
         return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
     if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):

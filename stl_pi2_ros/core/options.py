@@ -32,18 +32,18 @@ class Option(str, Enum):
 
     @classmethod
     def choices(cls) -> list[str]:
-        """The values, in definition order."""
+        """Return the values, in definition order."""
         return [m.value for m in cls]
 
     @classmethod
     def expected(cls) -> str:
-        """``'a', 'b' or 'c'``: the choices as an error message lists them."""
+        """Return the choices as an error message lists them: ``'a', 'b' or 'c'``."""
         quoted = [repr(v) for v in cls.choices()]
         return quoted[0] if len(quoted) == 1 else f"{', '.join(quoted[:-1])} or {quoted[-1]}"
 
     @classmethod
     def parse(cls, value, key: str):
-        """The member whose value is ``value`` (a member or its string).
+        """Return the member whose value is ``value`` (a member or its string).
 
         Raises
         ------
@@ -84,8 +84,7 @@ class SampleCov(Option):
 
 
 class CovStructure(Option):
-    """``pi2.cov_structure``: one ``(m, m)`` covariance per step, or a ``(2, 2)`` block per
-    robot."""
+    """``pi2.cov_structure``: one (m, m) covariance per step, or a (2, 2) block per robot."""
 
     FULL = "full"
     PER_ROBOT = "per_robot"

@@ -27,15 +27,15 @@ Decisions (docs/decisions.md)
   gets the largest weight. If ``J_eps == J_min`` (ties, common with the time cost), the
   denominator falls back to ``J_max - J_min``; if all finite costs are equal the weights are
   uniform.
-* NaN policy (§15): a sample whose objective is NaN or infinite gets weight 0 and a ``RuntimeWarning``
-  names its indices; if no sample is finite, ``ValueError`` is raised.
+* NaN policy (§15): a sample whose objective is NaN or infinite gets weight 0 and a
+  ``RuntimeWarning`` names its indices; if no sample is finite, ``ValueError`` is raised.
 * Sampling (§3): samples are drawn around ``theta_hat`` with the *current* covariance
   ``C_t^(k-1)`` (``sample_cov='current'``). ``'initial'`` samples with ``C_t^(0)`` as
   Algorithm 1 literally writes, which makes the adaptation dead code (and ends worse).
 * Covariance centre: ``cov_center='new'`` (default) centres the update on the new mean
   ``theta^(k)``; ``'old'`` on the point the samples were drawn around (``theta_hat^(k-1)``).
-* Nesterov (§13): ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) / alpha^(k)``
-  with ``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``. With ``nesterov=False``,
+* Nesterov (§13): ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) /
+  alpha^(k)`` with ``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``. With ``nesterov=False``,
   ``theta_hat = theta``.
 * Adaptive restart (``nesterov_restart``, off in the paper): when the mean policy's objective
   rose from ``theta^(k-2)`` to ``theta^(k-1)`` (both scored with this iteration's ``lam``), the
@@ -139,7 +139,7 @@ class PI2Config:
         def number(key, ok, expected):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v)
-                                                                             and ok(v)):
+                                                                              and ok(v)):
                 bad(key, expected)
 
         number("ess_target", lambda v: 0 < v <= 1, "a share of the samples in (0, 1]")
@@ -179,10 +179,10 @@ def penalty(rho, rho_min: float, lam: float) -> np.ndarray:
 
 
 def weights(J, h: float = 10.0, elite: float = 80.0) -> np.ndarray:
-    """Normalised exponential weights of the samples (best sample heaviest).
+    r"""Normalised exponential weights of the samples (best sample heaviest).
 
-    .. math:: w_i = \\frac{e^{-\\bar J_i}}{\\sum_j e^{-\\bar J_j}}, \\qquad
-              \\bar J_i = h \\frac{J_i - J_{\\min}}{J_\\epsilon - J_{\\min}}
+    .. math:: w_i = \frac{e^{-\bar J_i}}{\sum_j e^{-\bar J_j}}, \qquad
+              \bar J_i = h \frac{J_i - J_{\min}}{J_\epsilon - J_{\min}}
 
     ``J_eps`` is the ``elite``-th percentile of the finite costs. Adding a constant to every
     ``J`` leaves the weights unchanged; so does multiplying them by a positive factor.
@@ -222,7 +222,7 @@ def weights(J, h: float = 10.0, elite: float = 80.0) -> np.ndarray:
 
 
 def weighted_mean(samples: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``theta_t = sum_i w_i tilde theta_{t,i}`` (``w (N,)``) or ``sum_i w_{i,t} ...`` (``(N, T)``).
+    """``theta_t = sum_i w_i tilde theta_{t,i}`` (``w (N,)``), or ``sum_i w_{i,t} ...`` (N, T).
 
     One numpy call (BLAS for ``w (N,)``: its summation order, so the last bits, depends on the
     memory layout of ``samples``), shared by ``update`` and ``update_reference``.
@@ -281,11 +281,11 @@ def _scatter_kernel(samples, sw, center, cov_min, cov):
 
 
 def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_min: np.ndarray):
-    """Weighted-average update of the mean and the per-step covariance (Eq. PI2paramUpdate).
+    r"""Weighted-average update of the mean and the per-step covariance (Eq. PI2paramUpdate).
 
-    .. math:: \\theta_t^{new} = \\sum_i w_i \\tilde\\theta_{t,i}, \\qquad
-              C_t^{new} = C_{t,\\min} + \\sum_i w_i (\\tilde\\theta_{t,i} - c_t)
-              (\\tilde\\theta_{t,i} - c_t)^T
+    .. math:: \theta_t^{new} = \sum_i w_i \tilde\theta_{t,i}, \qquad
+              C_t^{new} = C_{t,\min} + \sum_i w_i (\tilde\theta_{t,i} - c_t)
+              (\tilde\theta_{t,i} - c_t)^T
 
     The mean is ``weighted_mean``; the scatter a compiled kernel (``_scatter_kernel``),
     equal to ``update_reference`` (bit for bit where BLAS accumulates with FMAs).
@@ -390,10 +390,10 @@ class Exploration:
 
     def ask(self, N: int, *, out: np.ndarray | None = None,
             z: np.ndarray | None = None) -> np.ndarray:
-        """``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance.
+        r"""``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance.
 
-        .. math:: \\tilde\\theta_{t,i} = \\hat\\theta_t + L_t z_{t,i}, \\qquad
-                  L_t L_t^T = C_t, \\quad z = \\mathtt{rng.standard\\_normal((N, T, d))}
+        .. math:: \tilde\theta_{t,i} = \hat\theta_t + L_t z_{t,i}, \qquad
+                  L_t L_t^T = C_t, \quad z = \mathtt{rng.standard\_normal((N, T, d))}
 
         Parameters
         ----------
@@ -576,7 +576,7 @@ class PI2:
         return out
 
     def weigh(self, J: np.ndarray) -> np.ndarray:
-        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples.
+        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs but its samples.
 
         Per-step objectives ``J (N, T)`` give per-step weights ``w (N, T)``; with
         ``temperature: ess`` the temperature is solved (``adapt.sample_weights``) and kept in

@@ -1,10 +1,10 @@
-"""Batched closed-loop rollouts: the compiled hot path.
+r"""Batched closed-loop rollouts: the compiled hot path.
 
 A rollout of ``T`` steps from ``x_0`` produces states ``x`` of shape ``(B, T+1, n)`` (``T``
 steps give ``T + 1`` samples) and inputs ``u`` of shape ``(B, T, m)``:
 
-.. math:: u_t = \\mathrm{sat}(\\hat u(x_t, t) + k_t), \\qquad
-          x_{t+1} = x_t + \\Delta t\\,(f(x_t) + u_t + w_t)
+.. math:: u_t = \mathrm{sat}(\hat u(x_t, t) + k_t), \qquad
+          x_{t+1} = x_t + \Delta t\,(f(x_t) + u_t + w_t)
 
 Three entry points share one set of ``numba`` kernels, which hold states as columns
 ``(n, L)`` (so the loops over rollouts are innermost and vectorise) and never mix columns, so
@@ -202,7 +202,8 @@ class Model:
         """
         kff = np.ascontiguousarray(kff, dtype=float)
         if kff.ndim != 3 or kff.shape[1:] != (self.T, self.n):
-            raise ShapeError(f"feedforward must have shape (B, {self.T}, {self.n}), got {kff.shape}")
+            raise ShapeError(
+                f"feedforward must have shape (B, {self.T}, {self.n}), got {kff.shape}")
         B = kff.shape[0]
         if noise is None:
             noise = np.empty((0, 0, 0))

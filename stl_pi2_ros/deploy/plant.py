@@ -14,8 +14,8 @@ commands of that step (``Twist`` fields ``linear.x, linear.y, angular.z`` per ro
   False here). The axle starts where its look-ahead point (``look_ahead`` ahead) is the
   scenario's initial position.
 
-Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.md §5), drawn from the
-generator given, one ``(n,)`` draw per step.
+Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.md §5), drawn from
+the generator given, one ``(n,)`` draw per step.
 
 ``CommandBarrier`` is the lockstep: the plant waits for every robot's command stamped with the
 time of the step it is at. ``HeldCommands`` is the real-time alternative: the newest command of
@@ -114,7 +114,7 @@ class PlantCore:
         return self.rng.standard_normal(self.scenario.n) * self.noise_std
 
     def step(self, commands) -> None:
-        """Advance one step with ``commands[i] = (linear_x, linear_y, angular_z)`` of robot ``i``."""
+        """Advance one step; robot ``i`` gets ``commands[i] = (linear_x, linear_y, angular_z)``."""
         if self.done:
             raise RuntimeError(f"the rollout has ended at step {self.scenario.T}")
         commands = np.asarray(commands, dtype=float)

@@ -1,8 +1,8 @@
-"""The deploy-mode command of one robot: the trained policy, evaluated at one state and time.
+r"""The deploy-mode command of one robot: the trained policy, evaluated at one state and time.
 
-.. math:: u_{i,t} = \\mathrm{sat}_i\\big(\\hat u_i(x_t, t) + k_{t,i}\\big), \\qquad
-          v_{i,t} = \\begin{cases} f_i(x_t) + u_{i,t} & \\text{the controller adds the drift}
-          \\\\ u_{i,t} & \\text{the plant adds it} \\end{cases}
+.. math:: u_{i,t} = \mathrm{sat}_i\big(\hat u_i(x_t, t) + k_{t,i}\big), \qquad
+          v_{i,t} = \begin{cases} f_i(x_t) + u_{i,t} & \text{the controller adds the drift}
+          \\ u_{i,t} & \text{the plant adds it} \end{cases}
 
 ``u`` is exactly what the training rollout applies: it is computed by ``rollout.Model.commands``,
 the row kernels of the fused rollout, for a batch of one state. ``v`` is the velocity to send:

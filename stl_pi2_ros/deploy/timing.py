@@ -73,7 +73,7 @@ class StepClock:
         return self.t0_ns + k * self.step_ns
 
     def step_at(self, now_ns: int) -> int | None:
-        """The step whose interval holds ``now``: ``floor((now - t_0) / dt)``; None before ``t_0``."""
+        """The step whose interval holds ``now``, ``floor((now - t_0) / dt)``; None before t_0."""
         if self.t0_ns is None or now_ns < self.t0_ns:
             return None
         return (int(now_ns) - self.t0_ns) // self.step_ns

@@ -1,19 +1,19 @@
-"""Unicycle robots: the look-ahead point transformation, and unicycle kinematics for the plant.
+r"""Unicycle robots: the look-ahead point transformation, and unicycle kinematics for the plant.
 
 A unicycle (differential drive) at axle position ``q = (x, y)`` with heading ``theta`` cannot
 move sideways. The point ``p`` at distance ``l`` ahead of the axle can move in any direction:
 
-.. math:: p = q + l \\begin{pmatrix}\\cos\\theta \\\\ \\sin\\theta\\end{pmatrix}, \\qquad
-          \\dot p = \\underbrace{\\begin{pmatrix}\\cos\\theta & -l\\sin\\theta \\\\
-          \\sin\\theta & l\\cos\\theta\\end{pmatrix}}_{J(\\theta)}
-          \\begin{pmatrix} v \\\\ \\omega \\end{pmatrix}, \\qquad
-          \\det J = l > 0 .
+.. math:: p = q + l \begin{pmatrix}\cos\theta \\ \sin\theta\end{pmatrix}, \qquad
+          \dot p = \underbrace{\begin{pmatrix}\cos\theta & -l\sin\theta \\
+          \sin\theta & l\cos\theta\end{pmatrix}}_{J(\theta)}
+          \begin{pmatrix} v \\ \omega \end{pmatrix}, \qquad
+          \det J = l > 0 .
 
 So the single-integrator command ``u`` of the learned policy is applied to ``p``:
 ``(v, omega) = J(theta)^{-1} u``, that is
 
-.. math:: v = \\cos\\theta\\, u_x + \\sin\\theta\\, u_y, \\qquad
-          \\omega = (-\\sin\\theta\\, u_x + \\cos\\theta\\, u_y) / l .
+.. math:: v = \cos\theta\, u_x + \sin\theta\, u_y, \qquad
+          \omega = (-\sin\theta\, u_x + \cos\theta\, u_y) / l .
 
 The robot's limits ``|v| <= v_max``, ``|omega| <= omega_max`` are met by scaling ``(v, omega)``
 by one factor ``s = min(1, v_max / |v|, omega_max / |omega|)``: ``p`` then moves with
@@ -112,10 +112,10 @@ def body_to_world(vx: float, vy: float, yaw: float) -> tuple[float, float]:
 
 def unicycle_step(x: float, y: float, yaw: float, v: float, w: float, dt: float,
                   noise=(0.0, 0.0)) -> tuple[float, float, float]:
-    """One Euler step of the unicycle with a velocity disturbance on the axle (docs/decisions.md §5).
+    r"""One Euler step of the unicycle, a velocity disturbance on the axle (docs/decisions.md §5).
 
-    .. math:: q_{t+1} = q_t + \\Delta t\\,(v (\\cos\\theta_t, \\sin\\theta_t) + w_t), \\qquad
-              \\theta_{t+1} = \\theta_t + \\Delta t\\,\\omega
+    .. math:: q_{t+1} = q_t + \Delta t\,(v (\cos\theta_t, \sin\theta_t) + w_t), \qquad
+              \theta_{t+1} = \theta_t + \Delta t\,\omega
     """
     return (x + dt * (v * math.cos(yaw) + noise[0]),
             y + dt * (v * math.sin(yaw) + noise[1]),

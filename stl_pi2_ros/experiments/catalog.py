@@ -91,7 +91,8 @@ class Experiment:
 
     # ----- what every experiment writes -------------------------------------------------------
     @staticmethod
-    def lines_of(scenario_file, variants, opts: Options, *, eval_runs=0, labels=None) -> list[Line]:
+    def lines_of(scenario_file, variants, opts: Options, *, eval_runs=0,
+                 labels=None) -> list[Line]:
         specs = build_specs(scenario_file, variants, opts.seeds, common=opts.common,
                             eval_runs=eval_runs, quick=opts.quick)
         n = len(opts.seeds)
@@ -133,7 +134,8 @@ def _evaluation_markdown(rows) -> str:
     return markdown(rows, [
         ("scenario", "scenario"), ("variant", "variant"), ("seeds", "seeds"),
         ("runs per seed", "runs_per_seed"),
-        ("C: mean over runs, median over seeds [min, max]", lambda r: f"{r['cost_mean_median']:.3f} "
+        ("C: mean over runs, median over seeds [min, max]",
+         lambda r: f"{r['cost_mean_median']:.3f} "
          f"[{r['cost_mean_min']:.3f}, {r['cost_mean_max']:.3f}]"),
         ("C std, median", lambda r: f"{r['cost_std_median']:.3f}"),
         ("ρ: mean over runs, median [min, max]", lambda r: f"{r['rho_mean_median']:.3f} "
@@ -237,7 +239,8 @@ class Noise(Experiment):
             paper = PAPER["noise"][law]
             rows.append({"base_law": law, "seeds": ev["seeds"],
                          "runs_per_seed": ev["runs_per_seed"],
-                         "paper_cost_mean": paper["cost_mean"], "paper_cost_std": paper["cost_std"],
+                         "paper_cost_mean": paper["cost_mean"],
+                         "paper_cost_std": paper["cost_std"],
                          "paper_rho_mean": paper["rho_mean"], "paper_rho_std": paper["rho_std"],
                          **{k: v for k, v in ev.items() if k not in ("scenario", "variant")}})
             fig = figures.noisy_runs(scen, recs[0])

@@ -28,7 +28,8 @@ def add_parser(subparsers) -> None:
     e.add_argument("--seeds", default=None, metavar="0-9",
                    help="e.g. 0-9, 3 or 0,2,5 (default 0-19 for convergence, else 0-9)")
     e.add_argument("--jobs", default=None, metavar="J", help="parallel runs (default: every core)")
-    e.add_argument("--out", default=None, metavar="DIR", help="output directory (default experiments/NAME)")
+    e.add_argument("--out", default=None, metavar="DIR",
+                   help="output directory (default experiments/NAME)")
     e.add_argument("--quick", action="store_true",
                    help="tiny K and N: a smoke test of the whole pipeline, not a result")
     e.add_argument("--variant", action="append", default=[], metavar="NAME:KEY=VALUE,...",

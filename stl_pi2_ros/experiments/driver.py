@@ -80,7 +80,7 @@ def run_experiment(name: str, *, seeds=None, jobs: int | None = None, out=None,
     (out / "experiment.json").write_text(json.dumps(meta, indent=1))
     with (out / "invocations.jsonl").open("a") as f:     # every call, the latest one above
         f.write(json.dumps({k: meta[k] for k in ("arguments", "seeds", "jobs", "quick",
-                                                   "sweep_s", "wall_s", "machine")}
+                                                 "sweep_s", "wall_s", "machine")}
                            | {"finished": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
                               "computed": len(meta["computed"]),
                               "reused": len(meta["reused"])}) + "\n")

@@ -96,7 +96,8 @@ def initial_and_final(scenario, record: dict, *, labels=None):
 
 def noisy_runs(scenario, record: dict):
     """The record's noisy evaluation runs (``plot_samples``) with the 2-std ellipses of a
-    Gaussian fitted at each time (see the module docstring)."""
+    Gaussian fitted at each time (see the module docstring).
+    """
     ev = record["evaluation"]
     xs = np.asarray(ev["x"], dtype=float)                    # (runs, T+1, n)
     mean = xs.mean(axis=0)

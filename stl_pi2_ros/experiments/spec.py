@@ -219,7 +219,8 @@ def run_key(scenario_name: str, scenario_dict: dict, base_law: str, settings: di
 
 def _same(own, value) -> bool:
     """Whether an override repeats the scenario's own value: equal and of the same type
-    (``1`` is not ``1.0`` nor ``True``); an option (``core.options``) equals its string."""
+    (``1`` is not ``1.0`` nor ``True``); an option (``core.options``) equals its string.
+    """
     if isinstance(own, Option):
         return isinstance(value, str) and own == value
     return own == value and type(own) is type(value)

@@ -95,7 +95,8 @@ def summary_row(scenario: str, variant: str, records: list[dict],
 
 def evaluation_seed_rows(records: list[dict]) -> list[dict]:
     """Per seed: the mean and std over its noisy evaluation runs of cost and robustness, the
-    share of those runs with ``rho >= rho_min``, and the noise-free final cost and robustness."""
+    share of those runs with ``rho >= rho_min``, and the noise-free final cost and robustness.
+    """
     out = []
     for r in records:
         ev = r["evaluation"]
@@ -182,7 +183,8 @@ def _csv_value(v):
 
 def markdown(rows: list[dict], columns: list[tuple[str, str]]) -> str:
     """A Markdown table of ``rows`` with ``(header, format)`` columns; format is a callable
-    of the row or a key."""
+    of the row or a key.
+    """
     head = "| " + " | ".join(h for h, _ in columns) + " |"
     sep = "| " + " | ".join("---" for _ in columns) + " |"
     body = ["| " + " | ".join(str(f(r) if callable(f) else r.get(f)) for _, f in columns) + " |"

@@ -1,2 +1,3 @@
 """The node graph's protocol without rclpy: message headers (``protocol``), lockstep rules
-(``lockstep``), the learner's state machine (``learner_machine``), shards and bandwidth."""
+(``lockstep``), the learner's state machine (``learner_machine``), shards and bandwidth.
+"""

@@ -84,8 +84,8 @@ def multiarray_bytes(dims, flat) -> int:
     Parameters
     ----------
     dims, flat
-        What ``protocol.encode`` returns (without the offset): ``(label, size, stride)`` per payload axis and the
-        whole ``data`` array (preamble and payload).
+        What ``protocol.encode`` returns (without the offset): ``(label, size, stride)`` per
+        payload axis and the whole ``data`` array (preamble and payload).
     """
     ts = _typestore()
     D = ts.types["std_msgs/msg/MultiArrayDimension"]
@@ -117,7 +117,7 @@ def command_message(B: int):
 
 
 def feedforward_message(B: int, T: int):
-    """``P/<robot>/feedforward`` (central): one robot's ``k_t`` for every rollout, ``(B, T, 2)``."""
+    """``P/<robot>/feedforward`` (central): one robot's ``k_t`` of every rollout, (B, T, 2)."""
     return protocol.encode(protocol.Feedforward(1, 1, 0, 0, 1, 1.0, 0),
                            np.zeros((B, T, 2)))[:2]
 
@@ -168,7 +168,8 @@ class Flow(NamedTuple):
         return self.copies * self.count * self.size
 
 
-def flows(mode: Learning | str, N: int, T: int, R: int, clock_every: int = CLOCK_EVERY) -> list[Flow]:
+def flows(mode: Learning | str, N: int, T: int, R: int,
+          clock_every: int = CLOCK_EVERY) -> list[Flow]:
     """The flows of one batch (and, ``per = 'run'``, of a training) in ``mode``.
 
     Parameters
@@ -257,7 +258,8 @@ def wire_batch_bytes(fl: list[Flow], framing: int = ETHERNET_FRAMING) -> int:
 def training_flows(mode: Learning | str, N: int, T: int, R: int, K: int,
                    clock_every: int = CLOCK_EVERY) -> list[list[Flow]]:
     """The flows of every batch of a training: K batches of ``N + 1`` rollouts, then the
-    final batch of the mean policy alone (``B = 1``), as ``runner.Trainer`` asks for them."""
+    final batch of the mean policy alone (``B = 1``), as ``runner.Trainer`` asks for them.
+    """
     return [flows(mode, N, T, R, clock_every)] * K + [flows(mode, 0, T, R, clock_every)]
 
 

@@ -54,7 +54,8 @@ RECALL_DELAY = 0.05
 
 class Status(Option):
     """``LearnerMachine.status``: where the run is (the diagram above); ``summary.json``'s
-    ``status`` and the learner's exit code come from it."""
+    ``status`` and the learner's exit code come from it.
+    """
 
     WAITING = "waiting"
     RUNNING = "running"
@@ -310,7 +311,8 @@ class LearnerMachine:
     # ----- inputs from the graph -----------------------------------------------------------
     def on_run_reply(self, shard: int, ident: tuple, ok: bool, message: str = "") -> None:
         """A simulator's ``run_batch`` reply (``ok``: it started the batch)."""
-        if self.done or self.job is None or ident != self._ident() or self.phase is not Phase.CALLING:
+        if (self.done or self.job is None or ident != self._ident()
+                or self.phase is not Phase.CALLING):
             return
         if ok:
             self._started.add(shard)
@@ -463,7 +465,8 @@ class LearnerMachine:
 
     def on_reset_reply(self, shard: int, ident: tuple) -> None:
         """A simulator's ``reset`` reply."""
-        if self.done or self.phase is not Phase.RESETTING or self.job is None or ident != self._ident():
+        if (self.done or self.phase is not Phase.RESETTING or self.job is None
+                or ident != self._ident()):
             return
         self._resets.add(shard)
         if self._resets >= set(self.job.shards):
@@ -482,7 +485,8 @@ class LearnerMachine:
 
     def _flush_deferred(self) -> None:
         """Record an entry still waiting for the robots' reports with what is known (its
-        episode is complete; ``theta.npz`` then holds the last reported ``theta``)."""
+        episode is complete; ``theta.npz`` then holds the last reported ``theta``).
+        """
         if self._deferred is not None:
             deferred, self._deferred = self._deferred, None
             try:

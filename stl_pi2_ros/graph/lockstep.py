@@ -17,6 +17,8 @@ import numpy as np
 from .protocol import DROP_REASONS, Command, State, Trajectory
 
 # ----- the simulator's barrier ---------------------------------------------------------------
+
+
 class StepBarrier:
     """Collects one command per robot for the step the simulator waits for.
 

@@ -93,13 +93,15 @@ DROP_REASONS = ("stale", "duplicate", "foreign", "unexpected", "malformed")
 def relative(name: str, prefix: str = "") -> str:
     """A name of the constants above within shard ``prefix`` (``''`` or ``/shard_k``), as a
     name relative to the root namespace: ``relative(TOPIC_BATCH, '/shard_1')`` is
-    ``'shard_1/learner/batch'``."""
+    ``'shard_1/learner/batch'``.
+    """
     return f"{prefix}{name}".lstrip("/")
 
 
 def robot_topic(robot: str, leaf: str, prefix: str = "") -> str:
     """``P/<robot>/<leaf>``: ``feedforward``, ``command``, ``block``, ``status``, ``cmd_vel``,
-    ``pose`` or ``path``."""
+    ``pose`` or ``path``.
+    """
     return f"{prefix}/{robot}/{leaf}"
 
 
@@ -249,7 +251,8 @@ _BY_KIND = {cls.KIND: cls for cls in HEADERS}
 # ----- encoding ------------------------------------------------------------------------------
 def dims_of(shape: Sequence[int], labels: Sequence[str]) -> tuple:
     """``(label, size, stride)`` of a row-major payload of ``shape`` (the std_msgs convention:
-    the stride of axis ``i`` is the product of the sizes of axes ``i..``)."""
+    the stride of axis ``i`` is the product of the sizes of axes ``i..``).
+    """
     strides = []
     acc = 1
     for size in reversed(shape):

@@ -1,2 +1,3 @@
 """Compiled-kernel helpers: the numba decorator and its source-hashed cache (``jit``) and
-straight-line ``exp``/``log``/``expm1`` that vectorise (``vmath``)."""
+straight-line ``exp``/``log``/``expm1`` that vectorise (``vmath``).
+"""

@@ -109,7 +109,8 @@ def vexp(x):
 @kernel(inline="always")
 def vexpm1(x):
     """``e^x - 1`` (within 1 ulp of libm's ``expm1`` for ``|x| < ln2/2``, tiny ``x`` included;
-    2 ulp beyond)."""
+    2 ulp beyond).
+    """
     xc = x if x > -40.0 else -40.0      # below, e^x - 1 rounds to -1
     xc = xc if xc < 710.0 else 710.0
     ki, r = _reduce(xc)

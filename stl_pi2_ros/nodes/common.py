@@ -2,8 +2,9 @@
 namespaces of shards, and the executor they spin in.
 
 The protocol itself (headers, payloads) is ``stl_pi2_ros.graph.protocol`` and its rules
-``stl_pi2_ros.graph.lockstep``, without rclpy; this module only converts encoded headers and payloads
-to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy plumbing.
+``stl_pi2_ros.graph.lockstep``, without rclpy; this module only converts encoded headers and
+payloads to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy
+plumbing.
 """
 
 from __future__ import annotations
@@ -164,7 +165,8 @@ EXECUTORS = ("events", "single")
 
 def make_executor(kind: str, context=None, logger=None):
     """The executor a node spins in: ``'events'`` (``rclpy.experimental.EventsExecutor``,
-    where this rclpy has it; else the single-threaded one, with a warning) or ``'single'``."""
+    where this rclpy has it; else the single-threaded one, with a warning) or ``'single'``.
+    """
     from rclpy.executors import SingleThreadedExecutor
     if kind == "events":
         try:
@@ -421,7 +423,8 @@ def spin_node(name: str, factory, args=None) -> int:
     return 0
 
 
-__all__ = ["spin_node", "spin_while", "ignore_further_interrupts", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
+__all__ = ["spin_node", "spin_while", "ignore_further_interrupts", "declare_scenario",
+           "declare_executor", "make_executor", "EXECUTORS",
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",

@@ -1,8 +1,8 @@
-"""The controller node of one robot: base law plus feedforward, for a whole batch.
+r"""The controller node of one robot: base law plus feedforward, for a whole batch.
 
 It answers each state ``x_t`` on ``P/simulator/state`` with its robot's saturated command
 
-.. math:: u_{r,t} = \\mathrm{sat}(\\hat u_r(x_t, t) + k_{r,t})
+.. math:: u_{r,t} = \mathrm{sat}(\hat u_r(x_t, t) + k_{r,t})
 
 for all ``B`` rollouts of its shard at once (``Model.commands``) on ``P/<robot>/command``.
 The feedforward ``k_{r,t}`` of every rollout comes either

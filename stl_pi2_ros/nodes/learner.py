@@ -205,7 +205,8 @@ class LearnerNode(Node):
 
     def _explicit(self, names) -> dict:
         """``{name: "parameter"}`` for the parameters given explicitly (``-p``, params file,
-        launch argument, ``parameter_overrides``) rather than defaulted to the scenario's."""
+        launch argument, ``parameter_overrides``) rather than defaulted to the scenario's.
+        """
         return {name: "parameter" for name in names if name in self._given}
 
     def _setup(self) -> None:

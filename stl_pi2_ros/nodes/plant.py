@@ -59,7 +59,8 @@ from .deploy_common import (
 LOCKSTEP_T0 = 1_000_000_000
 #: Period of the wall-clock timer that checks connections and the lockstep wait (s).
 TICK = 0.05
-#: The velocity noise std used with ``noise: true`` when the scenario has none (m/s, docs/decisions.md §5).
+#: The velocity noise std used with ``noise: true`` when the scenario has none (m/s,
+#: docs/decisions.md §5).
 DEFAULT_NOISE_STD = 0.2
 
 

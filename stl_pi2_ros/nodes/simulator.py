@@ -15,8 +15,8 @@ It owns sim time: ``/clock`` (``publish_clock``; one shard publishes it) advance
 per step, over all batches, never backwards; its own timeouts run on wall time. It also
 publishes the display rollout (its last row: with one shard, or on the last shard, the
 noise-free mean policy) as ``P/<robot>/pose`` and ``P/<robot>/path``, with the display rules
-of the recorded episodes (``recording.display``: heading, decimated path, stream QoS). A batch spec of another
-scenario is refused with a message naming both scenario files.
+of the recorded episodes (``recording.display``: heading, decimated path, stream QoS). A batch spec
+of another scenario is refused with a message naming both scenario files.
 
 Services: ``P/simulator/run_batch`` (``std_srvs/Trigger``) starts the batch whose spec came
 last on ``P/learner/batch``; ``P/simulator/reset`` aborts a running batch.
@@ -122,7 +122,8 @@ class SimulatorNode(Node):
             bounds=Range(0), apply=lambda v: setattr(self, "display_every", v))
         self.path_every = params.declare(
             "path_every", 100, "Publish /<robot>/path (every step so far, decimated to at most "
-            "251 poses) every this many steps (0: only at the end)", read_only=False, bounds=Range(0),
+            "251 poses) every this many steps (0: only at the end)", read_only=False,
+            bounds=Range(0),
             apply=lambda v: setattr(self, "path_every", v))
 
         s = self.scenario
@@ -222,8 +223,8 @@ class SimulatorNode(Node):
         if self.running:
             response.success = False
             response.message = (f"busy with run {self.barrier.run} batch {self.barrier.batch} "
-                                f"(step {self.barrier.step}/{self.T}); call {self._reset_srv.service_name} "
-                                f"first")
+                                f"(step {self.barrier.step}/{self.T}); call "
+                                f"{self._reset_srv.service_name} first")
         elif spec is None:
             response.success = False
             response.message = f"no batch spec received on {self._spec_sub.topic_name}"

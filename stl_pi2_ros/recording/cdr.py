@@ -18,8 +18,8 @@ A ``builtin_interfaces/Time`` of ``t`` ns is ``sec = t // 10**9`` (int32) and
 Poses are planar: ``position = (x, y, 0)``, ``orientation = (0, 0, qz, qw)``.
 
 The reference is ``rosbags``' ``serialize_cdr`` of the message objects ``messages.Msgs``
-builds (``test/reference_recording.py``; ``test_recording_cdr`` compares the bytes, property-tested,
-and whole episode files).
+builds (``test/reference_recording.py``; ``test_recording_cdr`` compares the bytes,
+property-tested, and whole episode files).
 """
 
 from __future__ import annotations
@@ -86,7 +86,8 @@ class _Run:
 def _sec_nsec(t_ns: int) -> tuple[int, int]:
     sec, nsec = divmod(int(t_ns), _NS)
     if not _I32[0] <= sec <= _I32[1]:
-        raise RecordingError(f"stamp {t_ns} ns does not fit a builtin_interfaces/Time (int32 seconds)")
+        raise RecordingError(
+            f"stamp {t_ns} ns does not fit a builtin_interfaces/Time (int32 seconds)")
     return sec, nsec
 
 
@@ -240,7 +241,8 @@ def paths_cdr(stamp_ns: int, frame_id: str, stamps_ns, x, y, qz=0.0, qw=1.0) -> 
     if k >= 1:
         _fill_poses(out["p0"], sec[:, 0], nsec[:, 0], fb, x[:, 0], y[:, 0], qz[:, 0], qw[:, 0])
     if k >= 2:
-        _fill_poses(out["rest"], sec[:, 1:], nsec[:, 1:], fb, x[:, 1:], y[:, 1:], qz[:, 1:], qw[:, 1:])
+        _fill_poses(out["rest"], sec[:, 1:], nsec[:, 1:], fb,
+                    x[:, 1:], y[:, 1:], qz[:, 1:], qw[:, 1:])
     return out.view(np.uint8).reshape(P, out.dtype.itemsize)
 
 

@@ -103,7 +103,8 @@ class Scene:
         for link in self.links:
             a, b = (int(v) for v in link)
             if not (0 <= a < len(names) and 0 <= b < len(names)) or a == b:
-                raise ConfigError(f"Scene.links entry {link!r} is not a pair of distinct robot indices")
+                raise ConfigError(
+                    f"Scene.links entry {link!r} is not a pair of distinct robot indices")
             links.append((a, b))
         object.__setattr__(self, "robot_names", names)
         object.__setattr__(self, "discs", discs)

@@ -151,7 +151,8 @@ def format_inspection(info: Mapping[str, Any]) -> str:
         f"messages:  {info['message_count']}   chunks: {info.get('chunk_count')}"
         + ("" if info.get("complete", True)
            else "   INCOMPLETE (no summary; scanned up to the damaged tail)"),
-        f"time:      {info['start_s']:.3f} s .. {info['end_s']:.3f} s  (duration {info['duration_s']:.3f} s)",
+        f"time:      {info['start_s']:.3f} s .. {info['end_s']:.3f} s  "
+        f"(duration {info['duration_s']:.3f} s)",
     ]
     if info.get("dt") is not None:
         lines.append(f"dt:        {info['dt']} s")
@@ -162,7 +163,8 @@ def format_inspection(info: Mapping[str, Any]) -> str:
     lines.append("")
     for n, r in enumerate(rows):
         lines.append(
-            "  ".join([r[0].ljust(widths[0]), r[1].ljust(widths[1]), r[2].rjust(widths[2]), r[3]]).rstrip()
+            "  ".join([r[0].ljust(widths[0]), r[1].ljust(widths[1]),
+                      r[2].rjust(widths[2]), r[3]]).rstrip()
         )
         if n == 0:
             lines.append("  ".join("-" * w for w in widths))

@@ -78,7 +78,6 @@ TOPIC_TYPES = {
 }
 
 
-
 def qos_profiles_yaml(
     *,
     reliability: str = "reliable",
@@ -138,7 +137,6 @@ def typestore():
 
         _TYPESTORE = get_typestore(Stores.ROS2_JAZZY)
     return _TYPESTORE
-
 
 
 class Msgs:

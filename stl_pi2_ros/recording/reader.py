@@ -33,7 +33,8 @@ def _read_info(reader) -> dict | None:
 
 def _wanted(topic: str, samples: bool) -> bool:
     """Topics ``read_episode`` decodes: not the derived ones (paths, scene markers, the
-    sample cloud's markers), and the sample paths only if ``samples``."""
+    sample cloud's markers), and the sample paths only if ``samples``.
+    """
     if topic.endswith("/path") or topic.startswith("/scene"):
         return False
     return samples or not topic.startswith("/samples/")
@@ -94,7 +95,8 @@ def read_episode(path: str | os.PathLike, *, samples: bool = True) -> tuple[Scen
         raise RecordingError(f"{path}: not a readable MCAP file ({type(exc).__name__}: "
                              f"{' '.join(str(exc).split())})") from None
     if info is None:
-        raise RecordingError(f"{path}: no episode information (not written by stl_pi2_ros.recording?)")
+        raise RecordingError(
+            f"{path}: no episode information (not written by stl_pi2_ros.recording?)")
     scene = Scene.from_dict(info["scene"])
     dt = float(info["dt"])
     R, mm = scene.n_robots, scene.n_subtasks

@@ -76,7 +76,6 @@ def _dumps(obj: Any) -> str:
         raise ConfigError(f"episode metadata must be JSON-serialisable: {exc}") from None
 
 
-
 def _vec(a: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
     arr = np.asarray(a, dtype=np.float64)
     if arr.shape != shape:
@@ -208,14 +207,16 @@ class EpisodeWriter:
         with self._guard():
             self._file = open(self.path, "wb")
             try:
-                w = Writer(self._file, chunk_size=self.chunk_size, compression=CompressionType.ZSTD)
+                w = Writer(self._file, chunk_size=self.chunk_size,
+                           compression=CompressionType.ZSTD)
                 w.start(profile="ros2", library=_library_string())
                 self._writer = w
                 self._register_channels()
                 # what rosbag2 Jazzy's MCAP storage writes (serialized_metadata), plus the
                 # ROS_DISTRO key its reader also accepts: `ros2 bag info` shows the distro
-                w.add_metadata(ROSBAG2_METADATA, {"serialized_metadata": ROSBAG2_SERIALIZED_METADATA,
-                                                  "ROS_DISTRO": ROS_DISTRO})
+                w.add_metadata(ROSBAG2_METADATA,
+                               {"serialized_metadata": ROSBAG2_SERIALIZED_METADATA,
+                                "ROS_DISTRO": ROS_DISTRO})
                 w.add_metadata(
                     "episode",
                     {
@@ -257,7 +258,8 @@ class EpisodeWriter:
                 topic=topic,
                 message_encoding="cdr",
                 schema_id=schema_ids[typename],
-                metadata={"offered_qos_profiles": qos, "topic_type_hash": ts.hash_rihs01(typename)},
+                metadata={"offered_qos_profiles": qos,
+                          "topic_type_hash": ts.hash_rihs01(typename)},
             )
             self._seq[cid] = 0
             return cid
@@ -315,7 +317,8 @@ class EpisodeWriter:
             for i, name in enumerate(self.scene.robot_names):
                 markers.append(
                     m.marker(
-                        "robot_labels", i, MARKER_TEXT_VIEW_FACING, pose=m.point_pose(x0[2 * i], x0[2 * i + 1] - 0.25, 0.1),
+                        "robot_labels", i, MARKER_TEXT_VIEW_FACING,
+                        pose=m.point_pose(x0[2 * i], x0[2 * i + 1] - 0.25, 0.1),
                         scale=(0.0, 0.0, 0.25), rgba=(0.0, 0.0, 0.0, 1.0), text=name,
                     )
                 )
@@ -325,7 +328,8 @@ class EpisodeWriter:
                     pts.append(m.Point(x=float(x0[2 * a]), y=float(x0[2 * a + 1]), z=0.0))
                     pts.append(m.Point(x=float(x0[2 * b]), y=float(x0[2 * b + 1]), z=0.0))
                 markers.append(
-                    m.marker("links", 0, MARKER_LINE_LIST, scale=(0.03, 0.0, 0.0), rgba=(0.4, 0.4, 0.4, 0.9), points=pts)
+                    m.marker("links", 0, MARKER_LINE_LIST, scale=(
+                        0.03, 0.0, 0.0), rgba=(0.4, 0.4, 0.4, 0.9), points=pts)
                 )
         self._add(self._ch_scene, 0, m.MarkerArray(markers=markers), T_MARKERS)
         self._scene_written = True
@@ -372,22 +376,27 @@ class EpisodeWriter:
                 self._write_scene()
             if k == len(self._pose_t):                          # grow the path arrays
                 cap = max(16, 2 * k)
-                t_new, v_new = np.zeros(cap, dtype=np.int64), np.zeros((cap,) + self._pose_v.shape[1:])
+                t_new, v_new = np.zeros(cap, dtype=np.int64), np.zeros(
+                    (cap,) + self._pose_v.shape[1:])
                 t_new[:k], v_new[:k] = self._pose_t, self._pose_v
                 self._pose_t, self._pose_v = t_new, v_new
             self._pose_t[k] = t
             for i, p in enumerate(self._track.add(t, x_k, u_k)):
                 _, _, qz, qw = p.quaternion
                 self._pose_v[k, i] = (p.x, p.y, qz, qw)
-                self._add_cdr(self._ch_pose[i], t, cdr.pose_stamped_cdr(t, FRAME_ID, p.x, p.y, qz, qw))
+                self._add_cdr(self._ch_pose[i], t, cdr.pose_stamped_cdr(
+                    t, FRAME_ID, p.x, p.y, qz, qw))
             if u_k is not None:
                 uu = u_k.tolist()
                 for i in range(self.scene.n_robots):
                     self._add_cdr(self._ch_cmd[i], t, cdr.twist_stamped_cdr(
                         t, FRAME_ID, (uu[2 * i], uu[2 * i + 1], 0.0), (0.0, 0.0, 0.0)))
-            self._add_cdr(self._ch_rob, t, cdr.float64_multiarray_cdr([("subtask", mm, mm)], 0, rho_k))
-            for i, (r, g, rm) in enumerate(zip(rho_k.tolist(), gamma_k.tolist(), rho_max.tolist())):
-                self._add_cdr(self._ch_funnel[i], t, cdr.vector3_stamped_cdr(t, FRAME_ID, r, g, rm))
+            self._add_cdr(self._ch_rob, t, cdr.float64_multiarray_cdr(
+                [("subtask", mm, mm)], 0, rho_k))
+            for i, (r, g, rm) in enumerate(zip(rho_k.tolist(), gamma_k.tolist(),
+                                               rho_max.tolist())):
+                self._add_cdr(self._ch_funnel[i], t,
+                              cdr.vector3_stamped_cdr(t, FRAME_ID, r, g, rm))
             self._next_k = k + 1
             if due(k, self.path_stride):
                 self._write_paths()
@@ -398,7 +407,8 @@ class EpisodeWriter:
         for i in range(self.scene.n_robots):
             sel = np.asarray(self._track.path_indices(i), dtype=np.intp)
             x, y, qz, qw = self._pose_v[sel, i].T
-            self._add_cdr(self._ch_path[i], t, cdr.path_cdr(t, FRAME_ID, self._pose_t[sel], x, y, qz, qw))
+            self._add_cdr(self._ch_path[i], t, cdr.path_cdr(
+                t, FRAME_ID, self._pose_t[sel], x, y, qz, qw))
         self._last_path_k = k
 
     def write_samples(self, samples_x: Any, *, stride: int = 1) -> None:
@@ -474,7 +484,8 @@ def _validate_episode(scene: Scene, ep: Episode) -> None:
     if x.ndim != 2 or x.shape[1] != n or x.shape[0] < 1:
         raise ShapeError(f"episode.x must have shape (T+1, {n}), got {x.shape}")
     T = x.shape[0] - 1
-    for name, shape in (("u", (T, n)), ("rho_psi", (T + 1, mm)), ("gamma", (T + 1, mm)), ("rho_max", (mm,))):
+    for name, shape in (("u", (T, n)), ("rho_psi", (T + 1, mm)), ("gamma", (T + 1, mm)),
+                        ("rho_max", (mm,))):
         arr = np.asarray(getattr(ep, name))
         if arr.shape != shape:
             raise ShapeError(f"episode.{name} must have shape {shape}, got {arr.shape}")
@@ -524,7 +535,8 @@ def write_episode(
     rho_max = np.asarray(episode.rho_max, dtype=np.float64)
     T = x.shape[0] - 1
     with EpisodeWriter(
-        path, scene, episode.metadata, dt=episode.dt, path_stride=path_stride, path_max_poses=path_max_poses
+        path, scene, episode.metadata, dt=episode.dt, path_stride=path_stride,
+        path_max_poses=path_max_poses,
     ) as w:
         if episode.samples_x is not None:
             w.write_samples(episode.samples_x, stride=sample_stride)

@@ -34,5 +34,6 @@ def number(v, where: str, *, positive: bool = False, nonneg: bool = False) -> fl
 
 def radius(v, where: str) -> float:
     """A disc's radius in metres: a finite number > 0 (a goal or obstacle of radius 0 is a
-    point, which no robustness margin can be kept inside, and which cannot be drawn)."""
+    point, which no robustness margin can be kept inside, and which cannot be drawn).
+    """
     return number(v, where, positive=True)

@@ -22,7 +22,7 @@ _MARKER = "consensus.yaml"
 
 
 def _candidates() -> list[Path]:
-    """The ``config/`` directories to look in, most specific first."""
+    """Return the ``config/`` directories to look in, most specific first."""
     out = [Path(__file__).resolve().parents[2] / "config"]
     try:
         from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
@@ -37,7 +37,7 @@ def _candidates() -> list[Path]:
 
 
 def config_dir() -> Path:
-    """The package's ``config/`` (see the module docstring); the source tree's if none has it."""
+    """Return the package's ``config/`` (module docstring); the source tree's if none has it."""
     candidates = _candidates()
     for c in candidates:
         if (c / _MARKER).is_file():
@@ -67,7 +67,7 @@ def _resolve(value, what: str, params: bool) -> Path:
 
 
 def resolve_scenario(value: str) -> Path:
-    """A scenario argument to a file: a path, or a name in ``config/`` (``.yaml`` optional).
+    """Resolve a scenario argument: a path, or a name in ``config/`` (``.yaml`` optional).
 
     Raises
     ------
@@ -78,7 +78,7 @@ def resolve_scenario(value: str) -> Path:
 
 
 def resolve_params(value: str) -> Path:
-    """A node params file argument: a path, or a name in ``config/`` (``.yaml`` optional).
+    """Resolve a params file argument: a path, or a name in ``config/`` (``.yaml`` optional).
 
     Raises
     ------

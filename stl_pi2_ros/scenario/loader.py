@@ -38,8 +38,9 @@ Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside
 ``radius``), ``halfplane`` (``robot``, ``normal: [a_x, a_y]``, ``offset``: ``a . p >= offset``).
 Files are read with YAML 1.2 rules (``yaml12``: ``2e-7`` is a number, ``yes`` a string).
 Every number must be finite; a disc's radius must be > 0 (``checks.radius``, the rule the
-recorder's ``Disc`` uses). Funnel values may be the string ``rho_min``. If ``t_c`` is left out it is the outer deadline
-``b`` of an eventually-formula and the horizon otherwise (docs/decisions.md §11).
+recorder's ``Disc`` uses). Funnel values may be the string ``rho_min``. If ``t_c`` is left out it
+is the outer deadline ``b`` of an eventually-formula and the horizon otherwise (docs/decisions.md
+§11).
 """
 
 from __future__ import annotations
@@ -130,7 +131,8 @@ def _predicate(d, where: str, R: int) -> Predicate:
     if kind in _OPS and d.get("op") not in _OPS[kind]:
         raise ConfigError(f"{where}.op = {d.get('op')!r}: expected one of {list(_OPS[kind])}")
     if kind == "point":
-        _keys(d, where, {"type", "robot", "op", "center", "radius"}, {"robot", "op", "center", "radius"})
+        _keys(d, where, {"type", "robot", "op", "center", "radius"},
+              {"robot", "op", "center", "radius"})
         return Predicate.near_point(_robot(d["robot"], f"{where}.robot", R),
                                     _vec2(d["center"], f"{where}.center"),
                                     checks.radius(d["radius"], f"{where}.radius"), R,
@@ -145,7 +147,8 @@ def _predicate(d, where: str, R: int) -> Predicate:
                                        _number(d["distance"], f"{where}.distance", nonneg=True), R,
                                        at_most=d["op"] == "at_most")
     if kind == "centroid":
-        _keys(d, where, {"type", "robot", "others", "op", "radius"}, {"robot", "others", "op", "radius"})
+        _keys(d, where, {"type", "robot", "others", "op", "radius"},
+              {"robot", "others", "op", "radius"})
         others = d["others"]
         if not isinstance(others, list):
             raise ConfigError(f"{where}.others = {others!r}: expected a list of robot numbers")
@@ -266,7 +269,7 @@ class Scenario:
 
     # ----- public evaluation -----------------------------------------------------------------
     def cost(self, x, u, *, rho_psi=None) -> np.ndarray:
-        """The scenario's cost ``C(tau)`` of states ``(..., T+1, n)`` and inputs ``(..., T, m)``."""
+        """The scenario's cost ``C(tau)`` of states (..., T+1, n) and inputs (..., T, m)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         if u.shape[-2:] != (self.T, self.m) or x.shape[-2:] != (self.T + 1, self.n):
@@ -378,7 +381,8 @@ class Scenario:
             _keys(fd, f"{w}.funnel", {"rho_max", "gamma_0", "gamma_inf", "t_c"},
                   {"rho_max", "gamma_0", "gamma_inf"})
             sub = {"rho_min": rho_min}
-            t_c_default = formula.b if formula.is_eventually and math.isfinite(formula.b) else horizon
+            t_c_default = formula.b if formula.is_eventually and math.isfinite(
+                formula.b) else horizon
             try:
                 funnel = Funnel(
                     rho_max=_number(fd["rho_max"], f"{w}.funnel.rho_max", allow=sub),
@@ -427,7 +431,8 @@ class Scenario:
 
 def _subtask_names(tasks: list) -> list[str]:
     """The subtasks' ``name:`` keys (``phi<i>`` where none is given): distinct ROS name
-    tokens, since they become topic names ``/stl/<name>/funnel``."""
+    tokens, since they become topic names ``/stl/<name>/funnel``.
+    """
     names = []
     for i, t in enumerate(tasks):
         w = f"task[{i}]"

@@ -1,2 +1,3 @@
 """A training run in one process: the trainer and its batches (``runner``), the run directory
-and its MCAP episodes (``runlog``) and the memory estimate (``memory``)."""
+and its MCAP episodes (``runlog``) and the memory estimate (``memory``).
+"""

@@ -7,8 +7,8 @@ what                                         shape                       why at 
 ===========================================  ==========================  =====================
 parameters ``theta`` and feedforward ``k_t``  2 x 2 x (B, T, m)           this batch's and the
                                                                          previous one's
-states and inputs ``x``, ``u``                3 x (B, T+1, n) + (B, T, m)  ``runner.RolloutBuffers``:
-                                                                         a ring of three pairs
+states and inputs ``x``, ``u``                3 x (B,T+1,n) + (B,T,m)     ``runner.RolloutBuffers``
+                                                                         (a ring of three pairs)
 PI^2 sampling (the standard normals)          (N, T, m)                   ``PI2.ask`` (the samples
                                                                          go into ``theta``)
 episodes waiting to be written                2 x ((N, T+1, n)            ``runlog.RunRecorder``:
@@ -62,7 +62,8 @@ class MemoryEstimate:
 
 def episode_sample_stride(T: int) -> int:
     """The time stride of a recorded episode's sample cloud: about 100 time samples per sample
-    path keeps an episode near 1 MiB (5 MiB at stride 1). ``runlog`` records with it."""
+    path keeps an episode near 1 MiB (5 MiB at stride 1). ``runlog`` records with it.
+    """
     return max(1, T // 100)
 
 
@@ -98,7 +99,8 @@ def estimate(T: int, n: int, M: int, N: int, *, noise: bool) -> MemoryEstimate:
         "episodes": 2 * (N * (T + 1) * n + (T + 1) * (n + 2 * M) + T * m),
         # in float64 units: 4 MiB, and 128 bytes per pose of the sample cloud at the
         # recorder's stride
-        "episode writer": (4 << 20) // F64 + 16 * N * (n // 2) * (T // episode_sample_stride(T) + 1),
+        "episode writer": (4 << 20) // F64
+        + 16 * N * (n // 2) * (T // episode_sample_stride(T) + 1),
         "noise": 2 * B * T * n if noise else 0,
         "robustness": B * (T + 1) * (M + 4),
         "covariances": 2 * T * m * m,
@@ -109,7 +111,8 @@ def estimate(T: int, n: int, M: int, N: int, *, noise: bool) -> MemoryEstimate:
 
 def available_bytes() -> int | None:
     """Memory available to a new allocation: ``MemAvailable`` of ``/proc/meminfo`` (Linux),
-    else the free physical pages; None if the system does not tell."""
+    else the free physical pages; None if the system does not tell.
+    """
     try:
         with open("/proc/meminfo") as f:
             for line in f:
@@ -125,7 +128,8 @@ def available_bytes() -> int | None:
 
 def check(est: MemoryEstimate, available: int | None = None) -> None:
     """Refuse a run that does not fit: ``ConfigError`` with the estimate, the sizes that cause
-    it and the memory available. ``available`` defaults to ``available_bytes()``."""
+    it and the memory available. ``available`` defaults to ``available_bytes()``.
+    """
     if available is None:
         available = available_bytes()
     if available is None or est.total <= HEADROOM * available:

@@ -184,7 +184,8 @@ class RunRecorder:
 
     def _collect(self) -> None:
         """Forget the written episodes; raise the first error of a failed one (once: it is
-        forgotten too)."""
+        forgotten too).
+        """
         while self._pending and self._pending[0].done():
             self._pending.popleft().result()
 
@@ -197,7 +198,8 @@ class RunRecorder:
         """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
         and the PI^2 state after it: ``theta_next`` (the newest mean, not yet rolled out) and
         ``cov`` after ``updates`` updates (with ``learning: robots``, what the robots last
-        reported)."""
+        reported).
+        """
         tr = self.trainer
         tmp = self.run_dir / "theta.tmp.npz"
         np.savez(tmp, theta=tr.entry_theta,
@@ -233,7 +235,8 @@ class RunRecorder:
                 "subtask_names": list(s.subtask_names),
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
                 "cost_name": s.cost_name, "package_version": __version__,
-                "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final, "history": tr.history,
+                "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final,
+                "history": tr.history,
                 "episodes": [p.name for p in self.episodes]}
 
     def _write_summary(self, status: str) -> None:

@@ -171,7 +171,7 @@ def batch_noise(scenario: Scenario, seed: int, batch: Batch) -> np.ndarray | Non
 
 @dataclass
 class TrainResult:
-    """Outcome of ``train``: the learned ``theta`` ``(T, m)``, the history and the final rollout."""
+    """Outcome of ``train``: the learned ``theta`` (T, m), the history and the final rollout."""
 
     scenario: Scenario
     base_law: str
@@ -312,7 +312,7 @@ class Trainer:
         return scores.C[:N] + penalty(scores.rho[:N], self.scenario.rho_min, batch.lam)
 
     def restart_now(self, lam: float) -> bool:
-        """Adaptive restart: the mean's objective (scored with ``lam``) rose over the last entry."""
+        """Adaptive restart: the mean's objective (scored with ``lam``) rose at the last entry."""
         if not (self.config.nesterov and self.config.nesterov_restart and len(self.history) > 1):
             return False
         rho_min = self.scenario.rho_min

@@ -1,12 +1,12 @@
-"""Signal temporal logic: the PPC fragment, its exact robustness and its smooth gradient.
+r"""Signal temporal logic: the PPC fragment, its exact robustness and its smooth gradient.
 
 The fragment (paper Eq. elementarySTL) is
 
 .. math::
 
-    \\psi := \\mu \\mid \\psi_1 \\wedge \\psi_2, \\qquad
-    \\phi := G_{[a,b]}\\psi \\mid F_{[a,b]}\\psi \\mid F_{[a,b]} G_{[c,d]}\\psi, \\qquad
-    \\varphi := \\phi_1 \\wedge \\dots \\wedge \\phi_M .
+    \psi := \mu \mid \psi_1 \wedge \psi_2, \qquad
+    \phi := G_{[a,b]}\psi \mid F_{[a,b]}\psi \mid F_{[a,b]} G_{[c,d]}\psi, \qquad
+    \varphi := \phi_1 \wedge \dots \wedge \phi_M .
 
 Symbols
 -------

@@ -1,5 +1,6 @@
 """The compiled robustness kernels: predicates column by column, temporal folds, whole traces
-and batches of traces; see ``core.stl``."""
+and batches of traces; see ``core.stl``.
+"""
 
 from __future__ import annotations
 

@@ -177,10 +177,10 @@ class Conjunction:
         return np.min(np.stack([p.h(x) for p in self.predicates]), axis=0)
 
     def smooth(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smooth under-approximation and its gradient.
+        r"""Smooth under-approximation and its gradient.
 
-        .. math:: \\tilde\\rho = -\\ln \\sum_j e^{-h_j(x)}, \\qquad
-                  \\nabla\\tilde\\rho = \\sum_j \\mathrm{softmax}(-h)_j \\nabla h_j
+        .. math:: \tilde\rho = -\ln \sum_j e^{-h_j(x)}, \qquad
+                  \nabla\tilde\rho = \sum_j \mathrm{softmax}(-h)_j \nabla h_j
 
         Returns ``(rho, grad)`` with shapes ``(...)`` and ``(..., n)``. A single predicate
         returns ``h`` itself.

@@ -1,5 +1,6 @@
 """Temporal formulas ``G``, ``F`` and ``F G`` over a conjunction, and their windows of samples;
-see ``core.stl``."""
+see ``core.stl``.
+"""
 
 from __future__ import annotations
 
@@ -15,7 +16,6 @@ from .predicates import Conjunction, _time
 #: temporal operators, as integer codes used by the compiled kernels
 OP_G, OP_F, OP_FG = 0, 1, 2
 _OP_CODE = {"G": OP_G, "F": OP_F, "FG": OP_FG}
-
 
 
 _TEMPORAL_RE = re.compile(
