@@ -2,18 +2,6 @@
 
 A run holds a few arrays of ``B = N + 1`` rollouts of ``T`` steps at once (float64, 8 bytes):
 
-what                                         shape                       why at the same time
-===========================================  ==========================  =====================
-parameters ``theta`` and feedforward ``k_t``  2 x 2 x (B, T, m)           this batch's and the
-                                                                         previous one's
-states and inputs ``x``, ``u``                3 x (B,T+1,n) + (B,T,m)     ``runner.RolloutBuffers``
-                                                                         (a ring of three pairs)
-PI^2 sampling (the standard normals)          (N, T, m)                   ``PI2.ask`` (the samples
-                                                                         go into ``theta``)
-episodes waiting to be written                2 x ((N, T+1, n)            ``runlog.RunRecorder``:
-                                              + (T+1, n + 2M) + (T, m))   at most two wait
-the episode writer: its chunk (1 MiB, grown  4 MiB + 128 bytes per pose  the one being written
-=======
 ============================================  ===========================  =======================
 what                                          shape                        why at the same time
 ============================================  ===========================  =======================
