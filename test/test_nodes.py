@@ -42,6 +42,9 @@ def P(name, value):
     return Parameter(name, value=value)
 
 
+P_ = P          # where P is a shard prefix
+
+
 class Graph:
     """Simulator, one controller per robot and the learner in one executor."""
 
@@ -180,8 +183,9 @@ def test_resolved_names_are_the_documented_ones(make_graph, shards):
             want[ctrl] = {
                 ("pub", f"{P}/{r}/command"), ("pub", f"{P}/{r}/block"),
                 ("pub", f"{P}/{r}/status"), ("pub", f"{P}/{r}/cmd_vel"),
-                ("sub", f"{P}/{r}/feedforward"), ("sub", f"{P}/learner/update"),
-                ("sub", f"{P}/simulator/state"), ("sub", "/learner/run")}
+                ("sub", f"{P}/{r}/feedforward"), ("sub", f"{P}/{r}/restore"),
+                ("sub", f"{P}/learner/update"), ("sub", f"{P}/simulator/state"),
+                ("sub", "/learner/run")}
     want[g.learner] = {("pub", f"/learner/{t}") for t in ("progress", "cost", "robustness",
                                                           "lam", "run")} | {
         x for P in prefixes for x in (
@@ -198,6 +202,32 @@ def test_resolved_names_are_the_documented_ones(make_graph, shards):
     for k, sim in enumerate(g.sims):
         published = sim.get_publisher_names_and_types_by_node("simulator", sim.get_namespace())
         assert (("/clock", ["rosgraph_msgs/msg/Clock"]) in published) == (k == 0)
+
+
+def test_a_controller_given_its_robot_outside_the_robots_namespace(context):
+    """Check ``-p robot:=robot2`` in the root namespace (or a shard's).
+
+    The robot's topics are still ``P/robot2/*``, as before the names became relative.
+    """
+    for ns, P in (("/", ""), ("/shard_1", "/shard_1")):
+        ctrl = ControllerNode(context=context, namespace=ns,
+                              parameter_overrides=[P_("robot", "robot2")])
+        try:
+            assert ctrl.robot == "robot2" and ctrl.prefix == P
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(ctrl)
+            topics = ("command", "block", "status", "cmd_vel")
+            want = {("pub", f"{P}/robot2/{t}") for t in topics} | {
+                ("sub", f"{P}/robot2/feedforward"), ("sub", f"{P}/robot2/restore"),
+                ("sub", f"{P}/learner/update"), ("sub", f"{P}/simulator/state"),
+                ("sub", "/learner/run")}
+            deadline = time.monotonic() + 10
+            while names_of(ctrl) != want and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+            assert names_of(ctrl) == want
+            executor.shutdown()
+        finally:
+            ctrl.destroy_node()
 
 
 # ----- (1) the graph reproduces stl-pi2 train -------------------------------------------------
