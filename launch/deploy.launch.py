@@ -64,7 +64,7 @@ def _float(name: str, text: str) -> float:
 
 
 def robots_of(run_dir: str) -> list:
-    """The robots of a run directory, refusing a missing or inconsistent one.
+    """Return the robots of a run directory, refusing a missing or inconsistent one.
 
     The full check is ``stl_pi2_ros.deploy.run.load_run`` (the nodes repeat it); if the launch
     process cannot import the package, the robots are read from scenario.yaml alone.

@@ -58,7 +58,7 @@ def _parse_set(items) -> dict:
 
 
 def _overrides(args) -> tuple[dict, dict]:
-    """The PI^2 overrides of ``--set`` and the flags, and where each came from.
+    """Return the PI^2 overrides of ``--set`` and the flags, and where each came from.
 
     ``--iterations N`` is ``--set iterations=N`` (likewise ``--samples``); giving both with
     different values is an error.

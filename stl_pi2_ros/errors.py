@@ -17,6 +17,7 @@ class ShapeError(ValueError):
 
 
 class RecordingError(ValueError):
-    """An episode file cannot be read as one (not MCAP, not an episode, damaged), or an
-    ``EpisodeWriter`` is used out of order.
+    """An episode file cannot be read as one, or an ``EpisodeWriter`` is used out of order.
+
+    Not MCAP, not an episode, or damaged.
     """

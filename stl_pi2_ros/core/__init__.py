@@ -1,3 +1,4 @@
-"""The method, without ROS: STL robustness, funnels, base laws, dynamics, costs, rollouts and
-PI^2 (central and per robot).
+"""The method, without ROS.
+
+STL robustness, funnels, base laws, dynamics, costs, rollouts and PI^2 (central and per robot).
 """

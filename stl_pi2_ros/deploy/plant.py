@@ -182,7 +182,7 @@ class CommandBarrier:
         return verdict
 
     def ordered(self) -> list[tuple]:
-        """The commands in robot order (once complete)."""
+        """Return the commands in robot order (once complete)."""
         return [self.commands[r] for r in self.robots]
 
 

@@ -28,8 +28,9 @@ __all__ = ["NAMES", "EXPERIMENTS", "run_experiment", "add_parser"]
 
 
 def __getattr__(name):
-    """``run_experiment`` and ``EXPERIMENTS`` load the experiments (numpy, matplotlib,
-    joblib) on first use, so that registering the subcommand stays cheap.
+    """Load ``run_experiment`` and ``EXPERIMENTS`` on first use.
+
+    They import numpy, matplotlib and joblib; registering the subcommand stays cheap.
     """
     if name in ("run_experiment", "EXPERIMENTS"):
         from . import driver

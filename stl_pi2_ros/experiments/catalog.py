@@ -111,7 +111,7 @@ class Experiment:
 
 
 def _median_seed(records: list[dict]) -> dict:
-    """The record of the seed with the median final cost (the lower one of an even count)."""
+    """Return the record of the seed with the median final cost (the lower of an even count)."""
     order = sorted(records, key=lambda r: (r["final"]["cost"], r["seed"]))
     return order[(len(order) - 1) // 2]
 

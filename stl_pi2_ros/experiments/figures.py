@@ -95,8 +95,9 @@ def initial_and_final(scenario, record: dict, *, labels=None):
 
 
 def noisy_runs(scenario, record: dict):
-    """The record's noisy evaluation runs (``plot_samples``) with the 2-std ellipses of a
-    Gaussian fitted at each time (see the module docstring).
+    """Plot the record's noisy evaluation runs (``plot_samples``) with 2-std ellipses.
+
+    The ellipses are those of a Gaussian fitted at each time (see the module docstring).
     """
     ev = record["evaluation"]
     xs = np.asarray(ev["x"], dtype=float)                    # (runs, T+1, n)

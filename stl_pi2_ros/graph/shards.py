@@ -16,7 +16,7 @@ import numpy as np
 
 
 def split_rows(B: int, S: int) -> list[tuple[int, int]]:
-    """The row range ``(lo, hi)`` of each of ``S`` shards of ``B`` rows (``hi - lo >= 0``)."""
+    """Return the row range ``(lo, hi)`` of each of ``S`` shards of ``B`` rows (hi - lo >= 0)."""
     if B < 1 or S < 1:
         raise ValueError(f"split of B = {B} rows across S = {S} shards: expected both >= 1")
     q, r = divmod(B, S)

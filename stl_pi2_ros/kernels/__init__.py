@@ -1,3 +1,5 @@
-"""Compiled-kernel helpers: the numba decorator and its source-hashed cache (``jit``) and
-straight-line ``exp``/``log``/``expm1`` that vectorise (``vmath``).
+"""Compiled-kernel helpers.
+
+The numba decorator and its source-hashed cache (``jit``), and straight-line
+``exp``/``log``/``expm1`` that vectorise (``vmath``).
 """

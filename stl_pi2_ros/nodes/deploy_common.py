@@ -85,7 +85,7 @@ class RunCache:
 
 
 def declare_run(params):
-    """The read-only ``run_dir`` parameter; returns the ``DeployedRun`` (refused if bad)."""
+    """Declare the read-only ``run_dir`` parameter; return its ``DeployedRun`` (refused if bad)."""
     runs = RunCache()
     value = params.declare("run_dir", "", "Run directory of 'stl-pi2 train' (scenario.yaml, "
                            "summary.json, theta.npz): the policy and its scenario",

@@ -422,7 +422,7 @@ class SimulatorNode(Node):
                 pub.publish(path)
 
     def _pose_msg(self, r: int, j: int, p) -> PoseStamped:
-        """The ``PoseStamped`` of robot ``r``'s ``j``-th display pose (built once)."""
+        """Return the ``PoseStamped`` of robot ``r``'s ``j``-th display pose (built once)."""
         msg = self._pose_msgs[r].get(j)
         if msg is None:
             msg = PoseStamped()

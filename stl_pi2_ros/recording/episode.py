@@ -1,5 +1,6 @@
-"""The episode data model (``Disc``, ``Scene``, ``Episode``), the recording policy and the
-episode file naming and time grid. Plain data: no MCAP, no ROS.
+"""The episode data model (``Disc``, ``Scene``, ``Episode``), plain data: no MCAP, no ROS.
+
+Also the recording policy, and the episode file naming and time grid.
 """
 
 from __future__ import annotations

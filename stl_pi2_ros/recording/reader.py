@@ -32,8 +32,10 @@ def _read_info(reader) -> dict | None:
 
 
 def _wanted(topic: str, samples: bool) -> bool:
-    """Topics ``read_episode`` decodes: not the derived ones (paths, scene markers, the
-    sample cloud's markers), and the sample paths only if ``samples``.
+    """Tell whether ``read_episode`` decodes ``topic``.
+
+    Not the derived topics (paths, scene markers, the sample cloud's markers), and the sample
+    paths only if ``samples``.
     """
     if topic.endswith("/path") or topic.startswith("/scene"):
         return False

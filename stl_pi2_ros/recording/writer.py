@@ -1,5 +1,7 @@
-"""Writing an episode to one MCAP file, step by step (``EpisodeWriter``) or whole
-(``write_episode``); see the package docstring for the topics.
+"""Writing an episode to one MCAP file.
+
+Step by step (``EpisodeWriter``) or whole (``write_episode``); see the package docstring for
+the topics.
 """
 
 from __future__ import annotations

@@ -1,5 +1,7 @@
-"""The scenario format: YAML 1.2 files (``yaml12``), checks of their values (``checks``) and
-the frozen ``Scenario`` they load into (``loader``).
+"""The scenario format.
+
+YAML 1.2 files (``yaml12``), checks of their values (``checks``) and the frozen ``Scenario``
+they load into (``loader``).
 """
 
 from .loader import Scenario, load_scenario

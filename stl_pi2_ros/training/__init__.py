@@ -1,3 +1,5 @@
-"""A training run in one process: the trainer and its batches (``runner``), the run directory
-and its MCAP episodes (``runlog``) and the memory estimate (``memory``).
+"""A training run in one process.
+
+The trainer and its batches (``runner``), the run directory and its MCAP episodes
+(``runlog``) and the memory estimate (``memory``).
 """

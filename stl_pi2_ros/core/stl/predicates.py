@@ -118,7 +118,7 @@ class Predicate:
 
     @classmethod
     def halfplane(cls, robot: int, normal, offset: float, n_robots: int):
-        """``a . p_robot >= offset``; 0-based robot."""
+        """Build the half-plane predicate ``a . p_robot >= offset`` (0-based robot)."""
         a = (float(normal[0]), float(normal[1]))
         if a == (0.0, 0.0):
             raise ConfigError("half-plane normal must not be (0, 0)")

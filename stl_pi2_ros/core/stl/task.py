@@ -1,5 +1,6 @@
-"""The task, a conjunction of temporal formulas, and the flat tables its kernels take;
-see ``core.stl``.
+"""The task, a conjunction of temporal formulas, and the flat tables its kernels take.
+
+See ``core.stl``.
 """
 
 from __future__ import annotations

@@ -1,5 +1,6 @@
-"""Temporal formulas ``G``, ``F`` and ``F G`` over a conjunction, and their windows of samples;
-see ``core.stl``.
+"""Temporal formulas ``G``, ``F`` and ``F G`` over a conjunction, and their sample windows.
+
+See ``core.stl``.
 """
 
 from __future__ import annotations
