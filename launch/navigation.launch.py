@@ -7,10 +7,12 @@ scenario and params file as the defaults of ``scenario`` and ``params_file``; ev
 argument is that file's (``ros2 launch stl_pi2_ros navigation.launch.py --show-args``).
 """
 
+import os
+
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, IncludeLaunchDescription
 from launch.launch_description_sources import PythonLaunchDescriptionSource
-from launch.substitutions import LaunchConfiguration, PathJoinSubstitution, ThisLaunchFileDir
+from launch.substitutions import LaunchConfiguration
 
 #: name -> (default, description): the arguments whose defaults differ from consensus.launch.py
 DEFAULTS = {
@@ -22,8 +24,10 @@ DEFAULTS = {
 def generate_launch_description():
     args = [DeclareLaunchArgument(name, default_value=default, description=text)
             for name, (default, text) in DEFAULTS.items()]
+    # a plain path (the file beside this one), not a substitution: the launch system can then
+    # read the included description before running it, so --show-args lists its arguments
+    here = os.path.dirname(os.path.realpath(__file__))
     graph = IncludeLaunchDescription(
-        PythonLaunchDescriptionSource(
-            PathJoinSubstitution([ThisLaunchFileDir(), "consensus.launch.py"])),
+        PythonLaunchDescriptionSource(os.path.join(here, "consensus.launch.py")),
         launch_arguments={name: LaunchConfiguration(name) for name in DEFAULTS}.items())
     return LaunchDescription(args + [graph])
