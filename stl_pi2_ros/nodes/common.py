@@ -269,7 +269,11 @@ class Range(NamedTuple):
             step=0.0)]}
 
     def text(self) -> str:
-        return f">= {self.lo:g}" if self.hi is None else f"in [{self.lo:g}, {self.hi:g}]"
+        """Return the bounds as ``additional_constraints`` shows them (integers in full)."""
+        def show(v):
+            return str(v) if isinstance(v, int) else f"{v:g}"
+        return f">= {show(self.lo)}" if self.hi is None else \
+            f"in [{show(self.lo)}, {show(self.hi)}]"
 
 
 #: Wall-clock seconds of a timeout: at least a millisecond (the learner ticks every 20 ms).
