@@ -5,17 +5,21 @@ Commands::
     stl-pi2 train CONFIG [--base-law ppc|lin|none] [--seed S] [--iterations K] [--samples N]
                          [--out DIR] [--record-every E] [--quiet] [--set KEY=VALUE ...]
                          [--resume RUN_DIR]
-    stl-pi2 evaluate DIR [--runs R] [--seed S]
+    stl-pi2 evaluate DIR [--runs R] [--seed S] [--deployment] [--latency S] [--noise STD]
+                         [--start-offset R] [--replan [--replan-period S ...]]
     stl-pi2 inspect FILE.mcap
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
+    stl-pi2 scenario NAME --robots M --out FILE
     stl-pi2 experiment NAME [SCENARIO ...] [--seeds 0-9] [--jobs J] [--out DIR] [--quick] ...
 
 ``--set`` overrides any PI^2 setting (``iterations``, ``samples``, ``elite``, ``h``,
 ``cov_init``, ``cov_min``, ``lam_schedule``, ``lam_start``, ``lam_end``, ``nesterov``,
-``nesterov_restart``, ``cov_center``, ``sample_cov``); values are read as YAML 1.2
-(``--set cov_min=2e-7``). Every other setting is the scenario's; ``summary.json`` records
-where each one came from.
+``nesterov_restart``, ``cov_center``, ``sample_cov``, ``train_under``, ``risk_draws``,
+``risk_quantile``, ...); values are read as YAML 1.2 (``--set cov_min=2e-7``). ``evaluate``'s
+``--deployment``, ``--latency``, ``--noise`` and ``--start-offset`` judge the policy under
+deployment conditions (docs/robustness.md). Every other setting is the scenario's; ``summary.json``
+records where each one came from.
 
 ``--resume RUN_DIR`` continues an interrupted run from its last complete iteration (its
 ``checkpoint.npz``) and ends with the same bits as a run that was not interrupted: give the
@@ -175,20 +179,111 @@ def _load_run(run_dir: Path):
     return summary, scenario, theta
 
 
+def deployment_conditions(scenario, *, deployment=False, latency=None, noise=None,
+                          start_offset=None):
+    """The ``Conditions`` of ``stl-pi2 evaluate``'s flags, or None for the plain evaluation.
+
+    ``--deployment`` starts from the scenario's ``deployment:`` section, else from the
+    scenario's process noise with no latency and no offset; ``--latency``, ``--noise`` and
+    ``--start-offset`` replace one value each. Errors name the flag, on one line.
+    """
+    from .core.conditions import Conditions
+    from .training.deployment import nominal_conditions
+
+    if not deployment and latency is None and noise is None and start_offset is None:
+        return None
+    if deployment:
+        if scenario.deployment is None:
+            raise ConfigError(f"--deployment: the scenario {scenario.source or scenario.name} has "
+                              f"no deployment: section (give --latency, --noise, --start-offset)")
+        base = scenario.deployment
+    else:
+        base = nominal_conditions(scenario)
+    values = base.as_dict()
+    for key, flag, v in (("latency", "--latency", latency), ("noise_std", "--noise", noise),
+                         ("start_offset", "--start-offset", start_offset)):
+        if v is None:
+            continue
+        if isinstance(v, str):
+            v = yaml12.load(v, f"{flag} {v}")
+        values[key] = v
+        try:
+            Conditions(**values).check(scenario.dt, scenario.R)
+        except ConfigError as e:
+            raise ConfigError(f"{flag} {v}: {e}") from None
+    return Conditions(**values).check(scenario.dt, scenario.R)
+
+
 def cmd_evaluate(args) -> int:
     from .training.runner import evaluate
 
     run_dir = Path(args.dir)
+    if args.runs < 1:
+        raise ConfigError(f"--runs {args.runs}: expected an integer >= 1")
     summary, scenario, theta = _load_run(run_dir)
-    res = evaluate(scenario, theta, base_law=summary["base_law"], runs=args.runs, seed=args.seed)
+    conditions = deployment_conditions(scenario, deployment=args.deployment,
+                                       latency=args.latency, noise=args.noise,
+                                       start_offset=args.start_offset)
+    if args.replan:
+        from .deploy.closed_loop import evaluate_replan
+        from .deploy.replan import ReplanSettings
+
+        given = {k: getattr(args, k) for k in ("replan_period", "replan_iterations",
+                                               "replan_samples", "replan_delay", "replan_cov",
+                                               "replan_margin", "replan_lam",
+                                               "replan_initial_iterations")
+                 if getattr(args, k) is not None}
+        settings = ReplanSettings(**given)
+        bar = _progress(args.runs, args.quiet)
+        res = evaluate_replan(scenario, theta, base_law=summary["base_law"], runs=args.runs,
+                              seed=args.seed, conditions=conditions, settings=settings,
+                              learning=summary.get("learning", "central"),
+                              progress=None if bar is None else (lambda i: bar.update(1)))
+        if bar is not None:
+            bar.close()
+    else:
+        res = evaluate(scenario, theta, base_law=summary["base_law"], runs=args.runs,
+                       seed=args.seed, conditions=conditions)
     (run_dir / "evaluation.json").write_text(json.dumps(res, indent=1))
-    noise = "with" if res["noise"] else "without"
-    print(f"{scenario.name} ({summary['base_law']}), {args.runs} runs {noise} noise:")
-    print(f"  cost        C   = {res['cost_mean']:.4f} +/- {res['cost_std']:.4f}")
-    print(f"  robustness  rho = {res['robustness_mean']:.4f} +/- {res['robustness_std']:.4f}")
-    print(f"  rho >= rho_min ({scenario.rho_min}) in {100 * res['satisfied_frac']:.0f}% of runs")
+    print(format_evaluation(scenario, summary["base_law"], res))
     print(f"  saved {run_dir / 'evaluation.json'}")
     return 0
+
+
+def format_evaluation(scenario, base_law: str, res: dict) -> str:
+    """The printout of ``stl-pi2 evaluate``: every field of ``evaluation.json`` but the lists."""
+    c = res["conditions"]
+    noise = "with" if res["noise"] else "without"
+    lines = [f"{scenario.name} ({base_law}), {res['runs']} runs {noise} noise: latency "
+             f"{c['latency']} s "
+             f"({res['latency_steps']} steps), noise_std {c['noise_std']} m/s, start_offset "
+             f"{c['start_offset']} m"]
+    n_bad = res["infeasible_at_start"]
+    if n_bad:
+        lines.append(f"  infeasible_at_start: {n_bad} draw(s) start violating an always-subtask "
+                     f"(left out below)")
+    if res["share_rho_min"] is None:
+        lines.append("  no feasible run")
+        return "\n".join(lines)
+    q = res["rho_quantiles"]
+    lines += [
+        f"  cost        C   = {res['cost_mean']:.4f} +/- {res['cost_std']:.4f}",
+        f"  robustness  rho = {res['robustness_mean']:.4f} +/- {res['robustness_std']:.4f}; "
+        f"q05 {q['q05']:.4f}, q50 {q['q50']:.4f}, q95 {q['q95']:.4f}",
+        f"  share_rho_min   = {100 * res['share_rho_min']:.1f}% (rho >= {scenario.rho_min})",
+        f"  share_satisfied = {100 * res['share_satisfied']:.1f}% (rho >= 0)",
+        f"  worst_subtask   = {res['worst_subtask']}"
+        + ("" if res["worst_subtask"] is None else
+           f" (rho_i < rho_min in {res['subtask_failures'][res['worst_subtask']]} runs)")]
+    rp = res.get("replan")
+    if rp:
+        lat = rp["plan_latency_ms"]
+        lines.append(f"  replanning every {rp['replan_period']} s ({rp['replan_iterations']} x "
+                     f"{rp['replan_samples']} rollouts, margin {rp['replan_margin']}): "
+                     f"{rp['replans']:.1f} plans applied per run, "
+                     f"{100 * rp['improved_share']:.0f}% of cycles improved the plan, "
+                     f"plan latency median {lat['median']} ms, max {lat['max']} ms")
+    return "\n".join(lines)
 
 
 def cmd_inspect(args) -> int:
@@ -216,6 +311,15 @@ def cmd_check(args) -> int:
           f"rho = {sub.min():.4f}, C = {float(s.cost(x, u)[0]):.4f}")
     for st, r in zip(s.subtasks, sub):
         print(f"  {st.name}: rho = {r:+.4f}  {st.formula.text}")
+    return 0
+
+
+def cmd_scenario(args) -> int:
+    from .scenario.families import write
+
+    path = write(args.name, args.robots, args.out)
+    s = load_scenario(path)
+    print(f"{path}: {s.name}, {s.R} robot(s), {len(s.subtasks)} subtasks")
     return 0
 
 
@@ -249,6 +353,27 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("dir", help="run directory of 'stl-pi2 train'")
     e.add_argument("--runs", type=int, default=30)
     e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--latency", default=None, metavar="S",
+                   help="seconds (a whole number of steps): commands from the state d steps back")
+    e.add_argument("--noise", default=None, metavar="STD",
+                   help="velocity noise std in m/s, one value or [v1, v2, ...] per robot")
+    e.add_argument("--start-offset", default=None, metavar="R",
+                   help="metres: each start drawn uniformly in a disc of radius R")
+    e.add_argument("--deployment", action="store_true",
+                   help="the scenario's deployment: section (flags replace single values)")
+    e.add_argument("--replan", action="store_true",
+                   help="replan online in the simulated deployment (deploy.replan)")
+    for flag, kind, text in (
+            ("--replan-period", float, "seconds between cycles (default 0.2)"),
+            ("--replan-iterations", int, "PI2 iterations per cycle (default 3)"),
+            ("--replan-samples", int, "rollouts per iteration (default 50)"),
+            ("--replan-delay", float, "seconds from poses to the plan's first step (0.05)"),
+            ("--replan-cov", float, "per-step covariance of the samples (pi2.cov_init / 10)"),
+            ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 0)"),
+            ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),
+            ("--replan-initial-iterations", int, "iterations of the cycle before the start (30)")):
+        e.add_argument(flag, type=kind, default=None, help=text)
+    e.add_argument("--quiet", action="store_true", help="no progress bar (--replan)")
     e.set_defaults(func=cmd_evaluate)
 
     i = sub.add_parser("inspect", help="topics, counts and metadata of an episode MCAP")
@@ -263,6 +388,14 @@ def build_parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="validate a scenario and show the base law alone")
     c.add_argument("config")
     c.set_defaults(func=cmd_check)
+
+    from .scenario.families import FAMILIES
+    sc = sub.add_parser("scenario", help="write a scenario of a family parametric in the "
+                                         "robot count")
+    sc.add_argument("name", choices=sorted(FAMILIES), help="the family")
+    sc.add_argument("--robots", type=int, required=True, metavar="M", help="robot count M")
+    sc.add_argument("--out", required=True, help="scenario YAML file to write")
+    sc.set_defaults(func=cmd_scenario)
 
     from .experiments import add_parser as add_experiment_parser
     add_experiment_parser(sub)

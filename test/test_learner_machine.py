@@ -362,6 +362,38 @@ def test_an_episode_that_fails_at_close_fails_the_run(consensus):
     assert any(level == "error" and "disk full" in text for level, text in graph.logged)
 
 
+@pytest.mark.parametrize("S", [1, 2])
+def test_per_robot_weighting_on_the_robots_equals_central(consensus, S):
+    """weighting: per_robot: the learner sends each robot its row of w (R, N); the robots'
+    blocks end where the central per-robot blocks do, to the bit.
+    """
+    kw = dict(cov_structure="per_robot", weighting="per_robot", **KW)
+    ref = train(consensus, seed=3, **kw)
+    graph, m, clock = make(consensus, S=S, learning="robots", **kw)
+    drive(graph, clock, lambda: m.done)
+    assert m.status == "finished", m.error
+    assert m.trainer.update is None and m.trainer.history[1]["ess"] > 0
+    np.testing.assert_array_equal(m.trainer.result().theta, ref.theta)
+    assert strip(m.trainer.history) == strip(ref.history)
+
+
+def test_twelve_squad_robots_on_the_robots_train_to_the_bits_of_one_process():
+    """issue #18: M = 12 of the squads family with its own settings (per-robot weights, dual
+    lam, ESS temperature), learning on the robots across two shards = one process.
+    """
+    from stl_pi2_ros.scenario.families import generate
+    from stl_pi2_ros.scenario.loader import Scenario
+
+    s = Scenario.from_dict(generate("squads", 12))
+    kw = dict(iterations=2, samples=6)
+    ref = train(s, seed=3, **kw)
+    graph, m, clock = make(s, S=2, learning="robots", **kw)
+    drive(graph, clock, lambda: m.done)
+    assert m.status == "finished", m.error
+    np.testing.assert_array_equal(m.trainer.result().theta, ref.theta)
+    assert strip(m.trainer.history) == strip(ref.history)
+
+
 @pytest.mark.parametrize("when", ["before its report", "after its report"])
 def test_a_respawned_robot_gets_its_block_back_and_the_bits_stay(consensus, when):
     """learning: robots. A controller restarted mid-run has lost its block; the machine gives

@@ -23,9 +23,10 @@ VALUES = {
     "cov_center": ["new", "old"],
     "sample_cov": ["current", "initial"],
     "cov_structure": ["full", "per_robot"],
-    "weighting": ["trajectory", "per_step"],
+    "weighting": ["trajectory", "per_step", "per_robot"],
     "temperature": ["fixed", "ess"],
     "funnel_adapt": ["off", "shift"],
+    "train_under": ["nominal", "deployment"],
 }
 
 
@@ -74,7 +75,7 @@ def test_members_print_json_and_fingerprint_as_their_strings(consensus):
     assert json.dumps(vars(c)) == json.dumps(plain)
     # the fingerprint hashes repr(sorted(settings)): the same with members as with strings
     assert repr(sorted(vars(c).items())) == repr(sorted(plain.items()))
-    assert scenario_fingerprint(consensus) == 4281359983     # as with plain strings
+    assert scenario_fingerprint(consensus) == 3141241003     # as main computes it with strings
 
 
 def test_status_and_phase_are_different_things():
@@ -96,6 +97,6 @@ def test_summary_json_keeps_the_strings(config_dir, tmp_path, capsys):
     assert {k: summary["pi2"][k] for k in VALUES} == {
         "lam_schedule": "linear", "cov_center": "new", "sample_cov": "current",
         "cov_structure": "full", "weighting": "trajectory", "temperature": "fixed",
-        "funnel_adapt": "off"}
+        "funnel_adapt": "off", "train_under": "nominal"}
     assert summary["settings"]["lam_schedule"] == {"value": "linear", "from": "--set"}
     assert '"cov_structure": "full"' in text

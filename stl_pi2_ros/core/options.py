@@ -95,6 +95,7 @@ class Weighting(Option):
 
     TRAJECTORY = "trajectory"
     PER_STEP = "per_step"
+    PER_ROBOT = "per_robot"      # each robot's block by its own weights (cov_structure per_robot)
 
 
 class Temperature(Option):
@@ -109,6 +110,13 @@ class FunnelAdapt(Option):
 
     OFF = "off"
     SHIFT = "shift"
+
+
+class TrainUnder(Option):
+    """``pi2.train_under``: the rollouts of training as the scenario says, or as deployed."""
+
+    NOMINAL = "nominal"
+    DEPLOYMENT = "deployment"
 
 
 class Learning(Option):
@@ -127,7 +135,8 @@ PI2_OPTIONS = {
     "weighting": Weighting,
     "temperature": Temperature,
     "funnel_adapt": FunnelAdapt,
+    "train_under": TrainUnder,
 }
 
 __all__ = ["Option", "LamSchedule", "CovCenter", "SampleCov", "CovStructure", "Weighting",
-           "Temperature", "FunnelAdapt", "Learning", "PI2_OPTIONS"]
+           "Temperature", "FunnelAdapt", "TrainUnder", "Learning", "PI2_OPTIONS"]

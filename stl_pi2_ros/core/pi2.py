@@ -74,7 +74,7 @@ from ..errors import ConfigError, ShapeError
 from ..kernels.jit import fma, kernel
 from .normals import Prefetch
 from .options import (PI2_OPTIONS, CovCenter, CovStructure, FunnelAdapt, LamSchedule,
-                      SampleCov, Temperature, Weighting)
+                      SampleCov, Temperature, TrainUnder, Weighting)
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,11 @@ class PI2Config:
     funnel_adapt: FunnelAdapt = FunnelAdapt.OFF
     funnel_step: float = 0.05
     funnel_max: float = 0.5
+    # deployment (issue #16; core.conditions): the conditions the rollouts run under, and a
+    # chance constraint on the robustness of risk_draws rollouts per sample
+    train_under: TrainUnder = TrainUnder.NOMINAL
+    risk_draws: int = 1
+    risk_quantile: float = 0.05
 
     def __post_init__(self):
         def bad(key, expected):
@@ -136,6 +141,22 @@ class PI2Config:
             bad("nesterov_restart", "true or false")
         for key, option in PI2_OPTIONS.items():       # a str becomes its member (core/options)
             object.__setattr__(self, key, option.parse(getattr(self, key), f"pi2.{key}"))
+        if (self.weighting is Weighting.PER_ROBOT
+                and self.cov_structure is not CovStructure.PER_ROBOT):
+            raise ConfigError(f"pi2.weighting = 'per_robot' updates each robot's block with its "
+                              f"own weights: it needs pi2.cov_structure = 'per_robot', got "
+                              f"{self.cov_structure!r}")
+        v = self.risk_draws
+        if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
+            raise ConfigError(f"pi2.risk.draws = {v!r}: expected an integer >= 1")
+        v = self.risk_quantile
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
+                math.isfinite(v) and 0 <= v <= 1):
+            raise ConfigError(f"pi2.risk.quantile = {v!r}: expected a probability in [0, 1]")
+        if self.risk_draws > 1 and self.weighting is not Weighting.TRAJECTORY:
+            raise ConfigError(f"pi2.risk.draws = {self.risk_draws} scores each sample by its "
+                              f"draws together: it needs pi2.weighting = 'trajectory', not "
+                              f"{self.weighting!r}")
 
         def number(key, ok, expected):
             v = getattr(self, key)
@@ -170,6 +191,28 @@ class PI2Config:
         if self.lam_schedule is LamSchedule.LOG:
             return np.geomspace(self.lam_start, self.lam_end, K)
         return np.linspace(self.lam_start, self.lam_end, K)
+
+
+#: settings of ``train_under``: the rollouts of training run as the scenario says, or under
+#: its ``deployment:`` conditions (start offsets, noise and latency drawn per rollout)
+TRAIN_UNDER = tuple(TrainUnder.choices())
+
+
+def risk_scores(C: np.ndarray, rho: np.ndarray, draws: int, q: float):
+    """Each sample's cost and robustness from its ``draws`` rollouts (a chance constraint).
+
+    ``C, rho (N * draws,)``, sample ``i``'s draws in rows ``i * draws .. (i + 1) * draws - 1``.
+    Returns ``(N,)`` arrays: the mean cost ``C_i = (1/D) sum_j C_ij`` and the ``q``-quantile of
+    the robustness, ``rho_i = Q_q(rho_i1..rho_iD)`` (numpy's ``linear`` rule: the order
+    statistics ``r_(0) <= ... <= r_(D-1)`` interpolated at ``(D - 1) q``), so that
+    ``rho_i >= rho_min`` says about a share ``1 - q`` of the draws meets ``rho_min``. With one
+    draw they are the rollout's own values (no arithmetic: the bits of training without risk).
+    """
+    if draws == 1:
+        return C, rho
+    N = C.shape[0] // draws
+    return (C.reshape(N, draws).mean(axis=1),
+            np.quantile(rho.reshape(N, draws), q, axis=1))
 
 
 def penalty(rho, rho_min: float, lam: float) -> np.ndarray:
@@ -682,11 +725,25 @@ class PI2:
         """Update every block from already computed weights (what a robot does with its block)."""
         if restart:
             self.restarts += 1
+        ws = self.block_weights(w)
         if len(self.blocks) == 1:
-            self.blocks[0].apply(samples, w, restart=restart)
+            self.blocks[0].apply(samples, ws[0], restart=restart)
         else:
-            for g, cols, b in zip(self.groups, self._slices, self.blocks):
+            for g, cols, b, wb in zip(self.groups, self._slices, self.blocks, ws):
                 # a slice is a view (apply copies it once); an index array copies in an order
                 # that leaves the indexed axis outermost, and apply would copy it again
-                b.apply(samples[:, :, g if cols is None else cols], w, restart=restart)
+                b.apply(samples[:, :, g if cols is None else cols], wb, restart=restart)
         self.k += 1
+
+    def block_weights(self, w: np.ndarray) -> list:
+        """The weights each block applies: row ``r`` of ``w (R, N)`` for block ``r`` with
+        ``weighting: per_robot`` (``credit``), the same ``w`` for every block otherwise.
+        """
+        w = np.asarray(w, dtype=float)
+        if self.config.weighting != "per_robot":
+            return [w] * len(self.blocks)
+        N = self.config.samples
+        if w.shape != (len(self.blocks), N):
+            raise ValueError(f"weighting per_robot: expected weights ({len(self.blocks)}, {N}),"
+                             f" one row per robot, got {w.shape}")
+        return list(w)

@@ -323,7 +323,17 @@ class CheckedParameters:
         ``bounds`` is the value's ``Range``; ``check(value)`` returns None if the value is
         fine, else the reason; ``apply(value)`` is called after every successful set (a
         dynamic parameter's effect).
+
+        A parameter declared before (a managed node configured again after ``cleanup``) is
+        not declared twice: its current value is checked again and returned (a bad one raises
+        ``ValueError`` naming it).
         """
+        if self.node.has_parameter(name) and name in self._checks:
+            value = self.node.get_parameter(name).value
+            reason = check(value) if check is not None else None
+            if reason:
+                raise ValueError(f"{name} = {value!r}: {reason}")
+            return value
         self._checks[name] = check
         if apply is not None:
             self._apply[name] = apply
@@ -342,6 +352,8 @@ class CheckedParameters:
         and declared again with ``default`` (an override still wins), so that ``ros2 param
         get`` shows the value in use.
         """
+        if self.node.has_parameter(name) and name in self._checks:     # configured again
+            return self.declare(name, default, description, check=check, bounds=bounds)
         self._checks[name] = check
         kind = Parameter.Type.from_parameter_value(default)
         probe = self.node.declare_parameter(
@@ -403,32 +415,48 @@ def spin_node(name: str, factory, args=None) -> int:
 
     Returns 0, or 2 when the node refused its parameters at startup.
     """
+    return spin_nodes(name, [factory], args)
+
+
+def spin_nodes(name: str, factories, args=None) -> int:
+    """``spin_node`` for several nodes in one process and one executor (the first node's
+    ``executor`` kind): ``controllers``, several robots' controllers per process.
+
+    Returns 0, or 2 when a node refused its parameters at startup (the others are destroyed).
+    """
     import rclpy
     from rclpy.exceptions import ParameterException
     from rclpy.executors import ExternalShutdownException
     rclpy.init(args=args)
+    nodes = []
     try:
-        node = factory()
+        for factory in factories:
+            nodes.append(factory())
     except (ParameterException, ValueError) as e:
         report_refusal(name, e)
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
         return 2
-    executor = make_executor(node.get_parameter("executor").value, logger=node.get_logger())
+    first = nodes[0]
+    executor = make_executor(first.get_parameter("executor").value, logger=first.get_logger())
     try:
-        executor.add_node(node)
-        spin_while(executor, node.context, lambda: True)
+        for node in nodes:
+            executor.add_node(node)
+        spin_while(executor, first.context, lambda: True)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
         ignore_further_interrupts()
         executor.shutdown()
-        node.destroy_node()
+        for node in nodes:
+            node.destroy_node()
         rclpy.try_shutdown()
     return 0
 
 
-__all__ = ["spin_node", "spin_while", "ignore_further_interrupts", "declare_scenario",
-           "declare_executor", "make_executor", "EXECUTORS",
+__all__ = ["spin_node", "spin_nodes", "spin_while", "ignore_further_interrupts",
+           "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",

@@ -22,15 +22,21 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
         transform: {beta: 2.0, B: 6.0, xi_c: 0.5}
         weight: 0.142857                # optional beta_i; default 1/M for every subtask
     cost: {name: energy}                # or {name: time_to_reach, subtask: 1}
-    base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none
+    base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none;
+                                        # mix: uniform (beta_i = 1/M) | per_robot (§21)
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
           # beyond the paper, all off by default (docs/scenarios.md):
-          # weighting: trajectory | per_step; temperature: fixed | ess, ess_target: 0.2;
-          # lam: {schedule: dual, start, step, min, max, margin};
+          # weighting: trajectory | per_step | per_robot; temperature: fixed | ess, ess_target:
+          # 0.2; lam: {schedule: dual, start, step, min, max, margin};
           # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5
+          # train_under: nominal | deployment; risk: {draws: 1, quantile: 0.05}
     recording: {every: 10}              # which iterations the CLI and learner record
+    deployment: {latency: 0.05, noise_std: 0.1, start_offset: 0.02}
+                                        # optional: the conditions a policy must hold under
+                                        # (core.conditions; seconds, m/s, metres); a missing
+                                        # noise_std is process_noise.std, the others 0
 
 Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside``,
 ``center``, ``radius``), ``pair`` (``robots: [i, j]``, ``op: at_most|at_least``,
@@ -54,8 +60,10 @@ import numpy as np
 
 from . import checks
 from . import yaml12
+from ..core.conditions import Conditions
 from ..core.control_laws import BaseLaw
 from ..core.costs import COSTS, make_cost
+from ..core.credit import subtask_robots
 from ..core.dynamics import drift_matrix
 from ..errors import ConfigError, ShapeError
 from ..core.funnel import Funnel, Transform
@@ -65,7 +73,7 @@ from ..core.stl import Conjunction, Predicate, Task, Temporal
 
 _TOP_KEYS = {"name", "description", "dt", "horizon", "robots", "initial_state", "dynamics",
              "input_bound", "process_noise", "rho_min", "task", "cost", "base_law", "pi2",
-             "recording"}
+             "recording", "deployment"}
 _REQUIRED = {"name", "dt", "horizon", "robots", "initial_state", "rho_min", "task", "cost"}
 
 
@@ -207,6 +215,8 @@ class Scenario:
     pi2: PI2Config
     record_every: int = 10
     source: str | None = None
+    #: the ``deployment:`` section (``core.conditions``); None where the file has none
+    deployment: Conditions | None = None
 
     # ----- dimensions ----------------------------------------------------------------------
     @property
@@ -241,6 +251,13 @@ class Scenario:
             return self.robots.index(name)
         except ValueError:
             raise ConfigError(f"robot {name!r} is not one of {list(self.robots)}") from None
+
+    @cached_property
+    def robot_map(self) -> np.ndarray:
+        """The subtask-to-robot map ``(number of subtasks, R)`` bool: robot ``r`` takes part in
+        subtask ``j`` (``credit.subtask_robots``; what ``weighting: per_robot`` weighs by).
+        """
+        return subtask_robots(self.task.flat, len(self.subtasks))
 
     # ----- the compiled model ----------------------------------------------------------------
     @cached_property
@@ -409,7 +426,8 @@ class Scenario:
 
         cost_name, cost_params = make_cost(d["cost"], len(subtasks))
         bl = d.get("base_law", {"type": "ppc"}) or {}
-        _keys(bl, "base_law", {"type", "gain"})
+        _keys(bl, "base_law", {"type", "gain", "mix"})
+        subtasks = _mixed(subtasks, task, bl.get("mix", "uniform"), any(given_weights))
         if not isinstance(bl.get("type", "ppc"), str):
             raise ConfigError(f"base_law.type = {bl['type']!r}: expected one of "
                               f"['lin', 'none', 'ppc']")
@@ -421,12 +439,45 @@ class Scenario:
         every = rec.get("every", 10)
         if isinstance(every, bool) or not isinstance(every, int) or every < 0:
             raise ConfigError(f"recording.every = {every!r}: expected an integer >= 0")
+        deployment = None
+        if d.get("deployment") is not None:
+            ns = pn.get("std", 0.0)
+            deployment = Conditions.from_dict(
+                d["deployment"], default_noise=tuple(ns) if isinstance(ns, list) else ns
+            ).check(dt, R)
         return cls(name=name, description=str(d.get("description", "")), dt=dt, horizon=horizon,
                    T=T, robots=tuple(robots), x0=x0, coupling=coupling, graph=graph,
                    input_bound=umax, noise_std=noise_std, rho_min=rho_min,
                    subtasks=tuple(subtasks), task=task, cost_name=cost_name,
                    cost_params=cost_params, base_law=base_law, pi2=pi2, record_every=every,
-                   source=source)
+                   source=source, deployment=deployment)
+
+
+#: Values of ``base_law.mix``: how the PPC law's ``beta_i`` are chosen (docs/decisions.md §21).
+MIXES = ("uniform", "per_robot")
+
+
+def _mixed(subtasks: list, task: Task, mix, given: bool) -> list:
+    """The subtasks with the ``beta_i`` of ``base_law.mix``.
+
+    ``uniform`` (the paper): ``beta_i = 1/M`` (or the file's ``weight``s). ``per_robot``:
+    ``beta_i = 1 / max_{r in R_i} n_r`` with ``R_i`` the robots of subtask ``i`` and ``n_r``
+    the number of subtasks robot ``r`` takes part in, so that a robot's own subtasks carry a
+    total weight of at most one whatever the rest of the task (the paper's ``1/M`` when every
+    robot takes part in every subtask).
+    """
+    if not isinstance(mix, str) or mix not in MIXES:
+        raise ConfigError(f"base_law.mix = {mix!r}: expected one of {list(MIXES)}")
+    if mix == "uniform":
+        return subtasks
+    if given:
+        raise ConfigError("base_law.mix = 'per_robot' sets every beta_i: remove task[*].weight "
+                          "or base_law.mix")
+    rmap = subtask_robots(task.flat, len(subtasks))
+    load = rmap.sum(axis=0)
+    from dataclasses import replace
+    return [replace(st, weight=1.0 / float(load[rmap[i]].max()))
+            for i, st in enumerate(subtasks)]
 
 
 def _subtask_names(tasks: list) -> list[str]:
@@ -454,8 +505,13 @@ def _pi2_config(p: dict) -> PI2Config:
     _keys(p, "pi2", {"iterations", "samples", "elite", "h", "cov_init", "cov_min", "lam",
                      "nesterov", "nesterov_restart", "cov_center", "sample_cov", "cov_structure",
                      "weighting", "temperature", "ess_target", "funnel_adapt", "funnel_step",
-                     "funnel_max"})
-    kw = {k: v for k, v in p.items() if k != "lam"}
+                     "funnel_max", "train_under", "risk"})
+    kw = {k: v for k, v in p.items() if k not in ("lam", "risk")}
+    risk = p.get("risk", {}) or {}
+    _keys(risk, "pi2.risk", {"draws", "quantile"})
+    for k in ("draws", "quantile"):
+        if k in risk:
+            kw[f"risk_{k}"] = risk[k]
     lam = p.get("lam", {}) or {}
     _keys(lam, "pi2.lam", {"schedule", "start", "end", "step", "min", "max", "margin"})
     for k in ("start", "end", "schedule", "step", "min", "max", "margin"):

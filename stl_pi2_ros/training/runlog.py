@@ -171,7 +171,9 @@ class RunRecorder:
         k = entry["iteration"]
         self._collect()
         if self.wants(k):
-            self.write_episode(entry, x[-1], u[-1], trainer.entry_samples)
+            # the mean policy's rollout (its first row: train_under deployment has several)
+            row = min(batch.n_samples, x.shape[0] - 1) if batch is not None else x.shape[0] - 1
+            self.write_episode(entry, x[row], u[row], trainer.entry_samples)
             self._write_theta()
         self.checkpoint()
         self._write_summary("running")
@@ -287,6 +289,7 @@ class RunRecorder:
                 "subtask_names": list(s.subtask_names),
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
                 "cost_name": s.cost_name, "package_version": __version__,
+                "deployment": None if s.deployment is None else s.deployment.as_dict(),
                 "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final,
                 "history": tr.history,
                 "episodes": [p.name for p in self.episodes]}
