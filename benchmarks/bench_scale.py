@@ -58,7 +58,8 @@ def measure(M: int, iterations: int, samples: int, overrides: dict) -> dict:
 def base_law_table(robots) -> None:
     """The base law alone (theta = 0) against M, for both ``base_law.mix`` (§22): the worst
     robustness, the share of violated subtasks, the energy per robot and the share of
-    robot-steps whose command is at the input bound (saturated)."""
+    robot-steps whose command is at the input bound (saturated).
+    """
     print(f"{'mix':>9} {'M':>3} {'rho':>7} {'violated':>9} {'C / robot':>9} {'saturated':>9}")
     for mix in ("uniform", "per_robot"):
         for M in robots:

@@ -1,10 +1,10 @@
-"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, and the plant.
+r"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, and the plant.
 
-    ros2 launch stl_pi2_ros deploy.launch.py run_dir:=runs/consensus-ppc-s0 \\
-        [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \\
-        [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \\
-        [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \\
-        [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \\
+    ros2 launch stl_pi2_ros deploy.launch.py run_dir:=runs/consensus-ppc-s0 \
+        [plant:=true|false] [cmd_mode:=holonomic|unicycle] [noise:=true|false] \
+        [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \
+        [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \
+        [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \
         [autostart:=true] [respawn:=false]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
@@ -34,7 +34,6 @@ instead of stopping the launch; the monitor's exit (the verdict) still ends it.
 
 import os
 
-import yaml
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
@@ -93,7 +92,7 @@ def _float(name: str, text: str) -> float:
 
 
 def robots_of(run_dir: str) -> list:
-    """The robots of a run directory, refusing a missing or inconsistent one.
+    """Return the robots of a run directory, refusing a missing or inconsistent one.
 
     The full check is ``stl_pi2_ros.deploy.run.load_run`` (the nodes repeat it); if the launch
     process cannot import the package, the robots are read from scenario.yaml alone.
@@ -112,8 +111,12 @@ def robots_of(run_dir: str) -> list:
     path = os.path.join(run_dir, "scenario.yaml")
     if not os.path.isfile(path):
         raise RuntimeError(f"refusing to deploy: {path}: no such file")
-    with open(path) as f:
-        data = yaml.safe_load(f)
+    from stl_pi2_ros.scenario.yaml12 import load_file       # YAML 1.2, as the nodes read it
+
+    try:
+        data = load_file(path)
+    except ValueError as e:
+        raise RuntimeError(f"refusing to deploy: {e}") from None
     robots = data.get("robots") if isinstance(data, dict) else None
     if not robots or not all(isinstance(r, str) for r in robots):
         raise RuntimeError(f"refusing to deploy: {path}: expected a list of robot names")

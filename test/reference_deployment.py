@@ -1,6 +1,7 @@
 """The slow, obvious deployment rollout: a plain loop over steps with ``Model.commands`` and
 ``Model.integrate`` (what a controller and a plant do), the reference of the fused kernel's
-latency, per-run starts and per-run noise."""
+latency, per-run starts and per-run noise.
+"""
 
 import numpy as np
 

@@ -10,12 +10,13 @@ from hypothesis.extra.numpy import arrays
 from scipy.optimize import brentq
 
 from stl_pi2_ros.core.adapt import (H_MAX, FunnelShift, dual_lam, ess, ess_temperature,
-                               normalised_costs, sample_weights, tempered_weights)
+                                    normalised_costs, sample_weights, tempered_weights)
 from stl_pi2_ros.errors import ConfigError
 from stl_pi2_ros.core.pi2 import PI2, PI2Config, update, weights
 from stl_pi2_ros.core.rollout import _rollout_kernel
 
-costs = arrays(np.float64, st.integers(2, 40), elements=st.integers(-800, 800).map(lambda k: k / 8))
+costs = arrays(np.float64, st.integers(2, 40),
+               elements=st.integers(-800, 800).map(lambda k: k / 8))
 
 
 @settings(max_examples=100, deadline=None)
@@ -203,11 +204,10 @@ def test_new_settings_are_validated(kw, key):
 
 
 def test_scenario_file_takes_the_new_settings(config_dir):
-    import yaml
-
     from stl_pi2_ros import Scenario
+    from stl_pi2_ros.scenario import yaml12
 
-    d = yaml.safe_load((config_dir / "navigation.yaml").read_text())
+    d = yaml12.load_file(config_dir / "navigation.yaml")
     d["pi2"].update(weighting="per_step", temperature="ess", ess_target=0.3,
                     funnel_adapt="shift", funnel_step=0.1, funnel_max=0.4)
     d["pi2"]["lam"] = {"schedule": "dual", "start": 5.0, "step": 0.3, "min": 1.0, "max": 1e6,

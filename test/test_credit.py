@@ -14,7 +14,8 @@ from stl_pi2_ros.training.runner import Trainer
 
 def test_the_subtask_to_robot_map_of_the_three_robots(consensus):
     """By hand from config/consensus.yaml: phi1 and phi5 are robot 1's, phi2 and phi6 robot
-    2's, phi3 and phi4 couple 1 and 2, phi7 the drone 3 with the midpoint of 1 and 2."""
+    2's, phi3 and phi4 couple 1 and 2, phi7 the drone 3 with the midpoint of 1 and 2.
+    """
     hand = np.array([[1, 0, 0],
                      [0, 1, 0],
                      [1, 1, 0],
@@ -27,7 +28,8 @@ def test_the_subtask_to_robot_map_of_the_three_robots(consensus):
 
 def test_local_objective_by_hand(consensus):
     """Two rollouts with constant inputs: robot r's energy is dt T |u_r|^2; its robustness
-    the least of its subtasks'; J_r = C_r + lam (rho_min - rho_r)^3 where below rho_min."""
+    the least of its subtasks'; J_r = C_r + lam (rho_min - rho_r)^3 where below rho_min.
+    """
     s = consensus
     B, T = 2, s.T
     u = np.zeros((B, T, 6))
@@ -62,7 +64,8 @@ def test_a_robot_in_no_subtask_has_no_penalty():
 def test_per_robot_weighting_with_one_robot_is_the_global_weighting_to_the_bit(config_dir,
                                                                                name):
     """One robot: J_0 is J, so the weights, theta and the whole history are the same bits
-    (navigation's cost is a subtask's time, squads1's an energy)."""
+    (navigation's cost is a subtask's time, squads1's an energy).
+    """
     s = (load_scenario(config_dir / name) if name.endswith(".yaml")
          else Scenario.from_dict(generate("squads", 1)))
     assert s.R == 1
@@ -102,7 +105,8 @@ def test_per_robot_weighting_needs_per_robot_blocks():
 @pytest.mark.parametrize("temperature", ["fixed", "ess"])
 def test_per_robot_temperatures_are_one_per_robot(consensus, temperature):
     """last_h holds one temperature per robot, iteration after iteration (it once nested the
-    previous iteration's array into the next)."""
+    previous iteration's array into the next).
+    """
     tr = Trainer(consensus, seed=1, iterations=3, samples=8, cov_structure="per_robot",
                  weighting="per_robot", temperature=temperature)
     for _ in range(4):

@@ -173,10 +173,11 @@ def test_robot_learner_is_idempotent_per_batch_and_refuses_to_lose_sync(consensu
 @pytest.mark.parametrize("nesterov", [True, False])
 @pytest.mark.parametrize("cut", [1, 2, 4])
 def test_a_robot_restored_from_the_learners_copies_goes_on_with_the_same_bits(consensus,
-                                                                               nesterov, cut):
+                                                                              nesterov, cut):
     """A controller that lost its block (died, respawned) gets it back from the learner's
     copies of its reports (``BlockCopies``): theta, cov, the Nesterov point and alpha, and the
-    generator replayed; then it draws and updates exactly as the block that never stopped."""
+    generator replayed; then it draws and updates exactly as the block that never stopped.
+    """
     from stl_pi2_ros.core.decentral import BlockCopies
 
     cfg = consensus.pi2.with_overrides(samples=4, cov_structure="per_robot", nesterov=nesterov)

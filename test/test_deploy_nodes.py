@@ -319,7 +319,8 @@ def test_the_plants_latency_in_lockstep_is_evaluates_definition(graph, consensus
 # ----- bad poses must not move a robot -------------------------------------------------------
 def real_time_run(graph, run_dir, *, attack=None, timeout=60):
     """Plant (real time, noise-free), the controller(s) and the monitor; ``attack(node)``
-    starts a second publisher. Returns (plant, controllers, monitor, verdict)."""
+    starts a second publisher. Returns (plant, controllers, monitor, verdict).
+    """
     from stl_pi2_ros.deploy.run import load_run
     robots = load_run(run_dir).scenario.robots
     ears = Ears(graph)
@@ -337,7 +338,8 @@ def real_time_run(graph, run_dir, *, attack=None, timeout=60):
 
 def bad_pose_publisher(robot, sent):
     """At 20 Hz on /<robot>/pose, in turn: NaN, inf, frame_id map, a stamp 10 s ahead, a jump
-    to x = 99 m (each otherwise a plausible pose)."""
+    to x = 99 m (each otherwise a plausible pose).
+    """
     def start(node):
         pub = node.create_publisher(PoseStamped, f"/{robot}/pose", CMD_QOS)
 
@@ -359,7 +361,8 @@ def bad_pose_publisher(robot, sent):
 def test_bad_poses_from_a_second_publisher_move_nothing(context, nav_run):
     """The navigation robot in real time, clean and with an intruder on its pose topic: it
     ends where the clean run ends and the verdict stays satisfied; both the controller and
-    the monitor count every kind of bad pose."""
+    the monitor count every kind of bad pose.
+    """
     run_dir, result = nav_run
     robot = result.scenario.robots[0]
     ends, verdicts = [], []

@@ -1,5 +1,6 @@
 """The plant, and the whole deployment loop without ROS: controllers, plant and monitor cores
-driven in lockstep by plain Python, as the nodes drive them with messages."""
+driven in lockstep by plain Python, as the nodes drive them with messages.
+"""
 
 import math
 
@@ -47,7 +48,8 @@ def test_controllers_adding_the_drift_to_a_plant_without_it(consensus_run):
 def unicycle_settings():
     """l = 0.1 m: with 4 rad/s the point moves sideways at up to l w_max = 0.4 m/s, enough once
     the robot faces its path; a smaller l saturates the turn rate (the point lags, rho drops),
-    a larger one moves the axle further from the funnel-following point (it is l away)."""
+    a larger one moves the axle further from the funnel-following point (it is l away).
+    """
     return CommandSettings(cmd_mode="unicycle", look_ahead=LOOK_AHEAD, max_linear=MAX_LINEAR,
                            max_angular=MAX_ANGULAR)
 
@@ -185,7 +187,8 @@ def test_lockstep_verdict_is_exact_and_its_cost_is_the_commands(consensus_run):
 # ----- latency -------------------------------------------------------------------------------
 def reference_latency_rollout(run, d):
     """``stl-pi2 evaluate --latency``'s definition as a plain loop of ``Model.commands`` and
-    ``Model.integrate``: ``u_k = sat(u_hat(x_{max(k-d, 0)}, t_k) + k_k)``."""
+    ``Model.integrate``: ``u_k = sat(u_hat(x_{max(k-d, 0)}, t_k) + k_k)``.
+    """
     s, law = run.scenario, run.law
     x = np.empty((s.T + 1, s.n))
     u = np.empty((s.T, s.m))

@@ -117,7 +117,8 @@ def test_lockstep_verdict_is_exact_with_every_node_in_its_own_process(which, con
 
 def test_unicycles_in_their_own_processes_are_the_plain_lockstep_loop(nav_run):
     """No evaluate figure for unicycles (it rolls out the holonomic model): the reference is
-    the same deployment without ROS, ``deploy.plant.lockstep_rollout``."""
+    the same deployment without ROS, ``deploy.plant.lockstep_rollout``.
+    """
     from stl_pi2_ros.deploy.controller import CommandSettings
     from stl_pi2_ros.deploy.plant import PlantCore, lockstep_rollout
 

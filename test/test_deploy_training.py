@@ -58,7 +58,7 @@ def nav_deploy(config_dir):
 
 def test_settings_are_validated_on_one_line(config_dir):
     for kw, msg in (({"train_under": "robust"}, "pi2.train_under = 'robust': expected 'nominal' "
-                                                 "or 'deployment'"),
+                     "or 'deployment'"),
                     ({"risk_draws": 0}, "pi2.risk.draws = 0: expected an integer >= 1"),
                     ({"risk_draws": 2.5}, "pi2.risk.draws = 2.5"),
                     ({"risk_quantile": 1.5}, "pi2.risk.quantile = 1.5: expected a probability"),
@@ -100,7 +100,8 @@ def test_row_draws_follow_their_streams(nav_deploy):
         np.testing.assert_array_equal(x0[k], s.x0 + c.offsets(offset_rng(3, 5, row), 1, 1)[0])
         np.testing.assert_array_equal(w[k], c.noise(noise_rng(3, 5, row), 1, s.T, 1)[0])
     for row, j in ((4, 0), (5, 1)):
-        np.testing.assert_array_equal(x0[row - 2], s.x0 + c.offsets(fixed_offset_rng(3, j), 1, 1)[0])
+        np.testing.assert_array_equal(
+            x0[row - 2], s.x0 + c.offsets(fixed_offset_rng(3, j), 1, 1)[0])
         np.testing.assert_array_equal(w[row - 2], c.noise(fixed_noise_rng(3, j), 1, s.T, 1)[0])
     # the mean's draws are the same in every batch; any split gives the same rows
     x0b, wb = rows_draws(s, c, 3, 9, 4, 4, 6)

@@ -10,10 +10,10 @@ import json
 
 import numpy as np
 import pytest
-import yaml
 
 from stl_pi2_ros.cli import main
 from stl_pi2_ros.errors import ConfigError
+from stl_pi2_ros.scenario import yaml12
 from stl_pi2_ros.experiments import EXPERIMENTS, NAMES, run_experiment, sweep
 from stl_pi2_ros.experiments.figures import two_std_ellipses
 from stl_pi2_ros.experiments.spec import (Variant, build_specs, load_variants_file, parse_jobs,
@@ -62,6 +62,50 @@ def test_variant_syntax(tmp_path):
     j.write_text("[1, 2]")
     with pytest.raises(ConfigError, match="expected a mapping"):
         load_variants_file(j)
+
+
+def test_yaml_1_2_values_mean_the_same_to_train_and_experiment(config_dir, tmp_path):
+    """``off``, ``yes`` and ``2e-7`` (YAML 1.1: False, True and a string) read alike everywhere.
+
+    ``train`` reads the scenario with ``load_scenario`` and ``--set`` with ``cli._parse_set``;
+    ``experiment`` reads the scenario in ``build_specs``/``compute_run`` and its overrides in
+    ``--variant`` and ``--variants``. All go through ``scenario/yaml12.py``.
+    """
+    from stl_pi2_ros import load_scenario
+    from stl_pi2_ros.cli import _parse_set
+    from stl_pi2_ros.experiments.spec import canonical_scenario
+    from stl_pi2_ros.scenario.loader import Scenario
+    from stl_pi2_ros.training.runner import Trainer
+
+    text = (config_dir / "consensus.yaml").read_text()
+    assert "cov_min: 2.0e-7" in text
+    f = tmp_path / "c.yaml"
+    f.write_text(text.replace("cov_min: 2.0e-7", "cov_min: 2e-7\n  funnel_adapt: off"))
+    by_train = load_scenario(f).pi2
+    by_experiment = Scenario.from_dict(canonical_scenario(f.read_text(), f)).pi2
+    assert by_train == by_experiment
+    assert (by_train.cov_min, by_train.funnel_adapt) == (2e-7, "off")
+    assert isinstance(by_train.cov_min, float)
+
+    given = {"funnel_adapt": "off", "cov_min": 2e-7, "lam_schedule": "linear"}
+    assert _parse_set(["funnel_adapt=off", "cov_min=2e-7", "lam_schedule=linear"]) == given
+    assert parse_variant("v:funnel_adapt=off,cov_min=2e-7,lam_schedule=linear").overrides == given
+    v = tmp_path / "v.yaml"
+    v.write_text("v: {funnel_adapt: off, cov_min: 2e-7, lam_schedule: linear}\n")
+    assert load_variants_file(v)[0].overrides == given
+    # the values equal the scenario's own, of the same type: no override, no other run key
+    spec, = build_specs(f, [Variant("v", {"funnel_adapt": "off", "cov_min": 2e-7})], [0])
+    assert spec.settings == {}
+    assert spec.key == build_specs(f, [Variant("plain", {})], [0])[0].key
+
+    # 'yes' is a string in YAML 1.2: refused the same way by both, naming the key
+    assert _parse_set(["nesterov=yes"]) == parse_variant("v:nesterov=yes").overrides \
+        == {"nesterov": "yes"}
+    s = load_scenario(f)
+    with pytest.raises(ConfigError, match=r"pi2.nesterov = 'yes': expected true or false"):
+        Trainer(s, **_parse_set(["nesterov=yes"]))
+    with pytest.raises(ConfigError, match=r"variant 'v': pi2.nesterov = 'yes'"):
+        build_specs(f, [parse_variant("v:nesterov=yes")], [0])
 
 
 def test_run_keys_follow_scenario_content_and_overrides(config_dir, tmp_path):
@@ -205,7 +249,8 @@ def test_process_pool_gives_the_same_records(config_dir, tmp_path):
 def test_the_active_joblib_backend_runs_the_sweep(config_dir, tmp_path, counted):
     """No backend is named in the sweep, so joblib.parallel_config chooses it (Dask and Ray
     plug in the same way); here the threading backend, which runs in this process, so the
-    calls are counted (a loky worker's would not be)."""
+    calls are counted (a loky worker's would not be).
+    """
     import joblib
 
     specs = build_specs(config_dir / "navigation.yaml", [Variant("ppc", {})], [0, 1], quick=True)
@@ -273,7 +318,8 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
         assert len(rows) == 12 and n_runs == 24          # 6 settings x 2 laws, 2 seeds
     if name == "noise":
         cols = _columns(out / "tables" / "noise.csv")
-        assert {"paper_cost_mean", "paper_rho_std", "first_cost_mean", "rho_std_median"} <= set(cols)
+        assert {"paper_cost_mean", "paper_rho_std",
+                "first_cost_mean", "rho_std_median"} <= set(cols)
     if name == "three-robots":
         t = json.loads((out / "tables" / "three_robots.json").read_text())
         assert t[0]["rho_median"] == pytest.approx(-2.376, abs=1e-3)     # theta = 0
@@ -350,7 +396,7 @@ def test_margin_text_replaces_rho_min_and_the_name(config_dir):
     from stl_pi2_ros.scenario.loader import Scenario
 
     text = margin_text((config_dir / "consensus.yaml").read_text(), 0.04)
-    s = Scenario.from_dict(yaml.safe_load(text))
+    s = Scenario.from_dict(yaml12.load(text, "test"))
     assert s.name == "consensus_margin" and s.rho_min == 0.04
     assert s.subtasks[2].funnel.gamma_0 == 0.04           # the funnels' rho_min follow
 

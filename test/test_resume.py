@@ -1,5 +1,6 @@
 """Resuming a run (``checkpoint``, ``RunRecorder(resume=True)``, ``stl-pi2 train --resume``):
-the resumed run ends with the same bits as one that was never interrupted."""
+the resumed run ends with the same bits as one that was never interrupted.
+"""
 
 from __future__ import annotations
 
@@ -75,7 +76,8 @@ def test_a_restored_trainer_goes_on_with_the_same_bits(consensus, name, stop, tm
 
 def test_the_generator_state_is_what_a_prefetch_has_not_yet_taken(consensus):
     """With ``prefetch`` the next normals are drawn from copies: the saved state is the one the
-    next ``ask`` starts from, and a restored trainer draws the same samples."""
+    next ``ask`` starts from, and a restored trainer draws the same samples.
+    """
     a = Trainer(consensus, seed=1, iterations=3, samples=4)
     a.pi2.prefetch(True)
     run_to(a, 2)
@@ -105,7 +107,8 @@ def test_a_robots_trainer_state_round_trips(consensus):
 
 def recorded(consensus, run_dir, *, stop=None, resume=False, every=1):
     """A run of K=4, N=6 recorded into ``run_dir``; ``stop``: abandoned (as by a SIGKILL)
-    before batch ``stop``, without closing the recorder."""
+    before batch ``stop``, without closing the recorder.
+    """
     tr = Trainer(consensus, seed=0, iterations=4, samples=6)
     rec = RunRecorder(run_dir, tr, record_every=every, resume=resume, background=True)
     if stop is None:
@@ -218,7 +221,8 @@ def start(out, *extra):
 
 def kill_and_resume(tmp_path, kills: int, seed: int):
     """``kills`` runs, each SIGKILLed at a random moment and resumed until finished; every
-    one must end with the bits of an uninterrupted run, with every MCAP file readable."""
+    one must end with the bits of an uninterrupted run, with every MCAP file readable.
+    """
     ref = tmp_path / "ref"
     p = start(ref)
     t0 = time.monotonic()

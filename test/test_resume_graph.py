@@ -1,7 +1,8 @@
 """The learner's ``resume:=true``: a learner SIGKILLed mid-run and started again with
 ``resume:=true`` finishes the run with the bits of one process (the resume code is the
 CLI's: ``runlog.RunRecorder(resume=True)``). Every node in its own process; slow (about a
-minute on 2 cores): ``python -m pytest -m slow test/test_resume_graph.py``."""
+minute on 2 cores): ``python -m pytest -m slow test/test_resume_graph.py``.
+"""
 
 from __future__ import annotations
 

@@ -30,7 +30,8 @@ from test_learner_machine import drive, make, strip
 @pytest.fixture(scope="module")
 def loaded_cpu():
     """A spinning process and a thread multiplying matrices (BLAS threads) while the module's
-    tests run: the scheduling of every thread pool is disturbed."""
+    tests run: the scheduling of every thread pool is disturbed.
+    """
     spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
     stop = threading.Event()
 
@@ -114,7 +115,8 @@ def through(header, payload):
 
 def node_path(s, batch, noise, S):
     """The graph's arithmetic without rclpy: per shard, a simulator (barrier + integrate) and
-    one controller per robot answering decoded states with its own feedforward."""
+    one controller per robot answering decoded states with its own feedforward.
+    """
     m, T, n, R = s.model, s.T, s.n, s.R
     kff = batch.kff
     xs_all, us_all = [], []
@@ -172,12 +174,13 @@ def test_node_path_equals_the_fused_rollout_to_the_bit_under_load(loaded_cpu, s,
 
 
 @settings(max_examples=4, deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                               HealthCheck.function_scoped_fixture])
+                                                                HealthCheck.function_scoped_fixture])
 @given(s=scenarios(), S=st.integers(1, 2), seed=st.integers(0, 20),
        weighting=st.sampled_from(["trajectory", "per_robot"]))
 def test_training_through_the_machine_equals_train_under_load(loaded_cpu, s, S, seed, weighting):
     """Both learning modes through the learner's state machine (shards, the robots' own
-    learners) against the one-process ``train``: the same theta and history bits."""
+    learners) against the one-process ``train``: the same theta and history bits.
+    """
     kw = dict(iterations=2, samples=5, cov_structure="per_robot", weighting=weighting)
     ref = train(s, seed=seed, **kw)
     for learning in ("central", "robots"):

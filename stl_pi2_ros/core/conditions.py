@@ -117,7 +117,8 @@ class Conditions:
     @classmethod
     def from_dict(cls, d, *, default_noise=0.0) -> "Conditions":
         """From a ``deployment:`` mapping; unknown keys are refused, missing ones default to 0
-        (``noise_std``: ``default_noise``, the scenario's process noise)."""
+        (``noise_std``: ``default_noise``, the scenario's process noise).
+        """
         if not isinstance(d, dict):
             raise ConfigError(f"deployment = {d!r}: expected a mapping with keys {list(KEYS)}")
         unknown = sorted(set(d) - set(KEYS))
@@ -150,9 +151,9 @@ class Conditions:
 
 
 def disc_offsets(rng: np.random.Generator, runs: int, R: int, radius: float) -> np.ndarray:
-    """Points uniform in the area of a disc of ``radius``, one per robot and run, ``(runs, 2R)``.
+    r"""Points uniform in the area of a disc of ``radius``, one per robot and run, ``(runs, 2R)``.
 
-    .. math:: r = R_0 \\sqrt{U}, \\quad a = 2\\pi V, \\quad (dx, dy) = r (\\cos a, \\sin a)
+    .. math:: r = R_0 \sqrt{U}, \quad a = 2\pi V, \quad (dx, dy) = r (\cos a, \sin a)
 
     (``P(r <= s) = s^2 / R_0^2``, the share of the area within ``s``).
     """

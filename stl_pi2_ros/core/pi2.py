@@ -28,15 +28,15 @@ Decisions (docs/decisions.md)
   gets the largest weight. If ``J_eps == J_min`` (ties, common with the time cost), the
   denominator falls back to ``J_max - J_min``; if all finite costs are equal the weights are
   uniform.
-* NaN policy (§15): a sample whose objective is NaN or infinite gets weight 0 and a ``RuntimeWarning``
-  names its indices; if no sample is finite, ``ValueError`` is raised.
+* NaN policy (§15): a sample whose objective is NaN or infinite gets weight 0 and a
+  ``RuntimeWarning`` names its indices; if no sample is finite, ``ValueError`` is raised.
 * Sampling (§3): samples are drawn around ``theta_hat`` with the *current* covariance
   ``C_t^(k-1)`` (``sample_cov='current'``). ``'initial'`` samples with ``C_t^(0)`` as
   Algorithm 1 literally writes, which makes the adaptation dead code (and ends worse).
 * Covariance centre: ``cov_center='new'`` (default) centres the update on the new mean
   ``theta^(k)``; ``'old'`` on the point the samples were drawn around (``theta_hat^(k-1)``).
-* Nesterov (§13): ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) / alpha^(k)``
-  with ``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``. With ``nesterov=False``,
+* Nesterov (§13): ``theta_hat^(k) = theta^(k) + (alpha^(k-1) - 1)(theta^(k) - theta^(k-1)) /
+  alpha^(k)`` with ``alpha^(k) = (1 + sqrt(4 alpha^(k-1)^2 + 1)) / 2``. With ``nesterov=False``,
   ``theta_hat = theta``.
 * Adaptive restart (``nesterov_restart``, off in the paper): when the mean policy's objective
   rose from ``theta^(k-2)`` to ``theta^(k-1)`` (both scored with this iteration's ``lam``), the
@@ -73,6 +73,8 @@ import numpy as np
 from ..errors import ConfigError, ShapeError
 from ..kernels.jit import fma, kernel
 from .normals import Prefetch
+from .options import (PI2_OPTIONS, CovCenter, CovStructure, FunnelAdapt, LamSchedule,
+                      SampleCov, Temperature, TrainUnder, Weighting)
 
 
 @dataclass(frozen=True)
@@ -85,28 +87,28 @@ class PI2Config:
     h: float = 10.0
     cov_init: float = 2e-4
     cov_min: float = 2e-7
-    lam_schedule: str = "log"
+    lam_schedule: LamSchedule = LamSchedule.LOG
     lam_start: float = 2.0
     lam_end: float = 1e4
     nesterov: bool = True
     nesterov_restart: bool = False
-    cov_center: str = "new"
-    sample_cov: str = "current"
-    cov_structure: str = "full"
+    cov_center: CovCenter = CovCenter.NEW
+    sample_cov: SampleCov = SampleCov.CURRENT
+    cov_structure: CovStructure = CovStructure.FULL
     # beyond the paper (docs/scenarios.md); the defaults are the paper's method
-    weighting: str = "trajectory"
-    temperature: str = "fixed"
+    weighting: Weighting = Weighting.TRAJECTORY
+    temperature: Temperature = Temperature.FIXED
     ess_target: float = 0.2
     lam_step: float = 0.5
     lam_min: float = 1e-2
     lam_max: float = 1e8
     lam_margin: float = 0.0
-    funnel_adapt: str = "off"
+    funnel_adapt: FunnelAdapt = FunnelAdapt.OFF
     funnel_step: float = 0.05
     funnel_max: float = 0.5
     # deployment (issue #16; core.conditions): the conditions the rollouts run under, and a
     # chance constraint on the robustness of risk_draws rollouts per sample
-    train_under: str = "nominal"
+    train_under: TrainUnder = TrainUnder.NOMINAL
     risk_draws: int = 1
     risk_quantile: float = 0.05
 
@@ -133,30 +135,17 @@ class PI2Config:
                 bad(key, "a finite number > 0")
         if not (real("cov_min") and self.cov_min >= 0):
             bad("cov_min", "a finite number >= 0")
-        if self.lam_schedule not in ("log", "linear", "dual"):
-            bad("lam_schedule", "'log', 'linear' or 'dual'")
         if not isinstance(self.nesterov, bool):
             bad("nesterov", "true or false")
         if not isinstance(self.nesterov_restart, bool):
             bad("nesterov_restart", "true or false")
-        if self.cov_center not in ("new", "old"):
-            bad("cov_center", "'new' or 'old'")
-        if self.sample_cov not in ("current", "initial"):
-            bad("sample_cov", "'current' or 'initial'")
-        if self.cov_structure not in ("full", "per_robot"):
-            bad("cov_structure", "'full' or 'per_robot'")
-        if self.weighting not in ("trajectory", "per_step", "per_robot"):
-            bad("weighting", "'trajectory', 'per_step' or 'per_robot'")
-        if self.temperature not in ("fixed", "ess"):
-            bad("temperature", "'fixed' or 'ess'")
-        if self.weighting == "per_robot" and self.cov_structure != "per_robot":
+        for key, option in PI2_OPTIONS.items():       # a str becomes its member (core/options)
+            object.__setattr__(self, key, option.parse(getattr(self, key), f"pi2.{key}"))
+        if (self.weighting is Weighting.PER_ROBOT
+                and self.cov_structure is not CovStructure.PER_ROBOT):
             raise ConfigError(f"pi2.weighting = 'per_robot' updates each robot's block with its "
                               f"own weights: it needs pi2.cov_structure = 'per_robot', got "
                               f"{self.cov_structure!r}")
-        if self.funnel_adapt not in ("off", "shift"):
-            bad("funnel_adapt", "'off' or 'shift'")
-        if self.train_under not in TRAIN_UNDER:
-            bad("train_under", " or ".join(repr(v) for v in TRAIN_UNDER))
         v = self.risk_draws
         if not (isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= 1):
             raise ConfigError(f"pi2.risk.draws = {v!r}: expected an integer >= 1")
@@ -164,7 +153,7 @@ class PI2Config:
         if isinstance(v, bool) or not isinstance(v, (int, float)) or not (
                 math.isfinite(v) and 0 <= v <= 1):
             raise ConfigError(f"pi2.risk.quantile = {v!r}: expected a probability in [0, 1]")
-        if self.risk_draws > 1 and self.weighting != "trajectory":
+        if self.risk_draws > 1 and self.weighting is not Weighting.TRAJECTORY:
             raise ConfigError(f"pi2.risk.draws = {self.risk_draws} scores each sample by its "
                               f"draws together: it needs pi2.weighting = 'trajectory', not "
                               f"{self.weighting!r}")
@@ -172,7 +161,7 @@ class PI2Config:
         def number(key, ok, expected):
             v = getattr(self, key)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not (math.isfinite(v)
-                                                                             and ok(v)):
+                                                                              and ok(v)):
                 bad(key, expected)
 
         number("ess_target", lambda v: 0 < v <= 1, "a share of the samples in (0, 1]")
@@ -197,16 +186,16 @@ class PI2Config:
         ``dual``: ``lam_start`` throughout, to be replaced iteration by iteration (``adapt``).
         """
         K = self.iterations
-        if self.lam_schedule == "dual":
+        if self.lam_schedule is LamSchedule.DUAL:
             return np.full(K, float(self.lam_start))
-        if self.lam_schedule == "log":
+        if self.lam_schedule is LamSchedule.LOG:
             return np.geomspace(self.lam_start, self.lam_end, K)
         return np.linspace(self.lam_start, self.lam_end, K)
 
 
 #: settings of ``train_under``: the rollouts of training run as the scenario says, or under
 #: its ``deployment:`` conditions (start offsets, noise and latency drawn per rollout)
-TRAIN_UNDER = ("nominal", "deployment")
+TRAIN_UNDER = tuple(TrainUnder.choices())
 
 
 def risk_scores(C: np.ndarray, rho: np.ndarray, draws: int, q: float):
@@ -234,10 +223,10 @@ def penalty(rho, rho_min: float, lam: float) -> np.ndarray:
 
 
 def weights(J, h: float = 10.0, elite: float = 80.0) -> np.ndarray:
-    """Normalised exponential weights of the samples (best sample heaviest).
+    r"""Normalised exponential weights of the samples (best sample heaviest).
 
-    .. math:: w_i = \\frac{e^{-\\bar J_i}}{\\sum_j e^{-\\bar J_j}}, \\qquad
-              \\bar J_i = h \\frac{J_i - J_{\\min}}{J_\\epsilon - J_{\\min}}
+    .. math:: w_i = \frac{e^{-\bar J_i}}{\sum_j e^{-\bar J_j}}, \qquad
+              \bar J_i = h \frac{J_i - J_{\min}}{J_\epsilon - J_{\min}}
 
     ``J_eps`` is the ``elite``-th percentile of the finite costs. Adding a constant to every
     ``J`` leaves the weights unchanged; so does multiplying them by a positive factor.
@@ -277,7 +266,7 @@ def weights(J, h: float = 10.0, elite: float = 80.0) -> np.ndarray:
 
 
 def weighted_mean(samples: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """``theta_t = sum_i w_i tilde theta_{t,i}`` (``w (N,)``) or ``sum_i w_{i,t} ...`` (``(N, T)``).
+    """``theta_t = sum_i w_i tilde theta_{t,i}`` (``w (N,)``), or ``sum_i w_{i,t} ...`` (N, T).
 
     One numpy call (BLAS for ``w (N,)``: its summation order, so the last bits, depends on the
     memory layout of ``samples``), shared by ``update`` and ``update_reference``.
@@ -336,11 +325,11 @@ def _scatter_kernel(samples, sw, center, cov_min, cov):
 
 
 def update(samples: np.ndarray, w: np.ndarray, center: np.ndarray | None, cov_min: np.ndarray):
-    """Weighted-average update of the mean and the per-step covariance (Eq. PI2paramUpdate).
+    r"""Weighted-average update of the mean and the per-step covariance (Eq. PI2paramUpdate).
 
-    .. math:: \\theta_t^{new} = \\sum_i w_i \\tilde\\theta_{t,i}, \\qquad
-              C_t^{new} = C_{t,\\min} + \\sum_i w_i (\\tilde\\theta_{t,i} - c_t)
-              (\\tilde\\theta_{t,i} - c_t)^T
+    .. math:: \theta_t^{new} = \sum_i w_i \tilde\theta_{t,i}, \qquad
+              C_t^{new} = C_{t,\min} + \sum_i w_i (\tilde\theta_{t,i} - c_t)
+              (\tilde\theta_{t,i} - c_t)^T
 
     The mean is ``weighted_mean``; the scatter a compiled kernel (``_scatter_kernel``),
     equal to ``update_reference`` (bit for bit where BLAS accumulates with FMAs).
@@ -380,10 +369,10 @@ def nesterov_alpha(alpha_prev: float) -> float:
 
 def nesterov_step(theta_new: np.ndarray, theta_old: np.ndarray, alpha: float, *,
                   restart: bool, nesterov: bool) -> tuple[np.ndarray, float]:
-    """The point the next samples are drawn around, and the next ``alpha``, after an update.
+    r"""The point the next samples are drawn around, and the next ``alpha``, after an update.
 
-    .. math:: \\hat\\theta^{(k)} = \\theta^{(k)} + \\frac{\\alpha^{(k-1)} - 1}{\\alpha^{(k)}}
-              (\\theta^{(k)} - \\theta^{(k-1)})
+    .. math:: \hat\theta^{(k)} = \theta^{(k)} + \frac{\alpha^{(k-1)} - 1}{\alpha^{(k)}}
+              (\theta^{(k)} - \theta^{(k-1)})
 
     with ``alpha^(k-1) = 1`` on a restart; without Nesterov ``hat theta = theta`` and ``alpha``
     stays. The one formula of ``Exploration.apply`` and of a block rebuilt from its reports
@@ -469,10 +458,10 @@ class Exploration:
 
     def ask(self, N: int, *, out: np.ndarray | None = None,
             z: np.ndarray | None = None) -> np.ndarray:
-        """``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance.
+        r"""``N`` samples ``(N, T, d)`` around ``theta_hat`` with the current covariance.
 
-        .. math:: \\tilde\\theta_{t,i} = \\hat\\theta_t + L_t z_{t,i}, \\qquad
-                  L_t L_t^T = C_t, \\quad z = \\mathtt{rng.standard\\_normal((N, T, d))}
+        .. math:: \tilde\theta_{t,i} = \hat\theta_t + L_t z_{t,i}, \qquad
+                  L_t L_t^T = C_t, \quad z = \mathtt{rng.standard\_normal((N, T, d))}
 
         Parameters
         ----------
@@ -489,7 +478,7 @@ class Exploration:
         T, d = self.theta.shape
         if out is not None and out.shape != (N, T, d):
             raise ShapeError(f"Exploration.ask: out has shape {out.shape}, expected {(N, T, d)}")
-        if self.config.sample_cov == "initial":
+        if self.config.sample_cov is SampleCov.INITIAL:
             L, lower = self._L0, True
         else:
             L, lower = _sqrt_cov(self.cov)
@@ -507,7 +496,7 @@ class Exploration:
         # one memory layout whoever calls: the summation order of the update, and so its last
         # bits, depends on it (a robot's own samples and a slice of the batch must agree)
         samples = np.ascontiguousarray(samples)
-        center = None if self.config.cov_center == "new" else self.theta_hat
+        center = None if self.config.cov_center is CovCenter.NEW else self.theta_hat
         theta_new, self.cov = update(samples, w, center, self.cov_min)
         self.theta_hat, self.alpha = nesterov_step(theta_new, self.theta, self.alpha,
                                                    restart=restart,
@@ -517,7 +506,8 @@ class Exploration:
     def state(self) -> tuple[dict, dict]:
         """Everything ``apply`` and ``ask`` read, as ``(scalars, arrays)``: ``alpha`` and the
         generator's ``bit_generator.state`` (JSON-able), ``theta``, ``theta_hat`` and ``cov``
-        (copies). ``restore`` puts them back; the next ``ask`` then draws the same numbers."""
+        (copies). ``restore`` puts them back; the next ``ask`` then draws the same numbers.
+        """
         return ({"alpha": self.alpha, "rng": self.rng.bit_generator.state},
                 {"theta": self.theta.copy(), "theta_hat": self.theta_hat.copy(),
                  "cov": self.cov.copy()})
@@ -677,7 +667,8 @@ class PI2:
         the counts ``k`` and ``restarts``, the temperature ``last_h``, the penalty schedule
         ``lam`` (a dual schedule rewrites it) and every block's ``Exploration.state`` (arrays
         named ``block<i>.<name>``). A prefetch under way draws from copies of the generators,
-        so the states saved are those the next ``ask`` starts from."""
+        so the states saved are those the next ``ask`` starts from.
+        """
         scalars = {"k": self.k, "restarts": self.restarts,
                    "last_h": np.asarray(self.last_h, dtype=float).tolist(), "blocks": []}
         arrays = {"lam": self._lam.copy()}
@@ -689,7 +680,8 @@ class PI2:
 
     def restore(self, scalars: dict, arrays: dict) -> None:
         """Put back what ``state`` returned. A prefetch under way is not used: its generator
-        states no longer match (``Prefetch.take``), so the next ``ask`` draws afresh."""
+        states no longer match (``Prefetch.take``), so the next ``ask`` draws afresh.
+        """
         if len(scalars["blocks"]) != len(self.blocks):
             raise ShapeError(f"PI2.restore: {len(scalars['blocks'])} blocks saved, this PI2 has "
                              f"{len(self.blocks)}")
@@ -701,14 +693,14 @@ class PI2:
         self._lam = np.array(arrays["lam"], dtype=float)
 
     def weigh(self, J: np.ndarray) -> np.ndarray:
-        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs besides its samples.
+        """The sample weights ``w (N,)`` of objectives ``J``: all a block needs but its samples.
 
         Per-step objectives ``J (N, T)`` give per-step weights ``w (N, T)``; with
         ``temperature: ess`` the temperature is solved (``adapt.sample_weights``) and kept in
         ``last_h``.
         """
         J = np.asarray(J)
-        if J.ndim == 1 and self.config.temperature == "fixed":
+        if J.ndim == 1 and self.config.temperature is Temperature.FIXED:
             return weights(J, self.config.h, self.config.elite)
         from .adapt import sample_weights
 
@@ -745,7 +737,8 @@ class PI2:
 
     def block_weights(self, w: np.ndarray) -> list:
         """The weights each block applies: row ``r`` of ``w (R, N)`` for block ``r`` with
-        ``weighting: per_robot`` (``credit``), the same ``w`` for every block otherwise."""
+        ``weighting: per_robot`` (``credit``), the same ``w`` for every block otherwise.
+        """
         w = np.asarray(w, dtype=float)
         if self.config.weighting != "per_robot":
             return [w] * len(self.blocks)

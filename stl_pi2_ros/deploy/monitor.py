@@ -318,7 +318,8 @@ class MonitorCore:
 
     def on_input(self, robot: str, stamp_ns: int, u) -> bool:
         """A controller's input ``u (2,)`` of the step its stamp names; False if not used
-        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``)."""
+        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``).
+        """
         if robot not in self.history or not self.clock.started:
             return False
         u = np.asarray(u, dtype=float)

@@ -1,4 +1,4 @@
-"""The plant: the scenario's robots moved by velocity commands, one rollout (no rclpy).
+r"""The plant: the scenario's robots moved by velocity commands, one rollout (no rclpy).
 
 ``PlantCore`` holds the robots' poses and advances them one step ``dt`` at a time with the
 commands of that step (``Twist`` fields ``linear.x, linear.y, angular.z`` per robot):
@@ -14,14 +14,14 @@ commands of that step (``Twist`` fields ``linear.x, linear.y, angular.z`` per ro
   False here). The axle starts where its look-ahead point (``look_ahead`` ahead) is the
   scenario's initial position.
 
-Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.md §5), drawn from the
-generator given, one ``(n,)`` draw per step.
+Process noise ``w_t ~ N(0, std^2 I)`` is a velocity disturbance (docs/decisions.md §5), drawn from
+the generator given, one ``(n,)`` draw per step.
 
 **Latency** of ``d`` steps (``latency_steps``): the command of step ``k`` is computed from the
 state of step ``k - d``; the steps before ``d`` use the start state (``core.conditions``, the
 definition of ``stl-pi2 evaluate --latency`` and of ``Model.rollout(..., latency=d)``):
 
-.. math:: u_k = \\mathrm{sat}\\big(\\hat u(x_{\\max(k-d, 0)}, t_k) + k_k\\big) .
+.. math:: u_k = \mathrm{sat}\big(\hat u(x_{\max(k-d, 0)}, t_k) + k_k\big) .
 
 The plant realises it on the way from the robots to the controllers: ``seen_pose(i)`` is the
 pose of step ``max(t - d, 0)``, what a controller that reads its poses ``d`` steps late has in
@@ -159,7 +159,8 @@ class PlantCore:
 
     def seen_pose(self, i: int) -> tuple[float, float, float]:
         """The pose of robot ``i`` at step ``max(t - d, 0)``: what a controller ``d`` steps
-        late has (``pose(i)`` without latency)."""
+        late has (``pose(i)`` without latency).
+        """
         x, yaw = self._past[0]
         return float(x[2 * i]), float(x[2 * i + 1]), float(yaw[i])
 
@@ -169,7 +170,7 @@ class PlantCore:
         return self.rng.standard_normal(self.scenario.n) * self.noise_std
 
     def step(self, commands) -> None:
-        """Advance one step with ``commands[i] = (linear_x, linear_y, angular_z)`` of robot ``i``."""
+        """Advance one step; robot ``i`` gets ``commands[i] = (linear_x, linear_y, angular_z)``."""
         if self.done:
             raise RuntimeError(f"the rollout has ended at step {self.scenario.T}")
         commands = np.asarray(commands, dtype=float)

@@ -28,9 +28,9 @@ import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
-import yaml
-
+from ..core.options import Option
 from ..errors import ConfigError
+from ..scenario import yaml12
 
 #: Variants usable by name alone.
 PRESETS = {"default": {}, "ppc": {"base_law": "ppc"}, "lin": {"base_law": "lin"},
@@ -84,19 +84,8 @@ def parse_assignments(text: str, where: str) -> dict:
 
 
 def parse_value(text: str, where: str):
-    """A YAML value, except that ``2e-5`` is the number YAML 1.1 would leave a string."""
-    try:
-        v = yaml.safe_load(text) if text.strip() else None
-    except yaml.YAMLError:
-        raise ConfigError(f"{where} = {text!r} is not a YAML value") from None
-    if v is None:
-        raise ConfigError(f"{where} has no value")
-    if isinstance(v, str):
-        try:
-            return float(v)
-        except ValueError:
-            pass
-    return v
+    """A YAML 1.2 value, read as ``train --set`` reads it (``yaml12.load_value``)."""
+    return yaml12.load_value(text, where)
 
 
 def _split_top_level(text: str) -> list[str]:
@@ -156,10 +145,7 @@ def parse_variant(text: str) -> Variant:
 def load_variants_file(path) -> list[Variant]:
     """A YAML or JSON file mapping variant names to overrides (``{}`` or null: as written)."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())     # JSON is YAML
-    except yaml.YAMLError as e:
-        raise ConfigError(f"--variants {path}: not valid YAML or JSON: {e}".splitlines()[0]) from None
+    data = yaml12.load(path.read_text(encoding="utf-8"), f"--variants {path}")  # JSON is YAML
     if not isinstance(data, dict) or not data:
         raise ConfigError(f"--variants {path}: expected a mapping of variant names to settings, "
                           f"e.g. 'lin: {{base_law: lin}}'")
@@ -185,10 +171,7 @@ def unique_variants(variants: list[Variant]) -> list[Variant]:
 
 def canonical_scenario(text: str, path) -> dict:
     """The parsed scenario mapping (what the hash covers)."""
-    try:
-        return yaml.safe_load(text)
-    except yaml.YAMLError as e:
-        raise ConfigError(f"{path}: not valid YAML: {e}".splitlines()[0]) from None
+    return yaml12.load(text, str(path))
 
 
 @dataclass(frozen=True)
@@ -242,6 +225,15 @@ def run_key(scenario_name: str, scenario_dict: dict, base_law: str, settings: di
     payload = json.dumps(payload, sort_keys=True, default=str)
     digest = hashlib.sha256(payload.encode()).hexdigest()[:12]
     return f"{scenario_name}-{base_law}-s{seed}-{digest}"
+
+
+def _same(own, value) -> bool:
+    """Whether an override repeats the scenario's own value: equal and of the same type
+    (``1`` is not ``1.0`` nor ``True``); an option (``core.options``) equals its string.
+    """
+    if isinstance(own, Option):
+        return isinstance(value, str) and own == value
+    return own == value and type(own) is type(value)
 
 
 #: ``--quick``: a few iterations of a few samples, a few evaluation runs.
@@ -310,7 +302,7 @@ def build_specs(scenario_file, variants: list[Variant], seeds: list[int], *,
                                        trainer.config.samples // QUICK_SAMPLES_DIVISOR)
         # a value equal to the scenario's own does not make another run
         settings = {k: val for k, val in sorted(overrides.items())
-                    if not (k in own and own[k] == val and type(own[k]) is type(val))}
+                    if not (k in own and _same(own[k], val))}
         runs = min(eval_runs, QUICK_EVAL_RUNS) if quick else eval_runs
         for seed in seeds:
             key = run_key(scenario.name, scenario_dict, trainer.law.kind, settings, seed, runs,

@@ -38,7 +38,7 @@ import numpy as np
 from .._version import __version__
 from ..training.runner import evaluate, single_threaded_blas, train
 from ..scenario.loader import Scenario
-from .spec import RunSpec
+from .spec import RunSpec, canonical_scenario
 
 
 @contextmanager
@@ -66,10 +66,9 @@ def write_json_atomic(path: Path, data) -> None:
 
 def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
     """Train (and evaluate) one run; write ``runs_dir/<key>.json`` if given; return the record."""
-    import yaml
-
     t0 = time.perf_counter()
-    scenario = Scenario.from_dict(yaml.safe_load(spec.scenario_text), source=spec.scenario_file)
+    scenario = Scenario.from_dict(canonical_scenario(spec.scenario_text, spec.scenario_file),
+                                  source=spec.scenario_file)
     with one_thread():
         res = train(scenario, base_law=spec.base_law, seed=spec.seed, **spec.settings)
         ev = None
@@ -79,7 +78,7 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
             ev["x"] = ev["x"].tolist()
         deployment = None
         if spec.deploy_runs:
-            dep = Scenario.from_dict(yaml.safe_load(spec.deploy_text))
+            dep = Scenario.from_dict(canonical_scenario(spec.deploy_text, spec.scenario_file))
             deployment = deployment_runs(scenario, dep, res.theta, spec.base_law,
                                          spec.deploy_runs)
     record = {"key": spec.key, "scenario": spec.scenario_name,
@@ -102,7 +101,8 @@ def compute_run(spec: RunSpec, runs_dir: str | None = None) -> dict:
 
 def conditions_of(scenario) -> dict:
     """The conditions a policy is judged under: none, each of the scenario's ``deployment:``
-    disturbances alone (those it has), and all of them (``deployment``), by name."""
+    disturbances alone (those it has), and all of them (``deployment``), by name.
+    """
     from ..core.conditions import Conditions
 
     d = scenario.deployment
@@ -121,7 +121,8 @@ def deployment_runs(scenario, deploy, theta, base_law: str, runs: int) -> dict:
     """``evaluate`` (seed 0, as ``stl-pi2 evaluate``) under each of ``conditions_of(deploy)``:
     every statistic and the robustness of every run, by condition name. The rollouts are the
     training ``scenario``'s (its base law and funnels); ``deploy`` scores them (its task,
-    cost and ``rho_min``)."""
+    cost and ``rho_min``).
+    """
     out = {}
     for name, c in conditions_of(deploy).items():
         ev = evaluate(scenario, theta, base_law=base_law, runs=runs, seed=0, conditions=c,

@@ -23,11 +23,11 @@ topic                       kind  header fields (after ``kind``)               p
                                   first_row, size, batch_size, draws,
                                   updates, restart, lam, law_code, gain,
                                   seed, fingerprint
-``P/sim/state``             4     ``State``: run, batch, epoch, step,          ``x_t`` (B, n)
+``P/simulator/state``       4     ``State``: run, batch, epoch, step,          ``x_t`` (B, n)
                                   sim_time
 ``P/<robot>/command``       5     ``Command``: run, batch, epoch, step,        ``u_t`` (B, 2)
                                   robot
-``P/sim/trajectory``        6     ``Trajectory``: run, batch, attempt,         ``[x; u]``
+``P/simulator/trajectory``  6     ``Trajectory``: run, batch, attempt,         ``[x; u]``
                                   first_row, steps                             (B, 2T+1, n)
 ``P/<robot>/block``         7     ``BlockReport``: run, batch, updates,        ``[theta, cov]``
                                   robot                                        (T, 6)
@@ -54,7 +54,7 @@ copies of its reports (``decentral.BlockCopies``).
 
 Two JSON topics complete it: ``/learner/run`` (latched ``std_msgs/String``) announces the run
 (run id, scenario file and fingerprint, learning, shards), so that a node refusing another
-scenario can name both files; ``P/sim/status`` and ``P/<robot>/status`` carry events.
+scenario can name both files; ``P/simulator/status`` and ``P/<robot>/status`` carry events.
 
 The rules about what a node does with a message (``StepBarrier``, ``ControllerState``,
 ``Watchdog``, ``BatchBook``) are in ``lockstep``.
@@ -70,13 +70,21 @@ from typing import ClassVar, Sequence
 import numpy as np
 
 # ----- names ---------------------------------------------------------------------------------
+# Each node names what it publishes and serves relative to itself: the simulator ``~/state``
+# (in shard P: ``P/simulator/state``), the learner ``~/progress``, a controller ``command`` in
+# its robot's namespace (``P/<robot>/command``); one prefix per node (the simulator's topics
+# were ``/sim/*`` beside the services ``/simulator/*``: CHANGELOG.md). The constants are the
+# names as resolved with one shard (P empty), what ``ros2 topic list`` shows; ``relative``
+# gives the name within a shard's namespace.
+SIMULATOR = "simulator"
+LEARNER = "learner"
 TOPIC_CLOCK = "/clock"
 TOPIC_RUN = "/learner/run"
 TOPIC_BATCH = "/learner/batch"
 TOPIC_UPDATE = "/learner/update"
-TOPIC_STATE = "/sim/state"
-TOPIC_TRAJECTORY = "/sim/trajectory"
-TOPIC_STATUS = "/sim/status"
+TOPIC_STATE = "/simulator/state"
+TOPIC_TRAJECTORY = "/simulator/trajectory"
+TOPIC_STATUS = "/simulator/status"
 TOPIC_PROGRESS = "/learner/progress"
 TOPIC_COST = "/learner/cost"
 TOPIC_ROBUSTNESS = "/learner/robustness"
@@ -89,9 +97,18 @@ FRAME = "world"
 DROP_REASONS = ("stale", "duplicate", "foreign", "unexpected", "malformed")
 
 
+def relative(name: str, prefix: str = "") -> str:
+    """A name of the constants above within shard ``prefix`` (``''`` or ``/shard_k``), as a
+    name relative to the root namespace: ``relative(TOPIC_BATCH, '/shard_1')`` is
+    ``'shard_1/learner/batch'``.
+    """
+    return f"{prefix}{name}".lstrip("/")
+
+
 def robot_topic(robot: str, leaf: str, prefix: str = "") -> str:
     """``P/<robot>/<leaf>``: ``feedforward``, ``command``, ``block``, ``status``, ``cmd_vel``,
-    ``pose`` or ``path``."""
+    ``pose`` or ``path``.
+    """
     return f"{prefix}/{robot}/{leaf}"
 
 
@@ -188,7 +205,7 @@ class RobotUpdate(Header):
 
 @dataclass(frozen=True)
 class State(Header):
-    """The states ``x_t`` of a shard's rollouts (``P/sim/state``)."""
+    """The states ``x_t`` of a shard's rollouts (``P/simulator/state``)."""
 
     KIND: ClassVar[int] = 4
     LABELS: ClassVar[tuple[str, ...]] = ("rollout", "state")
@@ -214,7 +231,7 @@ class Command(Header):
 
 @dataclass(frozen=True)
 class Trajectory(Header):
-    """A shard's whole rollouts after ``steps`` steps (``P/sim/trajectory``)."""
+    """A shard's whole rollouts after ``steps`` steps (``P/simulator/trajectory``)."""
 
     KIND: ClassVar[int] = 6
     LABELS: ClassVar[tuple[str, ...]] = ("rollout", "x_then_u", "state")
@@ -262,7 +279,8 @@ _BY_KIND = {cls.KIND: cls for cls in HEADERS}
 # ----- encoding ------------------------------------------------------------------------------
 def dims_of(shape: Sequence[int], labels: Sequence[str]) -> tuple:
     """``(label, size, stride)`` of a row-major payload of ``shape`` (the std_msgs convention:
-    the stride of axis ``i`` is the product of the sizes of axes ``i..``)."""
+    the stride of axis ``i`` is the product of the sizes of axes ``i..``).
+    """
     strides = []
     acc = 1
     for size in reversed(shape):
@@ -322,7 +340,8 @@ _EMPTY = np.zeros(0)
 def _convert(values: list, layout) -> list:
     """The header values as the fields' Python types; ``ProtocolError`` if not integral, or
     a float field not finite (NaN or inf in a header is damage, never a value: dropped as
-    malformed rather than read as, say, another law's gain)."""
+    malformed rather than read as, say, another law's gain).
+    """
     out = []
     for v, (name, kind) in zip(values, layout):
         if kind is float:
@@ -455,7 +474,8 @@ def restore_payload(theta: np.ndarray, cov: np.ndarray, theta_hat: np.ndarray) -
 
 def split_restore(payload: np.ndarray, T: int):
     """``theta (T, 2)``, ``cov (T, 2, 2)``, ``theta_hat (T, 2)`` of a restore's payload,
-    finite, else ``ProtocolError``."""
+    finite, else ``ProtocolError``.
+    """
     if payload.shape != (T, 8) or not np.all(np.isfinite(payload)):
         raise ProtocolError(f"restore payload of shape {payload.shape}: expected ({T}, 8), "
                             f"finite")

@@ -2,31 +2,33 @@
 namespaces of shards, and the executor they spin in.
 
 The protocol itself (headers, payloads) is ``stl_pi2_ros.graph.protocol`` and its rules
-``stl_pi2_ros.graph.lockstep``, without rclpy; this module only converts encoded headers and payloads
-to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy plumbing.
+``stl_pi2_ros.graph.lockstep``, without rclpy; this module only converts encoded headers and
+payloads to and from ``std_msgs/Float64MultiArray`` and gives the nodes their common rclpy
+plumbing.
 """
 
 from __future__ import annotations
 
 import array
-from pathlib import Path
-from typing import Any, Callable
+import math
+from typing import Any, Callable, NamedTuple
 
 import numpy as np
 from builtin_interfaces.msg import Time as TimeMsg
-from rcl_interfaces.msg import ParameterDescriptor, SetParametersResult
+from rcl_interfaces.msg import (FloatingPointRange, IntegerRange, ParameterDescriptor,
+                                SetParametersResult)
 from rclpy.clock import Clock
 from rclpy.clock_type import ClockType
+from rclpy.parameter import Parameter
 from rclpy.event_handler import PublisherEventCallbacks, SubscriptionEventCallbacks
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from ..scenario import load_scenario
+from ..scenario.files import config_dir, default_scenario, resolve_scenario
 from ..errors import ConfigError
 from ..graph.protocol import ProtocolError
 from ..graph.protocol import decode as decode_flat
-
-PACKAGE = "stl_pi2_ros"
 
 # ----- QoS -----------------------------------------------------------------------------------
 #: Lockstep data (states, commands): reliable, volatile, enough depth for a burst.
@@ -163,7 +165,8 @@ EXECUTORS = ("events", "single")
 
 def make_executor(kind: str, context=None, logger=None):
     """The executor a node spins in: ``'events'`` (``rclpy.experimental.EventsExecutor``,
-    where this rclpy has it; else the single-threaded one, with a warning) or ``'single'``."""
+    where this rclpy has it; else the single-threaded one, with a warning) or ``'single'``.
+    """
     from rclpy.executors import SingleThreadedExecutor
     if kind == "events":
         try:
@@ -196,47 +199,12 @@ def declare_executor(params: "CheckedParameters") -> str:
         "executor", EXECUTORS[0], f"Executor the node spins in when run as a process: "
         f"{' or '.join(EXECUTORS)} (events: rclpy.experimental.EventsExecutor, falling back to "
         f"the SingleThreadedExecutor where absent)",
-        check=lambda v: None if v in EXECUTORS else f"expected one of {list(EXECUTORS)}")
+        check=one_of(EXECUTORS))
 
 
 # ----- scenarios -----------------------------------------------------------------------------
-def config_dir() -> Path:
-    """The package's ``config/``: the installed share directory, else the source tree's."""
-    try:
-        from ament_index_python.packages import PackageNotFoundError, get_package_share_directory
-        try:
-            return Path(get_package_share_directory(PACKAGE, print_warning=False)) / "config"
-        except PackageNotFoundError:
-            pass
-    except ImportError:
-        pass
-    return Path(__file__).resolve().parents[2] / "config"
-
-
-def default_scenario() -> str:
-    """``share/stl_pi2_ros/config/consensus.yaml`` (or the source tree's)."""
-    return str(config_dir() / "consensus.yaml")
-
-
-def resolve_scenario(value: str) -> Path:
-    """A scenario parameter to a file: a path, or a file name in the package's ``config/``.
-
-    Raises
-    ------
-    ConfigError
-        Naming the value and the scenarios that exist.
-    """
-    if not isinstance(value, str) or not value:
-        raise ConfigError("expected the path of a scenario YAML file")
-    p = Path(value).expanduser()
-    if p.is_file():
-        return p
-    cfg = config_dir()
-    for cand in (cfg / value, cfg / f"{value}.yaml"):
-        if not p.is_absolute() and cand.is_file():
-            return cand
-    names = sorted(f.name for f in cfg.glob("*.yaml") if not f.name.endswith("_params.yaml"))
-    raise ConfigError(f"no such scenario file (nor a scenario in {cfg}: {names})")
+# config_dir, default_scenario and resolve_scenario: stl_pi2_ros.scenario.files (no rclpy; the
+# launch files resolve their file arguments there too)
 
 
 class ScenarioCache:
@@ -273,14 +241,55 @@ def declare_scenario(params: "CheckedParameters"):
 # ----- parameters ----------------------------------------------------------------------------
 Check = Callable[[Any], "str | None"]
 
+#: The largest ``int64``: an integer range without an upper bound ends here.
+INT_MAX = 2 ** 63 - 1
+
+
+class Range(NamedTuple):
+    """Inclusive bounds of a numeric parameter, ``lo <= value <= hi`` (``hi`` None: none).
+
+    ``CheckedParameters.declare`` puts it in the descriptor as an ``IntegerRange`` (an int
+    default) or a ``FloatingPointRange`` (a float default), which is what ``ros2 param
+    describe`` shows and what rclpy enforces, at declaration and at every set.
+    """
+
+    lo: float
+    hi: float | None = None
+
+    def descriptor_fields(self, default) -> dict:
+        """``{'integer_range': [...]}`` or ``{'floating_point_range': [...]}`` for ``default``."""
+        if isinstance(default, bool) or not isinstance(default, (int, float)):
+            raise TypeError(f"a range needs an int or float default, not {default!r}")
+        if isinstance(default, int):
+            return {"integer_range": [IntegerRange(
+                from_value=int(self.lo), to_value=INT_MAX if self.hi is None else int(self.hi),
+                step=1)]}
+        return {"floating_point_range": [FloatingPointRange(
+            from_value=float(self.lo), to_value=math.inf if self.hi is None else float(self.hi),
+            step=0.0)]}
+
+    def text(self) -> str:
+        """Return the bounds as ``additional_constraints`` shows them (integers in full)."""
+        def show(v):
+            return str(v) if isinstance(v, int) else f"{v:g}"
+        return f">= {show(self.lo)}" if self.hi is None else \
+            f"in [{show(self.lo)}, {show(self.hi)}]"
+
+
+#: Wall-clock seconds of a timeout: at least a millisecond (the learner ticks every 20 ms).
+SECONDS = Range(1e-3)
+
 
 class CheckedParameters:
     """Declares parameters whose values are checked, at startup and whenever they are set.
 
-    The on-set callback is registered *before* anything is declared, because rclpy runs it at
-    declaration too: a bad value from a params file or ``parameter_overrides`` then makes
-    ``declare`` raise ``InvalidParameterValueException`` with the reason, and a bad value set
-    later is refused with ``SetParametersResult(successful=False, reason=...)``.
+    Numeric bounds are ``Range``s in the descriptors (rclpy enforces them and ``ros2 param
+    describe`` shows them); other rules (a choice of strings, a scenario file that loads) are
+    ``check`` callbacks. The on-set callback is registered *before* anything is declared,
+    because rclpy runs it at declaration too: a bad value from a params file or
+    ``parameter_overrides`` then makes ``declare`` raise ``InvalidParameterValueException``
+    with the reason, and a bad value set later is refused with
+    ``SetParametersResult(successful=False, reason=...)``.
 
     Parameters
     ----------
@@ -291,15 +300,29 @@ class CheckedParameters:
         self.node = node
         self._checks: dict[str, Check | None] = {}
         self._apply: dict[str, Callable[[Any], None]] = {}
+        #: names of the parameters ``declare_given`` found given explicitly
+        self.given: set[str] = set()
         node.add_on_set_parameters_callback(self._on_set)
         node.add_post_set_parameters_callback(self._post_set)
 
+    def _descriptor(self, default, description: str, read_only: bool,
+                    bounds: Range | None) -> ParameterDescriptor:
+        constraints = "read-only" if read_only else "may be changed at run time"
+        fields = {}
+        if bounds is not None:
+            fields = bounds.descriptor_fields(default)
+            constraints = f"{bounds.text()}; {constraints}"
+        return ParameterDescriptor(description=description, read_only=read_only,
+                                   additional_constraints=constraints, **fields)
+
     def declare(self, name: str, default, description: str, *, read_only: bool = True,
-                check: Check | None = None, apply: Callable[[Any], None] | None = None):
+                check: Check | None = None, apply: Callable[[Any], None] | None = None,
+                bounds: Range | None = None):
         """Declare ``name`` (typed by ``default``) and return its value.
 
-        ``check(value)`` returns None if the value is fine, else the reason; ``apply(value)``
-        is called after every successful set (a dynamic parameter's effect).
+        ``bounds`` is the value's ``Range``; ``check(value)`` returns None if the value is
+        fine, else the reason; ``apply(value)`` is called after every successful set (a
+        dynamic parameter's effect).
 
         A parameter declared before (a managed node configured again after ``cleanup``) is
         not declared twice: its current value is checked again and returned (a bad one raises
@@ -314,16 +337,36 @@ class CheckedParameters:
         self._checks[name] = check
         if apply is not None:
             self._apply[name] = apply
-        constraints = "read-only" if read_only else "may be changed at run time"
         p = self.node.declare_parameter(
-            name, default, ParameterDescriptor(description=description, read_only=read_only,
-                                               additional_constraints=constraints))
+            name, default, self._descriptor(default, description, read_only, bounds))
         return p.value
+
+    def declare_given(self, name: str, default, description: str, *,
+                      check: Check | None = None, bounds: Range | None = None):
+        """A read-only parameter whose default stands for another source (the scenario's
+        value): return its value, and add ``name`` to ``given`` if it was given explicitly
+        (a params file, ``-p``, a launch argument, ``parameter_overrides``).
+
+        With rclpy's public API only: the parameter is first declared statically typed
+        without a default, which leaves it unset unless an override exists, then undeclared
+        and declared again with ``default`` (an override still wins), so that ``ros2 param
+        get`` shows the value in use.
+        """
+        if self.node.has_parameter(name) and name in self._checks:     # configured again
+            return self.declare(name, default, description, check=check, bounds=bounds)
+        self._checks[name] = check
+        kind = Parameter.Type.from_parameter_value(default)
+        probe = self.node.declare_parameter(
+            name, kind, self._descriptor(default, description, False, bounds))
+        if probe.type_ != Parameter.Type.NOT_SET:
+            self.given.add(name)
+        self.node.undeclare_parameter(name)
+        return self.declare(name, default, description, check=check, bounds=bounds)
 
     def _on_set(self, params) -> SetParametersResult:
         for p in params:
             check = self._checks.get(p.name)
-            if check is None:
+            if check is None or p.type_ == Parameter.Type.NOT_SET:
                 continue
             reason = check(p.value)
             if reason:
@@ -334,17 +377,16 @@ class CheckedParameters:
     def _post_set(self, params) -> None:
         for p in params:
             apply = self._apply.get(p.name)
-            if apply is not None:
+            if apply is not None and p.type_ != Parameter.Type.NOT_SET:
                 apply(p.value)
 
 
-def positive(value) -> str | None:
-    return None if value > 0 else "expected a number > 0 (seconds)"
+def one_of(choices) -> Check:
+    """A check that the value is one of ``choices`` (strings)."""
+    choices = list(choices)
 
-
-def at_least(lo: int) -> Check:
     def check(value):
-        return None if value >= lo else f"expected an integer >= {lo}"
+        return None if value in choices else f"expected one of {choices}"
     return check
 
 
@@ -413,9 +455,11 @@ def spin_nodes(name: str, factories, args=None) -> int:
     return 0
 
 
-__all__ = ["spin_node", "spin_nodes", "spin_while", "ignore_further_interrupts", "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
+__all__ = ["spin_node", "spin_nodes", "spin_while", "ignore_further_interrupts",
+           "declare_scenario", "declare_executor", "make_executor", "EXECUTORS",
            "shard_of", "LOCKSTEP_QOS", "LATCHED_QOS", "TRAJECTORY_QOS", "CLOCK_QOS", "EVENTS_QOS",
            "quiet_publisher", "quiet_subscription", "steady_clock", "stamp", "sim_ns",
            "to_msg", "from_msg", "decode", "config_dir", "default_scenario",
-           "resolve_scenario", "ScenarioCache", "CheckedParameters", "positive", "at_least",
+           "resolve_scenario", "ScenarioCache", "CheckedParameters", "Range", "SECONDS", "INT_MAX",
+           "one_of",
            "report_refusal", "Float64MultiArray"]

@@ -1,8 +1,8 @@
-"""The controller node of one robot: base law plus feedforward, for a whole batch.
+r"""The controller node of one robot: base law plus feedforward, for a whole batch.
 
-It answers each state ``x_t`` on ``P/sim/state`` with its robot's saturated command
+It answers each state ``x_t`` on ``P/simulator/state`` with its robot's saturated command
 
-.. math:: u_{r,t} = \\mathrm{sat}(\\hat u_r(x_t, t) + k_{r,t})
+.. math:: u_{r,t} = \mathrm{sat}(\hat u_r(x_t, t) + k_{r,t})
 
 for all ``B`` rollouts of its shard at once (``Model.commands``) on ``P/<robot>/command``.
 The feedforward ``k_{r,t}`` of every rollout comes either
@@ -40,6 +40,7 @@ from std_msgs.msg import Float64MultiArray, String
 from ..core.control_laws import LAW_CODES
 from ..training.runner import single_threaded_blas
 from ..core.decentral import RobotLearner, SyncError
+from ..core.options import CovStructure
 from ..graph.lockstep import ControllerState, RunSessions
 from ..graph.protocol import (
     FRAME,
@@ -57,7 +58,7 @@ from ..graph.protocol import (
     check_update,
     encode,
     fingerprint_refusal,
-    robot_topic,
+    relative,
     scenario_fingerprint,
     split_restore,
 )
@@ -66,7 +67,7 @@ from .common import (
     LATCHED_QOS,
     LOCKSTEP_QOS,
     CheckedParameters,
-    at_least,
+    Range,
     declare_executor,
     declare_scenario,
     decode,
@@ -123,7 +124,7 @@ class ControllerNode(Node):
             "robots); empty: the last part of the node's namespace", check=check_robot) or from_ns
         self.display_every = params.declare(
             "display_every", 10, "Publish P/<robot>/cmd_vel of the display rollout every this "
-            "many steps (0: never)", read_only=False, check=at_least(0),
+            "many steps (0: never)", read_only=False, bounds=Range(0),
             apply=lambda v: setattr(self, "display_every", v))
 
         s = self.scenario
@@ -145,20 +146,27 @@ class ControllerNode(Node):
                             robots=self._robots)          # not within the first step's timeout
         pub, sub = quiet_publisher, quiet_subscription
         P, name = self.prefix, self.robot
-        self._cmd_pub = pub(self, Float64MultiArray, robot_topic(name, "command", P),
-                            LOCKSTEP_QOS)
-        self._block_pub = pub(self, Float64MultiArray, robot_topic(name, "block", P),
-                              LATCHED_QOS)
-        self._status_pub = pub(self, String, robot_topic(name, "status", P), EVENTS_QOS)
-        self._vel_pub = pub(self, TwistStamped, robot_topic(name, "cmd_vel", P), EVENTS_QOS)
+        # the robot's topics relative to the namespace (P/<robot>, or P with the robot given
+        # as a parameter); the shard's inputs (the simulator's states, the learner's update)
+        # are in P, above this namespace, so they are named in full
+        in_robot_ns = self.get_namespace() != (P or "/")
+
+        def mine(leaf: str) -> str:
+            return leaf if in_robot_ns else f"{name}/{leaf}"
+
+        self._cmd_pub = pub(self, Float64MultiArray, mine("command"), LOCKSTEP_QOS)
+        self._block_pub = pub(self, Float64MultiArray, mine("block"), LATCHED_QOS)
+        self._status_pub = pub(self, String, mine("status"), EVENTS_QOS)
+        self._vel_pub = pub(self, TwistStamped, mine("cmd_vel"), EVENTS_QOS)
         self._vel_watched = False
-        sub(self, Float64MultiArray, robot_topic(name, "feedforward", P), self._on_feedforward,
-            LATCHED_QOS)
-        sub(self, Float64MultiArray, P + TOPIC_UPDATE, self._on_update, LATCHED_QOS)
-        sub(self, Float64MultiArray, P + TOPIC_STATE, self._on_state, LOCKSTEP_QOS)
+        self._ff_sub = sub(self, Float64MultiArray, mine("feedforward"), self._on_feedforward,
+                           LATCHED_QOS)
+        self._update_sub = sub(self, Float64MultiArray, "/" + relative(TOPIC_UPDATE, P),
+                               self._on_update, LATCHED_QOS)
+        sub(self, Float64MultiArray, "/" + relative(TOPIC_STATE, P), self._on_state,
+            LOCKSTEP_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
-        sub(self, Float64MultiArray, robot_topic(name, "restore", P), self._on_restore,
-            LATCHED_QOS)
+        sub(self, Float64MultiArray, mine("restore"), self._on_restore, LATCHED_QOS)
         self._lost = None                 # (header, msg) of the update met without a block
         self._lost_timer = self.create_timer(LOST_EVERY, self._say_lost, clock=steady_clock(),
                                              autostart=False)
@@ -167,8 +175,8 @@ class ControllerNode(Node):
         self._vel.header.frame_id = FRAME
         self.get_logger().info(
             f"{name} (robot {r + 1} of {s.R}) of scenario {s.name}"
-            f"{' in shard ' + P if P else ''}: waiting for {robot_topic(name, 'feedforward', P)}"
-            f" or {P + TOPIC_UPDATE}")
+            f"{' in shard ' + P if P else ''}: waiting for {self._ff_sub.topic_name}"
+            f" or {self._update_sub.topic_name}")
 
     # ----- checks ----------------------------------------------------------------------------
     def _on_run(self, msg) -> None:
@@ -244,7 +252,7 @@ class ControllerNode(Node):
         if not (self._same_scenario(h, what) and self._law_ok(h, what)):
             return
         if self.learner is None:
-            config = self.scenario.pi2.with_overrides(cov_structure="per_robot")
+            config = self.scenario.pi2.with_overrides(cov_structure=CovStructure.PER_ROBOT)
             self.learner = RobotLearner(self.T, self.index, config)
         try:
             # BLAS on one thread, as the one-process runner and the learner do: the weighted

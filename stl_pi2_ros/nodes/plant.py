@@ -75,7 +75,8 @@ from .deploy_common import (
 LOCKSTEP_T0 = 1_000_000_000
 #: Period of the wall-clock timer that checks connections and the lockstep wait (s).
 TICK = 0.05
-#: The velocity noise std used with ``noise: true`` when the scenario has none (m/s, docs/decisions.md §5).
+#: The velocity noise std used with ``noise: true`` when the scenario has none (m/s,
+#: docs/decisions.md §5).
 DEFAULT_NOISE_STD = 0.2
 
 
@@ -313,7 +314,8 @@ class PlantNode(Node):
 
     def _publish_poses(self, t_ns: int) -> None:
         """The true poses, stamped ``t_ns``, and under latency the ones the controllers see:
-        stamped ``t_ns`` in lockstep (the step they are for), else with their own time."""
+        stamped ``t_ns`` in lockstep (the step they are for), else with their own time.
+        """
         when = stamp(t_ns)
         if self._delayed_pubs:
             d_ns = 0 if self.lockstep else self.core.latency_steps * self.clock.step_ns

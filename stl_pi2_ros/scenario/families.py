@@ -27,10 +27,10 @@ subtask-to-robot map is sparse, which is what ``weighting: per_robot`` exploits
 also asks for the penalty weight by dual ascent (``lam: {schedule: dual}``) and the ESS
 temperature (``temperature: ess``), the "beyond the paper" options that reach ``rho_min``
 soonest (docs/scaling.md: with the paper's log schedule ``lam`` is still small when the
-iteration budget of the targets runs out). The other PI^2 settings are consensus.yaml's. The base law mixes the subtasks with
-``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_r``, docs/decisions.md §22): with the
-paper's ``beta_i = 1/M`` every robot's base command shrinks as ``1/M`` with the number of
-squads, and the law all but vanishes at ``M = 48``.
+iteration budget of the targets runs out). The other PI^2 settings are consensus.yaml's. The base
+law mixes the subtasks with ``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_r``,
+docs/decisions.md §22): with the paper's ``beta_i = 1/M`` every robot's base command shrinks as
+``1/M`` with the number of squads, and the law all but vanishes at ``M = 48``.
 
 Symbols: ``M`` robots (``robot1..robotM``), ``Q = ceil(M / 3)`` squads, 1-based robot numbers
 as in scenario files.

@@ -181,7 +181,8 @@ class RunRecorder:
     def checkpoint(self) -> None:
         """Save the trainer's state now (``checkpoint.save``), once the episodes handed over
         before are complete: in the episode thread, after them (the state is copied here).
-        The samples of the latest batch are kept only if the next entry's episode needs them."""
+        The samples of the latest batch are kept only if the next entry's episode needs them.
+        """
         tr = self.trainer
         state = tr.state(keep_samples=not tr.done and self.wants(tr.next_index - 1))
         if self._writer is None:
@@ -234,14 +235,16 @@ class RunRecorder:
 
     def _collect(self) -> None:
         """Forget the written episodes; raise the first error of a failed one (once: it is
-        forgotten too)."""
+        forgotten too).
+        """
         for queue in (self._pending, self._checkpoints):
             while queue and queue[0].done():
                 queue.popleft().result()
 
     def wait(self) -> None:
         """Wait until every episode and checkpoint handed over is written (raises the first
-        error)."""
+        error).
+        """
         for queue in (self._pending, self._checkpoints):
             while queue:
                 queue.popleft().result()
@@ -250,7 +253,8 @@ class RunRecorder:
         """``theta`` of the latest history entry (what ``summary.json`` and the episodes show),
         and the PI^2 state after it: ``theta_next`` (the newest mean, not yet rolled out) and
         ``cov`` after ``updates`` updates (with ``learning: robots``, what the robots last
-        reported)."""
+        reported).
+        """
         tr = self.trainer
         arrays = dict(theta=tr.entry_theta,
                       iteration=tr.history[-1]["iteration"] if tr.history else 0,
@@ -286,7 +290,8 @@ class RunRecorder:
                 "base_law": tr.law.kind, "seed": tr.seed, "rho_min": s.rho_min,
                 "cost_name": s.cost_name, "package_version": __version__,
                 "deployment": None if s.deployment is None else s.deployment.as_dict(),
-                "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final, "history": tr.history,
+                "pi2": dict(vars(tr.config)), "settings": self.settings(), "final": final,
+                "history": tr.history,
                 "episodes": [p.name for p in self.episodes]}
 
     def _write_summary(self, status: str) -> None:
