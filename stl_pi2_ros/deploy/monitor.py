@@ -273,6 +273,11 @@ class MonitorCore:
         self.run_dir = str(run_dir)
         self.clock = StepClock(scenario.dt, scenario.T)
         self._reset()
+        # load (or compile) the verdict's kernels now: seen, 22 s at the horizon of a loaded
+        # lockstep run, after the plant had finished
+        still = np.tile(scenario.x0, (scenario.T + 1, 1))
+        scenario.cost(still, np.zeros((scenario.T, scenario.m)),
+                      rho_psi=scenario.task.psi_robustness(still))
         #: per robot, ``[(stamp_ns, task point)]`` in stamp order (also from before the start)
         self.history: dict[str, list] = {r: [] for r in self.scenario.robots}
 
