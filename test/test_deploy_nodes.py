@@ -377,8 +377,9 @@ def test_bad_poses_from_a_second_publisher_move_nothing(context, nav_run):
     # the verdict of the attacked run is the clean run's (real time: within the jitter). The
     # clean real-time run itself is not always satisfied on a loaded 2-core machine (seen:
     # rho = 0.0392 against rho_min 0.05; issue #17), so the check is "as clean", not "satisfied"
-    assert attacked["satisfied"] == clean["satisfied"], verdicts
-    assert abs(attacked["robustness"] - clean["robustness"]) < 5e-3, verdicts
+    # In one process the real-time runs jitter: the attacked rho was the clean one to the bit
+    # in two runs and 0.015 below it in a third; unfiltered, the attack gave rho = -56
+    assert abs(attacked["robustness"] - clean["robustness"]) < 0.05, verdicts
     assert np.abs(ends[1] - ends[0]).max() < 0.05, ends
     assert len(sent) >= 100                                         # 5 s or more of it
     assert all(counts[k] > 0 for k in ("non_finite", "frame", "future", "jump")), counts
