@@ -9,7 +9,8 @@ Used by test/test_deploy_conditions_graph.py and, for the figures of docs/robust
 
 The comparison: the share of launches with ``rho >= rho_min`` against evaluate's
 ``share_rho_min`` ``p`` (binomial, ``3 sqrt(p (1 - p) / R) + 1 / R``), the launches' mean cost
-against ``cost_mean`` (normal, ``3 cost_std / sqrt(R)``).
+against ``cost_mean`` (normal, ``3 cost_std / sqrt(R)``), and their mean robustness against
+``robustness_mean`` likewise (with ``share_rho_min`` near 1 the share alone says little).
 """
 
 import json
@@ -96,6 +97,8 @@ def compare(verdicts, evaluation, rho_min):
             "share_tol": 3.0 * math.sqrt(p * (1.0 - p) / R) + 1.0 / R,
             "cost_mean": mean_c, "evaluate_cost_mean": evaluation["cost_mean"],
             "cost_tol": 3.0 * evaluation["cost_std"] / math.sqrt(R) + 1e-9,
+            "rho_mean": sum(rho) / R, "evaluate_rho_mean": evaluation["robustness_mean"],
+            "rho_tol": 3.0 * evaluation["robustness_std"] / math.sqrt(R) + 1e-9,
             "held_samples_max": max(v["held_samples"] for v in verdicts),
             "rho": rho, "cost": cost}
 

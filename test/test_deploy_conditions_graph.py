@@ -42,3 +42,4 @@ def test_deployment_conditions_through_the_launch_give_evaluates_figures(which, 
     assert out["held_samples_max"] == 0, out
     assert abs(out["share_rho_min"] - out["evaluate_share_rho_min"]) <= out["share_tol"], out
     assert abs(out["cost_mean"] - out["evaluate_cost_mean"]) <= out["cost_tol"], out
+    assert abs(out["rho_mean"] - out["evaluate_rho_mean"]) <= out["rho_tol"], out
