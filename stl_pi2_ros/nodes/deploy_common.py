@@ -28,7 +28,7 @@ from ..deploy.pose_filter import WORLD_FRAME, PoseFilter
 from ..deploy.run import load_run
 from ..deploy.unicycle import yaw_of_quaternion
 from ..errors import ConfigError
-from .common import LATCHED_QOS, stamp
+from .common import LATCHED_QOS, Range, stamp
 
 # Names. A node's own topics and services are node-relative (``~/...``, ROS convention), and
 # resolve to the names below under the node names of deploy.launch.py, which also remaps them
@@ -181,9 +181,9 @@ def declare_pose_filter(params, robots, topics, max_linear: float) -> PoseFilter
                            "other frame_id are rejected", check=non_empty)
     jump = params.declare("jump_tolerance", 0.1, "Metres a pose may lie beyond max_linear "
                           "times the time since the last accepted pose before it is rejected "
-                          "as a jump", check=non_negative)
+                          "as a jump", bounds=NON_NEGATIVE)
     future = params.declare("future_tolerance", 0.5, "Seconds a pose's stamp may lead the "
-                            "node's clock before it is rejected", check=non_negative)
+                            "node's clock before it is rejected", bounds=NON_NEGATIVE)
     return PoseFilter(robots, world_frame=world, max_linear=max_linear, jump_tolerance=jump,
                       future_tolerance=future, topics=topics)
 
@@ -244,12 +244,11 @@ def one_of(options) -> "callable":
     return check
 
 
-def positive_number(value) -> str | None:
-    return None if value > 0 else "expected a number > 0"
-
-
-def non_negative(value) -> str | None:
-    return None if value >= 0 else "expected a number >= 0"
+#: Bounds of the deploy nodes' numeric parameters, as ranges in their descriptors (``ros2
+#: param describe`` shows them, rclpy enforces them). A range is inclusive, so "> 0" is
+#: ">= 1e-9": no speed, distance or time below a nanometre or nanosecond means anything here.
+POSITIVE = Range(1e-9)
+NON_NEGATIVE = Range(0.0)
 
 
 def non_empty(value) -> str | None:

@@ -65,7 +65,7 @@ from .deploy_common import (
     declare_pose_qos,
     declare_run,
     one_of,
-    positive_number,
+    POSITIVE,
     subscribe_poses,
     time_ns,
     warn_rejections,
@@ -186,12 +186,12 @@ class DeployControllerNode(LifecycleNode):
                                     check=one_of(CMD_MODES)),
             look_ahead=params.declare("look_ahead", 0.1, "Unicycle: distance l (m) of the "
                                       "point ahead of the axle that follows the policy",
-                                      check=positive_number),
+                                      bounds=POSITIVE),
             max_linear=params.declare("max_linear", 1.0, "Unicycle: speed limit |v| (m/s); "
                                       "every robot: the fastest it moves, for the jump rule "
-                                      "of the pose filter", check=positive_number),
+                                      "of the pose filter", bounds=POSITIVE),
             max_angular=params.declare("max_angular", 4.0, "Unicycle: turn-rate limit "
-                                       "|omega| (rad/s)", check=positive_number),
+                                       "|omega| (rad/s)", bounds=POSITIVE),
             cmd_frame=params.declare("cmd_frame", "body", "Holonomic: frame of linear.x/y, "
                                      "body (the robot's, REP 103) or world",
                                      check=one_of(CMD_FRAMES)))
@@ -207,7 +207,7 @@ class DeployControllerNode(LifecycleNode):
         pose_qos = declare_pose_qos(params)
         timeout = params.declare("pose_timeout", 0.5, "Seconds of the node's clock after which "
                                  "a pose is stale: the robot stops until fresh poses come",
-                                 read_only=False, check=positive_number,
+                                 read_only=False, bounds=POSITIVE,
                                  apply=self._set_pose_timeout)
 
         topics = {r: inputs[r][1] for r in robots}

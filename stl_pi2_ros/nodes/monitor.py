@@ -55,9 +55,9 @@ from .deploy_common import (
     declare_pose_inputs,
     declare_pose_qos,
     declare_run,
-    non_negative,
+    NON_NEGATIVE,
     one_of,
-    positive_number,
+    POSITIVE,
     start_message,
     subscribe_poses,
     time_ns,
@@ -92,19 +92,19 @@ class MonitorNode(Node):
         look_ahead = params.declare(
             "look_ahead", 0.0, "Distance (m) ahead of each pose of the point that the task is "
             "about: the controllers' look_ahead for unicycles, 0.0 for holonomic robots",
-            check=non_negative)
+            bounds=NON_NEGATIVE)
         sync = params.declare("sync", False, "Lockstep with a plant: sample step k when the "
                               "poses stamped with step k are in")
         self.start_delay = params.declare(
             "start_delay", 1.0, f"Seconds between a call of {SERVICE_START} and t0",
-            read_only=False, check=non_negative,
+            read_only=False, bounds=NON_NEGATIVE,
             apply=lambda v: setattr(self, "start_delay", v))
         cost_from = params.declare(
             "cost_from", COST_FROM[0], "Inputs of the verdict's cost: commands (what the "
             "controllers sent on /<robot>/policy_input) or motion (inferred from the poses, "
             "for controllers that do not send them)", check=one_of(COST_FROM))
         max_linear = params.declare("max_linear", 1.0, "The fastest a robot moves (m/s), for "
-                                    "the jump rule of the pose filter", check=positive_number)
+                                    "the jump rule of the pose filter", bounds=POSITIVE)
         inputs = declare_pose_inputs(params, s.robots)
         pose_qos = declare_pose_qos(params)
         topics = {r: inputs[r][1] for r in s.robots}

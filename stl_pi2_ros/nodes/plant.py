@@ -64,9 +64,9 @@ from .deploy_common import (
     TOPIC_START,
     StepTimer,
     declare_run,
-    non_negative,
+    NON_NEGATIVE,
     one_of,
-    positive_number,
+    POSITIVE,
     start_message,
     time_ns,
 )
@@ -115,7 +115,7 @@ class PlantNode(Node):
         start_offset = params.declare(
             "start_offset", 0.0, "Metres: each robot starts at a point drawn uniformly in the "
             "disc of this radius around its start (as stl-pi2 evaluate --start-offset); 0: "
-            "none", check=lambda v: None if v >= 0 else "expected a number >= 0 (m)")
+            "none", bounds=NON_NEGATIVE)
         self.lockstep = params.declare("lockstep", False, "Own /clock and wait for every "
                                        "robot's command of each step (sim time, as fast as "
                                        "the commands come); false: real time")
@@ -123,23 +123,23 @@ class PlantNode(Node):
                              "Headings (rad) at t = 0, one per robot; unset: 0")
         look_ahead = params.declare(
             "look_ahead", 0.0, "Unicycle: the controllers' look_ahead; the axle starts so that "
-            "this point is at the scenario's initial position", check=non_negative)
+            "this point is at the scenario's initial position", bounds=NON_NEGATIVE)
         cmd_frame = params.declare("cmd_frame", "body", "Holonomic: frame of linear.x/y",
                                    check=one_of(("body", "world")))
         self.stamped = params.declare("cmd_stamped", True, "Commands are TwistStamped (true) "
                                       "or Twist (false; not in lockstep)")
         cmd_timeout = params.declare("cmd_timeout", 0.5, "Real time: seconds after which a "
                                      "robot's last command is dropped (zero)",
-                                     check=positive_number)
+                                     bounds=POSITIVE)
         self.step_timeout = params.declare(
             "step_timeout", 2.0, "Lockstep: wall seconds to wait for the commands of a step "
             "before warning and publishing its poses again", read_only=False,
-            check=positive_number, apply=lambda v: setattr(self, "step_timeout", v))
+            bounds=POSITIVE, apply=lambda v: setattr(self, "step_timeout", v))
         self.auto_start = params.declare("auto_start", True, f"Publish {TOPIC_START} once "
                                          f"every controller and the monitor has said "
                                          f"{TOPIC_READY}")
         self.start_delay = params.declare("start_delay", 1.0, "Real time: seconds between "
-                                          "the start and t0", check=non_negative)
+                                          "the start and t0", bounds=NON_NEGATIVE)
         wait_monitor = params.declare(
             "wait_for_monitor", True, f"Wait for the monitor: its {TOPIC_READY} before the "
             f"start and, in lockstep, its {TOPIC_ACK} of every step (false: controllers only; "
