@@ -12,12 +12,12 @@ controllers, in the namespaces ``/shard_0 .. /shard_{S-1}`` (``S = 1``: no names
 learner splits every batch across them; ``learning:=robots`` lets every controller learn its
 own robot's part (the learner sends only the sample weights). Every node is one process, as
 ``ros2 run stl_pi2_ros <node> --ros-args ...`` would start it; with ``robots_per_process:=R``
-the controllers of R robots share one process and executor (``nodes.controllers``). Controllers and the learner run
-on sim time (the simulator's /clock). One source of truth: the scenario file holds the method,
-the params file only node and ROS settings; a learner argument left empty keeps the scenario's
-value (or the node's default), one given is an explicit override that ``summary.json``
+the controllers of R robots share one process and executor (``nodes.controllers``). Controllers and
+the learner run on sim time (the simulator's /clock). One source of truth: the scenario file holds
+the method, the params file only node and ROS settings; a learner argument left empty keeps the
+scenario's value (or the node's default), one given is an explicit override that ``summary.json``
 records. When the learner exits (training finished or failed) the whole launch shuts down,
-unless it deploys. ``navigation.launch.py`` is this file with the navigation defaults.
+unless it deploys. ``navigation.launch.py`` includes this file with the navigation defaults.
 
 ``respawn:=true`` restarts a simulator or a controller that dies (after ``RESPAWN_DELAY`` s):
 it rejoins at the next try of the batch (with ``learning:=robots`` a controller first gets its
@@ -71,22 +71,21 @@ RESPAWN_DELAY = 1.0
 RESPAWN_RETRIES = 10
 
 
-def share_dir() -> str:
+def resolve(name: str, context) -> str:
+    """Resolve the file argument ``name`` (``scenario`` or ``params_file``) to a path.
+
+    A path, or a file name in the package's config/ (``stl_pi2_ros.scenario.files``, the
+    resolution the nodes use).
+    """
+    from stl_pi2_ros.errors import ConfigError
+    from stl_pi2_ros.scenario.files import resolve_params, resolve_scenario
+
+    value = LaunchConfiguration(name).perform(context)
     try:
-        from ament_index_python.packages import get_package_share_directory
-        return get_package_share_directory(PACKAGE)
-    except (ImportError, LookupError):
-        return os.path.dirname(os.path.dirname(os.path.realpath(__file__)))
-
-
-def resolve(value: str, share: str) -> str:
-    """A file argument: a path, or a file name in the package's config/."""
-    if os.path.isfile(value):
-        return os.path.abspath(value)
-    candidate = os.path.join(share, "config", value)
-    if os.path.isfile(candidate):
-        return candidate
-    raise RuntimeError(f"{value!r}: no such file, nor in {os.path.join(share, 'config')}")
+        path = (resolve_scenario if name == "scenario" else resolve_params)(value)
+    except ConfigError as e:
+        raise RuntimeError(f"{name}:={value!r}: {e}") from None
+    return os.path.abspath(path)
 
 
 def robots_of(scenario: str) -> list:
@@ -110,9 +109,8 @@ def _convert(kind, text: str):
 
 
 def _graph(context):
-    share = share_dir()
-    scenario = resolve(LaunchConfiguration("scenario").perform(context), share)
-    params_file = resolve(LaunchConfiguration("params_file").perform(context), share)
+    scenario = resolve("scenario", context)
+    params_file = resolve("params_file", context)
     common = {"scenario": scenario}
     executor = LaunchConfiguration("executor").perform(context)
     if executor:
@@ -166,12 +164,11 @@ def _graph(context):
     return nodes
 
 
-def graph_launch_description(scenario: str, params_file: str) -> LaunchDescription:
-    """The launch description with these default scenario and params files."""
+def generate_launch_description():
     args = [
-        DeclareLaunchArgument("scenario", default_value=scenario,
+        DeclareLaunchArgument("scenario", default_value="consensus.yaml",
                               description="scenario YAML: a path or a file in config/"),
-        DeclareLaunchArgument("params_file", default_value=params_file,
+        DeclareLaunchArgument("params_file", default_value="consensus_params.yaml",
                               description="node parameters: a path or a file in config/"),
     ]
     args += [DeclareLaunchArgument(name, default_value="", description=f"{text} "
@@ -180,7 +177,3 @@ def graph_launch_description(scenario: str, params_file: str) -> LaunchDescripti
     args += [DeclareLaunchArgument(name, default_value=default, description=text)
              for name, (default, text) in GRAPH_ARGS.items()]
     return LaunchDescription(args + [OpaqueFunction(function=_graph)])
-
-
-def generate_launch_description():
-    return graph_launch_description("consensus.yaml", "consensus_params.yaml")

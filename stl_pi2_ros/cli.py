@@ -18,8 +18,8 @@ Commands::
 ``nesterov_restart``, ``cov_center``, ``sample_cov``, ``train_under``, ``risk_draws``,
 ``risk_quantile``, ...); values are read as YAML 1.2 (``--set cov_min=2e-7``). ``evaluate``'s
 ``--deployment``, ``--latency``, ``--noise`` and ``--start-offset`` judge the policy under
-deployment conditions (docs/robustness.md). Every other setting is the scenario's; ``summary.json`` records
-where each one came from.
+deployment conditions (docs/robustness.md). Every other setting is the scenario's; ``summary.json``
+records where each one came from.
 
 ``--resume RUN_DIR`` continues an interrupted run from its last complete iteration (its
 ``checkpoint.npz``) and ends with the same bits as a run that was not interrupted: give the
@@ -54,9 +54,7 @@ def _parse_set(items) -> dict:
             raise ConfigError(f"--set {it!r}: expected KEY=VALUE")
         k, v = it.split("=", 1)
         k = k.strip()
-        value = yaml12.load(v, f"--set {it}")
-        if value is None:
-            raise ConfigError(f"--set {it!r}: expected a value after '='")
+        value = yaml12.load_value(v, f"--set {it!r}")
         if k in out and out[k] != value:
             raise ConfigError(f"--set {k} given twice ({out[k]!r} and {value!r}); give it once")
         out[k] = value
@@ -64,7 +62,7 @@ def _parse_set(items) -> dict:
 
 
 def _overrides(args) -> tuple[dict, dict]:
-    """The PI^2 overrides of ``--set`` and the flags, and where each came from.
+    """Return the PI^2 overrides of ``--set`` and the flags, and where each came from.
 
     ``--iterations N`` is ``--set iterations=N`` (likewise ``--samples``); giving both with
     different values is an error.
@@ -159,7 +157,8 @@ def cmd_train(args) -> int:
 def _load_run(run_dir: Path):
     summary_path = run_dir / "summary.json"
     if not summary_path.is_file():
-        raise ConfigError(f"{run_dir}: no summary.json; is this a run directory of 'stl-pi2 train'?")
+        raise ConfigError(
+            f"{run_dir}: no summary.json; is this a run directory of 'stl-pi2 train'?")
     try:
         summary = json.loads(summary_path.read_text())
     except (ValueError, UnicodeDecodeError) as e:

@@ -1,5 +1,6 @@
 """Several controllers in one process (``robots_per_process``): the grouping, the process's
-arguments, and (with rclpy) the nodes it makes."""
+arguments, and (with rclpy) the nodes it makes.
+"""
 
 import importlib.util
 

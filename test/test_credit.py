@@ -14,7 +14,8 @@ from stl_pi2_ros.training.runner import Trainer
 
 def test_the_subtask_to_robot_map_of_the_three_robots(consensus):
     """By hand from config/consensus.yaml: phi1 and phi5 are robot 1's, phi2 and phi6 robot
-    2's, phi3 and phi4 couple 1 and 2, phi7 the drone 3 with the midpoint of 1 and 2."""
+    2's, phi3 and phi4 couple 1 and 2, phi7 the drone 3 with the midpoint of 1 and 2.
+    """
     hand = np.array([[1, 0, 0],
                      [0, 1, 0],
                      [1, 1, 0],
@@ -27,7 +28,8 @@ def test_the_subtask_to_robot_map_of_the_three_robots(consensus):
 
 def test_local_objective_by_hand(consensus):
     """Two rollouts with constant inputs: robot r's energy is dt T |u_r|^2; its robustness
-    the least of its subtasks'; J_r = C_r + lam (rho_min - rho_r)^3 where below rho_min."""
+    the least of its subtasks'; J_r = C_r + lam (rho_min - rho_r)^3 where below rho_min.
+    """
     s = consensus
     B, T = 2, s.T
     u = np.zeros((B, T, 6))
@@ -62,7 +64,8 @@ def test_a_robot_in_no_subtask_has_no_penalty():
 def test_per_robot_weighting_with_one_robot_is_the_global_weighting_to_the_bit(config_dir,
                                                                                name):
     """One robot: J_0 is J, so the weights, theta and the whole history are the same bits
-    (navigation's cost is a subtask's time, squads1's an energy)."""
+    (navigation's cost is a subtask's time, squads1's an energy).
+    """
     s = (load_scenario(config_dir / name) if name.endswith(".yaml")
          else Scenario.from_dict(generate("squads", 1)))
     assert s.R == 1
@@ -102,7 +105,8 @@ def test_per_robot_weighting_needs_per_robot_blocks():
 @pytest.mark.parametrize("temperature", ["fixed", "ess"])
 def test_per_robot_temperatures_are_one_per_robot(consensus, temperature):
     """last_h holds one temperature per robot, iteration after iteration (it once nested the
-    previous iteration's array into the next)."""
+    previous iteration's array into the next).
+    """
     tr = Trainer(consensus, seed=1, iterations=3, samples=8, cov_structure="per_robot",
                  weighting="per_robot", temperature=temperature)
     for _ in range(4):
@@ -114,3 +118,24 @@ def test_per_robot_temperatures_are_one_per_robot(consensus, temperature):
             assert np.shape(tr.pi2.last_h) == (3,)
     if temperature == "fixed":
         assert np.all(tr.pi2.last_h == consensus.pi2.h)
+
+
+def test_a_robot_takes_its_row_of_flattened_per_robot_weights(consensus):
+    """The RobotUpdate payload has one axis: per-robot weights travel as (R N,) robot-major;
+    each robot's learner applies the same update from them as from (R, N)."""
+    from stl_pi2_ros.core.decentral import RobotLearner, SyncError
+
+    cfg = consensus.pi2.with_overrides(cov_structure="per_robot", weighting="per_robot",
+                                       samples=4)
+    w = np.random.default_rng(0).dirichlet(np.ones(4), size=3)        # (3, 4)
+    for r in range(3):
+        a, b = RobotLearner(consensus.T, r, cfg), RobotLearner(consensus.T, r, cfg)
+        for rl, ww in ((a, w), (b, w.ravel())):
+            rl.prepare(1, 5, 1, 4, 5, 0)
+            rl.prepare(1, 5, 2, 4, 5, 1, ww)
+        np.testing.assert_array_equal(a.block.theta, b.block.theta)
+        assert np.any(a.block.theta != 0)
+    c = RobotLearner(consensus.T, 2, cfg)
+    c.prepare(1, 5, 1, 4, 5, 0)
+    with pytest.raises(SyncError, match="2 robots"):
+        c.prepare(1, 5, 2, 4, 5, 1, w[:2].ravel())

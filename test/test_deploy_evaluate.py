@@ -1,5 +1,6 @@
 """``evaluate`` under deployment conditions: a hand-checkable case, bit equality with the
-nominal evaluation, and the CLI's options and one-line errors."""
+nominal evaluation, and the CLI's options and one-line errors.
+"""
 
 import json
 

@@ -138,7 +138,8 @@ def test_lockstep_monitor_samples_the_poses_of_each_step(nav_run):
 def test_a_robot_whose_topic_runs_ahead_does_not_shift_the_others(consensus):
     """Poses of several robots come on several topics, in any order: robot1's pose of step 1
     can come before robot3's pose of step 0 (a monitor that the plant does not wait for, as in
-    real time). Step 0 must still be sampled from the poses of step 0."""
+    real time). Step 0 must still be sampled from the poses of step 0.
+    """
     step = 10 * MS
     mon = MonitorCore(consensus, {r: "" for r in consensus.robots}, sync=True)
     mon.on_start(0)

@@ -1,5 +1,6 @@
 """The pose filter: every rule, its order, its counts, its warnings, and that a rejected pose
-moves nothing (no reference, no stale-pose timer) in the controller and the monitor."""
+moves nothing (no reference, no stale-pose timer) in the controller and the monitor.
+"""
 
 import math
 

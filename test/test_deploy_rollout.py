@@ -1,5 +1,6 @@
 """The fused rollout under deployment conditions against the plain step loop, and bit equality
-with the nominal rollout when there are none."""
+with the nominal rollout when there are none.
+"""
 
 import numpy as np
 import pytest
@@ -33,13 +34,15 @@ def test_latency_rollout_equals_the_step_loop_bitwise(consensus, delay):
 
 def test_latency_commands_use_the_start_before_d_steps(navigation):
     """Steps 0..d act on x_0 (LIN: u_t = -K x_0 + k_t), step d + 1 on x_1: an off-by-one
-    shows (steps 0..d-1 have no state d steps back and use the start; step d's is x_0)."""
+    shows (steps 0..d-1 have no state d steps back and use the start; step d's is x_0).
+    """
     s, m = navigation, navigation.model
     d = 3
     kff = np.zeros((1, s.T, s.m))
     x, u = m.rollout(kff, None, LAW_LIN, 0.1, latency=d)
     for t in range(d + 1):
-        np.testing.assert_array_equal(u[0, t], m.commands(x[0, :1], t, kff[0, :1], LAW_LIN, 0.1)[0])
+        np.testing.assert_array_equal(u[0, t], m.commands(
+            x[0, :1], t, kff[0, :1], LAW_LIN, 0.1)[0])
         np.testing.assert_allclose(u[0, t], -0.1 * s.x0, rtol=1e-15)
     np.testing.assert_allclose(u[0, d + 1], -0.1 * x[0, 1], rtol=1e-15)
     np.testing.assert_allclose(u[0, d + 4], -0.1 * x[0, 4], rtol=1e-15)

@@ -39,7 +39,8 @@ def prose_lines(text: str):
 
 def heading_text(raw: str) -> str:
     """The text GitHub slugs: inline code as its content, link text without its target,
-    emphasis marks (``*``) outside code dropped."""
+    emphasis marks (``*``) outside code dropped.
+    """
     parts = re.split(r"`([^`]*)`", raw)               # odd items are inline code
     parts = [p if i % 2 else re.sub(r"!?\[([^\]]*)\]\([^)]*\)", r"\1", p).replace("*", "")
              for i, p in enumerate(parts)]
@@ -85,7 +86,8 @@ def broken_links(page: Path) -> list[str]:
             dest = (page.parent / file_part).resolve() if file_part else page
             where = f"{page.relative_to(ROOT)}:{i}: {target}"
             if not dest.exists():
-                bad.append(f"{where}: no file {dest.relative_to(ROOT) if dest.is_relative_to(ROOT) else dest}")
+                shown = dest.relative_to(ROOT) if dest.is_relative_to(ROOT) else dest
+                bad.append(f"{where}: no file {shown}")
                 continue
             if anchor and dest.suffix == ".md":
                 source = included(dest) or dest
@@ -121,7 +123,8 @@ def test_ci_runs_the_readmes_test_command_verbatim():
 
 def test_every_docs_page_is_in_the_site():
     """A page of ``docs/`` is in the Sphinx toctree of ``docs/index.md`` (Sphinx warns of a
-    page outside it too, but only when the site is built)."""
+    page outside it too, but only when the site is built).
+    """
     index = (ROOT / "docs" / "index.md").read_text(encoding="utf-8")
     tree = set(re.findall(r"^([\w-]+)$", index, flags=re.M))
     for page in (ROOT / "docs").glob("*.md"):
@@ -162,7 +165,8 @@ REPO_PATH = re.compile(r"(?<![\w./-])((?:stl_pi2_ros|test|benchmarks|tools|confi
 
 def stale_paths(page: Path) -> list[str]:
     """Repository paths named in a page (code spans included) that do not exist; a path with
-    a ``<placeholder>`` or a wildcard is skipped."""
+    a ``<placeholder>`` or a wildcard is skipped.
+    """
     bad = []
     for i, line in enumerate(page.read_text(encoding="utf-8").splitlines(), 1):
         for m in REPO_PATH.finditer(line):
@@ -179,7 +183,8 @@ def stale_paths(page: Path) -> list[str]:
                          ids=lambda p: str(p.relative_to(ROOT)))
 def test_named_repository_paths_exist(page):
     """The pages describe today's layout: every file or folder they name exists (the
-    CHANGELOG may name what is gone)."""
+    CHANGELOG may name what is gone).
+    """
     bad = stale_paths(page)
     assert not bad, "\n".join(bad)
 

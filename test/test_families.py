@@ -41,7 +41,8 @@ def test_squads_is_a_valid_scenario_with_unique_names(M):
 def test_squads_every_goal_is_reachable_by_its_deadline(M):
     """Every eventually-subtask's target can be reached at the input bound before its
     deadline ``b``: a point goal from the robot's start, a centroid within reach of the
-    follower's start by where the others can be at ``b``."""
+    follower's start by where the others can be at ``b``.
+    """
     s = built(M)
     p0 = s.x0.reshape(M, 2)
     for st_, row in zip(s.subtasks, s.robot_map):
@@ -63,7 +64,8 @@ def test_squads_every_goal_is_reachable_by_its_deadline(M):
 @given(M=M_RANGE)
 def test_squads_no_subtask_is_infeasible_at_time_zero(M):
     """At ``t = 0`` every state is inside its funnel (``rho^psi(x0) > gamma(0)``, so the PPC
-    law is defined) and every always-subtask from 0 already holds with ``rho_min``."""
+    law is defined) and every always-subtask from 0 already holds with ``rho_min``.
+    """
     s = built(M)
     x = np.broadcast_to(s.x0, (s.T + 1, s.n))
     rho0 = s.task.psi_robustness(x)[0]
@@ -76,7 +78,8 @@ def test_squads_no_subtask_is_infeasible_at_time_zero(M):
 
 def test_three_robots_are_the_papers_consensus_task(config_dir):
     """M = 3 is config/consensus.yaml's task, dynamics and start; with the paper's mix, its
-    base law to the bit."""
+    base law to the bit.
+    """
     d = generate("squads", 3)
     d["base_law"]["mix"] = "uniform"
     s, c = Scenario.from_dict(d), load_scenario(config_dir / "consensus.yaml")
@@ -125,7 +128,8 @@ def test_cli_scenario_writes_a_loadable_file(tmp_path, capsys):
 
 def test_base_law_mix_per_robot_by_hand():
     """squads with 4 robots: a squad (robots 1-3) and a scout (4) sharing a lane with robot 1.
-    Subtasks per robot n = [6, 5, 1, 3]; beta_i = 1 / max over the subtask's robots."""
+    Subtasks per robot n = [6, 5, 1, 3]; beta_i = 1 / max over the subtask's robots.
+    """
     s = built(4)
     assert s.subtask_names == ("s1_goal_a", "s1_goal_b", "s1_near", "s1_apart", "s1_avoid_a",
                                "s1_avoid_b", "s1_follow", "s1_lane", "s2_goal_a", "s2_avoid_a")

@@ -17,8 +17,9 @@ and, every few milliseconds until the learner exits, publishes one bad message i
   wrong types, a 1 MB string, and replays.
 
 What is not sent: a forgery (a well-formed message of the live run, batch and step with other
-numbers, finite integers in its header included: another fingerprint, a batch far ahead): nothing but authentication tells it from the real one (SROS2, docs/faults.md). The
-services (``run_batch``, ``reset``) take no payload and are not fuzzed.
+numbers, finite integers in its header included: another fingerprint, a batch far ahead): nothing
+but authentication tells it from the real one (SROS2, docs/faults.md). The services (``run_batch``,
+``reset``) take no payload and are not fuzzed.
 
 Needs rclpy and the package importable; about a minute per learning mode on 2 cores:
 ``slow`` (``python -m pytest -m slow test/test_fuzz_graph.py``). Bounded: the learner gives up
@@ -59,7 +60,8 @@ ROBOTS = ("robot1", "robot2", "robot3")
 
 def training_topics(learning: str) -> list[tuple[str, type, object]]:
     """Every topic a node of the training graph subscribes to (``nodes/*.py``), with its type
-    and QoS: the simulator's, the controllers' and the learner's."""
+    and QoS: the simulator's, the controllers' and the learner's.
+    """
     t = [(pr.TOPIC_BATCH, Float64MultiArray, LATCHED_QOS),          # simulator
          (pr.TOPIC_RUN, String, LATCHED_QOS),                       # simulator, controllers
          (pr.TOPIC_STATE, Float64MultiArray, LOCKSTEP_QOS),         # controllers
@@ -122,7 +124,7 @@ class Fuzzer:
         heard = list(self.heard[name])
         kind = rng.choice(["garbage", "nan_header", "wrong_kind", "huge_claim", "bad_payload",
                            "replay", "replay", "garbage"] + (["huge"] if rng.random() < 0.1
-                                                              else []))
+                                                             else []))
         if kind in ("nan_header", "bad_payload", "replay") and not heard:
             kind = "garbage"
         if kind == "wrong_kind":

@@ -365,7 +365,8 @@ def test_an_episode_that_fails_at_close_fails_the_run(consensus):
 @pytest.mark.parametrize("S", [1, 2])
 def test_per_robot_weighting_on_the_robots_equals_central(consensus, S):
     """weighting: per_robot: the learner sends each robot its row of w (R, N); the robots'
-    blocks end where the central per-robot blocks do, to the bit."""
+    blocks end where the central per-robot blocks do, to the bit.
+    """
     kw = dict(cov_structure="per_robot", weighting="per_robot", **KW)
     ref = train(consensus, seed=3, **kw)
     graph, m, clock = make(consensus, S=S, learning="robots", **kw)
@@ -378,7 +379,8 @@ def test_per_robot_weighting_on_the_robots_equals_central(consensus, S):
 
 def test_twelve_squad_robots_on_the_robots_train_to_the_bits_of_one_process():
     """issue #18: M = 12 of the squads family with its own settings (per-robot weights, dual
-    lam, ESS temperature), learning on the robots across two shards = one process."""
+    lam, ESS temperature), learning on the robots across two shards = one process.
+    """
     from stl_pi2_ros.scenario.families import generate
     from stl_pi2_ros.scenario.loader import Scenario
 
@@ -395,7 +397,8 @@ def test_twelve_squad_robots_on_the_robots_train_to_the_bits_of_one_process():
 @pytest.mark.parametrize("when", ["before its report", "after its report"])
 def test_a_respawned_robot_gets_its_block_back_and_the_bits_stay(consensus, when):
     """learning: robots. A controller restarted mid-run has lost its block; the machine gives
-    it back from its copies of the reports, and the run ends as without the crash."""
+    it back from its copies of the reports, and the run ends as without the crash.
+    """
     ref_graph, ref, ref_clock = make(consensus, learning="robots", iterations=4, samples=6)
     drive(ref_graph, ref_clock, lambda: ref.done)
     graph, m, clock = make(consensus, learning="robots", max_retries=3, iterations=4,
@@ -429,7 +432,8 @@ def test_a_learner_resumed_with_learning_robots_restores_every_robot(consensus):
     """learning: robots, the learner resumed from a checkpoint (``Trainer.state`` at a
     recording, as ``RunRecorder`` writes it) while every controller starts afresh (a power
     cut): each says it lost its block, gets it back from the checkpointed copies, and the run
-    ends with the bits of one that never stopped."""
+    ends with the bits of one that never stopped.
+    """
     import json
 
     ref_graph, ref, ref_clock = make(consensus, learning="robots", iterations=4, samples=6)

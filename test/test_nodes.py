@@ -6,6 +6,7 @@ names it; bad parameters must be refused with a reason.
 """
 
 import json
+import math
 import re
 import time
 from dataclasses import replace
@@ -32,7 +33,7 @@ from stl_pi2_ros.nodes.controller import ControllerNode  # noqa: E402
 from stl_pi2_ros.nodes.learner import LearnerNode  # noqa: E402
 from stl_pi2_ros.nodes.simulator import SimulatorNode  # noqa: E402
 from stl_pi2_ros.graph.protocol import (TOPIC_STATE, TOPIC_STATUS, Command, State,  # noqa: E402
-                                  encode)
+                                        encode)
 from stl_pi2_ros.recording import read_episode  # noqa: E402
 
 SEED = 3
@@ -40,6 +41,9 @@ SEED = 3
 
 def P(name, value):
     return Parameter(name, value=value)
+
+
+P_ = P          # where P is a shard prefix
 
 
 class Graph:
@@ -136,6 +140,97 @@ class Listener:
                                       LOCKSTEP_QOS)
 
 
+# ----- (0) names --------------------------------------------------------------------------------
+#: rclpy's own: every node's parameter services, /rosout, /parameter_events, and /clock
+#: (subscribed with use_sim_time)
+ROS_OWN = ("describe_parameters", "get_parameter_types", "get_parameters", "list_parameters",
+           "set_parameters", "set_parameters_atomically", "get_type_description")
+
+
+def names_of(node):
+    """``{(kind, name)}`` of one node's publishers, subscriptions, services and clients,
+    without rclpy's own.
+    """
+    n, ns = node.get_name(), node.get_namespace()
+    out = set()
+    for kind, get in (("pub", node.get_publisher_names_and_types_by_node),
+                      ("sub", node.get_subscriber_names_and_types_by_node),
+                      ("srv", node.get_service_names_and_types_by_node),
+                      ("cli", node.get_client_names_and_types_by_node)):
+        out |= {(kind, name) for name, _ in get(n, ns)
+                if name.rpartition("/")[2] not in ROS_OWN
+                and name not in ("/rosout", "/parameter_events", "/clock")}
+    return out
+
+
+@pytest.mark.parametrize("shards", [1, 2])
+def test_resolved_names_are_the_documented_ones(make_graph, shards):
+    """The node-relative names (``~/state``, ``command``, ...) resolve to the names users see:
+    one prefix per node (``/simulator/*``), the robots' topics in their namespaces.
+    """
+    g = make_graph(shards=shards)
+    robots = g.scenario.robots
+    prefixes = [f"/shard_{k}" for k in range(shards)] if shards > 1 else [""]
+    want = {}
+    for k, P in enumerate(prefixes):
+        want[g.sims[k]] = {
+            ("pub", f"{P}/simulator/state"), ("pub", f"{P}/simulator/trajectory"),
+            ("pub", f"{P}/simulator/status"), ("sub", f"{P}/learner/batch"),
+            ("sub", "/learner/run"), ("srv", f"{P}/simulator/run_batch"),
+            ("srv", f"{P}/simulator/reset")} | {
+            x for r in robots for x in (("pub", f"{P}/{r}/pose"), ("pub", f"{P}/{r}/path"),
+                                        ("sub", f"{P}/{r}/command"))}
+        for r, ctrl in g.shard_controllers[k].items():
+            want[ctrl] = {
+                ("pub", f"{P}/{r}/command"), ("pub", f"{P}/{r}/block"),
+                ("pub", f"{P}/{r}/status"), ("pub", f"{P}/{r}/cmd_vel"),
+                ("sub", f"{P}/{r}/feedforward"), ("sub", f"{P}/{r}/restore"),
+                ("sub", f"{P}/learner/update"), ("sub", f"{P}/simulator/state"),
+                ("sub", "/learner/run")}
+    want[g.learner] = {("pub", f"/learner/{t}") for t in ("progress", "cost", "robustness",
+                                                          "lam", "run")} | {
+        x for P in prefixes for x in (
+            ("pub", f"{P}/learner/batch"), ("sub", f"{P}/simulator/trajectory"),
+            ("sub", f"{P}/simulator/status"), ("cli", f"{P}/simulator/run_batch"),
+            ("cli", f"{P}/simulator/reset"))} | {
+        x for P in prefixes for r in robots for x in (("pub", f"{P}/{r}/feedforward"),
+                                                      ("sub", f"{P}/{r}/status"))}
+    deadline = time.monotonic() + 20                 # the graph cache fills by discovery
+    while any(names_of(n) != w for n, w in want.items()) and time.monotonic() < deadline:
+        g.executor.spin_once(timeout_sec=0.1)
+    for node, names in want.items():
+        assert names_of(node) == names, node.get_fully_qualified_name()
+    for k, sim in enumerate(g.sims):
+        published = sim.get_publisher_names_and_types_by_node("simulator", sim.get_namespace())
+        assert (("/clock", ["rosgraph_msgs/msg/Clock"]) in published) == (k == 0)
+
+
+def test_a_controller_given_its_robot_outside_the_robots_namespace(context):
+    """Check ``-p robot:=robot2`` in the root namespace (or a shard's).
+
+    The robot's topics are still ``P/robot2/*``, as before the names became relative.
+    """
+    for ns, P in (("/", ""), ("/shard_1", "/shard_1")):
+        ctrl = ControllerNode(context=context, namespace=ns,
+                              parameter_overrides=[P_("robot", "robot2")])
+        try:
+            assert ctrl.robot == "robot2" and ctrl.prefix == P
+            executor = SingleThreadedExecutor(context=context)
+            executor.add_node(ctrl)
+            topics = ("command", "block", "status", "cmd_vel")
+            want = {("pub", f"{P}/robot2/{t}") for t in topics} | {
+                ("sub", f"{P}/robot2/feedforward"), ("sub", f"{P}/robot2/restore"),
+                ("sub", f"{P}/learner/update"), ("sub", f"{P}/simulator/state"),
+                ("sub", "/learner/run")}
+            deadline = time.monotonic() + 10
+            while names_of(ctrl) != want and time.monotonic() < deadline:
+                executor.spin_once(timeout_sec=0.1)
+            assert names_of(ctrl) == want
+            executor.shutdown()
+        finally:
+            ctrl.destroy_node()
+
+
 # ----- (1) the graph reproduces stl-pi2 train -------------------------------------------------
 def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_path):
     g = make_graph(learner=[P("iterations", 2), P("samples", 8)])
@@ -152,6 +247,7 @@ def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_pat
         assert episode.x.shape == (g.scenario.T + 1, g.scenario.n)
     assert sum(g.sim.dropped.values()) == 0
     # sim time never goes backwards; cmd_vel is stamped with it, in the world frame
+
     def finished():
         return [e["batch"] for e in ears.status if e["event"] == "batch_finished"]
 
@@ -174,7 +270,8 @@ def test_training_through_the_graph_equals_train(make_graph, config_dir, tmp_pat
 
 def test_an_unwatched_batch_builds_no_display_messages(make_graph):
     """Without a subscriber on the poses, paths and cmd_vel, the lockstep builds none of them
-    (they cost the simulator ~10 % of a step), and the training is the same."""
+    (they cost the simulator ~10 % of a step), and the training is the same.
+    """
     g = make_graph(learner=[P("iterations", 1), P("samples", 4)])
     g.spin_until(lambda: g.learner.done, timeout=240)
     assert g.learner.status == "finished", g.learner.error
@@ -238,6 +335,7 @@ def test_a_controller_lost_mid_run_stops_the_run_cleanly(make_graph, tmp_path):
     assert learner.status == "failed"
     assert "robot3" in learner.error and "robot1" not in learner.error
     assert "giving up" in learner.error and "try 2" in learner.error
+
     def timeouts():
         return [e for e in ears.status if e["event"] == "timeout"]
 
@@ -267,11 +365,14 @@ def test_a_controller_missing_at_startup_is_named(make_graph, tmp_path):
 @pytest.mark.parametrize("cls, overrides, words", [
     (ControllerNode, [P("robot", "robot9")], ["robot9", "robot1"]),
     (ControllerNode, [P("scenario", "/no/such/file.yaml")], ["scenario", "no such"]),
-    (SimulatorNode, [P("step_timeout", -1.0)], ["step_timeout", "> 0"]),
-    (SimulatorNode, [P("clock_every", 0)], ["clock_every", ">= 1"]),
+    # numeric bounds are the descriptors' ranges: rclpy's words
+    (SimulatorNode, [P("step_timeout", -1.0)], ["step_timeout", "out of range", "Min: 0.001"]),
+    (SimulatorNode, [P("clock_every", 0)], ["clock_every", "out of range", "Min: 1"]),
     (LearnerNode, [P("base_law", "pid")], ["base_law", "ppc"]),
-    (LearnerNode, [P("iterations", 0)], ["iterations", ">= 1"]),
-    (LearnerNode, [P("batch_timeout", 0.0)], ["batch_timeout", "> 0"]),
+    (LearnerNode, [P("iterations", 0)], ["iterations", "out of range", "Min: 1"]),
+    (LearnerNode, [P("batch_timeout", 0.0)], ["batch_timeout", "out of range"]),
+    (LearnerNode, [P("seed", 2 ** 53)], ["seed", "out of range", f"Max: {2 ** 53 - 1}"]),
+    (LearnerNode, [P("learning", "swarm")], ["learning", "central", "robots"]),
 ])
 def test_invalid_parameters_are_refused_at_startup(context, tmp_path, cls, overrides, words):
     with pytest.raises(InvalidParameterValueException) as info:
@@ -294,7 +395,7 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
         assert ctrl.robot == "robot2" and ctrl.index == 1           # from the namespace
         bad, good = sim.set_parameters([P("step_timeout", -2.0)])[0], \
             sim.set_parameters([P("step_timeout", 0.75)])[0]
-        assert not bad.successful and "step_timeout" in bad.reason and "> 0" in bad.reason
+        assert not bad.successful and "step_timeout" in bad.reason and "out of range" in bad.reason
         assert good.successful and sim.watchdog.timeout == 0.75
         ro = sim.set_parameters([P("scenario", str(config_dir / "navigation.yaml"))])[0]
         assert not ro.successful and ro.reason                      # read-only
@@ -306,6 +407,37 @@ def test_invalid_parameters_are_refused_at_run_time(context, config_dir, tmp_pat
         assert not r.successful and "display_every" in r.reason
         assert sim.get_parameter("step_timeout").value == 0.75
         assert learner.get_parameter("iterations").value == 50        # the scenario's K
+    finally:
+        for n in (sim, learner, ctrl):
+            n.destroy_node()
+
+
+def test_parameter_ranges_are_in_the_descriptors(context, tmp_path):
+    """``ros2 param describe`` shows the bounds: IntegerRange/FloatingPointRange, which rclpy
+    enforces (see the refusals above).
+    """
+    sim = SimulatorNode(context=context)
+    learner = LearnerNode(context=context, parameter_overrides=[P("out_dir", str(tmp_path))])
+    ctrl = ControllerNode(context=context, namespace="robot1")
+    try:
+        def bounds(node, name):
+            d = node.describe_parameter(name)
+            r = (d.integer_range or d.floating_point_range)[0]
+            return type(r).__name__, r.from_value, r.to_value
+        big = 2 ** 63 - 1
+        assert bounds(sim, "step_timeout") == ("FloatingPointRange", 1e-3, math.inf)
+        assert bounds(sim, "clock_every") == ("IntegerRange", 1, big)
+        assert bounds(ctrl, "display_every") == ("IntegerRange", 0, big)
+        assert bounds(learner, "seed") == ("IntegerRange", 0, 2 ** 53 - 1)
+        assert bounds(learner, "samples") == ("IntegerRange", 2, big)
+        assert bounds(learner, "record_every") == ("IntegerRange", -1, big)
+        assert bounds(learner, "run_id") == ("IntegerRange", 0, 2 ** 31 - 1)
+        assert bounds(learner, "deploy_pause") == ("FloatingPointRange", 0.0, math.inf)
+        d = learner.describe_parameter("iterations")
+        assert d.read_only and d.additional_constraints == ">= 1; read-only"
+        assert learner.describe_parameter("batch_timeout").additional_constraints == \
+            ">= 0.001; may be changed at run time"
+        assert not learner.describe_parameter("learning").integer_range
     finally:
         for n in (sim, learner, ctrl):
             n.destroy_node()
@@ -370,7 +502,8 @@ def test_two_shards_give_the_training_of_one(make_graph, tmp_path, scenario, lea
 def test_deployment_training_through_the_graph_equals_train(make_graph, config_dir, tmp_path,
                                                             scenario, learning, shards):
     """train_under: deployment through the graph: each row's start and noise and the latency
-    (the simulator shows the controllers each state d steps late) give train's bits."""
+    (the simulator shows the controllers each state d steps late) give train's bits.
+    """
     path = config_dir / scenario
     if learning == "robots":            # risk.draws > 1 needs learning: central
         path = tmp_path / scenario
@@ -406,7 +539,7 @@ def test_a_controller_lost_on_a_shard_with_learning_on_the_robots(make_graph, tm
 
 
 def test_a_controller_of_another_scenario_refuses_naming_both_files(context, config_dir,
-                                                                     tmp_path):
+                                                                    tmp_path):
     g = Graph(context, config_dir, tmp_path / "run", robots=["robot2", "robot3"],
               learner=[P("iterations", 1), P("samples", 4)])
     try:

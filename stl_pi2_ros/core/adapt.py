@@ -38,6 +38,7 @@ from dataclasses import replace
 import numpy as np
 
 from .funnel import Funnel
+from .options import FunnelAdapt, LamSchedule, Temperature
 
 #: largest temperature ``ess_temperature`` returns: at ``h = 1e4`` a sample with ``bar J > 0.01``
 #: weighs less than ``e^-100`` of the best, so this is ``h = inf`` for every purpose
@@ -109,10 +110,10 @@ def ess(w) -> np.ndarray:
 
 
 def ess_temperature(Jbar, target: float, *, steps: int = 64) -> np.ndarray:
-    """The temperature at which the weights' ESS equals ``target`` samples, per column.
+    r"""The temperature at which the weights' ESS equals ``target`` samples, per column.
 
-    .. math:: h^\\ast:\\quad \\mathrm{ESS}(h) = \\frac{(\\sum_i e^{-h \\bar J_i})^2}
-              {\\sum_i e^{-2 h \\bar J_i}} = \\mathrm{ESS}^\\ast
+    .. math:: h^\ast:\quad \mathrm{ESS}(h) = \frac{(\sum_i e^{-h \bar J_i})^2}
+              {\sum_i e^{-2 h \bar J_i}} = \mathrm{ESS}^\ast
 
     ``ESS`` falls monotonically in ``h``: ``d ln ESS / dh = 2 (E_{2h}[bar J] - E_h[bar J])``,
     where ``E_h`` is the mean under the weights of temperature ``h``, and ``E_h`` falls with
@@ -154,7 +155,7 @@ def sample_weights(J, config) -> tuple[np.ndarray, object]:
     for ``ess_target * N`` samples.
     """
     Jbar = normalised_costs(J, config.elite)
-    if config.temperature == "ess":
+    if config.temperature is Temperature.ESS:
         h = ess_temperature(Jbar, config.ess_target * Jbar.shape[0])
     else:
         h = config.h
@@ -164,13 +165,13 @@ def sample_weights(J, config) -> tuple[np.ndarray, object]:
 # ----- the penalty weight by dual ascent ------------------------------------------------------
 def dual_lam(lam: float, rho_mean: float, rho_min: float, *, step: float, lam_min: float,
              lam_max: float, margin: float = 0.0) -> float:
-    """The next penalty weight of ``lam_schedule: dual``.
+    r"""The next penalty weight of ``lam_schedule: dual``.
 
-    .. math:: z_k = \\begin{cases} \\mathrm{clip}\\big((\\rho_{\\min} + \\delta - \\bar\\rho_k)
-              / \\delta, -1, 1\\big) & \\delta > 0 \\\\
-              \\mathrm{sgn}(\\rho_{\\min} - \\bar\\rho_k) & \\delta = 0 \\end{cases}, \\qquad
-              \\lambda_{k+1} = \\mathrm{clip}(\\lambda_k e^{\\eta z_k},
-              \\lambda_{\\min}, \\lambda_{\\max})
+    .. math:: z_k = \begin{cases} \mathrm{clip}\big((\rho_{\min} + \delta - \bar\rho_k)
+              / \delta, -1, 1\big) & \delta > 0 \\
+              \mathrm{sgn}(\rho_{\min} - \bar\rho_k) & \delta = 0 \end{cases}, \qquad
+              \lambda_{k+1} = \mathrm{clip}(\lambda_k e^{\eta z_k},
+              \lambda_{\min}, \lambda_{\max})
 
     a dual ascent on the constraint ``bar rho >= rho_min + delta`` (``delta = lam_margin``,
     ``eta = lam_step``) in ``ln lam``, so that ``lam`` stays positive and moves by factors: it
@@ -195,21 +196,21 @@ def dual_lam(lam: float, rho_mean: float, rho_min: float, *, step: float, lam_mi
 
 # ----- funnels that follow the learning ------------------------------------------------------
 class FunnelShift:
-    """``funnel_adapt: shift``: slide each subtask's funnel down while the mean meets it.
+    r"""``funnel_adapt: shift``: slide each subtask's funnel down while the mean meets it.
 
     Each subtask ``i`` keeps a shift ``f_i in [0, funnel_max]`` (a fraction of its funnel's width
     ``w_i = rho_max,i - gamma_inf,i`` in the scenario file), 0 at the start. After every iteration
     the mean trajectory's robustness ``bar rho^{phi_i}`` decides:
 
-    .. math:: f_i \\leftarrow \\mathrm{clip}\\big(f_i + s\\,\\mathrm{sgn}^+(\\bar\\rho^{\\phi_i}
-              - \\rho_{\\min}), 0, f_{\\max}\\big), \\qquad
-              \\mathrm{sgn}^+(v) = \\begin{cases} +1 & v \\ge 0 \\\\ -1 & v < 0 \\end{cases}
+    .. math:: f_i \leftarrow \mathrm{clip}\big(f_i + s\,\mathrm{sgn}^+(\bar\rho^{\phi_i}
+              - \rho_{\min}), 0, f_{\max}\big), \qquad
+              \mathrm{sgn}^+(v) = \begin{cases} +1 & v \ge 0 \\ -1 & v < 0 \end{cases}
 
     with ``s = funnel_step``, and the funnel used by the base law becomes, with
     ``delta_i = f_i w_i``,
 
-    .. math:: \\rho_{\\max}' = \\rho_{\\max} - \\delta_i, \\quad
-              \\gamma'(t) = \\gamma(t) - \\delta_i .
+    .. math:: \rho_{\max}' = \rho_{\max} - \delta_i, \quad
+              \gamma'(t) = \gamma(t) - \delta_i .
 
     Shifting both edges keeps the width, so ``xi'(rho) = xi(rho + delta_i)``: the law acts as if
     the robustness were ``delta_i`` higher; it asks ``delta_i`` less of a subtask the mean already
@@ -267,15 +268,15 @@ class Adaptation:
     def __init__(self, scenario, config):
         self.config = config
         self.funnel = (FunnelShift(scenario, config.funnel_step, config.funnel_max)
-                       if config.funnel_adapt == "shift" else None)
+                       if config.funnel_adapt is FunnelAdapt.SHIFT else None)
 
     @property
     def active(self) -> bool:
-        return self.funnel is not None or self.config.lam_schedule == "dual"
+        return self.funnel is not None or self.config.lam_schedule is LamSchedule.DUAL
 
     def after_iteration(self, pi2, scenario, *, lam: float, rho_mean: float, sub_rho_mean):
         c = self.config
-        if c.lam_schedule == "dual" and not pi2.done:
+        if c.lam_schedule is LamSchedule.DUAL and not pi2.done:
             pi2.lam = dual_lam(lam, rho_mean, scenario.rho_min, step=c.lam_step,
                                lam_min=c.lam_min, lam_max=c.lam_max, margin=c.lam_margin)
         if self.funnel is not None:
@@ -287,7 +288,8 @@ class Adaptation:
 
     def restore(self, scenario, state: dict):
         """Put back a ``state()``; return the scenario the next batch runs with (``scenario``
-        itself, or with the shifted funnels)."""
+        itself, or with the shifted funnels).
+        """
         if self.funnel is None:
             return scenario
         shift = np.array(state["funnel_shift"], dtype=float)

@@ -1,13 +1,13 @@
-"""Credit assignment per robot (``weighting: per_robot``): each robot's local objective.
+r"""Credit assignment per robot (``weighting: per_robot``): each robot's local objective.
 
 With the global weighting (``trajectory``, the paper) every robot's parameters are updated
 with the weights of one objective ``J_i = C(tau_i) + P^lam(rho_i)``: the exploration noise of
 all ``R`` robots enters the cost of every sample, so a sample's weight says little about any
 single robot's part in it, and the signal a robot gets shrinks as ``R`` grows. The local
-objective of robot ``r`` keeps only what ``r`` takes part in (docs/decisions.md §20):
+objective of robot ``r`` keeps only what ``r`` takes part in (docs/decisions.md §21):
 
-.. math:: J_{r,i} = C_r(\\tau_i) + P^{\\lambda}(\\rho_{r,i}), \\qquad
-          \\rho_{r,i} = \\min_{j:\\, r \\in \\mathcal R_j} \\rho^{\\phi_j}(\\tau_i)
+.. math:: J_{r,i} = C_r(\tau_i) + P^{\lambda}(\rho_{r,i}), \qquad
+          \rho_{r,i} = \min_{j:\, r \in \mathcal R_j} \rho^{\phi_j}(\tau_i)
 
 * ``R_j`` (``subtask_robots``) is the subtask-to-robot map: the robots whose positions enter
   a predicate of subtask ``j`` with a non-zero weight (``Task.flat.W``). A subtask that
@@ -74,7 +74,8 @@ def cost_shares(scenario, x, u, rho_psi) -> np.ndarray:
 
 def local_robustness(robot_map: np.ndarray, sub: np.ndarray) -> np.ndarray:
     """``rho_r = min_{j: r in R_j} rho^{phi_j}``, ``(B, R)`` from ``sub (B, Mst)``; ``+inf``
-    for a robot in no subtask. NaN propagates (as the task's minimum does)."""
+    for a robot in no subtask. NaN propagates (as the task's minimum does).
+    """
     sub = np.asarray(sub, dtype=float)
     out = np.empty(sub.shape[:-1] + (robot_map.shape[1],))
     for r in range(robot_map.shape[1]):

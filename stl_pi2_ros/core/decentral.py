@@ -1,11 +1,11 @@
-"""Learning on the robots (``learning: robots``): each robot owns its part of PI^2.
+r"""Learning on the robots (``learning: robots``): each robot owns its part of PI^2.
 
 PI^2's update is separable over robots once the sample weights are known (see
 ``pi2.Exploration``): robot ``r`` keeps its mean ``theta_r (T, 2)``, its covariance blocks
 ``(T, 2, 2)``, its Nesterov point and its sampler (``streams.sampler_rng(seed, r)``), draws its
 own ``N`` samples, and given the ``N`` weights ``w`` and the restart flag of an iteration applies
 
-.. math:: \\theta_{r,t} \\leftarrow \\sum_i w_i \\tilde\\theta_{r,t,i}
+.. math:: \theta_{r,t} \leftarrow \sum_i w_i \tilde\theta_{r,t,i}
 
 and the matching covariance update itself. The learner only scores the batch
 (``runner.Trainer``), so per iteration it sends ``N + 1`` numbers instead of the
@@ -39,7 +39,8 @@ from .streams import sampler_rng
 
 def robot_columns(scenario) -> list[list[int]]:
     """The input columns of each robot of a ``Scenario``, ``[[0, 1], [2, 3], ...]`` (inputs stack
-    the robots)."""
+    the robots).
+    """
     d = scenario.m // scenario.R
     return [list(range(d * r, d * (r + 1))) for r in range(scenario.R)]
 
@@ -103,8 +104,8 @@ class RobotLearner:
         updates : int
             Updates the block must have applied before drawing. One more than it has: apply
             ``w``, the weights of the previous batch's samples, first.
-        w : (N,) array, (R, N) (``weighting: per_robot``: row ``robot`` is this robot's),
-            or None
+        w : (N,) array, (R, N) or its flattening (R N,) (``weighting: per_robot``: row
+            ``robot`` is this robot's), or None
         restart : bool
             The previous iteration's adaptive-restart decision.
 
@@ -120,8 +121,7 @@ class RobotLearner:
             return None                                 # stale: the block has moved on
         if batch == self.batch:
             return False                                # a retry: the same rows again
-        if w is not None and np.ndim(w) == 2:       # weighting: per_robot, a row per robot
-            w = np.asarray(w)[self.robot]
+        w = None if w is None else self._own_weights(np.asarray(w, dtype=float))
         if updates == self.updates + 1:
             if w is None or self._samples is None or len(w) != self._samples.shape[0]:
                 have = None if self._samples is None else self._samples.shape[0]
@@ -143,6 +143,19 @@ class RobotLearner:
         self.kff = np.cumsum(self.theta, axis=1)
         self.batch = int(batch)
         return True
+
+    def _own_weights(self, w: np.ndarray) -> np.ndarray:
+        """This robot's weights: ``w (N,)`` itself, or its row of ``weighting: per_robot``'s
+        ``(R, N)``, given as such or flattened robot-major (``(R N,)``, as a ``RobotUpdate``
+        carries it: its payload has one axis)."""
+        n = None if self._samples is None else self._samples.shape[0]
+        if w.ndim == 1 and n and w.size != n and w.size % n == 0:
+            w = w.reshape(-1, n)
+        if w.ndim == 2:
+            if not 0 <= self.robot < w.shape[0]:
+                raise SyncError(f"robot {self.robot}: per-robot weights of {w.shape[0]} robots")
+            return w[self.robot]
+        return w
 
     def report(self) -> tuple[int, np.ndarray, np.ndarray]:
         """``(updates, theta (T, 2), cov (T, 2, 2))`` of the block now."""
@@ -331,7 +344,8 @@ class GatheredPI2:
     def gather(self, robot: int, updates: int, theta: np.ndarray, cov: np.ndarray,
                batch: int | None = None) -> None:
         """Take robot ``robot``'s report: its ``theta (T, 2)`` and ``cov (T, 2, 2)`` after
-        ``updates`` updates, made for batch ``batch`` (default ``updates + 1``)."""
+        ``updates`` updates, made for batch ``batch`` (default ``updates + 1``).
+        """
         self.copies.add(robot, updates + 1 if batch is None else batch, updates, theta, cov)
         g = self.groups[robot]
         self._theta[:, g] = theta
@@ -340,7 +354,8 @@ class GatheredPI2:
 
     def state(self) -> tuple[dict, dict]:
         """``(scalars, arrays)`` as ``PI2.state``: the counts, ``last_h``, the schedule and what
-        the robots last reported (``theta``, ``cov``, ``reported``)."""
+        the robots last reported (``theta``, ``cov``, ``reported``).
+        """
         c_scalars, c_arrays = self.copies.state()
         return ({"k": self.k, "restarts": self.restarts, "reported": list(self.reported),
                  "last_h": np.asarray(self.last_h, dtype=float).tolist(), "copies": c_scalars},

@@ -273,6 +273,11 @@ class MonitorCore:
         self.run_dir = str(run_dir)
         self.clock = StepClock(scenario.dt, scenario.T)
         self._reset()
+        # load (or compile) the verdict's kernels now: seen, 22 s at the horizon of a loaded
+        # lockstep run, after the plant had finished
+        still = np.tile(scenario.x0, (scenario.T + 1, 1))
+        scenario.cost(still, np.zeros((scenario.T, scenario.m)),
+                      rho_psi=scenario.task.psi_robustness(still))
         #: per robot, ``[(stamp_ns, task point)]`` in stamp order (also from before the start)
         self.history: dict[str, list] = {r: [] for r in self.scenario.robots}
 
@@ -318,7 +323,8 @@ class MonitorCore:
 
     def on_input(self, robot: str, stamp_ns: int, u) -> bool:
         """A controller's input ``u (2,)`` of the step its stamp names; False if not used
-        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``)."""
+        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``).
+        """
         if robot not in self.history or not self.clock.started:
             return False
         u = np.asarray(u, dtype=float)

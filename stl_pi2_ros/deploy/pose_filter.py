@@ -56,7 +56,8 @@ _WHAT = {"non_finite": "a non-finite position or heading",
 @dataclass(frozen=True)
 class Rejection:
     """Why a pose was rejected: ``reason`` (one of ``REASONS``), whether it is the ``first``
-    of this reason for this robot (the node warns then), and a ``message`` naming both."""
+    of this reason for this robot (the node warns then), and a ``message`` naming both.
+    """
 
     robot: str
     reason: str

@@ -12,9 +12,9 @@ at step ``k`` (every ``replan_period`` seconds):
    ``x_{j+1}..x_k`` are predicted by integrating the commands already sent from the latest pose
    (``Model.integrate``, no noise); the steps ``k..s-1``, whose commands are not yet sent, run
    the current plan through the model (with the controllers' latency ``d``: the command of
-   step ``t`` sees ``x_{t-d}``, from the trace where ``t - d < k``). Every sample rolls out from step ``k``, with the current
-   plan in its rows ``k..s-1`` (identical in every sample) and its own feedforward from ``s``.
-3. **PI^2 over the remaining horizon.** ``replan_iterations`` iterations of
+   step ``t`` sees ``x_{t-d}``, from the trace where ``t - d < k``). Every sample rolls out from
+   step ``k``, with the current plan in its rows ``k..s-1`` (identical in every sample) and its own
+feedforward from ``s``. 3. **PI^2 over the remaining horizon.** ``replan_iterations`` iterations of
    ``replan_samples`` rollouts (``core.pi2.PI2``, ``core.rollout.Model.from_step``), warm-
    started from the current plan shifted: the samples are
    ``k~_t = k_t^plan + sum_{s <= t' <= t} dtheta~_t'``, ``t = s..T-1``, with the increments
@@ -118,12 +118,12 @@ class ReplanSettings:
             ("replan_delay", real(self.replan_delay) and self.replan_delay >= 0,
              "a finite number of seconds >= 0"),
             ("replan_cov", self.replan_cov is None or (real(self.replan_cov)
-                                                        and self.replan_cov > 0),
+                                                       and self.replan_cov > 0),
              "a finite number > 0 (or null: pi2.cov_init / 10)"),
             ("replan_margin", real(self.replan_margin) and self.replan_margin >= 0,
              "a finite number >= 0"),
             ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
-                                                        and self.replan_lam > 0),
+                                                       and self.replan_lam > 0),
              "a finite number > 0 (or null: 100 pi2.lam_end)"),
         ]
         for key, ok, expected in checks:
@@ -358,10 +358,12 @@ class Replanner:
             rngs = [replan_rng(self.seed, self.cycles, r, self.run) for r in range(s.R)]
             pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=robot_columns(s))
         else:
-            pi2 = PI2(np.zeros((Tr, s.m)), config, replan_rng(self.seed, self.cycles, run=self.run))
+            pi2 = PI2(np.zeros((Tr, s.m)), config, replan_rng(
+                self.seed, self.cycles, run=self.run))
         rows = self._work("rows", (N + 1, s.T - k, s.m))
         rows[:, :head] = self.kff[k:first]
-        out = (self._work("xs", (N + 1, s.T - k + 1, s.n)), self._work("us", (N + 1, s.T - k, s.n)))
+        out = (self._work("xs", (N + 1, s.T - k + 1, s.n)),
+               self._work("us", (N + 1, s.T - k, s.n)))
         best = None                                       # (J, rho, C, kff rows s..T-1)
         J0 = rho0 = None
         clock, spent = time.perf_counter, self.timings

@@ -1,26 +1,16 @@
 """What every experiment is made of: ``Line`` (a scenario and variant over the seeds),
 ``Options`` (what the command line gives) and the ``Experiment`` base class (``plan`` and
-``report``); the experiments themselves are in ``catalog`` and ``robustness``."""
+``report``); the experiments themselves are in ``catalog`` and ``robustness``.
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..scenario.files import config_dir  # noqa: F401 (the one resolver; re-exported)
 from .spec import RunSpec, Variant, build_specs
 from .tables import CURVE_COLUMNS, SUMMARY_COLUMNS, curve_rows, summary_row, write_table
-
-
-def config_dir() -> Path:
-    """The shipped scenarios: the source tree's ``config/``, else the installed share's."""
-    src = Path(__file__).resolve().parents[2] / "config"
-    if (src / "consensus.yaml").is_file():
-        return src
-    try:
-        from ament_index_python.packages import get_package_share_directory
-        return Path(get_package_share_directory("stl_pi2_ros")) / "config"
-    except Exception:                               # no ROS, or not installed there
-        return Path("config")
 
 
 @dataclass

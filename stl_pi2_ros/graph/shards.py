@@ -16,7 +16,7 @@ import numpy as np
 
 
 def split_rows(B: int, S: int) -> list[tuple[int, int]]:
-    """The row range ``(lo, hi)`` of each of ``S`` shards of ``B`` rows (``hi - lo >= 0``)."""
+    """Return the row range ``(lo, hi)`` of each of ``S`` shards of ``B`` rows (hi - lo >= 0)."""
     if B < 1 or S < 1:
         raise ValueError(f"split of B = {B} rows across S = {S} shards: expected both >= 1")
     q, r = divmod(B, S)
@@ -85,7 +85,8 @@ class ShardAssembly:
 
 def robot_groups(robots, per_process: int) -> list[list[str]]:
     """The robots cut into consecutive groups of ``per_process`` (the last may be smaller):
-    the controllers that share one process and one executor (``robots_per_process``)."""
+    the controllers that share one process and one executor (``robots_per_process``).
+    """
     robots = list(robots)
     if isinstance(per_process, bool) or not isinstance(per_process, int) or per_process < 1:
         raise ValueError(f"robots_per_process = {per_process!r}: expected an integer >= 1")

@@ -63,6 +63,8 @@ def controller_remaps(robot: str) -> list[tuple[str, str]]:
 def monitor_remaps() -> list[tuple[str, str]]:
     """The remaps that keep the monitor's names ``/monitor/*`` whatever the node is called."""
     return [(name, f"/monitor/{name[2:]}") for name in MONITOR_NAMES.values()]
+
+
 #: The poses a controller sees under the plant's ``latency`` (the leaf under the robot's name).
 DELAYED_LEAF = "pose_delayed"
 #: The frame of every pose and command of the world (all robots in one frame), by default.
@@ -134,7 +136,7 @@ class RunCache:
 
 
 def declare_run(params):
-    """The read-only ``run_dir`` parameter; returns the ``DeployedRun`` (refused if bad)."""
+    """Declare the read-only ``run_dir`` parameter; return its ``DeployedRun`` (refused if bad)."""
     runs = RunCache()
     value = params.declare("run_dir", "", "Run directory of 'stl-pi2 train' (scenario.yaml, "
                            "summary.json, theta.npz): the policy and its scenario",
@@ -173,7 +175,8 @@ def declare_pose_qos(params):
 
 def declare_pose_filter(params, robots, topics, max_linear: float) -> PoseFilter:
     """``world_frame``, ``jump_tolerance``, ``future_tolerance``: the ``PoseFilter`` of a node
-    (``max_linear``, the robots' top speed, is the node's own parameter)."""
+    (``max_linear``, the robots' top speed, is the node's own parameter).
+    """
     world = params.declare("world_frame", FRAME, "The scenario's world frame: poses in any "
                            "other frame_id are rejected", check=non_empty)
     jump = params.declare("jump_tolerance", 0.1, "Metres a pose may lie beyond max_linear "
@@ -195,7 +198,8 @@ def warn_rejections(node, rejections) -> None:
 class ReadyAnnouncer:
     """Publishes ``/deploy/ready`` (``frame_id`` = ``name``) once, when every subscription in
     ``subscriptions`` has a publisher and, on sim time, the clock has started (checked on a
-    wall-clock timer; see ``deploy.barrier``)."""
+    wall-clock timer; see ``deploy.barrier``).
+    """
 
     def __init__(self, node, name: str, subscriptions, period: float = 0.05):
         from .common import steady_clock

@@ -33,7 +33,6 @@ from pathlib import Path
 
 import numpy as np
 import rclpy
-import yaml
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
@@ -42,17 +41,14 @@ from std_msgs.msg import Float64, Float64MultiArray, String
 from std_srvs.srv import Trigger
 
 from ..core.control_laws import LAW_CODES
+from ..core.options import Learning
 from ..errors import ConfigError
-from ..graph.learner_machine import LearnerMachine, Try
+from ..scenario import yaml12
+from ..graph.learner_machine import LearnerMachine, Status, Try
 from ..graph.protocol import (
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
     TOPIC_BATCH,
-    TOPIC_COST,
-    TOPIC_LAM,
-    TOPIC_PROGRESS,
-    TOPIC_ROBUSTNESS,
-    TOPIC_RUN,
     TOPIC_STATUS,
     TOPIC_TRAJECTORY,
     TOPIC_UPDATE,
@@ -65,28 +61,29 @@ from ..graph.protocol import (
     Trajectory,
     check_seed,
     encode,
+    relative,
     restore_payload,
-    robot_topic,
     scenario_fingerprint,
     split_block,
     split_trajectory,
 )
 from ..training.runlog import RunRecorder
-from ..training.runner import LEARNING, Trainer
+from ..training.runner import Trainer
 from ..graph.shards import shard_prefix
 from ..signals import install_deferrable_sigint
 from .common import (
     EVENTS_QOS,
     LATCHED_QOS,
     TRAJECTORY_QOS,
+    SECONDS,
     CheckedParameters,
-    at_least,
+    Range,
     declare_executor,
     declare_scenario,
     decode,
     ignore_further_interrupts,
     make_executor,
-    positive,
+    one_of,
     report_refusal,
     spin_while,
     steady_clock,
@@ -100,10 +97,9 @@ TICK = 0.02
 def explicit_cov_structure(scenario) -> str | None:
     """The ``pi2.cov_structure`` written in the scenario's file, or None."""
     try:
-        with open(scenario.source) as f:
-            d = yaml.safe_load(f) or {}
+        d = yaml12.load_file(scenario.source) or {}
         return (d.get("pi2") or {}).get("cov_structure")
-    except (OSError, TypeError, AttributeError, yaml.YAMLError):
+    except (OSError, TypeError, AttributeError, ConfigError):
         return None
 
 
@@ -148,52 +144,52 @@ class LearnerNode(Node):
         p["scenario"], s = declare_scenario(params)
         self.scenario = s
         declare_executor(params)
-        p["seed"] = params.declare(
+        p["seed"] = params.declare_given(
             "seed", 0, "Seed of the parameter samples and the process noise (0 <= seed < 2^53)",
-            check=lambda v: None if 0 <= v < 2 ** 53 else "expected 0 <= seed < 2^53")
-        p["iterations"] = params.declare(
+            bounds=Range(0, 2 ** 53 - 1))
+        p["iterations"] = params.declare_given(
             "iterations", s.pi2.iterations, "PI^2 iterations K (default: the scenario's)",
-            check=at_least(1))
-        p["samples"] = params.declare(
+            bounds=Range(1))
+        p["samples"] = params.declare_given(
             "samples", s.pi2.samples, "Samples N per iteration (default: the scenario's)",
-            check=at_least(2))
-        p["base_law"] = params.declare(
+            bounds=Range(2))
+        p["base_law"] = params.declare_given(
             "base_law", s.base_law.kind,
             f"Base law, one of {sorted(LAW_CODES)} (default: the scenario's)",
-            check=lambda v: None if v in LAW_CODES else f"expected one of {sorted(LAW_CODES)}")
+            check=one_of(sorted(LAW_CODES)))
         p["learning"] = params.declare(
-            "learning", "central", "Where PI^2's samples live: central (the learner samples "
-            "and sends every robot its feedforward) or robots (each controller owns its "
+            "learning", Learning.CENTRAL.value, "Where PI^2's samples live: central (the learner "
+            "samples and sends every robot its feedforward) or robots (each controller owns its "
             "robot's exploration block; the learner sends the N weights per iteration; "
             "implies pi2.cov_structure: per_robot)",
-            check=lambda v: None if v in LEARNING else f"expected one of {list(LEARNING)}")
+            check=one_of(Learning.choices()))
         p["shards"] = params.declare(
             "shards", 1, "Simulators S the rollouts of each batch are split across, in "
-            "namespaces /shard_0 .. /shard_{S-1} (1: no namespace)", check=at_least(1))
+            "namespaces /shard_0 .. /shard_{S-1} (1: no namespace)", bounds=Range(1))
         p["out_dir"] = params.declare(
             "out_dir", "", "Run directory (summary.json, theta.npz, episodes/); empty: "
             "runs/<scenario>-<base_law>-s<seed> in the working directory")
-        p["record_every"] = params.declare(
+        p["record_every"] = params.declare_given(
             "record_every", s.record_every, "Record iterations 0, 1, every E-th and the last "
-            "(-1: none; default: the scenario's recording.every)", check=at_least(-1))
+            "(-1: none; default: the scenario's recording.every)", bounds=Range(-1))
         p["run_id"] = params.declare(
             "run_id", 0, "Run id in every message (1 .. 2^31-1); 0: a random one",
-            check=lambda v: None if 0 <= v < 2 ** 31 else "expected 0 <= run_id < 2^31")
+            bounds=Range(0, 2 ** 31 - 1))
         p["startup_timeout"] = params.declare(
             "startup_timeout", 30.0, "Wall seconds to wait for the simulators and every "
-            "controller before giving up", read_only=False, check=positive,
+            "controller before giving up", read_only=False, bounds=SECONDS,
             apply=lambda v: self._set("startup_timeout", v))
         p["batch_timeout"] = params.declare(
             "batch_timeout", 120.0, "Wall seconds one try of a batch may take before it is "
-            "retried", read_only=False, check=positive,
+            "retried", read_only=False, bounds=SECONDS,
             apply=lambda v: self._set("batch_timeout", v))
         p["report_timeout"] = params.declare(
             "report_timeout", 5.0, "Wall seconds to wait for every controller's block report "
             "before a batch (learning: robots); then the try fails naming the robots",
-            read_only=False, check=positive, apply=lambda v: self._set("report_timeout", v))
+            read_only=False, bounds=SECONDS, apply=lambda v: self._set("report_timeout", v))
         p["max_retries"] = params.declare(
             "max_retries", 2, "Tries of a failed batch after the first, before the run stops "
-            "as failed", read_only=False, check=at_least(0),
+            "as failed", read_only=False, bounds=Range(0),
             apply=lambda v: self._set("max_retries", v))
         p["resume"] = params.declare(
             "resume", False, "Continue the interrupted run of out_dir from its last complete "
@@ -205,8 +201,9 @@ class LearnerNode(Node):
             "noise (one rollout at a time) for inspection")
         p["deploy_pause"] = params.declare(
             "deploy_pause", 1.0, "Wall seconds between two deployment rollouts",
-            read_only=False, check=lambda v: None if v >= 0 else "expected a number >= 0",
+            read_only=False, bounds=Range(0.0),
             apply=lambda v: self._set("deploy_pause", v))
+        self._given = params.given
         return p
 
     def _set(self, name: str, value) -> None:
@@ -215,9 +212,9 @@ class LearnerNode(Node):
 
     def _explicit(self, names) -> dict:
         """``{name: "parameter"}`` for the parameters given explicitly (``-p``, params file,
-        launch argument, ``parameter_overrides``) rather than defaulted to the scenario's."""
-        given = getattr(self, "_parameter_overrides", {})    # rclpy keeps them per node
-        return {name: "parameter" for name in names if name in given}
+        launch argument, ``parameter_overrides``) rather than defaulted to the scenario's.
+        """
+        return {name: "parameter" for name in names if name in self._given}
 
     def _setup(self) -> None:
         p = self._declare()
@@ -231,7 +228,7 @@ class LearnerNode(Node):
         except ConfigError as e:
             raise ParameterException(f"{e} (scenario file {s.source})",
                                      ["learning", "iterations", "samples", "base_law"]) from None
-        self.learning, self.S = p["learning"], p["shards"]
+        self.learning, self.S = self.trainer.learning, p["shards"]
         # the next batch's normals are drawn while the graph runs this one (the same numbers;
         # with learning:=robots the robots sample and there is nothing to draw)
         self.trainer.pi2.prefetch(True)
@@ -242,43 +239,46 @@ class LearnerNode(Node):
         law = self.trainer.law
         self.run_dir = Path(p["out_dir"] or f"runs/{s.name}-{law.kind}-s{self.trainer.seed}")
 
-        remote = self.learning == "robots"
+        remote = self.learning is Learning.ROBOTS
         self._prefixes = [shard_prefix(k, self.S) for k in range(self.S)]
         self._spec_pubs, self._ff_pubs, self._update_pubs = [], [], []
         self._traj_subs, self._block_subs, self._run_clis, self._reset_clis = [], [], [], []
         self._restore_pubs = []
         for k, P in enumerate(self._prefixes):
-            self._spec_pubs.append(self.create_publisher(Float64MultiArray, P + TOPIC_BATCH,
-                                                         LATCHED_QOS))
+            # a shard's names, relative to this node's namespace (the root): P/learner/batch,
+            # P/simulator/trajectory, P/<robot>/feedforward, ... (protocol.relative)
+            self._spec_pubs.append(self.create_publisher(
+                Float64MultiArray, relative(TOPIC_BATCH, P), LATCHED_QOS))
             if remote:
                 self._update_pubs.append(self.create_publisher(
-                    Float64MultiArray, P + TOPIC_UPDATE, LATCHED_QOS))
+                    Float64MultiArray, relative(TOPIC_UPDATE, P), LATCHED_QOS))
                 self._block_subs.append([self.create_subscription(
-                    Float64MultiArray, robot_topic(r, "block", P),
+                    Float64MultiArray, relative(f"/{r}/block", P),
                     lambda m, k=k: self._on_block(k, m), LATCHED_QOS) for r in self.robots])
                 self._restore_pubs.append([self.create_publisher(
-                    Float64MultiArray, robot_topic(r, "restore", P), LATCHED_QOS)
+                    Float64MultiArray, relative(f"/{r}/restore", P), LATCHED_QOS)
                     for r in self.robots])
             else:
                 self._ff_pubs.append([self.create_publisher(
-                    Float64MultiArray, robot_topic(r, "feedforward", P), LATCHED_QOS)
+                    Float64MultiArray, relative(f"/{r}/feedforward", P), LATCHED_QOS)
                     for r in self.robots])
             self._traj_subs.append(self.create_subscription(
-                Float64MultiArray, P + TOPIC_TRAJECTORY, lambda m, k=k: self._on_trajectory(k, m),
-                TRAJECTORY_QOS))
-            self.create_subscription(String, P + TOPIC_STATUS,
+                Float64MultiArray, relative(TOPIC_TRAJECTORY, P),
+                lambda m, k=k: self._on_trajectory(k, m), TRAJECTORY_QOS))
+            self.create_subscription(String, relative(TOPIC_STATUS, P),
                                      lambda m, k=k: self._on_status(k, m), EVENTS_QOS)
             for r in self.robots:
-                self.create_subscription(String, robot_topic(r, "status", P),
+                self.create_subscription(String, relative(f"/{r}/status", P),
                                          lambda m, k=k: self._on_controller_status(k, m),
                                          EVENTS_QOS)
-            self._run_clis.append(self.create_client(Trigger, P + SERVICE_RUN_BATCH))
-            self._reset_clis.append(self.create_client(Trigger, P + SERVICE_RESET))
-        self._progress_pub = self.create_publisher(String, TOPIC_PROGRESS, EVENTS_QOS)
-        self._cost_pub = self.create_publisher(Float64, TOPIC_COST, EVENTS_QOS)
-        self._rho_pub = self.create_publisher(Float64, TOPIC_ROBUSTNESS, EVENTS_QOS)
-        self._lam_pub = self.create_publisher(Float64, TOPIC_LAM, EVENTS_QOS)
-        self._run_pub = self.create_publisher(String, TOPIC_RUN, LATCHED_QOS)
+            self._run_clis.append(self.create_client(Trigger, relative(SERVICE_RUN_BATCH, P)))
+            self._reset_clis.append(self.create_client(Trigger, relative(SERVICE_RESET, P)))
+        # the run's own topics: node-relative, /learner/*
+        self._progress_pub = self.create_publisher(String, "~/progress", EVENTS_QOS)
+        self._cost_pub = self.create_publisher(Float64, "~/cost", EVENTS_QOS)
+        self._rho_pub = self.create_publisher(Float64, "~/robustness", EVENTS_QOS)
+        self._lam_pub = self.create_publisher(Float64, "~/lam", EVENTS_QOS)
+        self._run_pub = self.create_publisher(String, "~/run", LATCHED_QOS)
         self._run_pub.publish(String(data=json.dumps(
             {"run": self.run_id, "scenario": s.name, "scenario_file": str(s.source),
              "fingerprint": self.fingerprint, "learning": self.learning, "shards": self.S,
@@ -368,23 +368,24 @@ class LearnerNode(Node):
     # ----- machine -> ROS (LearnerIO) --------------------------------------------------------
     def peers_missing(self) -> list[str]:
         missing = []
-        for k, P in enumerate(self._prefixes):
+        for k in range(self.S):
             where = f" of shard {k}" if self.S > 1 else ""
-            if not (self._run_clis[k].service_is_ready() and self._reset_clis[k].service_is_ready()):
-                missing.append(f"the simulator's services {P + SERVICE_RUN_BATCH} and "
-                               f"{P + SERVICE_RESET} are not available")
+            run, reset = self._run_clis[k], self._reset_clis[k]
+            if not (run.service_is_ready() and reset.service_is_ready()):
+                missing.append(f"the simulator's services {run.service_name} and "
+                               f"{reset.service_name} are not available")
             elif (self._spec_pubs[k].get_subscription_count() == 0
                   or self._traj_subs[k].get_publisher_count() == 0):
-                missing.append(f"the simulator{where} is not connected on {P + TOPIC_BATCH} "
-                               f"and {P + TOPIC_TRAJECTORY}")
-            if self.learning == "robots":
-                robots = [r for r, sub in zip(self.robots, self._block_subs[k])
+                missing.append(f"the simulator{where} is not connected on "
+                               f"{self._spec_pubs[k].topic_name} and "
+                               f"{self._traj_subs[k].topic_name}")
+            if self.learning is Learning.ROBOTS:
+                lonely = [(r, sub.topic_name) for r, sub in zip(self.robots, self._block_subs[k])
                           if sub.get_publisher_count() == 0]
-                topics = [robot_topic(r, "block", P) for r in robots]
             else:
-                robots = [r for r, pub in zip(self.robots, self._ff_pubs[k])
+                lonely = [(r, pub.topic_name) for r, pub in zip(self.robots, self._ff_pubs[k])
                           if pub.get_subscription_count() == 0]
-                topics = [robot_topic(r, "feedforward", P) for r in robots]
+            robots, topics = [r for r, _ in lonely], [t for _, t in lonely]
             if robots:
                 missing.append(f"no controller for {', '.join(robots)}{where} (nothing "
                                f"connected on {', '.join(topics)})")
@@ -394,7 +395,7 @@ class LearnerNode(Node):
         b, law, seed = job.batch, self.trainer.law, check_seed(self.trainer.seed)
         for k in job.shards:
             lo, hi = job.bounds[k]
-            if self.learning == "robots":
+            if self.learning is Learning.ROBOTS:
                 up = job.update
                 header = RobotUpdate(
                     run=self.run_id, batch=b.index, attempt=job.attempt, first_row=lo,
@@ -402,7 +403,9 @@ class LearnerNode(Node):
                     restart=bool(up is not None and up.restart), lam=float(b.lam),
                     law_code=law.code, gain=float(law.gain), seed=seed,
                     fingerprint=self.fingerprint)
-                w = np.zeros(0) if up is None else up.w
+                # (N,), or weighting per_robot's (R, N) flattened robot-major: the payload
+                # has one axis; each controller takes its row (RobotLearner)
+                w = np.zeros(0) if up is None else np.ravel(up.w)
                 self._update_pubs[k].publish(to_msg(*encode(header, w)))
             else:
                 for r, pub in enumerate(self._ff_pubs[k]):
@@ -528,9 +531,9 @@ def main(args=None) -> int:
         executor.shutdown()
         node.destroy_node()
         rclpy.try_shutdown()
-    if node.status in ("finished", "deploying"):
+    if node.status in (Status.FINISHED, Status.DEPLOYING):
         return 0
-    return 130 if node.status == "interrupted" else 1
+    return 130 if node.status is Status.INTERRUPTED else 1
 
 
 if __name__ == "__main__":

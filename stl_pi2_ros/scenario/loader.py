@@ -23,13 +23,13 @@ A new task needs a new YAML file, never new code. The file's keys (all others ar
         weight: 0.142857                # optional beta_i; default 1/M for every subtask
     cost: {name: energy}                # or {name: time_to_reach, subtask: 1}
     base_law: {type: ppc}               # ppc | lin (with gain: 1.0, K_t = gain I) | none;
-                                        # mix: uniform (beta_i = 1/M) | per_robot (§21)
+                                        # mix: uniform (beta_i = 1/M) | per_robot (§22)
     pi2: {iterations: 50, samples: 100, elite: 80, h: 10.0, cov_init: 2.0e-4,
           cov_min: 2.0e-7, lam: {schedule: log, start: 2.0, end: 10000.0},
           nesterov: true, nesterov_restart: false, cov_center: new}
           # beyond the paper, all off by default (docs/scenarios.md):
-          # weighting: trajectory | per_step | per_robot; temperature: fixed | ess, ess_target: 0.2;
-          # lam: {schedule: dual, start, step, min, max, margin};
+          # weighting: trajectory | per_step | per_robot; temperature: fixed | ess, ess_target:
+          # 0.2; lam: {schedule: dual, start, step, min, max, margin};
           # funnel_adapt: off | shift, funnel_step: 0.05, funnel_max: 0.5
           # train_under: nominal | deployment; risk: {draws: 1, quantile: 0.05}
     recording: {every: 10}              # which iterations the CLI and learner record
@@ -44,8 +44,9 @@ Predicate types (robots are 1-based): ``point`` (``robot``, ``op: within|outside
 ``radius``), ``halfplane`` (``robot``, ``normal: [a_x, a_y]``, ``offset``: ``a . p >= offset``).
 Files are read with YAML 1.2 rules (``yaml12``: ``2e-7`` is a number, ``yes`` a string).
 Every number must be finite; a disc's radius must be > 0 (``checks.radius``, the rule the
-recorder's ``Disc`` uses). Funnel values may be the string ``rho_min``. If ``t_c`` is left out it is the outer deadline
-``b`` of an eventually-formula and the horizon otherwise (docs/decisions.md §11).
+recorder's ``Disc`` uses). Funnel values may be the string ``rho_min``. If ``t_c`` is left out it
+is the outer deadline ``b`` of an eventually-formula and the horizon otherwise (docs/decisions.md
+§11).
 """
 
 from __future__ import annotations
@@ -138,7 +139,8 @@ def _predicate(d, where: str, R: int) -> Predicate:
     if kind in _OPS and d.get("op") not in _OPS[kind]:
         raise ConfigError(f"{where}.op = {d.get('op')!r}: expected one of {list(_OPS[kind])}")
     if kind == "point":
-        _keys(d, where, {"type", "robot", "op", "center", "radius"}, {"robot", "op", "center", "radius"})
+        _keys(d, where, {"type", "robot", "op", "center", "radius"},
+              {"robot", "op", "center", "radius"})
         return Predicate.near_point(_robot(d["robot"], f"{where}.robot", R),
                                     _vec2(d["center"], f"{where}.center"),
                                     checks.radius(d["radius"], f"{where}.radius"), R,
@@ -153,7 +155,8 @@ def _predicate(d, where: str, R: int) -> Predicate:
                                        _number(d["distance"], f"{where}.distance", nonneg=True), R,
                                        at_most=d["op"] == "at_most")
     if kind == "centroid":
-        _keys(d, where, {"type", "robot", "others", "op", "radius"}, {"robot", "others", "op", "radius"})
+        _keys(d, where, {"type", "robot", "others", "op", "radius"},
+              {"robot", "others", "op", "radius"})
         others = d["others"]
         if not isinstance(others, list):
             raise ConfigError(f"{where}.others = {others!r}: expected a list of robot numbers")
@@ -252,7 +255,8 @@ class Scenario:
     @cached_property
     def robot_map(self) -> np.ndarray:
         """The subtask-to-robot map ``(number of subtasks, R)`` bool: robot ``r`` takes part in
-        subtask ``j`` (``credit.subtask_robots``; what ``weighting: per_robot`` weighs by)."""
+        subtask ``j`` (``credit.subtask_robots``; what ``weighting: per_robot`` weighs by).
+        """
         return subtask_robots(self.task.flat, len(self.subtasks))
 
     # ----- the compiled model ----------------------------------------------------------------
@@ -282,7 +286,7 @@ class Scenario:
 
     # ----- public evaluation -----------------------------------------------------------------
     def cost(self, x, u, *, rho_psi=None) -> np.ndarray:
-        """The scenario's cost ``C(tau)`` of states ``(..., T+1, n)`` and inputs ``(..., T, m)``."""
+        """The scenario's cost ``C(tau)`` of states (..., T+1, n) and inputs (..., T, m)."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         if u.shape[-2:] != (self.T, self.m) or x.shape[-2:] != (self.T + 1, self.n):
@@ -394,7 +398,8 @@ class Scenario:
             _keys(fd, f"{w}.funnel", {"rho_max", "gamma_0", "gamma_inf", "t_c"},
                   {"rho_max", "gamma_0", "gamma_inf"})
             sub = {"rho_min": rho_min}
-            t_c_default = formula.b if formula.is_eventually and math.isfinite(formula.b) else horizon
+            t_c_default = formula.b if formula.is_eventually and math.isfinite(
+                formula.b) else horizon
             try:
                 funnel = Funnel(
                     rho_max=_number(fd["rho_max"], f"{w}.funnel.rho_max", allow=sub),
@@ -448,7 +453,7 @@ class Scenario:
                    source=source, deployment=deployment)
 
 
-#: Values of ``base_law.mix``: how the PPC law's ``beta_i`` are chosen (docs/decisions.md §21).
+#: Values of ``base_law.mix``: how the PPC law's ``beta_i`` are chosen (docs/decisions.md §22).
 MIXES = ("uniform", "per_robot")
 
 
@@ -477,7 +482,8 @@ def _mixed(subtasks: list, task: Task, mix, given: bool) -> list:
 
 def _subtask_names(tasks: list) -> list[str]:
     """The subtasks' ``name:`` keys (``phi<i>`` where none is given): distinct ROS name
-    tokens, since they become topic names ``/stl/<name>/funnel``."""
+    tokens, since they become topic names ``/stl/<name>/funnel``.
+    """
     names = []
     for i, t in enumerate(tasks):
         w = f"task[{i}]"

@@ -53,7 +53,8 @@ def fsync_dir(path) -> None:
 
 def atomic_write(path, write) -> Path:
     """Write ``path`` atomically: ``write(f)`` fills a temporary binary file beside it, which
-    is flushed, ``fsync``-ed and moved over ``path``; then the directory is ``fsync``-ed."""
+    is flushed, ``fsync``-ed and moved over ``path``; then the directory is ``fsync``-ed.
+    """
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
     with open(tmp, "wb") as f:

@@ -51,6 +51,8 @@ from ..core.costtogo import step_objective
 from ..core.credit import local_objective
 from ..errors import ConfigError
 from ..core.decentral import GatheredPI2, robot_columns
+from ..core.options import (CovStructure, FunnelAdapt, Learning, Temperature, TrainUnder,
+                            Weighting)
 from ..core.pi2 import PI2, penalty, risk_scores
 from ..core.streams import (fixed_noise_rng, fixed_offset_rng, noise_rng, offset_rng,
                             sampler_rng)
@@ -74,17 +76,17 @@ def single_threaded_blas():
 def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
     """The ``PI2`` of a run: one exploration block, or one per robot (``cov_structure``)."""
     theta0 = np.zeros((scenario.T, scenario.m))
-    if config.cov_structure == "per_robot":
+    if config.cov_structure is CovStructure.PER_ROBOT:
         return PI2(theta0, config, [sampler_rng(seed, r) for r in range(scenario.R)],
                    groups=robot_columns(scenario))
     return PI2(theta0, config, sampler_rng(seed))
 
 
-#: Settings of ``learning``.
-LEARNING = ("central", "robots")
+#: Settings of ``learning`` (the values of ``core.options.Learning``).
+LEARNING = tuple(Learning.choices())
 
 
-def learning_config(config, learning: str, explicit_cov_structure: str | None = None):
+def learning_config(config, learning, explicit_cov_structure: str | None = None):
     """The ``PI2Config`` a run with ``learning`` uses: ``'robots'`` implies ``per_robot``.
 
     Parameters
@@ -99,22 +101,20 @@ def learning_config(config, learning: str, explicit_cov_structure: str | None = 
     ConfigError
         For another ``learning``, or ``learning: robots`` with an explicit ``full``.
     """
-    if learning not in LEARNING:
-        raise ConfigError(f"learning = {learning!r}: expected one of {list(LEARNING)}")
-    if learning == "central":
+    if Learning.parse(learning, "learning") is Learning.CENTRAL:
         return config
-    if explicit_cov_structure not in (None, "per_robot"):
+    if explicit_cov_structure not in (None, CovStructure.PER_ROBOT):
         raise ConfigError(
             f"learning = 'robots' needs pi2.cov_structure = 'per_robot' (each robot owns its "
             f"covariance block), but pi2.cov_structure = {explicit_cov_structure!r} was set "
             f"explicitly; remove it or set it to 'per_robot'")
-    if config.weighting == "per_step" or config.funnel_adapt != "off":
+    if config.weighting is Weighting.PER_STEP or config.funnel_adapt is not FunnelAdapt.OFF:
         raise ConfigError(
             f"learning = 'robots' broadcasts one weight per sample and the robots keep the "
             f"scenario's funnels: pi2.weighting = {config.weighting!r} and pi2.funnel_adapt = "
             f"{config.funnel_adapt!r} need learning = 'central' (or 'trajectory' or 'per_robot', "
             f"and 'off')")
-    return config.with_overrides(cov_structure="per_robot")
+    return config.with_overrides(cov_structure=CovStructure.PER_ROBOT)
 
 
 @dataclass(eq=False)
@@ -200,7 +200,8 @@ def rows_draws(scenario: Scenario, conditions, seed: int, index: int, n_samples:
         if row < n_samples:
             r_off, r_w = offset_rng(seed, index, row), noise_rng(seed, index, row)
         else:
-            r_off, r_w = fixed_offset_rng(seed, row - n_samples), fixed_noise_rng(seed, row - n_samples)
+            r_off, r_w = fixed_offset_rng(
+                seed, row - n_samples), fixed_noise_rng(seed, row - n_samples)
         if offset:
             x0[row - lo] = scenario.x0 + conditions.offsets(r_off, 1, R)[0]
         if noisy:
@@ -210,7 +211,7 @@ def rows_draws(scenario: Scenario, conditions, seed: int, index: int, n_samples:
 
 @dataclass
 class TrainResult:
-    """Outcome of ``train``: the learned ``theta`` ``(T, m)``, the history and the final rollout."""
+    """Outcome of ``train``: the learned ``theta`` (T, m), the history and the final rollout."""
 
     scenario: Scenario
     base_law: str
@@ -274,7 +275,8 @@ class Trainer:
     """
 
     def __init__(self, scenario: Scenario, *, base_law=None, seed: int = 0,
-                 learning: str = "central", explicit_cov_structure: str | None = None,
+                 learning: Learning | str = Learning.CENTRAL,
+                 explicit_cov_structure: str | None = None,
                  **pi2_overrides):
         self.scenario = scenario
         self.law = scenario.law(base_law)
@@ -282,13 +284,13 @@ class Trainer:
         config = scenario.pi2.with_overrides(**pi2_overrides)
         if explicit_cov_structure is None and pi2_overrides.get("cov_structure") is not None:
             explicit_cov_structure = pi2_overrides["cov_structure"]
-        self.config = learning_config(config, learning, explicit_cov_structure)
-        self.learning = learning
+        self.learning = Learning.parse(learning, "learning")
+        self.config = learning_config(config, self.learning, explicit_cov_structure)
         #: the deployment conditions the rollouts run under (``train_under``), else None
         self.conditions = None
         #: latency in steps of every rollout (``train_under: deployment``)
         self.latency = 0
-        if self.config.train_under == "deployment":
+        if self.config.train_under is TrainUnder.DEPLOYMENT:
             if scenario.deployment is None:
                 raise ConfigError(f"pi2.train_under = 'deployment' needs a deployment: section "
                                   f"in the scenario {scenario.source or scenario.name}")
@@ -297,13 +299,13 @@ class Trainer:
         #: ``D``, rollouts per sample; the mean's rows: 1 (nominal), else ``D`` fixed draws
         self.draws = self.config.risk_draws
         self.mean_rows = 1 if self.conditions is None else self.draws
-        if learning == "robots" and self.draws > 1:
+        if self.learning is Learning.ROBOTS and self.draws > 1:
             raise ConfigError(f"pi2.risk.draws = {self.draws} repeats each sample's rows, which "
                               f"the robots' own samplers do not: it needs learning = 'central'")
         memory.check(memory.estimate(scenario.T, scenario.n, len(scenario.subtasks),
                                      self.config.samples * self.draws + self.mean_rows - 1,
                                      noise=scenario.has_noise or self.conditions is not None))
-        if learning == "robots":
+        if self.learning is Learning.ROBOTS:
             self.pi2 = GatheredPI2(scenario, self.config)
         else:
             self.pi2 = make_pi2(scenario, self.config, self.seed)
@@ -329,7 +331,7 @@ class Trainer:
     @property
     def remote(self) -> bool:
         """Whether the robots hold the samples (``learning: robots``)."""
-        return self.learning == "robots"
+        return self.learning is Learning.ROBOTS
 
     @property
     def done(self) -> bool:
@@ -375,7 +377,8 @@ class Trainer:
     def sample_scores(self, batch: Batch, scores: Scores) -> tuple[np.ndarray, np.ndarray]:
         """Each sample's cost and robustness ``(N,)``: its rollout's, or with ``risk.draws``
         ``D > 1`` the mean cost and the ``risk.quantile`` of the robustness of its ``D``
-        rollouts (``pi2.risk_scores``)."""
+        rollouts (``pi2.risk_scores``).
+        """
         n = batch.n_samples
         return risk_scores(scores.C[:n], scores.rho[:n], batch.draws, self.config.risk_quantile)
 
@@ -387,7 +390,8 @@ class Trainer:
     def mean_entry(self, batch: Batch, scores: Scores) -> tuple[float, float, list]:
         """Cost, robustness and subtask robustness of the mean policy's rows (after the
         samples'): its one rollout's, or over its fixed draws the mean cost and the
-        ``risk.quantile`` of the robustness (of each subtask's too)."""
+        ``risk.quantile`` of the robustness (of each subtask's too).
+        """
         n = batch.n_samples
         if batch.size - n == 1:
             return float(scores.C[-1]), float(scores.rho[-1]), scores.sub[-1].tolist()
@@ -419,7 +423,7 @@ class Trainer:
         return w
 
     def restart_now(self, lam: float) -> bool:
-        """Adaptive restart: the mean's objective (scored with ``lam``) rose over the last entry."""
+        """Adaptive restart: the mean's objective (scored with ``lam``) rose at the last entry."""
         if not (self.config.nesterov and self.config.nesterov_restart and len(self.history) > 1):
             return False
         rho_min = self.scenario.rho_min
@@ -462,10 +466,10 @@ class Trainer:
             N, D = batch.n_samples // batch.draws, batch.draws
             J = self.objective(batch, sc)
             restart = self.restart_now(batch.lam)
-            if self.config.weighting == "per_step":
+            if self.config.weighting is Weighting.PER_STEP:
                 w = self.pi2.weigh(step_objective(s, x[:N], u[:N], batch.lam,
                                                   rho_psi=sc.rho_psi[:N]))
-            elif self.config.weighting == "per_robot":
+            elif self.config.weighting is Weighting.PER_ROBOT:
                 w = self._weigh_robots(local_objective(s, x[:N], u[:N], sc.sub[:N],
                                                        sc.rho_psi[:N], batch.lam))
             else:
@@ -487,7 +491,7 @@ class Trainer:
                 "ess": float(np.mean(1.0 / np.sum(w * w, axis=-1 if self.per_robot else 0))),
                 "restart": bool(restart),
             }
-            if self.config.temperature == "ess":
+            if self.config.temperature is Temperature.ESS:
                 self._pending["h"] = float(np.mean(self.pi2.last_h))
             if self.adaptation.active:
                 self.scenario = self.adaptation.after_iteration(
@@ -531,7 +535,8 @@ class Trainer:
         """Continue from a ``state()``: the next ``ask`` returns the batch the saved run would
         have asked for, and the run ends with the same bits. ``last_samples`` holds only the
         states of the samples (``u`` is None) when they were kept, else it is None. Call it
-        on a fresh ``Trainer`` of the same scenario and settings."""
+        on a fresh ``Trainer`` of the same scenario and settings.
+        """
         self.next_index = int(scalars["next_index"])
         self.history = copy.deepcopy(scalars["history"])
         self._pending = copy.deepcopy(scalars["pending"])

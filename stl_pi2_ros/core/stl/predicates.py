@@ -118,7 +118,7 @@ class Predicate:
 
     @classmethod
     def halfplane(cls, robot: int, normal, offset: float, n_robots: int):
-        """``a . p_robot >= offset``; 0-based robot."""
+        """Build the half-plane predicate ``a . p_robot >= offset`` (0-based robot)."""
         a = (float(normal[0]), float(normal[1]))
         if a == (0.0, 0.0):
             raise ConfigError("half-plane normal must not be (0, 0)")
@@ -177,10 +177,10 @@ class Conjunction:
         return np.min(np.stack([p.h(x) for p in self.predicates]), axis=0)
 
     def smooth(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Smooth under-approximation and its gradient.
+        r"""Smooth under-approximation and its gradient.
 
-        .. math:: \\tilde\\rho = -\\ln \\sum_j e^{-h_j(x)}, \\qquad
-                  \\nabla\\tilde\\rho = \\sum_j \\mathrm{softmax}(-h)_j \\nabla h_j
+        .. math:: \tilde\rho = -\ln \sum_j e^{-h_j(x)}, \qquad
+                  \nabla\tilde\rho = \sum_j \mathrm{softmax}(-h)_j \nabla h_j
 
         Returns ``(rho, grad)`` with shapes ``(...)`` and ``(..., n)``. A single predicate
         returns ``h`` itself.
