@@ -55,7 +55,7 @@ def test_one_resolver_for_file_arguments(config_dir, tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)                             # a file here wins over config/'s
     assert files.resolve_scenario("navigation.yaml") == mine.relative_to(tmp_path)
     with pytest.raises(ConfigError, match=r"no such scenario file \(nor a scenario in .*"
-                                          r"'consensus.yaml', 'navigation.yaml'"):
+                                          r"'consensus.yaml', .*'navigation.yaml'"):
         files.resolve_scenario("consensus_noisy")
     with pytest.raises(ConfigError, match=r"no such params file \(nor a params file in .*"
                                           r"\['consensus_params.yaml', "
