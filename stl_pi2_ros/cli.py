@@ -371,7 +371,8 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-cov", float, "per-step covariance of the samples (pi2.cov_init / 10)"),
             ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 0)"),
             ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),
-            ("--replan-initial-iterations", int, "iterations of the cycle before the start (100)")):
+            ("--replan-initial-iterations", int,
+             "iterations of the cycle before the start (100)")):
         e.add_argument(flag, type=kind, default=None, help=text)
     e.add_argument("--quiet", action="store_true", help="no progress bar (--replan)")
     e.set_defaults(func=cmd_evaluate)

@@ -1,4 +1,5 @@
-"""Deployments under a scenario's ``deployment:`` conditions run as a user runs them,
+"""Deployments under a scenario's ``deployment:`` conditions, run as a user runs them.
+
 ``ros2 launch stl_pi2_ros deploy.launch.py ... lockstep:=true`` (every node its own process),
 once per seed, and compared with ``stl-pi2 evaluate --deployment``.
 
@@ -26,7 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def launch_args(run_dir, conditions, seed):
-    """The ``deploy.launch.py`` arguments of one deployment under ``conditions``."""
+    """Return the ``deploy.launch.py`` arguments of one deployment under ``conditions``."""
     noise = conditions["noise_std"]
     std = noise if isinstance(noise, (int, float)) else max(noise)
     return [f"run_dir:={run_dir}", "plant:=true", "lockstep:=true",
@@ -86,7 +87,7 @@ def evaluate_deployment(run_dir, runs=1000):
 
 
 def compare(verdicts, evaluation, rho_min):
-    """The launches' figures beside evaluate's, with the allowed differences."""
+    """Return the launches' figures beside evaluate's, with the allowed differences."""
     R = len(verdicts)
     rho = [v["robustness"] for v in verdicts]
     cost = [v["cost"] for v in verdicts]

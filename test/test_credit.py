@@ -122,7 +122,8 @@ def test_per_robot_temperatures_are_one_per_robot(consensus, temperature):
 
 def test_a_robot_takes_its_row_of_flattened_per_robot_weights(consensus):
     """The RobotUpdate payload has one axis: per-robot weights travel as (R N,) robot-major;
-    each robot's learner applies the same update from them as from (R, N)."""
+    each robot's learner applies the same update from them as from (R, N).
+    """
     from stl_pi2_ros.core.decentral import RobotLearner, SyncError
 
     cfg = consensus.pi2.with_overrides(cov_structure="per_robot", weighting="per_robot",

@@ -1,8 +1,10 @@
-"""The deployment-trained policy deployed as users deploy it, ``ros2 launch stl_pi2_ros
-deploy.launch.py ... lockstep:=true`` with the plant's noise, start offset and latency (the
-scenario's ``deployment:`` section), gives ``stl-pi2 evaluate --deployment``'s figures within
-sampling error (issue #16, checks). ``R`` launches per scenario (``STL_PI2_GRAPH_RUNS``,
-default 20), one seed each; slow: every launch starts its processes.
+"""The deployment-trained policy, deployed as users deploy it, gives evaluate's figures.
+
+``ros2 launch stl_pi2_ros deploy.launch.py ... lockstep:=true`` with the plant's noise, start
+offset and latency (the scenario's ``deployment:`` section) gives
+``stl-pi2 evaluate --deployment``'s figures within sampling error (issue #16, checks).
+``R`` launches per scenario (``STL_PI2_GRAPH_RUNS``, default 20), one seed each; slow: every
+launch starts its processes.
 
 Needs the package installed for ``ros2 launch`` (colcon build --symlink-install of this tree).
 """

@@ -5,18 +5,18 @@ deployed robots start a few centimetres off, answer late and are noisy. ``Condit
 those three disturbances (a scenario's ``deployment:`` section, ``stl-pi2 evaluate
 --latency/--noise/--start-offset``) and draws them:
 
-=================  ===============  ===========================================================
-symbol             code             meaning
-=================  ===============  ===========================================================
-``d``              ``latency``      seconds (a whole number ``d = latency / dt`` of steps): the
-                                    command of step ``k`` is computed from the state of step
-                                    ``k - d``, ``u_k = sat(u_hat(x_max(k-d, 0), k) + k_k)``
-``sigma_w``        ``noise_std``    velocity noise std (m/s), one value or one per robot: each
-                                    step moves robot ``i`` by ``dt w``, ``w ~ N(0, sigma_i^2 I)``
-``R_0``            ``start_offset`` metres: each robot's start is ``p_i(0) + r (cos a, sin a)``
-                                    with ``r = R_0 sqrt(U)``, ``a = 2 pi V``, ``U, V ~ U[0, 1)``,
-                                    uniform in the area of the disc of radius ``R_0``
-=================  ===============  ===========================================================
+=================  =================  ===========================================================
+symbol             code               meaning
+=================  =================  ===========================================================
+``d``              ``latency``        seconds (a whole number ``d = latency / dt`` of steps): the
+                                      command of step ``k`` is computed from the state of step
+                                      ``k - d``, ``u_k = sat(u_hat(x_max(k-d, 0), k) + k_k)``
+``sigma_w``        ``noise_std``      velocity noise std (m/s), one value or one per robot: each
+                                      step moves robot ``i`` by ``dt w``, ``w ~ N(0, sigma_i^2 I)``
+``R_0``            ``start_offset``   metres: each robot's start is ``p_i(0) + r (cos a, sin a)``
+                                      with ``r = R_0 sqrt(U)``, ``a = 2 pi V``, ``U, V ~ U[0, 1)``,
+                                      uniform in the area of the disc of radius ``R_0``
+=================  =================  ===========================================================
 
 The steps before ``d`` use the start state (a controller that has not yet heard anything newer
 acts on where the robot was put). Latency acts on the state the *base law* sees; the

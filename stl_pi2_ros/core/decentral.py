@@ -147,7 +147,8 @@ class RobotLearner:
     def _own_weights(self, w: np.ndarray) -> np.ndarray:
         """This robot's weights: ``w (N,)`` itself, or its row of ``weighting: per_robot``'s
         ``(R, N)``, given as such or flattened robot-major (``(R N,)``, as a ``RobotUpdate``
-        carries it: its payload has one axis)."""
+        carries it: its payload has one axis).
+        """
         n = None if self._samples is None else self._samples.shape[0]
         if w.ndim == 1 and n and w.size != n and w.size % n == 0:
             w = w.reshape(-1, n)

@@ -13,8 +13,9 @@ at step ``k`` (every ``replan_period`` seconds):
    (``Model.integrate``, no noise); the steps ``k..s-1``, whose commands are not yet sent, run
    the current plan through the model (with the controllers' latency ``d``: the command of
    step ``t`` sees ``x_{t-d}``, from the trace where ``t - d < k``). Every sample rolls out from
-   step ``k``, with the current plan in its rows ``k..s-1`` (identical in every sample) and its own
-feedforward from ``s``. 3. **PI^2 over the remaining horizon.** ``replan_iterations`` iterations of
+   step ``k``, with the current plan in its rows ``k..s-1`` (identical in every sample) and
+   its own feedforward from ``s``.
+3. **PI^2 over the remaining horizon.** ``replan_iterations`` iterations of
    ``replan_samples`` rollouts (``core.pi2.PI2``, ``core.rollout.Model.from_step``), warm-
    started from the current plan shifted: the samples are
    ``k~_t = k_t^plan + sum_{s <= t' <= t} dtheta~_t'``, ``t = s..T-1``, with the increments

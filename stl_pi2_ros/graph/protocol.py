@@ -19,8 +19,8 @@ topic                       kind  header fields (after ``kind``)               p
                                   fingerprint
 ``P/<robot>/feedforward``   2     ``Feedforward``: run, batch, robot,          ``k`` (B, T, 2)
                                   first_row, law_code, gain, fingerprint
-``P/learner/update``        3     ``RobotUpdate``: run, batch, attempt,        ``w`` (N,), (R·N,) or (0,)
-                                  first_row, size, batch_size, draws,
+``P/learner/update``        3     ``RobotUpdate``: run, batch, attempt,        ``w`` (N,), (R·N,)
+                                  first_row, size, batch_size, draws,          or (0,)
                                   updates, restart, lam, law_code, gain,
                                   seed, fingerprint
 ``P/simulator/state``       4     ``State``: run, batch, epoch, step,          ``x_t`` (B, n)
