@@ -255,7 +255,7 @@ def test_bad_deploy_parameters_are_refused(context, nav_run):
             ([P("cmd_mode", "tank")], ["cmd_mode", "holonomic"]),
             ([P("robot", "robot7")], ["robot7", "robot1"]),
             ([P("robot1.pose_type", "gps")], ["pose_type", "odom"]),
-            ([P("pose_timeout", 0.0)], ["pose_timeout", "> 0"])):
+            ([P("pose_timeout", 0.0)], ["pose_timeout", "out of range", "Min: 1e-09"])):
         with pytest.raises(InvalidParameterValueException) as info:
             DeployControllerNode(context=context, namespace="robot1",
                                  parameter_overrides=[P("run_dir", run_dir), *overrides,
