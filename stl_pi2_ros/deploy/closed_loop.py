@@ -3,13 +3,14 @@
 One run is a closed loop of the plant, the controllers and the replanner on simulated time,
 step by step (``k = 0..T-1``):
 
-1. **Replanning.** Once before the start, from the measured start, for a plan from step 0
-   (the robots wait for it), then at every ``k`` that is a multiple of the replan period,
-   the replanner takes the trace observed so far, the states ``x_0..x_j`` with
-   ``j = max(k - d, 0)`` (the latest pose, ``d`` steps old under a latency of ``d`` steps) and
-   the commands ``u_0..u_{k-1}`` sent, and hands on a plan that takes effect at ``k + a``
-   (``Replanner``). It arrives at step ``k + a``, when the controllers' ``PlanBook`` adopts it
-   at the step boundary; its latency is ``a dt``.
+1. **Replanning** (``ReplanLoop`` in lockstep, the ``replanner`` node's class, fed the
+   plant's poses and the commands as the node is fed their messages). Once before the start,
+   from the measured start, for a plan from step 0 (the robots wait for it), then at every
+   ``k`` that is a multiple of the replan period, the replanner takes the trace observed so
+   far, the states ``x_0..x_j`` with ``j = max(k - d, 0)`` (the latest pose, ``d`` steps old
+   under a latency of ``d`` steps) and the commands ``u_0..u_{k-1}`` sent, and hands on a plan
+   that takes effect at ``k + a`` (``Replanner``), stamped ``k dt``. The controllers'
+   ``PlanBook`` holds it until the step boundary of ``k + a``; its latency is ``a dt``.
 2. **Command.** ``u_k = sat(u_hat(x_{max(k - d, 0)}, k) + k_k)`` (``Model.commands``, the
    training rollout's row kernels), ``k_k`` the plan book's feedforward of step ``k``.
 3. **Plant.** ``x_{k+1} = x_k + dt (f(x_k) + u_k + w_k)`` (``Model.integrate``), ``w_k`` the
@@ -25,6 +26,7 @@ import numpy as np
 
 from .planbook import PlanBook
 from .replan import Replanner
+from .replan_loop import ReplanLoop
 from .timing import seconds_to_ns
 
 
@@ -63,16 +65,25 @@ def closed_loop(scenario, law, kff: np.ndarray, *, x0: np.ndarray | None = None,
     u = np.empty((s.T, s.m))
     x[0] = s.x0 if x0 is None else x0
     book = PlanBook(kff)
-    inbox: dict[int, list] = {}                       # step -> plans arriving then
-    for k in range(s.T):
-        if replanner is not None and k % replanner.period == 0:
-            plan = replanner.replan(x[:max(k - d, 0) + 1], u[:k],
-                                    first_step=0 if k == 0 else None)
-            if plan is not None:
-                plan.stamp_ns = k * step_ns
-                inbox.setdefault(plan.first_step, []).append(plan)
-        for plan in inbox.pop(k, ()):
+    loop = None if replanner is None else ReplanLoop(replanner, sync=True)
+
+    def poses(k):                                     # the plant's poses of step k
+        for i, r in enumerate(s.robots):
+            loop.on_pose(r, x[k, 2 * i], x[k, 2 * i + 1], 0.0, k * step_ns, k * step_ns)
+
+    if loop is not None:                              # the pre-start cycle, from x_0
+        poses(0)
+        for plan in loop.poll(0):
             book.offer(plan)
+        loop.on_start(0)
+    for k in range(s.T):
+        if loop is not None:
+            poses(k)
+            if k > 0:
+                for i, r in enumerate(s.robots):
+                    loop.on_input(r, (k - 1) * step_ns, u[k - 1, 2 * i:2 * i + 2])
+            for plan in loop.poll(k * step_ns):       # pending until their first step
+                book.offer(plan)
         kff_k = book.feedforward(k, k * step_ns)
         seen = x[max(k - d, 0)]
         u[k] = model.commands(seen[None], k, kff_k[None], law.code, law.gain)[0]

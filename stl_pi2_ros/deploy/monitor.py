@@ -53,8 +53,8 @@ import numpy as np
 
 from ..scenario.loader import Scenario
 from .pose_filter import PoseFilter, Rejection
+from .sampler import PoseSampler
 from .timing import StepClock
-from .unicycle import look_ahead_point
 
 #: Where the verdict's cost takes its inputs from (see the module docstring).
 COST_FROM = ("commands", "motion")
@@ -204,6 +204,10 @@ class InputBook:
     def complete_before(self, k: int) -> bool:
         return bool(np.all(self._prefix >= min(k, self.T)))
 
+    def prefix(self) -> int:
+        """The first step whose input some robot has not sent (every input before is in)."""
+        return int(self._prefix.min())
+
     def held(self) -> tuple[np.ndarray, int]:
         """``(u (T, m), count)``: the inputs with the missing ones held (see the class)."""
         u = self.u.copy()
@@ -278,8 +282,11 @@ class MonitorCore:
         still = np.tile(scenario.x0, (scenario.T + 1, 1))
         scenario.cost(still, np.zeros((scenario.T, scenario.m)),
                       rho_psi=scenario.task.psi_robustness(still))
+        #: the poses and the rule that samples them (``sampler.PoseSampler``)
+        self.sampler = PoseSampler(scenario.robots, self.clock, sync=self.sync,
+                                   look_ahead=self.look_ahead, keep=4 * scenario.T + 16)
         #: per robot, ``[(stamp_ns, task point)]`` in stamp order (also from before the start)
-        self.history: dict[str, list] = {r: [] for r in self.scenario.robots}
+        self.history = self.sampler.history
 
     def _reset(self) -> None:
         self.trace = OnlineMonitor(self.scenario)
@@ -305,18 +312,13 @@ class MonitorCore:
         if rejected is not None:
             self._rejections.append(rejected)
             return []
-        t = int(stamp_ns) if stamp_ns else int(now_ns)
-        hist = self.history[robot]
-        if hist and t < hist[-1][0]:
+        if not self.sampler.add(robot, x, y, yaw, stamp_ns, now_ns):
             return []                                   # out of order
-        hist.append((t, look_ahead_point(x, y, yaw, self.look_ahead)))
-        if len(hist) > 4 * self.scenario.T + 16:        # not started for long: keep it bounded
-            del hist[:len(hist) // 2]
         return self._sample(now_ns)
 
     def _step(self, stamp_ns: int) -> int:
         """The step of a stamp; -1 before ``t_0``."""
-        return -1 if stamp_ns < self.clock.t0_ns else self.clock.step_of_stamp(stamp_ns)
+        return self.sampler.step_of(stamp_ns)
 
     def on_tick(self, now_ns: int) -> list:
         return self._sample(now_ns)
@@ -352,43 +354,18 @@ class MonitorCore:
         return None if self.acked < 0 else self.clock.stamp_ns(self.acked)
 
     def state_at(self, k: int) -> tuple[np.ndarray, bool]:
-        """The sample of step ``k``, ``(n,)``, and whether every robot had a pose of step ``k``.
-
-        Per robot: its newest pose of step ``k`` or before, else its oldest pose, else NaN.
-        """
-        x = np.full(self.scenario.n, np.nan)
-        exact = True
-        for i, r in enumerate(self.scenario.robots):
-            hist = self.history[r]
-            before = [p for t, p in hist if self._step(t) <= k]
-            if before:
-                x[2 * i:2 * i + 2] = before[-1]
-            elif hist:
-                x[2 * i:2 * i + 2] = hist[0][1]
-            exact = exact and any(self._step(t) == k for t, _ in hist)
-        return x, exact
-
-    def _ready(self, k: int, now_ns: int) -> bool:
-        if all(h and self._step(h[-1][0]) >= k for h in self.history.values()):
-            return True
-        if self.sync:
-            return False
-        step = self.clock.step_at(now_ns)
-        return step is not None and step > k
+        """The sample of step ``k`` (``sampler.PoseSampler.state_at``)."""
+        return self.sampler.state_at(k)
 
     def _sample(self, now_ns: int) -> list:
         out = []
         while self.clock.started and not self.trace.done:
             k = self.trace.filled
-            if not self._ready(k, now_ns):
+            if not self.sampler.ready(k, now_ns):
                 break
-            x, exact = self.state_at(k)
+            x, exact = self.sampler.take(k)
             self.held += not exact
             self.trace.record(k, x)
-            for r, hist in self.history.items():    # keep the newest pose of step k or before
-                keep = [i for i, (t, _) in enumerate(hist) if self._step(t) <= k]
-                if keep:
-                    del hist[:keep[-1]]
             out.append(self.trace.status())
         self._conclude()
         return out

@@ -47,6 +47,13 @@ SERVICE_START = "/monitor/start"
 TOPIC_ACK = "/monitor/ack"
 #: Readiness of the controllers and the monitor, which the plant waits for.
 TOPIC_READY = "/deploy/ready"
+#: The replanner's plans (``std_msgs/Float64MultiArray``, ``graph.protocol.PlanHeader``),
+#: latched: reliable and transient-local, the latest one for a controller that joins late.
+TOPIC_PLAN = "/deploy/plan"
+#: The replanner's name on /deploy/ready and /monitor/ack's sibling, /deploy/replanner_ack.
+REPLANNER = "replanner"
+#: The replanner's acknowledgement of each lockstep step, which the plant waits for.
+TOPIC_REPLANNER_ACK = "/deploy/replanner_ack"
 #: Each controller's inputs (the leaf under its robot's name).
 INPUT_LEAF = "policy_input"
 #: The node-relative names of a controller's outputs, and of the monitor's.
@@ -88,6 +95,10 @@ READY_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
 READY_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=256,
                               reliability=ReliabilityPolicy.RELIABLE,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
+#: Plans: latched (the latest one, for late joiners), reliable.
+PLAN_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                      reliability=ReliabilityPolicy.RELIABLE,
+                      durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Poses: reliable (a lockstep plant must not lose one) or best effort (many robot drivers).
 POSE_QOS = {"reliable": CMD_QOS, "best_effort": qos_profile_sensor_data}
 POSE_TYPES = {"pose": (PoseStamped, "pose"), "odom": (Odometry, "odom")}

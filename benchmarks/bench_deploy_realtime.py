@@ -1,0 +1,134 @@
+"""Real-time deployment as a user launches it: verdicts, held samples, command latency, plans.
+
+    python benchmarks/bench_deploy_realtime.py RUN_DIR [--runs 10] [--timeout 120] \
+        [-- LAUNCH_ARG:=VALUE ...]
+
+Runs ``ros2 launch stl_pi2_ros deploy.launch.py run_dir:=RUN_DIR plant:=true ...`` (real
+time, the plant's default noise unless given) ``--runs`` times, one after the other, with a
+listener in this process that records
+
+* the monitor's ``/monitor/verdict``: ``satisfied``, ``robustness``, ``held_samples``,
+  ``held_inputs`` and, with ``replan:=true``, ``replans`` and ``plan_latency_ms``;
+* the **command latency** of every robot: the listener's receive time of each
+  ``/<robot>/cmd_vel`` (``TwistStamped``) minus its stamp ``t_0 + k dt`` (the time its step
+  began): how late the command of a step is, the controller's reaction included;
+* with ``replan:=true``, the plans on ``/deploy/plan``: their count and the longest gap
+  between two (the replanning rate "throughout" is ``1 / longest gap``).
+
+The listener is one more process on the machine (it takes every command); the figures
+include its load. Needs Jazzy sourced and the package built (``colcon build
+--symlink-install``), ``ROS_DOMAIN_ID`` set to a domain nobody else uses. The load average
+is printed with the figures: real-time figures mean little on a loaded machine.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+
+def one_launch(run_dir, extra, robots, timeout):
+    import rclpy
+    from geometry_msgs.msg import TwistStamped
+    from std_msgs.msg import Float64MultiArray, String
+
+    from stl_pi2_ros.nodes.deploy_common import (CMD_QOS, PLAN_QOS, START_QOS, TOPIC_PLAN,
+                                                 TOPIC_VERDICT)
+
+    ctx = rclpy.context.Context()
+    rclpy.init(context=ctx)
+    node = rclpy.create_node("bench_listener", context=ctx)
+    verdicts, lat, plans = [], {r: [] for r in robots}, []
+
+    def on_cmd(r, msg):
+        now = time.time_ns()
+        st = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        lat[r].append((now - st) / 1e6)
+
+    node.create_subscription(String, TOPIC_VERDICT,
+                             lambda m: verdicts.append(json.loads(m.data)), START_QOS)
+    for r in robots:
+        node.create_subscription(TwistStamped, f"/{r}/cmd_vel",
+                                 lambda m, r=r: on_cmd(r, m), CMD_QOS)
+    node.create_subscription(Float64MultiArray, TOPIC_PLAN,
+                             lambda m: plans.append(time.monotonic()), PLAN_QOS)
+    proc = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", "deploy.launch.py",
+                             f"run_dir:={run_dir}", "plant:=true", *extra],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            start_new_session=True)
+    try:
+        ex = rclpy.executors.SingleThreadedExecutor(context=ctx)
+        ex.add_node(node)
+        deadline = time.monotonic() + timeout
+        while not verdicts:
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"no verdict within {timeout} s")
+            if proc.poll() is not None:
+                raise RuntimeError(proc.stderr.read().decode()[-2000:])
+            ex.spin_once(timeout_sec=0.05)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGINT)
+            try:
+                proc.wait(30)
+            except subprocess.TimeoutExpired:
+                os.killpg(proc.pid, signal.SIGKILL)
+                proc.wait(10)
+        node.destroy_node()
+        ctx.try_shutdown()
+    v = verdicts[-1]
+    # commands of the horizon's zero and the stop are left out: the steps 0..T-1 only
+    all_lat = np.concatenate([np.asarray(x[:-1]) for x in lat.values() if len(x) > 1])
+    gaps = np.diff(plans[1:]) if len(plans) > 2 else np.array([np.nan])
+    return {"satisfied": v["satisfied"], "robustness": v["robustness"],
+            "held_samples": v["held_samples"], "held_inputs": v.get("held_inputs"),
+            "replans": v.get("replans"), "plan_latency_ms": v.get("plan_latency_ms"),
+            "cmd_latency_ms": {"median": float(np.median(all_lat)),
+                               "p95": float(np.percentile(all_lat, 95)),
+                               "max": float(all_lat.max())},
+            "plans": len(plans), "plan_gap_max_s": float(np.max(gaps))}
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    extra = []
+    if "--" in argv:
+        i = argv.index("--")
+        argv, extra = argv[:i], argv[i + 1:]
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("run_dir")
+    p.add_argument("--runs", type=int, default=10)
+    p.add_argument("--timeout", type=float, default=120.0)
+    args = p.parse_args(argv)
+    from stl_pi2_ros.deploy.run import load_run
+    run_dir = os.path.abspath(args.run_dir)
+    robots = load_run(run_dir).scenario.robots
+    print(f"load average before: {os.getloadavg()}; launch args: {extra}", flush=True)
+    out = []
+    for i in range(args.runs):
+        t0 = time.monotonic()
+        r = one_launch(run_dir, extra, robots, args.timeout)
+        r["load"] = os.getloadavg()[0]
+        out.append(r)
+        print(f"run {i}: {json.dumps(r)} ({time.monotonic() - t0:.0f} s)", flush=True)
+    sat = sum(r["satisfied"] for r in out)
+    held = [r["held_samples"] for r in out]
+    med = [r["cmd_latency_ms"]["median"] for r in out]
+    print(f"satisfied {sat} of {len(out)}; held_samples {min(held)}-{max(held)} "
+          f"(median {np.median(held):g}); command latency median {np.median(med):.2f} ms "
+          f"(runs' medians {min(med):.2f}-{max(med):.2f}), worst p95 "
+          f"{max(r['cmd_latency_ms']['p95'] for r in out):.2f} ms; longest plan gap "
+          f"{max(r['plan_gap_max_s'] for r in out):.3f} s; load average after: "
+          f"{os.getloadavg()}", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,204 @@
+"""The replanner's side of a deployment: trace, schedule, plans, acknowledgements (no rclpy).
+
+``ReplanLoop`` is everything the ``replanner`` node does except the messages, and the loop
+``closed_loop`` runs in one process (``stl-pi2 evaluate --replan``): the same class, so the
+node in lockstep and the one-process evaluation hand the same plans to the controllers. Per
+event (a pose, a controller's input, a start, a poll, all with the clock as integer
+nanoseconds) it
+
+1. **assembles the observed trace**: the poses, after an optional ``PoseFilter``, sampled once
+   per step (``sampler.PoseSampler``, the monitor's rule) into ``x_0, x_1, ...``, and the
+   inputs ``u_t`` the controllers sent (``/<robot>/policy_input``) by the step their stamp
+   names (``monitor.InputBook``);
+2. **runs the pre-start cycle** once every robot's pose is in, before the start (the robots
+   wait for it: the plant's ``StartGate`` waits for the replanner's ready, said once this plan
+   is out): from the measured start ``x_0``, a plan from step 0 (``Replanner.replan(...,
+   first_step=0)``). It is stamped 0: "the start"; its latency counts from ``t_0``
+   (``ControllerCore.on_start``), as the one-process loop counts it;
+3. **decides when a cycle is due** and runs it (``Replanner.replan``), every
+   ``P = replan_period / dt`` steps, at ``k = P, 2P, ...``:
+
+   * lockstep (``sync``): the cycle of step ``k`` runs once the sample of step ``k`` and every
+     input of the steps before ``k`` are in, exactly; it plans from ``x_0..x_j``,
+     ``j = max(k - d, 0)`` (``d`` the controllers' latency: the poses the controllers have at
+     step ``k``) and ``u_0..u_{k-1}``;
+   * real time: the cycle of step ``K`` runs once the clock reaches ``K``; it plans from the
+     step ``k <= K`` up to which every input is in (its ``u_0..u_{k-1}``) and the samples
+     ``x_0..x_j``, ``j = min(latest, max(k - d, 0))``; the next cycle is the next multiple of
+     ``P`` after the clock's step (a cycle longer than the period delays, never piles up);
+4. **stamps** each plan with ``t_0 + k dt``, the time of the step it planned from (the plan
+   latency ``PlanBook`` measures counts from it), its first step being ``k + a``
+   (``a = replan_delay / dt`` rounded up, at least 1, ``Replanner.delay``);
+5. in lockstep **acknowledges** step ``k`` (``take_acks``) once its sample and every input
+   before it are in and, at a cycle's step, once that cycle's plan is out: the plant waits for
+   it (``barrier.CommandBarrier``), so that the plan is with the controllers before the poses
+   of its first step ``k + a > k`` exist.
+
+The cycles end once a plan's first step would reach the horizon ``T``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .monitor import InputBook
+from .pose_filter import PoseFilter, Rejection
+from .replan import Plan, Replanner
+from .sampler import PoseSampler
+from .timing import StepClock
+
+#: The stamp of the pre-start cycle's plan: "the start" (see the module docstring).
+PRESTART_STAMP = 0
+
+
+class ReplanLoop:
+    """See the module docstring.
+
+    Parameters
+    ----------
+    replanner : Replanner
+        Its ``latency`` is the controllers' ``d``, its ``period`` and ``delay`` the schedule.
+    sync : bool
+        Lockstep (module docstring, 3 and 5).
+    look_ahead : float
+        ``l`` (m, >= 0): the task points are this far ahead of the poses (unicycles).
+    pose_filter : PoseFilter or None
+        The checks every pose passes (the node's); None: every pose is taken.
+    """
+
+    def __init__(self, replanner: Replanner, *, sync: bool, look_ahead: float = 0.0,
+                 pose_filter: PoseFilter | None = None):
+        s = replanner.scenario
+        self.replanner = replanner
+        self.scenario = s
+        self.sync = bool(sync)
+        self.filter = pose_filter
+        self._rejections: list[Rejection] = []
+        self.clock = StepClock(s.dt, s.T)
+        self.sampler = PoseSampler(s.robots, self.clock, sync=self.sync, look_ahead=look_ahead,
+                                   keep=4 * s.T + 16)
+        #: the pre-start cycle's plan once it ran
+        self.initial: Plan | None = None
+        #: every plan handed out, in order
+        self.plans: list[Plan] = []
+        self._reset()
+
+    def _reset(self) -> None:
+        s = self.scenario
+        #: the observed trace: ``x[:filled]`` sampled
+        self.x = np.full((s.T + 1, s.n), np.nan)
+        self.filled = 0
+        #: samples for which some robot had no pose of that step
+        self.held = 0
+        self.inputs = InputBook(s)
+        #: the step of the next cycle (after the pre-start one)
+        self.next_cycle = self.replanner.period
+        #: no cycle left (the last plan's first step would reach the horizon)
+        self.finished = False
+        self.acked = -1
+        self._acks: list[int] = []
+
+    # ----- events ----------------------------------------------------------------------------
+    def on_start(self, t0_ns: int) -> bool:
+        """Take a start message; a new start begins a new trace (the plan in force stays)."""
+        if not self.clock.start(t0_ns):
+            return False
+        self._reset()
+        return True
+
+    def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int, now_ns: int,
+                frame_id: str = "world") -> bool:
+        """Take a pose (also before the start); False if rejected or dropped."""
+        if robot not in self.sampler.history:
+            return False
+        if self.filter is not None:
+            rejected = self.filter.check(robot, x, y, yaw, stamp_ns, frame_id, now_ns)
+            if rejected is not None:
+                self._rejections.append(rejected)
+                return False
+        return self.sampler.add(robot, x, y, yaw, stamp_ns, now_ns)
+
+    def on_input(self, robot: str, stamp_ns: int, u) -> bool:
+        """Take a controller's input ``u (2,)`` of the step its stamp names; False if unused."""
+        if robot not in self.sampler.history or not self.clock.started:
+            return False
+        u = np.asarray(u, dtype=float)
+        if u.shape != (2,) or not np.all(np.isfinite(u)):
+            return False
+        k = self.sampler.step_of(int(stamp_ns))
+        return self.inputs.record(self.scenario.robot_index(robot), k, u)
+
+    def take_rejections(self) -> list[Rejection]:
+        out, self._rejections = self._rejections, []
+        return out
+
+    def take_acks(self) -> list[int]:
+        """Return the stamps of the lockstep steps acknowledged since the last call."""
+        out, self._acks = self._acks, []
+        return out
+
+    @property
+    def last_ack(self) -> int | None:
+        return None if self.acked < 0 else self.clock.stamp_ns(self.acked)
+
+    # ----- the work --------------------------------------------------------------------------
+    def poll(self, now_ns: int) -> list[Plan]:
+        """Sample what is in, run the cycles now due; the plans to hand on, in order."""
+        out = []
+        if self.initial is None:
+            x0 = self.sampler.latest()
+            if x0 is None:
+                return out
+            plan = self.replanner.replan(x0[None], np.zeros((0, self.scenario.m)), first_step=0)
+            plan.stamp_ns = PRESTART_STAMP
+            self.initial = plan
+            out.append(plan)
+        if not self.clock.started:
+            return out
+        T = self.scenario.T
+        while self.filled <= T and self.sampler.ready(self.filled, now_ns):
+            x, exact = self.sampler.take(self.filled)
+            self.held += not exact
+            self.x[self.filled] = x
+            self.filled += 1
+        while not self.finished:
+            k = self._due(now_ns)
+            if k is None:
+                break
+            plan = self._cycle(k)
+            if plan is not None:
+                out.append(plan)
+        if self.sync:
+            while (self.acked + 1 < min(self.filled, T) and
+                   self.inputs.complete_before(self.acked + 1) and
+                   (self.finished or self.acked + 1 < self.next_cycle)):
+                self.acked += 1
+                self._acks.append(self.clock.stamp_ns(self.acked))
+        self.plans += out
+        return out
+
+    def _due(self, now_ns: int) -> int | None:
+        """Return the step ``k`` a cycle plans from now, or None (module docstring, 3)."""
+        K = self.next_cycle
+        if self.sync:
+            if self.filled > K and self.inputs.complete_before(K):
+                self.next_cycle = K + self.replanner.period
+                return K
+            return None
+        step = self.clock.step_at(now_ns)
+        if step is None or step < K or self.filled == 0:
+            return None
+        self.next_cycle = (step // self.replanner.period + 1) * self.replanner.period
+        return min(step, self.inputs.prefix())
+
+    def _cycle(self, k: int) -> Plan | None:
+        d = self.replanner.latency
+        j = min(self.filled - 1, max(k - d, 0))
+        plan = self.replanner.replan(self.x[:j + 1], self.inputs.u[:k])
+        if plan is None:
+            self.finished = True
+            return None
+        plan.stamp_ns = self.clock.stamp_ns(k)
+        if plan.first_step + self.replanner.period >= self.scenario.T:
+            self.finished = True                        # the next one would start at T or later
+        return plan
