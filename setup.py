@@ -58,6 +58,7 @@ setup(
             "deploy_controller = stl_pi2_ros.nodes.deploy_controller:main",
             "plant = stl_pi2_ros.nodes.plant:main",
             "monitor = stl_pi2_ros.nodes.monitor:main",
+            "replanner = stl_pi2_ros.nodes.replanner:main",
         ],
     },
 )

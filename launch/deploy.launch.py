@@ -5,7 +5,7 @@ r"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, 
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \
         [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \
-        [autostart:=true] [respawn:=false]
+        [autostart:=true] [respawn:=false] [replan:=false [replan_period:=0.2 ...]]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -30,6 +30,15 @@ and remapped here to the names users see: ``/<robot>/cmd_vel``, ``/<robot>/polic
 ``/monitor/*``.
 ``respawn:=true`` restarts a controller or the plant that dies (after ``RESPAWN_DELAY`` s)
 instead of stopping the launch; the monitor's exit (the verdict) still ends it.
+
+``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
+``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
+``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (its parameters; ``replan_cov``
+and ``replan_lam`` 0 for the scenario's defaults) and the plant's ``seed`` and ``latency``; the
+controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-start plan (and in
+lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
+``plan_latency_ms``. A replanner that dies leaves the controllers on its last plan and does not
+end the launch.
 """
 
 import os
@@ -68,13 +77,29 @@ ARGUMENTS = {
     "respawn": ("false", "true: restart a controller or the plant that dies"),
 }
 
+#: The replanner's launch arguments (replan:=true): name -> (default, type, description), the
+#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov and replan_lam: the
+#: scenario's defaults).
+REPLAN_ARGUMENTS = {
+    "replan_period": ("0.2", float, "replanner: seconds between cycles"),
+    "replan_iterations": ("3", int, "replanner: PI2 iterations per cycle"),
+    "replan_samples": ("50", int, "replanner: rollouts per iteration"),
+    "replan_delay": ("0.05", float, "replanner: seconds from the poses to the plan's first "
+                                    "step"),
+    "replan_cov": ("0.0", float, "replanner: per-step covariance (0: pi2.cov_init / 10)"),
+    "replan_margin": ("0.0", float, "replanner: plan for rho >= rho_min + margin"),
+    "replan_lam": ("0.0", float, "replanner: penalty weight (0: 100 pi2.lam_end)"),
+    "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
+}
+ARGUMENTS["replan"] = ("false", "true: start the replanner; the controllers follow its plans")
+
 #: Seconds before a node that died is started again (respawn:=true).
 RESPAWN_DELAY = 1.0
 
 #: The controllers' node-relative outputs and the names they are remapped to (as
 #: stl_pi2_ros.nodes.deploy_common.controller_remaps; the launch file does not import rclpy
 #: code), and the monitor's.
-CONTROLLER_OUTPUTS = ("cmd_vel", "policy_input")
+CONTROLLER_OUTPUTS = ("cmd_vel", "policy_input", "plan_stats")
 MONITOR_NAMES = ("robustness", "verdict", "start", "ack")
 
 
@@ -159,10 +184,12 @@ def _nodes(context):
     again = ({"respawn": True, "respawn_delay": RESPAWN_DELAY} if respawn
              else {"on_exit": stop})
     autostart = _bool("autostart", arg["autostart"])
+    replan = _bool("replan", arg["replan"])
+    follow = {"wait_for_replanner": True} if replan else {}
     nodes = [Node(
         package=PACKAGE, executable="monitor", name="monitor", output="screen", on_exit=stop,
         remappings=[(f"~/{n}", f"/monitor/{n}") for n in MONITOR_NAMES],
-        parameters=[{**common, **poses, "max_linear": max_linear,
+        parameters=[{**common, **poses, "max_linear": max_linear, "plan_stats": replan,
                      "look_ahead": look_ahead if mode == "unicycle" else 0.0}])]
     for robot in robots:
         nodes.append(Node(
@@ -170,15 +197,18 @@ def _nodes(context):
             namespace=robot, output="screen", **again,
             remappings=[(f"~/{n}", f"/{robot}/{n}") for n in CONTROLLER_OUTPUTS] + delayed,
             parameters=[{**common, **poses, "robot": robot, "cmd_mode": mode,
-                         "autostart": autostart,
+                         "autostart": autostart, **follow,
                          "add_drift": add_drift, "look_ahead": look_ahead,
                          "max_linear": max_linear,
                          "max_angular": _float("max_angular", arg["max_angular"]),
                          "pose_timeout": _float("pose_timeout", arg["pose_timeout"])}]))
+    if replan:
+        nodes.append(_replanner(context, common, poses, arg, mode, look_ahead, max_linear,
+                                latency))
     if plant:
         nodes.append(Node(
             package=PACKAGE, executable="plant", name="plant", output="screen", **again,
-            parameters=[{"run_dir": run_dir, "robot_model": mode,
+            parameters=[{"run_dir": run_dir, "robot_model": mode, **follow,
                          "add_drift": plant_adds_drift, "noise": noise, "lockstep": lockstep,
                          "seed": int(arg["seed"]), "latency": latency,
                          "noise_std": _float("noise_std", arg["noise_std"]),
@@ -188,9 +218,28 @@ def _nodes(context):
     return nodes
 
 
+def _replanner(context, common, poses, arg, mode, look_ahead, max_linear, latency):
+    """Return the replanner node of replan:=true (its exit does not end the launch)."""
+    params = {}
+    for name, (_, kind, _) in REPLAN_ARGUMENTS.items():
+        text = LaunchConfiguration(name).perform(context)
+        try:
+            params[name] = kind(text)
+        except ValueError:
+            what = "an integer" if kind is int else "a number"
+            raise RuntimeError(f"{name}:={text!r}: expected {what}") from None
+    return Node(
+        package=PACKAGE, executable="replanner", name="replanner", output="screen",
+        parameters=[{**common, **poses, **params, "seed": int(arg["seed"]), "latency": latency,
+                     "max_linear": max_linear,
+                     "look_ahead": look_ahead if mode == "unicycle" else 0.0}])
+
+
 def generate_launch_description():
     args = [DeclareLaunchArgument("run_dir", description="run directory of 'stl-pi2 train' "
                                   "(scenario.yaml, summary.json, theta.npz)")]
     args += [DeclareLaunchArgument(name, default_value=default, description=text)
              for name, (default, text) in ARGUMENTS.items()]
+    args += [DeclareLaunchArgument(name, default_value=default, description=text)
+             for name, (default, _, text) in REPLAN_ARGUMENTS.items()]
     return LaunchDescription(args + [OpaqueFunction(function=_nodes)])

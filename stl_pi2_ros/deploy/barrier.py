@@ -8,9 +8,11 @@ would reach no one, and a lockstep plant could run its whole horizon before a la
 (seen: 200 navigation steps in 0.12 s, the monitor holding 190 of them).
 
 ``CommandBarrier``: the lockstep. The plant advances step ``k`` only when every robot's command
-stamped with the time of step ``k`` is in, and every acknowledging participant (the monitor)
-has acknowledged step ``k``: the monitor acknowledges step ``k`` once it has sampled the poses
-of step ``k`` and holds every controller's input of the steps before. So no pose sample is
+stamped with the time of step ``k`` is in, and every acknowledging participant (the monitor;
+with replanning also the replanner, ``replanner``, which acknowledges a step once its cycle's
+plan is out) has acknowledged step ``k``: the monitor acknowledges step ``k`` once it has
+sampled the poses of step ``k`` and holds every controller's input of the steps before. So no
+pose sample is
 ever overwritten in a queue before the monitor reads it, however loaded the CPU is: the poses
 of step ``k + 1`` are published only after the monitor has read those of step ``k``.
 """
@@ -19,6 +21,8 @@ from __future__ import annotations
 
 #: The participant name of the monitor in both waits.
 MONITOR = "monitor"
+#: The participant name of the replanner in both waits (``deploy.replan_loop``).
+REPLANNER = "replanner"
 
 
 class StartGate:
@@ -99,6 +103,16 @@ class CommandBarrier:
             return "complete" if not self.missing else "accepted"
         self.counts[verdict] += 1
         return verdict
+
+    def drop(self, name: str) -> bool:
+        """Stop waiting for the acknowledging participant ``name`` (it has gone: a replanner
+        that died); True if the awaited step is complete without it.
+        """
+        if name not in self.acks:
+            return False
+        self.acks = tuple(a for a in self.acks if a != name)
+        self._acked.discard(name)
+        return self.stamp_ns is not None and not self.missing
 
     def ordered(self) -> list[tuple]:
         """The commands in robot order (once complete)."""

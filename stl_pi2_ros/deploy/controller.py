@@ -30,7 +30,7 @@ publishes it for the monitor, whose cost is then the cost of the commands actual
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -38,6 +38,7 @@ from ..errors import ConfigError
 from .planbook import PlanBook
 from .policy import DeployPolicy
 from .pose_filter import PoseFilter, Rejection
+from .replan_loop import PRESTART_STAMP
 from .run import DeployedRun
 from .timing import PoseBook, StaleWatch, StepClock, step_of_poses
 from .unicycle import look_ahead_point, point_velocity, unicycle_command, world_to_body
@@ -125,11 +126,14 @@ class ControllerCore:
         Lockstep: a step is due when the needed poses of that step are in.
     pose_filter : PoseFilter or None
         The checks every pose passes; None: the defaults, with ``settings.max_linear``.
+    wait_for_plan : bool
+        Lockstep with a replanner: step 0 is not due before the pre-start plan (first step 0)
+        is in, so the command of step 0 is the replanned one, as in ``closed_loop``.
     """
 
     def __init__(self, run: DeployedRun, robot: str, settings: CommandSettings, *,
                  add_drift: bool, pose_timeout: float, topics: dict[str, str], sync: bool,
-                 pose_filter: PoseFilter | None = None):
+                 pose_filter: PoseFilter | None = None, wait_for_plan: bool = False):
         s = run.scenario
         self.scenario = s
         self.robot = robot
@@ -149,6 +153,10 @@ class ControllerCore:
         self.counts = {"drive": 0, "stale": 0, "horizon": 0}
         #: the plans to follow (``deploy.replan``); the learned plan until one arrives
         self.plans = PlanBook(run.kff)
+        self.wait_for_plan = bool(wait_for_plan)
+        #: plans that came before the start (the pre-start plan), for the start's book
+        self._early: list = []
+        self._initial_in = False
 
     # ----- events ----------------------------------------------------------------------------
     def on_start(self, t0_ns: int) -> bool:
@@ -156,6 +164,10 @@ class ControllerCore:
         new = self.clock.start(t0_ns)
         if new:
             self.plans = PlanBook(self.policy.run.kff)
+            self._initial_in = False
+            early, self._early = self._early, []
+            for plan in early:
+                self.on_plan(plan)
         return new
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
@@ -178,8 +190,26 @@ class ControllerCore:
         return self._due(self._pose_step(), now_ns)
 
     def on_plan(self, plan) -> bool:
-        """A replanner's ``Plan``; True if kept (a command adopts it at its step boundary)."""
-        return self.plans.offer(plan)
+        """A replanner's ``Plan``; True if kept (a command adopts it at its step boundary).
+
+        Before the start it is kept for the start's book. A plan stamped 0 (the pre-start
+        cycle's, ``replan_loop.PRESTART_STAMP``) counts its latency from ``t_0``. In lockstep
+        with ``wait_for_plan`` the node should then ``on_tick``: step 0 may have become due.
+        """
+        if not self.clock.started:
+            self._early.append(plan)
+            return True
+        if plan.stamp_ns == PRESTART_STAMP:
+            plan = replace(plan, stamp_ns=self.clock.t0_ns)
+        kept = self.plans.offer(plan)
+        if kept and plan.first_step == 0:
+            self._initial_in = True
+        return kept
+
+    def plan_stats(self) -> dict:
+        """``{robot, replans, latencies_ms}`` of the plans adopted so far (``PlanBook``)."""
+        return {"robot": self.robot, "replans": self.plans.replans,
+                "latencies_ms": list(self.plans.latencies_ms)}
 
     def on_tick(self, now_ns: int) -> Command | None:
         """A timer tick; by the clock, the command of the current step if it is new."""
@@ -197,6 +227,8 @@ class ControllerCore:
         return step_of_poses(self.clock, self.poses, self.needed)
 
     def _due(self, k: int | None, now_ns: int) -> Command | None:
+        if self.sync and self.wait_for_plan and not self._initial_in:
+            return None                              # the pre-start plan first
         k = self.clock.next_due(k)
         if k is None:
             return None

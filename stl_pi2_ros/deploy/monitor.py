@@ -42,6 +42,11 @@ field               meaning
 ``exact``           lockstep (``sync``) and nothing held: the trace and the inputs are the
                     plant's, so ``robustness`` and ``cost`` are ``stl-pi2 evaluate``'s for them;
                     always false in real time
+``replans``         with ``plan_stats`` (replanning): the plans the controllers applied (each
+                    reports its ``PlanBook``'s at the horizon; the fewest of any), with
+                    ``replans_per_robot`` and ``plan_stats_missing``
+``plan_latency_ms`` ``{median, max}`` over every adoption of every controller: from the plan's
+                    stamp (the time of the step it planned from) to the command that used it
 ==================  =========================================================================
 """
 
@@ -261,7 +266,9 @@ class MonitorCore:
 
     def __init__(self, scenario: Scenario, topics: dict[str, str], *, look_ahead: float = 0.0,
                  sync: bool = False, run_dir: str = "", cost_from: str = "commands",
-                 pose_filter: PoseFilter | None = None):
+                 pose_filter: PoseFilter | None = None, plan_stats: bool = False):
+        #: wait for every controller's plan statistics before the verdict (replanning)
+        self.expect_plan_stats = bool(plan_stats)
         if not (look_ahead >= 0 and math.isfinite(look_ahead)):
             raise ValueError(f"look_ahead = {look_ahead!r}: expected a finite number >= 0")
         if cost_from not in COST_FROM:
@@ -296,6 +303,9 @@ class MonitorCore:
         #: the latest step acknowledged (-1: none) and the stamps not yet handed out
         self.acked = -1
         self._acks: list[int] = []
+        #: per robot, ``{replans, latencies_ms}`` from its controller (``on_plan_stats``)
+        self.plan_stats: dict[str, dict] = {}
+        self._gave_up_plan_stats = False
 
     def on_start(self, t0_ns: int) -> bool:
         """A start message; a new start begins a new trace."""
@@ -343,6 +353,27 @@ class MonitorCore:
         out, self._rejections = self._rejections, []
         return out
 
+    def on_plan_stats(self, robot: str, replans: int, latencies_ms) -> bool:
+        """A controller's plan statistics at the horizon (``ControllerCore.plan_stats``)."""
+        if robot not in self.history or not self.clock.started:
+            return False
+        self.plan_stats[robot] = {"replans": int(replans),
+                                  "latencies_ms": [float(v) for v in latencies_ms]}
+        self._conclude()
+        return True
+
+    @property
+    def waiting_for_plan_stats(self) -> bool:
+        """The verdict waits for nothing but some controller's plan statistics."""
+        return (self.verdict is None and self.trace.done and self.expect_plan_stats
+                and not self._gave_up_plan_stats
+                and len(self.plan_stats) < len(self.scenario.robots))
+
+    def give_up_plan_stats(self) -> None:
+        """Conclude without the plan statistics still missing (a controller that died)."""
+        self._gave_up_plan_stats = True
+        self._conclude()
+
     def take_acks(self) -> list[int]:
         """The stamps of the steps acknowledged since the last call (lockstep)."""
         out, self._acks = self._acks, []
@@ -383,6 +414,8 @@ class MonitorCore:
         by_commands = self.cost_from == "commands"
         if by_commands and self.sync and not self.inputs.complete_before(self.scenario.T):
             return                                  # lockstep: the last inputs are on their way
+        if self.waiting_for_plan_stats:
+            return
         u, held_inputs = self.inputs.held() if by_commands else (None, 0)
         v = self.trace.verdict(self.run_dir, u=u)
         v["held_samples"] = self.held
@@ -390,4 +423,19 @@ class MonitorCore:
         v["cost_from"] = self.cost_from
         v["rejected_poses"] = self.filter.totals()
         v["exact"] = bool(self.sync and self.held == 0 and held_inputs == 0)
+        if self.expect_plan_stats:
+            v.update(self._plan_fields())
         self.verdict = v
+
+    def _plan_fields(self) -> dict:
+        """``replans`` (plans applied: the fewest of any controller; they agree unless one
+        lost a plan), ``plan_latency_ms`` ``{median, max}`` over every adoption, per robot
+        ``replans_per_robot`` and the robots whose statistics never came.
+        """
+        got = self.plan_stats
+        lat = np.array([v for st in got.values() for v in st["latencies_ms"]])
+        return {"replans": min((st["replans"] for st in got.values()), default=None),
+                "replans_per_robot": {r: st["replans"] for r, st in got.items()},
+                "plan_latency_ms": {"median": float(np.median(lat)) if lat.size else None,
+                                    "max": float(lat.max()) if lat.size else None},
+                "plan_stats_missing": [r for r in self.scenario.robots if r not in got]}

@@ -88,14 +88,19 @@ class PlantCore:
         ``d >= 0``: ``seen_pose`` lags ``pose`` by ``d`` steps (see the module docstring).
     start_offset : float
         ``R_0 >= 0`` (m): each robot's start is ``p_i(0)`` moved by a point uniform in the disc
-        of that radius, drawn from ``rng`` before any noise with the draw of
-        ``stl-pi2 evaluate --start-offset`` (``core.conditions.disc_offsets``); 0: none.
+        of that radius, drawn from ``offset_rng`` (default ``rng``, before any noise) with the
+        draw of ``stl-pi2 evaluate --start-offset`` (``core.conditions.disc_offsets``); 0:
+        none.
+    offset_rng : numpy.random.Generator or None
+        The start offset's generator; the plant node gives ``streams.evaluation_offset_rng``
+        (and ``evaluation_rng`` for the noise), so that seed ``S`` draws what run 0 of
+        ``stl-pi2 evaluate --seed S`` draws.
     """
 
     def __init__(self, scenario: Scenario, *, robot_model: str = "holonomic",
                  add_drift: bool = True, noise_std=0.0, rng=None, initial_yaw=None,
                  look_ahead: float = 0.0, cmd_frame: str = "body",
-                 latency_steps: int = 0, start_offset: float = 0.0):
+                 latency_steps: int = 0, start_offset: float = 0.0, offset_rng=None):
         if robot_model not in ROBOT_MODELS:
             raise ConfigError(f"robot_model = {robot_model!r}: expected one of "
                               f"{list(ROBOT_MODELS)}")
@@ -131,12 +136,13 @@ class PlantCore:
         self.yaw = yaw.copy()
         if isinstance(start_offset, bool) or not np.isfinite(start_offset) or start_offset < 0:
             raise ConfigError(f"start_offset = {start_offset!r}: expected a number >= 0 (m)")
-        if start_offset > 0 and rng is None:
+        offset_rng = rng if offset_rng is None else offset_rng
+        if start_offset > 0 and offset_rng is None:
             raise ValueError("a start offset needs a numpy.random.Generator")
         #: the start of the task points, ``p(0)`` plus the drawn offset, ``(n,)``
         self.x0 = scenario.x0.copy()
         if start_offset > 0:
-            self.x0 += disc_offsets(rng, 1, R, float(start_offset))[0]
+            self.x0 += disc_offsets(offset_rng, 1, R, float(start_offset))[0]
         self.x = self.x0.copy()
         if robot_model == "unicycle":
             for i in range(R):

@@ -34,6 +34,9 @@ topic                       kind  header fields (after ``kind``)               p
 ``P/<robot>/restore``       8     ``BlockRestore``: run, batch, updates,       ``[theta, cov,
                                   robot, draws, batch_size, alpha, seed,       theta_hat]`` (T, 8)
                                   fingerprint
+``/deploy/plan``            9     ``PlanHeader``: plan_id, first_step,         ``k`` (T - first,
+                                  pose_step, stamp_sec, stamp_nanosec,         m)
+                                  fingerprint
 ==========================  ====  ===========================================  ====================
 
 ``run`` is the learner's run id (a random 31-bit integer), so messages of another run are
@@ -271,8 +274,29 @@ class BlockRestore(Header):
     fingerprint: int
 
 
+@dataclass(frozen=True)
+class PlanHeader(Header):
+    """A replanner's plan (``/deploy/plan``, latched; ``deploy.replan.Plan``).
+
+    The payload is the feedforward ``k_t`` of the steps ``first_step..T-1``,
+    ``(T - first_step, m)``; ``pose_step`` the step of the latest pose it planned from;
+    ``stamp_sec, stamp_nanosec`` the time it counts its latency from (a ``builtin_interfaces/
+    Time``: wall-clock nanoseconds do not fit a float64 exactly; 0 for the pre-start plan,
+    "the start"); ``fingerprint`` the scenario's, so a controller refuses another scenario's.
+    """
+
+    KIND: ClassVar[int] = 9
+    LABELS: ClassVar[tuple[str, ...]] = ("step", "input")
+    plan_id: int
+    first_step: int
+    pose_step: int
+    stamp_sec: int
+    stamp_nanosec: int
+    fingerprint: int
+
+
 HEADERS = (BatchSpec, Feedforward, RobotUpdate, State, Command, Trajectory, BlockReport,
-           BlockRestore)
+           BlockRestore, PlanHeader)
 _BY_KIND = {cls.KIND: cls for cls in HEADERS}
 
 

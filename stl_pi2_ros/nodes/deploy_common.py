@@ -13,22 +13,29 @@ messages to its plain values:
 * inputs: ``geometry_msgs/Vector3Stamped`` on ``/<robot>/policy_input``, the input ``u_{i,t}``
   of each command (``x, y``, world frame), stamped with its step, for the monitor's cost;
 * the monitor's acknowledgement of a lockstep step: ``std_msgs/Header`` on ``/monitor/ack``,
-  ``stamp`` the step's time.
+  ``stamp`` the step's time (the replanner's on ``/deploy/replanner_ack``);
+* plans: ``std_msgs/Float64MultiArray`` on ``/deploy/plan`` (latched), the
+  ``graph.protocol.PlanHeader`` encoding of ``deploy.replan.Plan`` (``plan_message``,
+  ``plan_of``); each controller's ``/<robot>/plan_stats`` at the horizon (JSON).
 """
 
 from __future__ import annotations
 
+import numpy as np
 from geometry_msgs.msg import PoseStamped
 from nav_msgs.msg import Odometry
 from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy,
                        qos_profile_sensor_data)
 from std_msgs.msg import Header
 
+from ..deploy.barrier import REPLANNER as _BARRIER_REPLANNER
 from ..deploy.pose_filter import WORLD_FRAME, PoseFilter
+from ..deploy.replan import Plan
 from ..deploy.run import load_run
 from ..deploy.unicycle import yaw_of_quaternion
 from ..errors import ConfigError
-from .common import LATCHED_QOS, Range, stamp
+from ..graph.protocol import PlanHeader, encode
+from .common import LATCHED_QOS, Range, decode, stamp, to_msg
 
 # Names. A node's own topics and services are node-relative (``~/...``, ROS convention), and
 # resolve to the names below under the node names of deploy.launch.py, which also remaps them
@@ -50,14 +57,18 @@ TOPIC_READY = "/deploy/ready"
 #: The replanner's plans (``std_msgs/Float64MultiArray``, ``graph.protocol.PlanHeader``),
 #: latched: reliable and transient-local, the latest one for a controller that joins late.
 TOPIC_PLAN = "/deploy/plan"
-#: The replanner's name on /deploy/ready and /monitor/ack's sibling, /deploy/replanner_ack.
-REPLANNER = "replanner"
+#: The replanner's name on /deploy/ready (``barrier.REPLANNER``).
+REPLANNER = _BARRIER_REPLANNER
 #: The replanner's acknowledgement of each lockstep step, which the plant waits for.
 TOPIC_REPLANNER_ACK = "/deploy/replanner_ack"
 #: Each controller's inputs (the leaf under its robot's name).
 INPUT_LEAF = "policy_input"
+#: Each controller's plan statistics at the horizon (``std_msgs/String`` JSON, latched:
+#: ``robot``, ``replans``, ``latencies_ms``), for the monitor's verdict.
+PLAN_STATS_LEAF = "plan_stats"
 #: The node-relative names of a controller's outputs, and of the monitor's.
-CONTROLLER_OUTPUTS = {"cmd_vel": "~/cmd_vel", INPUT_LEAF: f"~/{INPUT_LEAF}"}
+CONTROLLER_OUTPUTS = {"cmd_vel": "~/cmd_vel", INPUT_LEAF: f"~/{INPUT_LEAF}",
+                      PLAN_STATS_LEAF: f"~/{PLAN_STATS_LEAF}"}
 MONITOR_NAMES = {"robustness": "~/robustness", "verdict": "~/verdict", "start": "~/start",
                  "ack": "~/ack"}
 
@@ -303,3 +314,28 @@ class StepTimer:
     def _begin(self) -> None:
         self._timer = self.node.create_timer(self.dt, self.callback)
         self.callback()
+
+
+# ----- plans ---------------------------------------------------------------------------------
+def plan_message(plan, fingerprint: int):
+    """The ``Float64MultiArray`` of a ``deploy.replan.Plan`` (``graph.protocol.PlanHeader``)."""
+    header = PlanHeader(plan_id=int(plan.plan_id), first_step=int(plan.first_step),
+                        pose_step=int(plan.pose_step),
+                        stamp_sec=int(plan.stamp_ns) // 1_000_000_000,
+                        stamp_nanosec=int(plan.stamp_ns) % 1_000_000_000,
+                        fingerprint=int(fingerprint))
+    return to_msg(*encode(header, plan.kff))
+
+
+def plan_of(msg, fingerprint: int):
+    """``(Plan, None)`` of a ``/deploy/plan`` message, or ``(None, reason)`` (malformed, or
+    another scenario's: ``fingerprint`` differs).
+    """
+    h, payload = decode(PlanHeader, msg)
+    if h is None:
+        return None, payload
+    if h.fingerprint != fingerprint:
+        return None, (f"plan {h.plan_id} is for another scenario (fingerprint "
+                      f"{h.fingerprint}, mine {fingerprint})")
+    return Plan(h.plan_id, h.first_step, np.array(payload), pose_step=h.pose_step,
+                stamp_ns=h.stamp_sec * 1_000_000_000 + h.stamp_nanosec), None

@@ -44,27 +44,34 @@ The decisions are ``deploy.ControllerCore``'s; this node converts messages and k
 
 from __future__ import annotations
 
+import json
+
 from geometry_msgs.msg import Twist, TwistStamped, Vector3Stamped
 from rclpy.exceptions import ParameterException
 from rclpy.lifecycle import LifecycleNode, TransitionCallbackReturn
-from std_msgs.msg import Header
+from std_msgs.msg import Float64MultiArray, Header, String
 
 from ..deploy.controller import CMD_FRAMES, CMD_MODES, CommandSettings, ControllerCore
+from ..graph.protocol import scenario_fingerprint
 from .common import CheckedParameters, declare_executor, spin_node, stamp
 from .deploy_common import (
     CMD_QOS,
     CONTROLLER_OUTPUTS,
     INPUT_LEAF,
     KEEP_ALL_QOS,
+    PLAN_QOS,
+    PLAN_STATS_LEAF,
     START_QOS,
     ReadyAnnouncer,
     StepTimer,
+    TOPIC_PLAN,
     TOPIC_START,
     declare_pose_filter,
     declare_pose_inputs,
     declare_pose_qos,
     declare_run,
     one_of,
+    plan_of,
     POSITIVE,
     subscribe_poses,
     time_ns,
@@ -119,7 +126,7 @@ class DeployControllerNode(LifecycleNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.active = True
-        self._ready = ReadyAnnouncer(self, self.robot, self._pose_subs)
+        self._ready = ReadyAnnouncer(self, self.robot, self._pose_subs + self._plan_subs)
         if self.core.clock.started:                 # the start came while inactive
             self._ticks.start_at(self.core.clock.t0_ns)
         self.get_logger().info(f"active: commanding {self.robot}")
@@ -210,17 +217,30 @@ class DeployControllerNode(LifecycleNode):
                                  read_only=False, bounds=POSITIVE,
                                  apply=self._set_pose_timeout)
 
+        wait_plan = params.declare(
+            "wait_for_replanner", False, f"Follow a replanner: ready only once {TOPIC_PLAN} "
+            f"has a publisher and, in lockstep, step 0 not before the pre-start plan is in "
+            f"(the plans on {TOPIC_PLAN} are followed in any case)")
+
         topics = {r: inputs[r][1] for r in robots}
         pose_filter = declare_pose_filter(params, robots, topics, settings.max_linear)
         self.core = ControllerCore(run, self.robot, settings, add_drift=add_drift,
                                    pose_timeout=timeout, topics=topics, sync=sync,
-                                   pose_filter=pose_filter)
+                                   pose_filter=pose_filter, wait_for_plan=wait_plan)
+        self._fingerprint = scenario_fingerprint(s)
+        self._plan_refusals = 0
         self.dt = s.dt
         msg_type = TwistStamped if self.stamped else Twist
         self._pub = self._make("lifecycle_publisher", self.create_lifecycle_publisher(
             msg_type, CONTROLLER_OUTPUTS["cmd_vel"], CMD_QOS))
         self._input_pub = self._make("lifecycle_publisher", self.create_lifecycle_publisher(
             Vector3Stamped, CONTROLLER_OUTPUTS[INPUT_LEAF], KEEP_ALL_QOS))
+        self._stats_pub = self._make("lifecycle_publisher", self.create_lifecycle_publisher(
+            String, CONTROLLER_OUTPUTS[PLAN_STATS_LEAF], START_QOS))
+        # the plans before the poses: an executor that finds both ready serves the plan first
+        plans = self._make("subscription", self.create_subscription(
+            Float64MultiArray, TOPIC_PLAN, self._on_plan, PLAN_QOS))
+        self._plan_subs = [plans] if wait_plan else []
         self._pose_subs = [self._make("subscription", sub) for sub in subscribe_poses(
             self, inputs, self.core.needed, self._on_pose, pose_qos)]
         self._make("subscription", self.create_subscription(Header, TOPIC_START,
@@ -261,6 +281,16 @@ class DeployControllerNode(LifecycleNode):
         if self.active:
             self._send(self.core.on_tick(self._now()))
 
+    def _on_plan(self, msg) -> None:
+        plan, why = plan_of(msg, self._fingerprint)
+        if plan is None or not self.core.on_plan(plan):
+            self._plan_refusals += 1
+            if self._plan_refusals == 1:
+                self.get_logger().warn(f"plan refused: {why or 'stale or of another horizon'}")
+            return
+        if self.active and self.core.sync:
+            self._send(self.core.on_tick(self._now()))     # step 0 may have waited for it
+
     def _on_pose(self, robot, x, y, yaw, stamp_ns, frame_id) -> None:
         cmd = self.core.on_pose(robot, x, y, yaw, stamp_ns, self._now(), frame_id,
                                 decide=self.active)
@@ -285,7 +315,10 @@ class DeployControllerNode(LifecycleNode):
             self._input_pub.publish(u)
         self._publish_twist(cmd.linear_x, cmd.linear_y, cmd.angular_z, cmd.stamp_ns)
         if cmd.mode == "horizon" and self.core.counts["horizon"] == 1:
-            log.info(f"horizon reached at step {cmd.step}: {self.robot} stops")
+            stats = self.core.plan_stats()
+            self._stats_pub.publish(String(data=json.dumps(stats)))
+            log.info(f"horizon reached at step {cmd.step}: {self.robot} stops; "
+                     f"{stats['replans']} plan(s) applied")
 
     def _publish_twist(self, linear_x, linear_y, angular_z, stamp_ns: int) -> None:
         twist = Twist()

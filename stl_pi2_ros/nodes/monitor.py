@@ -33,6 +33,7 @@ The logic is ``deploy.MonitorCore``'s.
 from __future__ import annotations
 
 import json
+import time
 
 import numpy as np
 from geometry_msgs.msg import Vector3Stamped
@@ -40,11 +41,12 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header, MultiArrayDimension, String
 from std_srvs.srv import Trigger
 
-from .common import CheckedParameters, declare_executor, spin_node, stamp
+from .common import CheckedParameters, declare_executor, spin_node, stamp, steady_clock
 from .deploy_common import (
     INPUT_LEAF,
     KEEP_ALL_QOS,
     MONITOR_NAMES,
+    PLAN_STATS_LEAF,
     SERVICE_START,
     START_QOS,
     ReadyAnnouncer,
@@ -105,13 +107,21 @@ class MonitorNode(Node):
             "for controllers that do not send them)", check=one_of(COST_FROM))
         max_linear = params.declare("max_linear", 1.0, "The fastest a robot moves (m/s), for "
                                     "the jump rule of the pose filter", bounds=POSITIVE)
+        plan_stats = params.declare(
+            "plan_stats", False, f"Replanning: add replans and plan_latency_ms to the "
+            f"verdict, from each controller's /<robot>/{PLAN_STATS_LEAF} at the horizon (the "
+            f"verdict waits for them, at most plan_stats_timeout)")
+        self.plan_stats_timeout = params.declare(
+            "plan_stats_timeout", 2.0, "Wall seconds the verdict waits for the controllers' "
+            "plan statistics once everything else is in", bounds=POSITIVE)
         inputs = declare_pose_inputs(params, s.robots)
         pose_qos = declare_pose_qos(params)
         topics = {r: inputs[r][1] for r in s.robots}
         self.core = MonitorCore(s, topics, look_ahead=look_ahead, sync=sync,
                                 run_dir=str(run.run_dir), cost_from=cost_from,
                                 pose_filter=declare_pose_filter(params, s.robots, topics,
-                                                                max_linear))
+                                                                max_linear),
+                                plan_stats=plan_stats)
         self.published = 0
         self._sent = None                           # the verdict published last
         M = len(s.subtasks)
@@ -129,6 +139,12 @@ class MonitorNode(Node):
                 Vector3Stamped, f"/{r}/{INPUT_LEAF}", lambda m, r=r: self._on_input(r, m),
                 KEEP_ALL_QOS) for r in s.robots]
         self.create_subscription(Header, TOPIC_START, self._on_start, START_QOS)
+        if plan_stats:
+            for r in s.robots:
+                self.create_subscription(String, f"/{r}/{PLAN_STATS_LEAF}",
+                                         lambda m, r=r: self._on_plan_stats(r, m), START_QOS)
+            self._stats_since = None
+            self.create_timer(0.1, self._check_plan_stats, clock=steady_clock())
         self._ready = ReadyAnnouncer(self, MONITOR, subs)
         self.create_service(Trigger, names["start"], self._on_start_service)
         self._ticks = StepTimer(self, s.dt, self._on_tick)
@@ -165,6 +181,30 @@ class MonitorNode(Node):
     def _on_input(self, robot, msg) -> None:
         self.core.on_input(robot, time_ns(msg.header.stamp), (msg.vector.x, msg.vector.y))
         self._publish([])
+
+    def _on_plan_stats(self, robot, msg) -> None:
+        try:
+            got = json.loads(msg.data)
+            replans, lat = int(got["replans"]), list(got["latencies_ms"])
+        except (ValueError, KeyError, TypeError):
+            self.get_logger().warn(f"malformed plan statistics of {robot}: {msg.data[:200]!r}")
+            return
+        self.core.on_plan_stats(robot, replans, lat)
+        self._publish([])
+
+    def _check_plan_stats(self) -> None:
+        if not self.core.waiting_for_plan_stats:
+            self._stats_since = None
+            return
+        now = time.monotonic()
+        if self._stats_since is None:
+            self._stats_since = now
+        elif now - self._stats_since > self.plan_stats_timeout:
+            missing = [r for r in self.core.scenario.robots if r not in self.core.plan_stats]
+            self.get_logger().warn(f"no plan statistics from {', '.join(missing)} within "
+                                   f"{self.plan_stats_timeout} s: the verdict goes without")
+            self.core.give_up_plan_stats()
+            self._publish([])
 
     def _on_tick(self) -> None:
         self._publish(self.core.on_tick(self._now()))

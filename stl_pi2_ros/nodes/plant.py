@@ -47,7 +47,8 @@ from rclpy.parameter import Parameter
 from rosgraph_msgs.msg import Clock as ClockMsg
 from std_msgs.msg import Header
 
-from ..deploy.barrier import MONITOR, CommandBarrier, StartGate
+from ..core.streams import evaluation_offset_rng, evaluation_rng
+from ..deploy.barrier import MONITOR, REPLANNER, CommandBarrier, StartGate
 from ..deploy.plant import ROBOT_MODELS, HeldCommands, PlantCore, latency_steps
 from ..deploy.timing import StepClock, seconds_to_ns
 from ..deploy.unicycle import quaternion_of_yaw
@@ -61,6 +62,7 @@ from .deploy_common import (
     START_QOS,
     TOPIC_ACK,
     TOPIC_READY,
+    TOPIC_REPLANNER_ACK,
     TOPIC_START,
     StepTimer,
     declare_run,
@@ -111,7 +113,8 @@ class PlantNode(Node):
         noise_std = params.declare(
             "noise_std", -1.0, f"Noise std (m/s); negative: the scenario's process_noise.std, "
             f"or {DEFAULT_NOISE_STD} if the scenario has none")
-        seed = params.declare("seed", 0, "Seed of the noise and of the start offset")
+        seed = params.declare("seed", 0, "Seed of the noise and of the start offset: the "
+                              "draws of run 0 of 'stl-pi2 evaluate --seed'")
         start_offset = params.declare(
             "start_offset", 0.0, "Metres: each robot starts at a point drawn uniformly in the "
             "disc of this radius around its start (as stl-pi2 evaluate --start-offset); 0: "
@@ -148,6 +151,11 @@ class PlantNode(Node):
             "latency", 0.0, "Seconds (a whole number of steps d) by which the state the "
             "controllers see lags: the command of step k from the state of step k - d, on "
             f"/<robot>/{DELAYED_LEAF}", check=lambda v: self._latency_check(v, s.dt))
+        wait_replanner = params.declare(
+            "wait_for_replanner", False, f"Wait for the replanner: its {TOPIC_READY} (its "
+            f"pre-start plan is out) before the start and, in lockstep, its "
+            f"{TOPIC_REPLANNER_ACK} of every step (a replanner that goes away is waited for no "
+            f"more)")
         publish_odom = params.declare("publish_odom", False, "Also publish nav_msgs/Odometry "
                                       "on /<robot>/odom")
         if self.lockstep and not self.stamped:
@@ -160,13 +168,16 @@ class PlantNode(Node):
             if noise_std < 0 and not np.any(s.noise_std > 0):
                 std = np.full(s.R, DEFAULT_NOISE_STD)
         self.core = PlantCore(s, robot_model=model, add_drift=add_drift, noise_std=std,
-                              rng=np.random.default_rng(seed), initial_yaw=yaw,
+                              rng=evaluation_rng(seed),
+                              offset_rng=evaluation_offset_rng(seed), initial_yaw=yaw,
                               look_ahead=look_ahead, cmd_frame=cmd_frame,
                               latency_steps=latency_steps(latency, s.dt),
                               start_offset=start_offset)
         self.clock = StepClock(s.dt, s.T)
-        self.gate = StartGate(s.robots + ((MONITOR,) if wait_monitor else ()))
-        acks = (MONITOR,) if wait_monitor and self.lockstep else ()
+        self.gate = StartGate(s.robots + ((MONITOR,) if wait_monitor else ())
+                              + ((REPLANNER,) if wait_replanner else ()))
+        acks = (((MONITOR,) if wait_monitor else ())
+                + ((REPLANNER,) if wait_replanner else ())) if self.lockstep else ()
         self.barrier = CommandBarrier(s.robots, acks=acks)
         self.held = HeldCommands(s.robots, cmd_timeout)
         self.started = False
@@ -189,7 +200,12 @@ class PlantNode(Node):
             for r in s.robots]
         self.create_subscription(Header, TOPIC_READY, self._on_ready, READY_READER_QOS)
         self._ack_sub = self.create_subscription(
-            Header, TOPIC_ACK, self._on_ack, KEEP_ALL_QOS) if acks else None
+            Header, TOPIC_ACK, lambda m: self._on_ack(MONITOR, m),
+            KEEP_ALL_QOS) if MONITOR in acks else None
+        self._replanner_ack_sub = self.create_subscription(
+            Header, TOPIC_REPLANNER_ACK, lambda m: self._on_ack(REPLANNER, m),
+            KEEP_ALL_QOS) if REPLANNER in acks else None
+        self._replanner_gone = False
         self._wall = self.create_timer(TICK, self._on_wall_tick, clock=steady_clock())
         # real time: the initial poses every dt until t0, then steps in phase with t0
         self._idle = None if self.lockstep else self.create_timer(s.dt, self._on_idle_tick)
@@ -244,7 +260,11 @@ class PlantNode(Node):
                 self._start()
             elif self.lockstep:
                 self._publish_clock(LOCKSTEP_T0)    # for the nodes that join late
+                if REPLANNER in self.gate.participants:
+                    self._publish_poses(LOCKSTEP_T0)    # the start, for the pre-start plan
             return
+        if self.lockstep and not self.finished:
+            self._check_replanner()
         if self.lockstep and not self.finished and \
                 time.monotonic() - self._waiting_since > self.step_timeout:
             self.get_logger().warn(
@@ -279,9 +299,21 @@ class PlantNode(Node):
             return
         self._offer(robot, time_ns(msg.header.stamp), cmd)
 
-    def _on_ack(self, msg: Header) -> None:
+    def _on_ack(self, name: str, msg: Header) -> None:
         if self.started and not self.finished:
-            self._offer(MONITOR, time_ns(msg.stamp))
+            self._offer(name, time_ns(msg.stamp))
+
+    def _check_replanner(self) -> None:
+        """A replanner that went away (died, stopped) is waited for no more."""
+        sub = self._replanner_ack_sub
+        if sub is None or self._replanner_gone or sub.get_publisher_count() > 0:
+            return
+        self._replanner_gone = True
+        self.get_logger().warn("the replanner has gone: going on without it (the controllers "
+                               "keep its last plan)")
+        if self.barrier.drop(REPLANNER) and self.started and not self.finished:
+            self.core.step(self.barrier.ordered())
+            self._publish_step()
 
     def _offer(self, name: str, stamp_ns: int, cmd=None) -> None:
         if self.barrier.offer(name, stamp_ns, cmd) == "complete":
