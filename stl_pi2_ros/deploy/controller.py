@@ -256,7 +256,10 @@ class ControllerCore:
             return cmd
         idx = {name: i for i, name in enumerate(self.scenario.robots)}
         x = self.policy.state({idx[r]: self.task_point(r) for r in self.needed})
-        u, u_i = self.policy.velocity_and_command(x, k, self.plans.feedforward(k, now_ns))
+        # in lockstep a step's command is decided at the step's time (the node's clock may
+        # still lag behind the plant's /clock): so the plan latencies are exact too
+        kff = self.plans.feedforward(k, stamp if self.sync else now_ns)
+        u, u_i = self.policy.velocity_and_command(x, k, kff)
         cmd.u = u
         cmd.input = u_i
         own = self.poses.poses[self.robot]
