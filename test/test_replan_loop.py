@@ -128,13 +128,15 @@ def test_real_time_cycles_follow_the_clock_and_the_inputs_that_are_in(consensus)
     for k in range(0, 33):
         feed_step(loop, s, x, k, T0 + k * STEP(s))
         if k > 0 and k - 1 < 17:                               # inputs stop after step 16
-            feed_inputs(loop, s, u, k - 1)
+            feed_inputs(loop, s, u if k - 1 == 16 else 0 * u, k - 1)
     assert loop.poll(T0 + 19 * STEP(s)) == []                  # step 19: not yet the cycle's
     plans = loop.poll(T0 + 33 * STEP(s) + 1)                   # the clock is past step 20
     assert len(plans) == 1
     x_obs, u_sent, first = fake.calls[-1]
-    assert len(u_sent) == 17 and first == 22 and x_obs.shape[0] == 18   # k: inputs 0..16
-    assert plans[0].stamp_ns == T0 + 17 * STEP(s)
+    assert len(u_sent) == 33 and first == 38 and x_obs.shape[0] == 33   # k: the clock's step
+    np.testing.assert_array_equal(u_sent[16:], np.tile(u, (17, 1)))     # held after step 16
+    assert loop.held_inputs == s.R * (33 - 17)                 # (robot, step) pairs
+    assert plans[0].stamp_ns == T0 + 33 * STEP(s)
     assert loop.next_cycle == 40                               # the next multiple after 33
     assert loop.poll(T0 + 39 * STEP(s)) == []
     assert loop.take_acks() == []                              # nobody waits in real time
@@ -188,7 +190,7 @@ def test_the_controller_keeps_a_pre_start_plan_and_waits_for_it_in_lockstep(nav_
     cmd = core.on_tick(T0 + 2 * MS)
     assert cmd is not None and cmd.step == 0
     assert core.plans.current.plan_id == 1
-    assert core.plans.latencies_ms == [2.0]                    # counted from t0
+    assert core.plans.latencies_ms == [0.0]     # from t0 to step 0 (lockstep: its time)
     # a plan before the start is kept for the start's book
     late = ControllerCore(run, r, CommandSettings(), add_drift=True, pose_timeout=1.0,
                           topics={r: f"/{r}/pose"}, sync=True)

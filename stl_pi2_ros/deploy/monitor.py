@@ -213,13 +213,17 @@ class InputBook:
         """The first step whose input some robot has not sent (every input before is in)."""
         return int(self._prefix.min())
 
-    def held(self) -> tuple[np.ndarray, int]:
-        """``(u (T, m), count)``: the inputs with the missing ones held (see the class)."""
-        u = self.u.copy()
+    def held(self, upto: int | None = None) -> tuple[np.ndarray, int]:
+        """``(u (K, m), count)``: the inputs of the steps ``0..K-1`` (``K = upto``, default
+        ``T``) with the missing ones held (see the class), and how many were missing.
+        """
+        K = self.T if upto is None else max(0, min(int(upto), self.T))
+        u = self.u[:K].copy()
+        have = self.have[:K]
         for i in range(self.R):
-            for k in np.flatnonzero(~self.have[:, i]):
+            for k in np.flatnonzero(~have[:, i]):
                 u[k, 2 * i:2 * i + 2] = u[k - 1, 2 * i:2 * i + 2] if k > 0 else 0.0
-        return u, int(np.count_nonzero(~self.have))
+        return u, int(np.count_nonzero(~have))
 
 
 class MonitorCore:

@@ -22,10 +22,12 @@ nanoseconds) it
      input of the steps before ``k`` are in, exactly; it plans from ``x_0..x_j``,
      ``j = max(k - d, 0)`` (``d`` the controllers' latency: the poses the controllers have at
      step ``k``) and ``u_0..u_{k-1}``;
-   * real time: the cycle of step ``K`` runs once the clock reaches ``K``; it plans from the
-     step ``k <= K`` up to which every input is in (its ``u_0..u_{k-1}``) and the samples
-     ``x_0..x_j``, ``j = min(latest, max(k - d, 0))``; the next cycle is the next multiple of
-     ``P`` after the clock's step (a cycle longer than the period delays, never piles up);
+   * real time: the cycle of step ``K`` runs once the clock reaches ``K``; it plans from
+     the clock's step ``k >= K`` with the inputs ``u_0..u_{k-1}`` (one not in yet is held:
+     the robot's previous input, as the monitor and a plant's watchdog hold it; counted in
+     ``held_inputs``) and the samples ``x_0..x_j``, ``j = min(latest, max(k - d, 0))``; the
+     next cycle is the next multiple of ``P`` after ``k`` (a cycle longer than the period
+     delays the next one, cycles never pile up);
 4. **stamps** each plan with ``t_0 + k dt``, the time of the step it planned from (the plan
    latency ``PlanBook`` measures counts from it), its first step being ``k + a``
    (``a = replan_delay / dt`` rounded up, at least 1, ``Replanner.delay``);
@@ -91,6 +93,8 @@ class ReplanLoop:
         #: samples for which some robot had no pose of that step
         self.held = 0
         self.inputs = InputBook(s)
+        #: real time: the most inputs a cycle found missing (held) before its step
+        self.held_inputs = 0
         #: the step of the next cycle (after the pre-start one)
         self.next_cycle = self.replanner.period
         #: no cycle left (the last plan's first step would reach the horizon)
@@ -188,13 +192,19 @@ class ReplanLoop:
         step = self.clock.step_at(now_ns)
         if step is None or step < K or self.filled == 0:
             return None
+        step = min(step, self.scenario.T)
         self.next_cycle = (step // self.replanner.period + 1) * self.replanner.period
-        return min(step, self.inputs.prefix())
+        return step
 
     def _cycle(self, k: int) -> Plan | None:
         d = self.replanner.latency
         j = min(self.filled - 1, max(k - d, 0))
-        plan = self.replanner.replan(self.x[:j + 1], self.inputs.u[:k])
+        if self.sync:
+            u = self.inputs.u[:k]
+        else:
+            u, missing = self.inputs.held(k)
+            self.held_inputs = max(self.held_inputs, missing)
+        plan = self.replanner.replan(self.x[:j + 1], u)
         if plan is None:
             self.finished = True
             return None
