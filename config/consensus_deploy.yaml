@@ -2,16 +2,17 @@
 # commands 50 ms late (5 steps), velocity noise 0.1 m/s and each start up to 0.02 m off
 # (docs/robustness.md). Under that latency the shipped PPC law chatters at the edge of its
 # funnels (its gain there, up to B = 6, is too high for a 50 ms loop delay) and no feedforward
-# holds the task; this file makes three changes:
+# holds the task. Two changes to the base law make the policy hold:
 # - the funnels whose floor is rho_min = 0.02 keep a margin: gamma = 0.06, so the PPC
 #   feedback, which sees the noise, acts before the task's bound;
 # - the transforms of phi3..phi7 reach S(1) = B = 3 instead of 6, a gain the delayed loop
-#   tolerates;
-# - it is trained under those conditions with a chance constraint (pi2: train_under: deployment,
-#   risk: each sample rolled out twice, its constraint on the 5 % quantile of the two).
-# Measured (docs/results.md): 92 % of runs meet rho_min (median over seeds 0-9), short of the
-# 95 % target; the same file trained without the conditions (--set train_under=nominal --set
-# risk_draws=1) meets 97 % at a higher cost.
+#   tolerates.
+# It is trained with the paper's PI2 settings, without the conditions (train_under: nominal,
+# the default). Measured (docs/results.md, seeds 0-9, 1000 runs each): 97 % of runs meet
+# rho_min; the same file trained under the conditions with a chance constraint
+# (--set train_under=deployment --set risk_draws=2 --set risk_quantile=0.05) meets only 92 %:
+# on this task the robustness comes from the base law, and the noisy rollouts of training
+# under the conditions cost the learning more than they teach it (docs/robustness.md).
 name: consensus_deploy
 description: >-
   Two ground robots reach goals within 7 s keeping 1 +/- 0.1 m apart and 1.2 m from an
@@ -76,7 +77,5 @@ pi2:
   nesterov: false
   nesterov_restart: false
   cov_center: new
-  train_under: deployment
-  risk: {draws: 2, quantile: 0.05}
 recording: {every: 10}
 deployment: {latency: 0.05, noise_std: 0.1, start_offset: 0.02}

@@ -1,5 +1,6 @@
 """Training for the deployment: train_under, the chance constraint of risk.draws, their draws."""
 
+import dataclasses
 import json
 
 import numpy as np
@@ -48,7 +49,9 @@ def test_trainer_objective_uses_the_quantile(consensus_deploy):
 
 @pytest.fixture(scope="module")
 def consensus_deploy(config_dir):
-    return load_scenario(config_dir / "consensus_deploy.yaml")
+    # trained under its conditions (the shipped file trains nominally: docs/robustness.md)
+    s = load_scenario(config_dir / "consensus_deploy.yaml")
+    return dataclasses.replace(s, pi2=s.pi2.with_overrides(train_under="deployment"))
 
 
 @pytest.fixture(scope="module")

@@ -331,8 +331,15 @@ def test_quick_experiment_writes_tables_figures_and_resumes(name, config_dir, tm
         assert all(r["cost_std_median"] == 0 for r in ev)       # no noise in this scenario
     if name == "robustness":
         t = json.loads((out / "tables" / "robustness.json").read_text())
-        # consensus: none, latency, noise, offset, all; navigation: no latency; 3 policies
-        assert len(t) == 4 * 5 + 4 * 4 and n_runs == 2 * 4 * 2
+        # consensus: none, latency, noise, offset, all; navigation: no latency; 5 policies, of
+        # which robust shares its runs with deploy_trained (navigation), deploy_nominal
+        # (consensus): 4 trainings per scenario and seed
+        assert len(t) == 5 * 5 + 5 * 4 and n_runs == 2 * 4 * 2
+        same = {(r["scenario"], r["condition"]): r for r in t if r["policy"] == "robust"}
+        for r in t:
+            twin = {"navigation_deploy": "deploy_trained", "consensus_deploy": "deploy_nominal"}
+            if r["policy"] == twin[r["scenario"]]:
+                assert {**r, "policy": "robust"} == same[(r["scenario"], r["condition"])]
         assert {r["condition"] for r in t} == {"nominal", "latency", "noise", "start_offset",
                                                "deployment"}
         assert all(r["runs_per_seed"] == 50 for r in t)
@@ -420,7 +427,9 @@ def test_condition_and_target_rows_by_hand():
     assert r["train_cost_median"] == 9.0 and r["seeds"] == "0,1,2"
     nominal = dict(r, cost_mean_median=8.0)
     rows = {("deployment", "nominal"): nominal, ("deployment", "margin"): r,
-            ("deployment", "deploy_nominal"): r, ("deployment", "robust"): r}
+            ("deployment", "deploy_nominal"): r, ("deployment", "robust"): r,
+            ("deployment", "deploy_trained"): dict(r, share_rho_min_median=0.5)}
     t = target_row("s", rows, ("ratio", 1.15))
     assert t["share_met"] and not t["cost_met"]             # 9.5 > 1.15 x 8.0 = 9.2
     assert target_row("s", rows, ("seconds", 9.5))["cost_met"]
+    assert t["deploy_trained_share_rho_min_median"] == 0.5     # its own row, not robust's

@@ -21,12 +21,16 @@ spawn key          function                          what it draws
 
 Replanning (``deploy.replan``): ``(8, run, c)``, ``replan_rng(seed, c, run=run)``, the samples
 of cycle ``c`` of deployment run ``run`` (all columns); ``(9, run, c, r)``,
-``replan_rng(seed, c, r, run)``, robot ``r``'s block of them.
+``replan_rng(seed, c, r, run)``, robot ``r``'s block of them. These are not numpy generators
+but ``kernels.counter_normals.CounterNormals`` streams keyed by the spawn key's first 64-bit
+word: a cycle has 50 ms, numpy's normals took a quarter of it (docs/decisions.md §24).
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from ..kernels.counter_normals import CounterNormals
 
 
 def sampler_rng(seed: int, robot: int | None = None) -> np.random.Generator:
@@ -70,12 +74,14 @@ def fixed_offset_rng(seed: int, draw: int) -> np.random.Generator:
 
 
 def replan_rng(seed: int, cycle: int, robot: int | None = None,
-               run: int = 0) -> np.random.Generator:
-    """Generator of the parameter samples of replanning cycle ``cycle`` (``deploy.replan``).
+               run: int = 0) -> CounterNormals:
+    """Normals of the parameter samples of replanning cycle ``cycle`` (``deploy.replan``).
 
     One stream per cycle (and per robot with separate covariance blocks), so a replanner that
     restarts, or a node that runs one cycle of a one-process evaluation, draws the same numbers.
+    A ``CounterNormals`` (``standard_normal(out=...)`` as a numpy generator's), keyed by the
+    first 64-bit word of ``SeedSequence(seed, spawn_key=key)``.
     """
-    if robot is None:
-        return _rng(seed, 8, run, cycle)
-    return _rng(seed, 9, run, cycle, robot)
+    key = (8, run, cycle) if robot is None else (9, run, cycle, robot)
+    ss = np.random.SeedSequence(seed, spawn_key=tuple(int(k) for k in key))
+    return CounterNormals(int(ss.generate_state(1, np.uint64)[0]))

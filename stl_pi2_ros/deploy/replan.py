@@ -56,6 +56,7 @@ from ..core.decentral import robot_columns
 from ..core.pi2 import PI2, penalty
 from ..core.streams import replan_rng
 from ..errors import ConfigError, ShapeError
+from ..kernels.prefix import base_plus_cumsum
 
 
 @dataclass(frozen=True)
@@ -373,14 +374,16 @@ class Replanner:
             t0 = clock()
             if last:                                      # the final mean alone
                 samples, B = None, 1
-                rows[0, head:] = base + np.cumsum(pi2.theta, axis=0)
+                base_plus_cumsum(pi2.theta[None], base, rows[:1, head:])
             else:
                 samples, B = pi2.ask(out=self._work("samples", (N, Tr, s.m))), N + 1
-                # k~ = k_plan + cumsum(dtheta~), summed in place (no fresh temporaries)
-                np.cumsum(samples, axis=1, out=rows[:N, head:])
-                rows[:N, head:] += base
+                # k~ = k_plan + cumsum(dtheta~), in one pass into the batch's rows
+                base_plus_cumsum(samples, base, rows[:N, head:])
                 # the mean row: the incumbent itself in the first iteration (dtheta = 0)
-                rows[N, head:] = base if it == 0 else base + np.cumsum(pi2.theta, axis=0)
+                if it == 0:
+                    rows[N, head:] = base
+                else:
+                    base_plus_cumsum(pi2.theta[None], base, rows[N:N + 1, head:])
             t1 = clock()
             xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain, latency=d,
                                    history=history,

@@ -1,6 +1,6 @@
 """``robustness``: policies judged under deployment conditions (issue #16's target table).
 
-For each deployment scenario (``navigation_deploy.yaml``, ``consensus_deploy.yaml``) three
+For each deployment scenario (``navigation_deploy.yaml``, ``consensus_deploy.yaml``) five
 policies are learned over the seeds and each is run ``RUNS`` times (``stl-pi2 evaluate
 --runs 1000``, seed 0) under every condition of ``sweep.conditions_of``: none, each of the
 scenario's disturbances alone, and all of them (``deployment``):
@@ -13,7 +13,11 @@ margin      the same, trained for ``rho_min + delta`` (``MARGIN``: the file's ``
             also its funnels' ``rho_min``, replaced); judged against the real ``rho_min``
 deploy_     the deployment file's base law (its funnels and transforms) trained without the
 nominal     conditions (``train_under: nominal``, one draw): what the base law alone gives
-robust      the deployment file as shipped: ``train_under: deployment`` with its ``risk``
+deploy_     the same base law trained under the conditions with a chance constraint
+trained     (``train_under: deployment``, ``risk`` as in ``SCENARIOS``)
+robust      the deployment file as shipped: whichever of the two meets the target
+            (``navigation_deploy``: trained under the conditions; ``consensus_deploy``: not,
+            docs/robustness.md says why); it shares its runs with that one (same run key)
 ==========  ===================================================================================
 
 Tables: ``tables/robustness.{csv,json}`` (one row per scenario, condition and policy: medians
@@ -37,18 +41,21 @@ from .base import Experiment, Line, config_dir
 from .spec import Variant, build_specs
 from .tables import markdown, write_table
 
-#: (paper file, deployment file, rho_min the margin policy is trained for, cost target)
+#: (paper file, deployment file, rho_min the margin policy is trained for, cost target,
+#: the deploy_trained policy's settings)
 #: cost target: ``("ratio", 1.15)`` is 1.15 x the nominal policy's mean C under the same
 #: conditions; ``("seconds", 4.3)`` an absolute bound
-SCENARIOS = (("navigation.yaml", "navigation_deploy.yaml", 0.10, ("seconds", 4.3)),
-             ("consensus.yaml", "consensus_deploy.yaml", 0.04, ("ratio", 1.15)))
-POLICIES = ("nominal", "margin", "deploy_nominal", "robust")
+SCENARIOS = (("navigation.yaml", "navigation_deploy.yaml", 0.10, ("seconds", 4.3),
+              {"train_under": "deployment", "risk_draws": 4, "risk_quantile": 0.05}),
+             ("consensus.yaml", "consensus_deploy.yaml", 0.04, ("ratio", 1.15),
+              {"train_under": "deployment", "risk_draws": 2, "risk_quantile": 0.05}))
+POLICIES = ("nominal", "margin", "deploy_nominal", "deploy_trained", "robust")
 #: the deployment file trained without its conditions
 DEPLOY_NOMINAL = {"train_under": "nominal", "risk_draws": 1}
 RUNS = 1000
 SHARE_TARGET = 0.95
 COLORS = {"nominal": "tab:gray", "margin": "tab:blue", "deploy_nominal": "tab:green",
-          "robust": "tab:red"}
+          "deploy_trained": "tab:purple", "robust": "tab:red"}
 
 ROW_COLUMNS = ["scenario", "condition", "policy", "seeds", "runs_per_seed", "rho_min",
                "share_rho_min_median", "share_rho_min_min", "share_rho_min_max",
@@ -59,7 +66,8 @@ TARGET_COLUMNS = ["scenario", "share_target", "share_rho_min_median", "share_met
                   "cost_target", "cost_mean_median", "nominal_cost_mean_median",
                   "nominal_train_cost_median", "cost_met", "margin_share_rho_min_median",
                   "margin_cost_mean_median", "nominal_share_rho_min_median",
-                  "deploy_nominal_share_rho_min_median", "deploy_nominal_cost_mean_median"]
+                  "deploy_nominal_share_rho_min_median", "deploy_nominal_cost_mean_median",
+                  "deploy_trained_share_rho_min_median", "deploy_trained_cost_mean_median"]
 
 
 def margin_text(text: str, rho_min: float) -> str:
@@ -78,13 +86,14 @@ class Robustness(Experiment):
 
     def plan(self, opts):
         lines = []
-        for paper, deploy, margin, _ in SCENARIOS:
+        for paper, deploy, margin, _, trained in SCENARIOS:
             p, d = config_dir() / paper, config_dir() / deploy
             common = dict(opts.common)
             for policy, path, text, over in (
                     ("nominal", p, None, {}),
                     ("margin", p, margin_text(p.read_text(), margin), {}),
-                    ("deploy_nominal", d, None, DEPLOY_NOMINAL), ("robust", d, None, {})):
+                    ("deploy_nominal", d, None, DEPLOY_NOMINAL),
+                    ("deploy_trained", d, None, trained), ("robust", d, None, {})):
                 v = Variant(policy, over)
                 specs = build_specs(path, [v], opts.seeds, common=common, quick=opts.quick,
                                     text=text, deploy_file=d, deploy_runs=RUNS)
@@ -94,7 +103,7 @@ class Robustness(Experiment):
     def report(self, lines, by_key, out, opts):
         files, _ = self.common_tables(lines, by_key, out)
         rows, targets, figs = [], [], []
-        for g, (paper, deploy, margin, cost_target) in enumerate(SCENARIOS):
+        for g, (paper, deploy, margin, cost_target, _) in enumerate(SCENARIOS):
             group = lines[len(POLICIES) * g:len(POLICIES) * (g + 1)]
             recs = {ln.variant.name: ln.records(by_key) for ln in group}
             scen = Path(deploy).stem
@@ -148,7 +157,7 @@ def condition_row(scenario: str, cond: str, policy: str, recs: list[dict]) -> di
 
 def target_row(scenario: str, rows: dict, cost_target) -> dict:
     """The issue's target under ``deployment`` against the robust policy's medians."""
-    nom, mar, dn, rob = (rows[("deployment", p)] for p in POLICIES)
+    nom, mar, dn, dt, rob = (rows[("deployment", p)] for p in POLICIES)
     kind, value = cost_target
     bound = value * nom["cost_mean_median"] if kind == "ratio" else value
     share = rob["share_rho_min_median"]
@@ -164,7 +173,9 @@ def target_row(scenario: str, rows: dict, cost_target) -> dict:
             "margin_cost_mean_median": mar["cost_mean_median"],
             "nominal_share_rho_min_median": nom["share_rho_min_median"],
             "deploy_nominal_share_rho_min_median": dn["share_rho_min_median"],
-            "deploy_nominal_cost_mean_median": dn["cost_mean_median"]}
+            "deploy_nominal_cost_mean_median": dn["cost_mean_median"],
+            "deploy_trained_share_rho_min_median": dt["share_rho_min_median"],
+            "deploy_trained_cost_mean_median": dt["cost_mean_median"]}
 
 
 def _pct(v):
@@ -202,7 +213,10 @@ def targets_markdown(rows) -> str:
                                             f"{_num(r['margin_cost_mean_median'], '.3f')}"),
         ("deploy_nominal: share, mean C",
          lambda r: f"{_pct(r['deploy_nominal_share_rho_min_median'])}, "
-                   f"{_num(r['deploy_nominal_cost_mean_median'], '.3f')}")])
+                   f"{_num(r['deploy_nominal_cost_mean_median'], '.3f')}"),
+        ("deploy_trained: share, mean C",
+         lambda r: f"{_pct(r['deploy_trained_share_rho_min_median'])}, "
+                   f"{_num(r['deploy_trained_cost_mean_median'], '.3f')}")])
 
 
 def rho_figure(scenario: str, conds: list[str], recs: dict):
@@ -219,8 +233,9 @@ def rho_figure(scenario: str, conds: list[str], recs: dict):
         for p in POLICIES:
             v = np.clip(pooled[p], bins[0], bins[-1])
             share = np.mean(pooled[p] >= rho_min)
+            # robust shares its runs with one of the others: dashed, so both stay visible
             ax.hist(v, bins=bins, histtype="step", color=COLORS[p], density=True,
-                    label=f"{p} ({100 * share:.0f} % ≥ ρ_min)")
+                    ls="--" if p == "robust" else "-", label=f"{p} ({100 * share:.0f} % ≥ ρ_min)")
         ax.axvline(rho_min, color="k", lw=0.8, ls="--")
         ax.set_title(cond.replace("_", " "), fontsize=9)
         ax.set_xlabel("ρ")

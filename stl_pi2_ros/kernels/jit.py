@@ -56,7 +56,9 @@ KERNEL_MODULES = (
     "core/pi2.py",
     "core/rollout.py",
     "core/stl/kernels.py",
+    "kernels/counter_normals.py",
     "kernels/jit.py",
+    "kernels/prefix.py",
     "kernels/vmath.py",
 )
 
