@@ -124,3 +124,23 @@ def test_editing_an_inlined_helper_recompiles_its_callers(tmp_path):
     value, hits, cache2 = _probe(tmp_path)                    # h = 0.5: xi = 0.25
     assert (value, hits) == (0.25, 0) and cache2 != cache1
     assert not cache1.exists()                                # the stale cache is gone
+
+
+def test_a_failed_cache_save_warns_and_the_kernel_runs(monkeypatch):
+    # the save of a freshly compiled kernel can fail when processes share a cold cache
+    # ("no compiled object yet"); the kernel is ready, so its first call must still return
+    from numba.core import caching
+
+    def fail(self, sig, data):
+        raise RuntimeError("no compiled object yet for <Library 'probe'>")
+
+    monkeypatch.setattr(caching.Cache, "_save_overload", fail)
+
+    def probe(x):
+        return 2.0 * x + 1.0
+
+    probe.__qualname__ = f"probe_{id(probe)}"       # a name no cache file has
+    k = jit.kernel(probe)
+    with pytest.warns(RuntimeWarning, match="could not cache .*no compiled object yet"):
+        assert k(3.0) == 7.0
+    assert k(4.0) == 9.0                              # compiled once, kept in the dispatcher

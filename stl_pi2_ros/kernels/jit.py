@@ -37,6 +37,7 @@ import contextlib
 import hashlib
 import os
 import shutil
+import warnings
 from pathlib import Path
 
 import numba
@@ -124,9 +125,38 @@ def kernel(fn=None, **options):
 
     def wrap(f):
         with _cache_dir_set():
-            return numba.njit(cache=True, **options)(f)
+            return _tolerant_cache(numba.njit(cache=True, **options)(f))
 
     return wrap if fn is None else wrap(fn)
+
+
+def _tolerant_cache(dispatcher):
+    """Make a failed *save* of a compiled kernel to the cache a warning, not an error.
+
+    numba compiles a kernel, adds it to the dispatcher, then saves it to the cache, and an
+    exception from the save propagates out of the first call although the kernel is ready.
+    Several processes that compile into one cold cache at once (the nodes of a launch, the
+    first time after an install or an edit) can make the save fail: a kernel that links a
+    callee another process has just saved, loaded from the cache, cannot serialise that callee
+    ("RuntimeError: no compiled object yet for <Library ...>", seen killing a controller of a
+    launch on a cold cache). The kernel then runs uncached this time; a later run caches it.
+    ``dispatcher._cache`` is numba's (0.58 to 0.6x); without it nothing changes.
+    """
+    cache = getattr(dispatcher, "_cache", None)
+    save = getattr(cache, "save_overload", None)
+    if save is None:
+        return dispatcher
+
+    def save_overload(sig, data):
+        try:
+            save(sig, data)
+        except RuntimeError as e:
+            warnings.warn(f"numba could not cache {dispatcher.py_func.__qualname__}{sig}: {e}; "
+                          "it is compiled and runs, a later run caches it", RuntimeWarning,
+                          stacklevel=2)
+
+    cache.save_overload = save_overload
+    return dispatcher
 
 
 @intrinsic
