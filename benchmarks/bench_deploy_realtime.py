@@ -43,7 +43,7 @@ def one_launch(run_dir, extra, robots, timeout):
                                                  TOPIC_VERDICT)
 
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx)
+    rclpy.init(args=[], context=ctx)
     node = rclpy.create_node("bench_listener", context=ctx)
     verdicts, lat, plans = [], {r: [] for r in robots}, []
 
