@@ -12,8 +12,9 @@ listener in this process that records
 * the **command latency** of every robot: the listener's receive time of each
   ``/<robot>/cmd_vel`` (``TwistStamped``) minus its stamp ``t_0 + k dt`` (the time its step
   began): how late the command of a step is, the controller's reaction included;
-* with ``replan:=true``, the plans on ``/deploy/plan``: their count and the longest gap
-  between two (the replanning rate "throughout" is ``1 / longest gap``).
+* with ``replan:=true``, the plans on ``/deploy/plan`` (a KEEP_ALL reader: every one): their
+  count and the longest gap between the stamps of two consecutive cycles (the times of the
+  steps they planned from: the replanning rate "throughout" is ``1 / longest gap``).
 
 The listener is one more process on the machine (it takes every command); the figures
 include its load. Needs Jazzy sourced and the package built (``colcon build
@@ -39,8 +40,14 @@ def one_launch(run_dir, extra, robots, timeout):
     from geometry_msgs.msg import TwistStamped
     from std_msgs.msg import Float64MultiArray, String
 
-    from stl_pi2_ros.nodes.deploy_common import (CMD_QOS, PLAN_QOS, START_QOS, TOPIC_PLAN,
-                                                 TOPIC_VERDICT)
+    from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+
+    from stl_pi2_ros.graph.protocol import PlanHeader
+    from stl_pi2_ros.nodes.common import decode
+    from stl_pi2_ros.nodes.deploy_common import CMD_QOS, START_QOS, TOPIC_PLAN, TOPIC_VERDICT
+    every_plan = QoSProfile(history=HistoryPolicy.KEEP_ALL,
+                            reliability=ReliabilityPolicy.RELIABLE,
+                            durability=DurabilityPolicy.TRANSIENT_LOCAL)
 
     ctx = rclpy.context.Context()
     rclpy.init(args=[], context=ctx)
@@ -57,8 +64,12 @@ def one_launch(run_dir, extra, robots, timeout):
     for r in robots:
         node.create_subscription(TwistStamped, f"/{r}/cmd_vel",
                                  lambda m, r=r: on_cmd(r, m), CMD_QOS)
-    node.create_subscription(Float64MultiArray, TOPIC_PLAN,
-                             lambda m: plans.append(time.monotonic()), PLAN_QOS)
+    def on_plan(msg):
+        h, _ = decode(PlanHeader, msg)
+        if h is not None and h.first_step > 0:          # the pre-start plan has no stamp
+            plans.append(h.stamp_sec + h.stamp_nanosec * 1e-9)
+
+    node.create_subscription(Float64MultiArray, TOPIC_PLAN, on_plan, every_plan)
     proc = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", "deploy.launch.py",
                              f"run_dir:={run_dir}", "plant:=true", *extra],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
@@ -86,14 +97,14 @@ def one_launch(run_dir, extra, robots, timeout):
     v = verdicts[-1]
     # commands of the horizon's zero and the stop are left out: the steps 0..T-1 only
     all_lat = np.concatenate([np.asarray(x[:-1]) for x in lat.values() if len(x) > 1])
-    gaps = np.diff(plans[1:]) if len(plans) > 2 else np.array([np.nan])
+    gaps = np.diff(sorted(plans)) if len(plans) > 1 else np.array([np.nan])
     return {"satisfied": v["satisfied"], "robustness": v["robustness"],
             "held_samples": v["held_samples"], "held_inputs": v.get("held_inputs"),
             "replans": v.get("replans"), "plan_latency_ms": v.get("plan_latency_ms"),
             "cmd_latency_ms": {"median": float(np.median(all_lat)),
                                "p95": float(np.percentile(all_lat, 95)),
                                "max": float(all_lat.max())},
-            "plans": len(plans), "plan_gap_max_s": float(np.max(gaps))}
+            "plans": len(plans) + 1, "plan_gap_max_s": float(np.max(gaps))}
 
 
 def main(argv=None) -> int:

@@ -13,7 +13,9 @@ clock has left the step; see ``deploy.MonitorCore``) and publishes
 * ``/monitor/verdict`` (``std_msgs/String``, latched) once the horizon's sample is in: JSON with
   ``cost``, ``robustness``, ``subtask_robustness``, ``satisfied``, ``run_dir`` (and
   ``rho_min``, ``scenario``, ``cost_name``, ``steps``, ``held_samples``, ``held_inputs``,
-  ``rejected_poses``, ``exact``, ``cost_from``). ``robustness`` is ``Task.robustness`` of the
+  ``rejected_poses``, ``exact``, ``cost_from``; with ``plan_stats: true``, replanning:
+  ``replans``, ``plan_latency_ms``, ``replans_per_robot``, ``plan_stats_missing``, from the
+  controllers' ``/<robot>/plan_stats``). ``robustness`` is ``Task.robustness`` of the
   sampled trace: what ``stl-pi2 evaluate`` gives for it. The cost is that of the inputs the
   controllers sent on ``/<robot>/policy_input`` (``cost_from: commands``), or of the motion
   (``cost_from: motion``, for controllers that do not send them). ``exact`` is true only in

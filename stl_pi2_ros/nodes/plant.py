@@ -31,6 +31,14 @@ stamped with the current step, on ``/<robot>/pose_delayed`` (remap the controlle
 inputs to them, as ``deploy.launch.py latency:=...`` does); ``/<robot>/pose`` stays the true
 pose, which the monitor judges.
 
+With a replanner (``wait_for_replanner: true``, ``deploy.launch.py replan:=true``) the plant
+also waits for its ``/deploy/ready`` (said once its pre-start plan is out; a lockstep plant
+publishes the start poses for it before the start) and, in lockstep, for its
+``/deploy/replanner_ack`` of every step; a replanner whose acknowledgement topic loses its
+publisher (it died) is waited for no more. ``seed`` seeds what run 0 of ``stl-pi2 evaluate
+--seed`` draws: the noise from ``evaluation_rng(seed)``, the start offset from
+``evaluation_offset_rng(seed)``.
+
 Each rollout ends at the horizon: the last poses stay published (real time) or are the last
 (lockstep).
 """

@@ -42,7 +42,7 @@ from ..deploy.plant import latency_steps
 from ..deploy.replan import ReplanSettings, Replanner
 from ..deploy.replan_loop import ReplanLoop
 from ..graph.protocol import scenario_fingerprint
-from .common import CheckedParameters, Range, declare_executor, spin_node, stamp
+from .common import CheckedParameters, Range, declare_executor, spin_node, stamp, steady_clock
 from .deploy_common import (
     INPUT_LEAF,
     KEEP_ALL_QOS,
@@ -161,7 +161,8 @@ class ReplannerNode(Node):
             KEEP_ALL_QOS) for r in s.robots]
         self.create_subscription(Header, TOPIC_START, self._on_start, START_QOS)
         self._ticks = StepTimer(self, s.dt, self._poll)
-        self.create_timer(0.05, self._poll_before_start)
+        # wall clock: before a lockstep start the plant's /clock stands still
+        self.create_timer(0.05, self._poll_before_start, clock=steady_clock())
         self.get_logger().info(
             f"replanning {s.name} of {run.run_dir} every {replanner.period} step(s), plans "
             f"from k + {replanner.delay}, {settings.replan_iterations} x "
