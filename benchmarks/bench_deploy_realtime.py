@@ -64,6 +64,7 @@ def one_launch(run_dir, extra, robots, timeout):
     for r in robots:
         node.create_subscription(TwistStamped, f"/{r}/cmd_vel",
                                  lambda m, r=r: on_cmd(r, m), CMD_QOS)
+
     def on_plan(msg):
         h, _ = decode(PlanHeader, msg)
         if h is not None and h.first_step > 0:          # the pre-start plan has no stamp
