@@ -56,6 +56,7 @@ setup(
             "controllers = stl_pi2_ros.nodes.controllers:main",
             "learner = stl_pi2_ros.nodes.learner:main",
             "deploy_controller = stl_pi2_ros.nodes.deploy_controller:main",
+            "deploy_controllers = stl_pi2_ros.nodes.deploy_controllers:main",
             "plant = stl_pi2_ros.nodes.plant:main",
             "monitor = stl_pi2_ros.nodes.monitor:main",
             "replanner = stl_pi2_ros.nodes.replanner:main",

@@ -5,7 +5,8 @@ r"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, 
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \
         [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \
-        [autostart:=true] [respawn:=false] [replan:=false [replan_period:=0.2 ...]]
+        [autostart:=true] [respawn:=false] [replan:=false [replan_period:=0.2 ...]] \
+        [robots_per_process:=1]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -39,6 +40,10 @@ controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-st
 lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
 ``plan_latency_ms``. A replanner that dies leaves the controllers on its last plan and does not
 end the launch.
+
+``robots_per_process:=R`` (R > 1) runs the deploy controllers of R robots in one process and
+executor (``deploy_controllers``, ceil(M / R) processes), fewer Python processes on a small
+machine; the nodes, names, parameters and lifecycle services are those of one per process.
 """
 
 import os
@@ -92,6 +97,9 @@ REPLAN_ARGUMENTS = {
     "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
 }
 ARGUMENTS["replan"] = ("false", "true: start the replanner; the controllers follow its plans")
+ARGUMENTS["robots_per_process"] = ("1", "deploy controllers per process (one executor): 1 is "
+                                        "one process per robot; R > 1 starts ceil(M / R) "
+                                        "'deploy_controllers' processes")
 
 #: Seconds before a node that died is started again (respawn:=true).
 RESPAWN_DELAY = 1.0
@@ -191,17 +199,26 @@ def _nodes(context):
         remappings=[(f"~/{n}", f"/monitor/{n}") for n in MONITOR_NAMES],
         parameters=[{**common, **poses, "max_linear": max_linear, "plan_stats": replan,
                      "look_ahead": look_ahead if mode == "unicycle" else 0.0}])]
-    for robot in robots:
-        nodes.append(Node(
-            package=PACKAGE, executable="deploy_controller", name="deploy_controller",
-            namespace=robot, output="screen", **again,
-            remappings=[(f"~/{n}", f"/{robot}/{n}") for n in CONTROLLER_OUTPUTS] + delayed,
-            parameters=[{**common, **poses, "robot": robot, "cmd_mode": mode,
-                         "autostart": autostart, **follow,
-                         "add_drift": add_drift, "look_ahead": look_ahead,
-                         "max_linear": max_linear,
-                         "max_angular": _float("max_angular", arg["max_angular"]),
-                         "pose_timeout": _float("pose_timeout", arg["pose_timeout"])}]))
+    controller = {**common, **poses, "cmd_mode": mode, "autostart": autostart, **follow,
+                  "add_drift": add_drift, "look_ahead": look_ahead, "max_linear": max_linear,
+                  "max_angular": _float("max_angular", arg["max_angular"]),
+                  "pose_timeout": _float("pose_timeout", arg["pose_timeout"])}
+    per_process = _per_process(arg["robots_per_process"])
+    if per_process == 1:
+        for robot in robots:
+            nodes.append(Node(
+                package=PACKAGE, executable="deploy_controller", name="deploy_controller",
+                namespace=robot, output="screen", **again,
+                remappings=[(f"~/{n}", f"/{robot}/{n}") for n in CONTROLLER_OUTPUTS] + delayed,
+                parameters=[{**controller, "robot": robot}]))
+    else:
+        # several robots' controllers per process (nodes.deploy_controllers): each node in its
+        # robot's namespace, its robot from it, its outputs remapped by the process itself
+        for i in range(0, len(robots), per_process):
+            nodes.append(Node(
+                package=PACKAGE, executable="deploy_controllers", output="screen", **again,
+                arguments=["--robots", ",".join(robots[i:i + per_process])],
+                remappings=delayed, parameters=[controller]))
     if replan:
         nodes.append(_replanner(context, common, poses, arg, mode, look_ahead, max_linear,
                                 latency))
@@ -216,6 +233,16 @@ def _nodes(context):
                          "use_sim_time": False if lockstep else sim_time,
                          "look_ahead": look_ahead if mode == "unicycle" else 0.0}]))
     return nodes
+
+
+def _per_process(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise RuntimeError(f"robots_per_process:={text!r}: expected an integer >= 1")
+    return value
 
 
 def _replanner(context, common, poses, arg, mode, look_ahead, max_linear, latency):

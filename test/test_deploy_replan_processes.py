@@ -157,9 +157,11 @@ def assert_is_evaluation(v, ev):
 
 
 @pytest.mark.skipif(shutil.which("ros2") is None, reason="ros2 launch is not on PATH")
-@pytest.mark.parametrize("which", ["consensus", "navigation"])
-def test_replan_lockstep_launch_reproduces_evaluate_replan(which, consensus_run, nav_run,
-                                                           run_copy):
+@pytest.mark.parametrize("which,per_process", [("consensus", 1), ("navigation", 1),
+                                               ("consensus", 3)])
+def test_replan_lockstep_launch_reproduces_evaluate_replan(which, per_process, consensus_run,
+                                                           nav_run, run_copy):
+    """``per_process`` 3: the three robots' controllers in one process (``deploy_controllers``)."""
     run_dir = run_copy((consensus_run if which == "consensus" else nav_run)[0])
     latency, noise, offset, seed = cond = CONDITIONS[which]
     ev = evaluate_replan_cli(run_dir, cond, SMALL)
@@ -167,7 +169,7 @@ def test_replan_lockstep_launch_reproduces_evaluate_replan(which, consensus_run,
     args = [f"run_dir:={run_dir}", "plant:=true", "lockstep:=true", "replan:=true",
             f"noise:={'true' if noise else 'false'}", f"noise_std:={noise}",
             f"start_offset:={offset}", f"latency:={latency}", f"seed:={seed}"]
-    args += [f"{k}:={v}" for k, v in SMALL.items()]
+    args += [f"{k}:={v}" for k, v in SMALL.items()] + [f"robots_per_process:={per_process}"]
     proc = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", "deploy.launch.py", *args],
                             env={**os.environ, "ROS_DOMAIN_ID": str(domain_id())},
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
