@@ -4,9 +4,9 @@ A four-robot task the shipped files do not have (a path graph 1-2-3-4, robot 4 w
 centroid band of the three others, goals and separations) is trained through
 ``consensus.launch.py`` (K = 3, N = 20, seed 7) ``STL_PI2_BITS_RUNS`` times (default 6) in
 each learning mode, every node its own process, with a spinning process and a BLAS-multiplying
-thread beside it; every run must end with the bits of ``train`` in one process: the same
-``theta`` and the same history. Needs ``ros2 launch`` and the built, sourced package; slow:
-``python -m pytest -m slow test/test_graph_bits_loaded.py``.
+thread beside it, the first run on a cold numba cache; every run must end with the bits of
+``train`` in one process: the same ``theta`` and the same history. Needs ``ros2 launch`` and
+the built, sourced package; slow: ``python -m pytest -m slow test/test_graph_bits_loaded.py``.
 """
 
 from __future__ import annotations
@@ -84,7 +84,7 @@ def _spin(stop):
 
 @pytest.fixture
 def loaded_cpu():
-    """A spinning process and a thread multiplying matrices (BLAS) while the test runs."""
+    """Load the CPU: a spinning process and a thread multiplying matrices (BLAS)."""
     stop_p = multiprocessing.Event()
     spinner = multiprocessing.Process(target=_spin, args=(stop_p,), daemon=True)
     spinner.start()
@@ -108,6 +108,13 @@ def loaded_cpu():
             spinner.kill()
 
 
+def config_params_text() -> str:
+    from pathlib import Path
+    text = (Path(__file__).resolve().parents[1] / "config" / "consensus_params.yaml").read_text()
+    assert "startup_timeout: 30.0" in text
+    return text
+
+
 def without(entry: dict, *keys) -> dict:
     return {k: v for k, v in entry.items() if k not in keys}
 
@@ -123,10 +130,17 @@ def test_the_launched_graph_keeps_the_bits_under_load(tmp_path, loaded_cpu, lear
     scenario.write_text(SCENARIO)
     K, N, seed = 3, 20, 7
     runs = int(os.environ.get("STL_PI2_BITS_RUNS", "6"))
+    # the cold start compiles every kernel (one process at a time) on a loaded machine
+    params = tmp_path / "params.yaml"
+    params.write_text(config_params_text().replace("startup_timeout: 30.0",
+                                                   "startup_timeout: 600.0"))
     over = {"cov_structure": "per_robot"} if learning == "robots" else {}
     reference = stl_pi2_ros.train(stl_pi2_ros.load_scenario(scenario), seed=seed, iterations=K,
                                   samples=N, **over)
-    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id()), PYTHONUNBUFFERED="1")
+    # the launched nodes start on a cold numba cache of their own (the first run compiles in
+    # every process at once, as after an install): its races once killed a controller
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id()), PYTHONUNBUFFERED="1",
+               NUMBA_CACHE_DIR=str(tmp_path / "numba"))
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     differ = []
     for i in range(runs):
@@ -134,11 +148,11 @@ def test_the_launched_graph_keeps_the_bits_under_load(tmp_path, loaded_cpu, lear
         launch = subprocess.Popen(
             ["ros2", "launch", "stl_pi2_ros", "consensus.launch.py", f"scenario:={scenario}",
              f"learning:={learning}", f"iterations:={K}", f"samples:={N}", f"seed:={seed}",
-             f"out_dir:={run}"],
+             f"out_dir:={run}", f"params_file:={params}"],
             env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             start_new_session=True)
         try:
-            out, _ = launch.communicate(timeout=600)
+            out, _ = launch.communicate(timeout=1200)
         finally:
             if launch.poll() is None:
                 os.killpg(launch.pid, signal.SIGINT)
@@ -146,13 +160,16 @@ def test_the_launched_graph_keeps_the_bits_under_load(tmp_path, loaded_cpu, lear
                     launch.wait(timeout=30)
                 except subprocess.TimeoutExpired:
                     os.killpg(launch.pid, signal.SIGKILL)
+        (tmp_path / f"launch{i}.log").write_text(out)
         summary = json.loads((run / "summary.json").read_text())
-        assert summary["status"] == "finished", out[-5000:]
+        first = out.find("Traceback")                 # the first failure, not the shutdown's
+        assert summary["status"] == "finished", out[max(first, 0):][:6000]
         got = np.load(run / "theta.npz")["theta_next"]
         same_history = ([without(e, "wall_s") for e in summary["history"]]
                         == [without(e, "wall_s") for e in reference.history])
         if not (np.array_equal(got, reference.theta) and same_history):
             differ.append((i, float(np.max(np.abs(got - reference.theta))), same_history))
-        print(f"{learning} run {i}: {'same bits' if not differ or differ[-1][0] != i else differ[-1]}"
-              f" ({time.strftime('%H:%M:%S')}, load {os.getloadavg()[0]:.1f})")
+        verdict = "same bits" if not differ or differ[-1][0] != i else differ[-1]
+        print(f"{learning} run {i}: {verdict} ({time.strftime('%H:%M:%S')}, "
+              f"load {os.getloadavg()[0]:.1f})")
     assert not differ, f"runs that differ (index, max |dtheta|, same history): {differ}"

@@ -144,3 +144,45 @@ def test_a_failed_cache_save_warns_and_the_kernel_runs(monkeypatch):
     with pytest.warns(RuntimeWarning, match="could not cache .*no compiled object yet"):
         assert k(3.0) == 7.0
     assert k(4.0) == 9.0                              # compiled once, kept in the dispatcher
+
+
+HOLD = """
+import fcntl, os, sys, time
+fd = os.open(sys.argv[1], os.O_RDWR | os.O_CREAT, 0o644)
+fcntl.flock(fd, fcntl.LOCK_EX)
+print("held", flush=True)
+time.sleep(float(sys.argv[2]))
+"""
+
+
+def test_a_kernel_compiles_only_while_no_other_process_compiles(tmp_path):
+    # another process holds the cache's compile lock: a first call (compile or cache load)
+    # waits for it; nested compiles (a kernel calling a fresh kernel) take the lock once
+    pytest.importorskip("fcntl")
+    import time
+
+    def inner(x):
+        return x + 1.0
+
+    inner.__qualname__ = f"inner_{id(inner)}"
+    inner_k = jit.kernel(inner)
+
+    def outer(x):
+        return 2.0 * inner_k(x)
+
+    outer.__qualname__ = f"outer_{id(outer)}"
+    outer_k = jit.kernel(outer)
+    holder = subprocess.Popen([sys.executable, "-c", HOLD, str(jit.CACHE_DIR / jit.LOCK_NAME),
+                               "6.0"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        t0 = time.monotonic()
+        assert outer_k(1.0) == 4.0
+        waited = time.monotonic() - t0
+    finally:
+        holder.wait(timeout=30)
+    # (two trivial kernels compile in well under a second, even on a loaded machine)
+    assert waited >= 5.0, f"compiled while another process held the lock ({waited:.2f} s)"
+    assert jit._lock_depth == 0
+    t0 = time.monotonic()
+    assert outer_k(2.0) == 6.0 and time.monotonic() - t0 < 1.0     # compiled: no lock again

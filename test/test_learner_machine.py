@@ -213,6 +213,7 @@ def test_startup_waits_then_names_the_missing_peers(consensus):
     clock.t += 6.0
     m.tick()
     assert m.status == "failed" and "startup timeout" in m.error and "robot3" in m.error
+    assert "raise startup_timeout" in m.error                # what to do about it
     assert graph.closed == ["failed"]
 
 

@@ -238,8 +238,12 @@ class LearnerMachine:
                 self.io.log("info", "simulators and controllers connected: training")
                 self._next_batch()
             elif now - self._t0 > self.startup_timeout:
+                # the usual cause on a first launch: every node compiling its kernels into a
+                # cold cache (after an install or an upgrade) on a loaded machine
                 self.fail(f"startup timeout after {self.startup_timeout} s: "
-                          + "; ".join(missing))
+                          + "; ".join(missing) + " (a first launch compiles the kernels in "
+                          "every node, one node at a time: on a slow or loaded machine raise "
+                          "startup_timeout)")
             return
         if self.phase in WAITING_FOR_PEERS and now > self._deadline:
             self._try_failed(self._timeout_reason())

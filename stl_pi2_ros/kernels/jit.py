@@ -44,6 +44,7 @@ import numba
 from llvmlite import ir
 from numba.core import cgutils, types
 from numba.core import config as _numba_config
+from numba.core.compiler_lock import global_compiler_lock
 from numba.core.extending import intrinsic
 
 PACKAGE_DIR = Path(__file__).resolve().parent.parent
@@ -125,9 +126,66 @@ def kernel(fn=None, **options):
 
     def wrap(f):
         with _cache_dir_set():
-            return _tolerant_cache(numba.njit(cache=True, **options)(f))
+            return _one_compiler_at_a_time(_tolerant_cache(numba.njit(cache=True, **options)(f)))
 
     return wrap if fn is None else wrap(fn)
+
+
+#: ``CACHE_DIR / LOCK_NAME``: the file whose exclusive ``flock`` a process holds to compile
+LOCK_NAME = ".compile.lock"
+_lock_depth = 0                     # nested compiles (a kernel's callees) take it once
+
+
+@contextlib.contextmanager
+def compile_lock():
+    """Hold numba's compiler lock, and across processes the cache directory's ``flock``.
+
+    The nodes of a launch start together and, on a cold cache (after an install or an edit of
+    a kernel), used to compile every kernel at once: one compile per process on two cores, and
+    races on the cache files. Under this lock one process compiles a kernel and saves it, and
+    the others, waiting, then load it from the cache. numba's own (reentrant, per process)
+    lock is taken first, so every thread takes the two in the same order. Without ``fcntl``
+    (Windows) or a writable cache directory only numba's lock is held.
+    """
+    global _lock_depth
+    with global_compiler_lock:
+        fd = None
+        if _lock_depth == 0:
+            fd = _flock(CACHE_DIR / LOCK_NAME)
+        _lock_depth += 1
+        try:
+            yield
+        finally:
+            _lock_depth -= 1
+            if fd is not None:
+                os.close(fd)                       # closing the file releases its flock
+
+
+def _flock(path: Path):
+    try:
+        import fcntl
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd = os.open(path, os.O_RDWR | os.O_CREAT, 0o644)
+    except (ImportError, OSError):
+        return None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX)
+    except OSError:
+        os.close(fd)
+        return None
+    return fd
+
+
+def _one_compiler_at_a_time(dispatcher):
+    """Run the dispatcher's ``compile`` (a cache load or a compile) under ``compile_lock``."""
+    compile_ = dispatcher.compile
+
+    def compile(sig):
+        with compile_lock():
+            return compile_(sig)
+
+    dispatcher.compile = compile
+    return dispatcher
 
 
 def _tolerant_cache(dispatcher):
