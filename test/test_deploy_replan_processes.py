@@ -154,6 +154,7 @@ def assert_is_evaluation(v, ev):
     assert v["replans"] == ev["replan"]["replans"], (v, ev["replan"])
     assert v["plan_latency_ms"] == ev["replan"]["plan_latency_ms"]
     assert v["plan_stats_missing"] == []
+    assert not any(v["rejected_poses"].values()), v     # the start poses included
 
 
 @pytest.mark.skipif(shutil.which("ros2") is None, reason="ros2 launch is not on PATH")

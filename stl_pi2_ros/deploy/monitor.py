@@ -31,23 +31,23 @@ Euler-integrated plant up to rounding, the realised disturbance included under n
 
 How far the verdict can be trusted is part of it:
 
-==================  =========================================================================
-field               meaning
-==================  =========================================================================
-``held_samples``    samples for which some robot had no pose of that very step (an older pose
-                    stands in)
-``held_inputs``     (robot, step) inputs that never came; the robot's previous input stands in
-                    (zero before its first), as a plant holds the last command
-``rejected_poses``  poses the ``PoseFilter`` rejected, per reason
-``exact``           lockstep (``sync``) and nothing held: the trace and the inputs are the
-                    plant's, so ``robustness`` and ``cost`` are ``stl-pi2 evaluate``'s for them;
-                    always false in real time
-``replans``         with ``plan_stats`` (replanning): the plans the controllers applied (each
-                    reports its ``PlanBook``'s at the horizon; the fewest of any), with
-                    ``replans_per_robot`` and ``plan_stats_missing``
-``plan_latency_ms`` ``{median, max}`` over every adoption of every controller: from the plan's
-                    stamp (the time of the step it planned from) to the command that used it
-==================  =========================================================================
+===================  ========================================================================
+field                meaning
+===================  ========================================================================
+``held_samples``     samples for which some robot had no pose of that very step (an older pose
+                     stands in)
+``held_inputs``      (robot, step) inputs that never came; the robot's previous input stands in
+                     (zero before its first), as a plant holds the last command
+``rejected_poses``   poses the ``PoseFilter`` rejected, per reason
+``exact``            lockstep (``sync``) and nothing held: the trace and the inputs are the
+                     plant's, so ``robustness`` and ``cost`` are ``stl-pi2 evaluate``'s for them;
+                     always false in real time
+``replans``          with ``plan_stats`` (replanning): the plans the controllers applied (each
+                     reports its ``PlanBook``'s at the horizon; the fewest of any), with
+                     ``replans_per_robot`` and ``plan_stats_missing``
+``plan_latency_ms``  ``{median, max}`` over every adoption of every controller: from the plan's
+                     stamp (the time of the step it planned from) to the command that used it
+===================  ========================================================================
 """
 
 from __future__ import annotations

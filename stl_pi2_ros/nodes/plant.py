@@ -268,11 +268,11 @@ class PlantNode(Node):
                 self._start()
             elif self.lockstep:
                 self._publish_clock(LOCKSTEP_T0)    # for the nodes that join late
-                if self.gate.missing == [REPLANNER]:
-                    # the start, for the pre-start plan; only once everyone else is ready (on
-                    # the clock), so that no pose reaches a node at time 0 as one "from the
-                    # future" (the pose filter would reject it)
-                    self._publish_poses(LOCKSTEP_T0)
+                if REPLANNER in self.gate.participants:
+                    # the start, for the pre-start plan; unstamped (0: taken at receipt), so
+                    # that a node whose sim clock has not started yet (it reads 0) does not
+                    # reject it as a pose from the future
+                    self._publish_poses(0)
             return
         if self.lockstep and not self.finished:
             self._check_replanner()
