@@ -279,7 +279,7 @@ def format_evaluation(scenario, base_law: str, res: dict) -> str:
     if rp:
         lat = rp["plan_latency_ms"]
         lines.append(f"  replanning every {rp['replan_period']} s ({rp['replan_iterations']} x "
-                     f"{rp['replan_samples']} rollouts, margin {rp['replan_margin']}): "
+                     f"{rp['replan_samples']} rollouts, margin {rp['margin']:g}): "
                      f"{rp['replans']:.1f} plans applied per run, "
                      f"{100 * rp['improved_share']:.0f}% of cycles improved the plan, "
                      f"plan latency median {lat['median']} ms, max {lat['max']} ms")
@@ -369,7 +369,7 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-samples", int, "rollouts per iteration (default 50)"),
             ("--replan-delay", float, "seconds from poses to the plan's first step (0.05)"),
             ("--replan-cov", float, "per-step covariance of the samples (pi2.cov_init / 10)"),
-            ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 0)"),
+            ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 1.5 rho_min)"),
             ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),
             ("--replan-initial-iterations", int,
              "iterations of the cycle before the start (100)")):

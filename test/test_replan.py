@@ -181,6 +181,16 @@ def test_period_and_delay_in_steps():
     assert ReplanSettings(replan_delay=0.051).delay_steps(0.01) == 6
 
 
+def test_the_default_margin_is_one_and_a_half_rho_min(nav_run):
+    assert ReplanSettings().margin(0.02) == pytest.approx(0.03)
+    assert ReplanSettings().margin(-0.5) == 0.0                 # a task without a requirement
+    assert ReplanSettings(replan_margin=0.0).margin(0.02) == 0.0   # explicit: as given
+    run = load_run(nav_run[0])
+    s = run.scenario
+    rp = Replanner(s, run.law, run.kff, ReplanSettings(**FAST))
+    assert rp.margin == 1.5 * s.rho_min and rp.rho_req == s.rho_min + 1.5 * s.rho_min
+
+
 # ----- the plan book, against an injected clock ------------------------------------------------
 def _plan(pid, first, T=10, m=2, value=None, stamp_ns=0):
     kff = np.full((T - first, m), float(pid if value is None else value))

@@ -137,7 +137,8 @@ def evaluate_replan(scenario, theta: np.ndarray, *, base_law=None, runs: int = 3
     out.update(summarize(s, C[ok], rho[ok], sub[ok]))
     lat = np.asarray(latencies)
     out["replan"] = None if not replan else {
-        **asdict(settings), "learning": learning, "replans": float(np.mean(replans)),
+        **asdict(settings), "margin": settings.margin(s.rho_min), "learning": learning,
+        "replans": float(np.mean(replans)),
         "improved_share": improved / cycles if cycles else 0.0,
         "plan_latency_ms": {"median": float(np.median(lat)) if lat.size else None,
                             "max": float(lat.max()) if lat.size else None}}

@@ -59,6 +59,12 @@ from ..errors import ConfigError, ShapeError
 from ..kernels.prefix import base_plus_cumsum
 
 
+#: The default margin ``delta = MARGIN_FACTOR * rho_min``: measured (docs/replanning.md) on the
+#: three robots under 50 ms latency and 0.2 m/s noise, where 0, 0.5 and 1 rho_min left 35-90 %
+#: of runs above rho_min and 1.5 rho_min 95-100 %, and on navigation under noise and offsets.
+MARGIN_FACTOR = 1.5
+
+
 @dataclass(frozen=True)
 class ReplanSettings:
     """The replanner's parameters; checked on construction (one line naming the key).
@@ -78,9 +84,10 @@ class ReplanSettings:
         Per-step covariance ``c I`` of the sampled increments (> 0); None: a tenth of the
         scenario's ``pi2.cov_init`` (training's first exploration explores the whole plan; a
         cycle refines one that is nearly right).
-    replan_margin : float
+    replan_margin : float or None
         ``delta >= 0``: the replanner's constraint is ``rho >= rho_min + delta`` (headroom for
-        the noise until the next cycle); 0 is the training's constraint.
+        the noise until the next cycle); 0 is the training's constraint. None (the default):
+        ``MARGIN_FACTOR * rho_min``, the scale of the task's own requirement (``margin``).
     replan_lam : float or None
         Penalty weight (> 0); None: ``100 pi2.lam_end``, a hundred times the training's last
         (the same constraint, held harder: a cycle has a few iterations to meet it, not the
@@ -96,7 +103,7 @@ class ReplanSettings:
     replan_samples: int = 50
     replan_delay: float = 0.05
     replan_cov: float | None = None
-    replan_margin: float = 0.0
+    replan_margin: float | None = None
     replan_lam: float | None = None
     replan_initial_iterations: int = 100
 
@@ -122,8 +129,9 @@ class ReplanSettings:
             ("replan_cov", self.replan_cov is None or (real(self.replan_cov)
                                                        and self.replan_cov > 0),
              "a finite number > 0 (or null: pi2.cov_init / 10)"),
-            ("replan_margin", real(self.replan_margin) and self.replan_margin >= 0,
-             "a finite number >= 0"),
+            ("replan_margin", self.replan_margin is None or (
+                real(self.replan_margin) and self.replan_margin >= 0),
+             "a finite number >= 0 (or null: 1.5 rho_min)"),
             ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
                                                        and self.replan_lam > 0),
              "a finite number > 0 (or null: 100 pi2.lam_end)"),
@@ -131,6 +139,12 @@ class ReplanSettings:
         for key, ok, expected in checks:
             if not ok:
                 raise ConfigError(f"{key} = {getattr(self, key)!r}: expected {expected}")
+
+    def margin(self, rho_min: float) -> float:
+        """``delta``: ``replan_margin``, or ``MARGIN_FACTOR * rho_min`` when it is None."""
+        if self.replan_margin is None:
+            return MARGIN_FACTOR * max(float(rho_min), 0.0)
+        return float(self.replan_margin)
 
     def period_steps(self, dt: float) -> int:
         """Steps between cycles: ``replan_period / dt`` rounded, at least 1."""
@@ -239,7 +253,8 @@ class Replanner:
         self.period = st.period_steps(s.dt)
         self.delay = st.delay_steps(s.dt)
         self.lam = float(100.0 * s.pi2.lam_end if st.replan_lam is None else st.replan_lam)
-        self.rho_req = float(s.rho_min + st.replan_margin)
+        self.margin = st.margin(s.rho_min)
+        self.rho_req = float(s.rho_min + self.margin)
         overrides = dict(iterations=st.replan_iterations, samples=st.replan_samples,
                          cov_init=float(s.pi2.cov_init / 10.0 if st.replan_cov is None
                                         else st.replan_cov),
