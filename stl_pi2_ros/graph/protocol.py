@@ -92,6 +92,17 @@ TOPIC_LAM = "/learner/lam"
 SERVICE_RUN_BATCH = "/simulator/run_batch"
 SERVICE_RESET = "/simulator/reset"
 FRAME = "world"
+#: The leaves of a robot's topics ``P/<robot>/<leaf>`` (``robot_topic``): its controller's
+#: outputs (command, block, status, cmd_vel) and inputs (feedforward, restore), and the
+#: simulator's display of the robot (pose, path).
+LEAF_COMMAND = "command"
+LEAF_FEEDFORWARD = "feedforward"
+LEAF_BLOCK = "block"
+LEAF_RESTORE = "restore"
+LEAF_STATUS = "status"
+LEAF_CMD_VEL = "cmd_vel"
+LEAF_POSE = "pose"
+LEAF_PATH = "path"
 
 #: The ways a message can be dropped; each node counts them.
 DROP_REASONS = ("stale", "duplicate", "foreign", "unexpected", "malformed")

@@ -44,6 +44,12 @@ from ..core.options import CovStructure
 from ..graph.lockstep import ControllerState, RunSessions
 from ..graph.protocol import (
     FRAME,
+    LEAF_BLOCK,
+    LEAF_CMD_VEL,
+    LEAF_COMMAND,
+    LEAF_FEEDFORWARD,
+    LEAF_RESTORE,
+    LEAF_STATUS,
     TOPIC_RUN,
     TOPIC_STATE,
     TOPIC_UPDATE,
@@ -154,19 +160,19 @@ class ControllerNode(Node):
         def mine(leaf: str) -> str:
             return leaf if in_robot_ns else f"{name}/{leaf}"
 
-        self._cmd_pub = pub(self, Float64MultiArray, mine("command"), LOCKSTEP_QOS)
-        self._block_pub = pub(self, Float64MultiArray, mine("block"), LATCHED_QOS)
-        self._status_pub = pub(self, String, mine("status"), EVENTS_QOS)
-        self._vel_pub = pub(self, TwistStamped, mine("cmd_vel"), EVENTS_QOS)
+        self._cmd_pub = pub(self, Float64MultiArray, mine(LEAF_COMMAND), LOCKSTEP_QOS)
+        self._block_pub = pub(self, Float64MultiArray, mine(LEAF_BLOCK), LATCHED_QOS)
+        self._status_pub = pub(self, String, mine(LEAF_STATUS), EVENTS_QOS)
+        self._vel_pub = pub(self, TwistStamped, mine(LEAF_CMD_VEL), EVENTS_QOS)
         self._vel_watched = False
-        self._ff_sub = sub(self, Float64MultiArray, mine("feedforward"), self._on_feedforward,
+        self._ff_sub = sub(self, Float64MultiArray, mine(LEAF_FEEDFORWARD), self._on_feedforward,
                            LATCHED_QOS)
         self._update_sub = sub(self, Float64MultiArray, "/" + relative(TOPIC_UPDATE, P),
                                self._on_update, LATCHED_QOS)
         sub(self, Float64MultiArray, "/" + relative(TOPIC_STATE, P), self._on_state,
             LOCKSTEP_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
-        sub(self, Float64MultiArray, mine("restore"), self._on_restore, LATCHED_QOS)
+        sub(self, Float64MultiArray, mine(LEAF_RESTORE), self._on_restore, LATCHED_QOS)
         self._lost = None                 # (header, msg) of the update met without a block
         self._lost_timer = self.create_timer(LOST_EVERY, self._say_lost, clock=steady_clock(),
                                              autostart=False)

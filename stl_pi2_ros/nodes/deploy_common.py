@@ -24,49 +24,27 @@ from rclpy.qos import (DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityP
                        qos_profile_sensor_data)
 from std_msgs.msg import Header
 
+from ..deploy.names import (  # noqa: F401 (re-exported: the names live in deploy/names.py)
+    CONTROLLER_OUTPUTS,
+    DELAYED_LEAF,
+    INPUT_LEAF,
+    MONITOR_NAMES,
+    POSE_LEAVES,
+    SERVICE_START,
+    TOPIC_ACK,
+    TOPIC_READY,
+    TOPIC_ROBUSTNESS,
+    TOPIC_START,
+    TOPIC_VERDICT,
+    controller_remaps,
+    monitor_remaps,
+)
 from ..deploy.pose_filter import WORLD_FRAME, PoseFilter
 from ..deploy.run import load_run
 from ..deploy.unicycle import yaw_of_quaternion
 from ..errors import ConfigError
 from .common import LATCHED_QOS, Range, stamp
 
-# Names. A node's own topics and services are node-relative (``~/...``, ROS convention), and
-# resolve to the names below under the node names of deploy.launch.py, which also remaps them
-# explicitly: the monitor's ``~/x`` is ``/monitor/x``; a controller's ``~/cmd_vel`` and
-# ``~/policy_input`` are remapped to ``/<robot>/cmd_vel`` and ``/<robot>/policy_input``. Names
-# shared by the whole deployment (``/deploy/*``, ``/clock``) and the robots' own topics as
-# inputs (``/<robot>/pose``, ``/<robot>/cmd_vel`` in the plant) stay absolute.
-#: The shared start of the policy: ``std_msgs/Header``, ``stamp`` = t_0 on the nodes' clock.
-TOPIC_START = "/deploy/start"
-#: The monitor's outputs.
-TOPIC_ROBUSTNESS = "/monitor/robustness"
-TOPIC_VERDICT = "/monitor/verdict"
-#: The monitor's service that publishes a start ``start_delay`` seconds ahead.
-SERVICE_START = "/monitor/start"
-#: The monitor's acknowledgement of each lockstep step, which the plant waits for.
-TOPIC_ACK = "/monitor/ack"
-#: Readiness of the controllers and the monitor, which the plant waits for.
-TOPIC_READY = "/deploy/ready"
-#: Each controller's inputs (the leaf under its robot's name).
-INPUT_LEAF = "policy_input"
-#: The node-relative names of a controller's outputs, and of the monitor's.
-CONTROLLER_OUTPUTS = {"cmd_vel": "~/cmd_vel", INPUT_LEAF: f"~/{INPUT_LEAF}"}
-MONITOR_NAMES = {"robustness": "~/robustness", "verdict": "~/verdict", "start": "~/start",
-                 "ack": "~/ack"}
-
-
-def controller_remaps(robot: str) -> list[tuple[str, str]]:
-    """The remaps that give a controller of ``robot`` its resolved output names."""
-    return [(name, f"/{robot}/{leaf}") for leaf, name in CONTROLLER_OUTPUTS.items()]
-
-
-def monitor_remaps() -> list[tuple[str, str]]:
-    """The remaps that keep the monitor's names ``/monitor/*`` whatever the node is called."""
-    return [(name, f"/monitor/{name[2:]}") for name in MONITOR_NAMES.values()]
-
-
-#: The poses a controller sees under the plant's ``latency`` (the leaf under the robot's name).
-DELAYED_LEAF = "pose_delayed"
 #: The frame of every pose and command of the world (all robots in one frame), by default.
 FRAME = WORLD_FRAME
 
@@ -90,7 +68,8 @@ READY_READER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=256,
                               durability=DurabilityPolicy.TRANSIENT_LOCAL)
 #: Poses: reliable (a lockstep plant must not lose one) or best effort (many robot drivers).
 POSE_QOS = {"reliable": CMD_QOS, "best_effort": qos_profile_sensor_data}
-POSE_TYPES = {"pose": (PoseStamped, "pose"), "odom": (Odometry, "odom")}
+POSE_TYPES = {"pose": (PoseStamped, POSE_LEAVES["pose"]),
+              "odom": (Odometry, POSE_LEAVES["odom"])}
 
 
 def time_ns(msg_time) -> int:

@@ -46,6 +46,10 @@ from ..errors import ConfigError
 from ..scenario import yaml12
 from ..graph.learner_machine import LearnerMachine, Status, Try
 from ..graph.protocol import (
+    LEAF_BLOCK,
+    LEAF_FEEDFORWARD,
+    LEAF_RESTORE,
+    LEAF_STATUS,
     SERVICE_RESET,
     SERVICE_RUN_BATCH,
     TOPIC_BATCH,
@@ -253,14 +257,14 @@ class LearnerNode(Node):
                 self._update_pubs.append(self.create_publisher(
                     Float64MultiArray, relative(TOPIC_UPDATE, P), LATCHED_QOS))
                 self._block_subs.append([self.create_subscription(
-                    Float64MultiArray, relative(f"/{r}/block", P),
+                    Float64MultiArray, relative(f"/{r}/{LEAF_BLOCK}", P),
                     lambda m, k=k: self._on_block(k, m), LATCHED_QOS) for r in self.robots])
                 self._restore_pubs.append([self.create_publisher(
-                    Float64MultiArray, relative(f"/{r}/restore", P), LATCHED_QOS)
+                    Float64MultiArray, relative(f"/{r}/{LEAF_RESTORE}", P), LATCHED_QOS)
                     for r in self.robots])
             else:
                 self._ff_pubs.append([self.create_publisher(
-                    Float64MultiArray, relative(f"/{r}/feedforward", P), LATCHED_QOS)
+                    Float64MultiArray, relative(f"/{r}/{LEAF_FEEDFORWARD}", P), LATCHED_QOS)
                     for r in self.robots])
             self._traj_subs.append(self.create_subscription(
                 Float64MultiArray, relative(TOPIC_TRAJECTORY, P),
@@ -268,7 +272,7 @@ class LearnerNode(Node):
             self.create_subscription(String, relative(TOPIC_STATUS, P),
                                      lambda m, k=k: self._on_status(k, m), EVENTS_QOS)
             for r in self.robots:
-                self.create_subscription(String, relative(f"/{r}/status", P),
+                self.create_subscription(String, relative(f"/{r}/{LEAF_STATUS}", P),
                                          lambda m, k=k: self._on_controller_status(k, m),
                                          EVENTS_QOS)
             self._run_clis.append(self.create_client(Trigger, relative(SERVICE_RUN_BATCH, P)))

@@ -44,6 +44,9 @@ from std_srvs.srv import Trigger
 from ..graph.lockstep import StepBarrier, Watchdog
 from ..graph.protocol import (
     FRAME,
+    LEAF_COMMAND,
+    LEAF_PATH,
+    LEAF_POSE,
     TOPIC_BATCH,
     TOPIC_CLOCK,
     TOPIC_RUN,
@@ -156,15 +159,16 @@ class SimulatorNode(Node):
         self._state_pub = pub(self, Float64MultiArray, "~/state", LOCKSTEP_QOS)
         self._traj_pub = pub(self, Float64MultiArray, "~/trajectory", TRAJECTORY_QOS)
         self._status_pub = pub(self, String, "~/status", EVENTS_QOS)
-        self._pose_pubs = [pub(self, PoseStamped, f"{r}/pose", EVENTS_QOS) for r in self.robots]
-        self._path_pubs = [pub(self, Path, f"{r}/path", EVENTS_QOS) for r in self.robots]
+        self._pose_pubs = [pub(self, PoseStamped, f"{r}/{LEAF_POSE}", EVENTS_QOS)
+                           for r in self.robots]
+        self._path_pubs = [pub(self, Path, f"{r}/{LEAF_PATH}", EVENTS_QOS) for r in self.robots]
         self._track = DisplayTrack(self.R)
         self._watched = False                         # someone subscribes to poses or paths
         self._pose_msgs: list[dict] = [{} for _ in self.robots]   # index in _track -> msg
         self._spec_sub = sub(self, Float64MultiArray, relative(TOPIC_BATCH), self._on_spec,
                              LATCHED_QOS)
         sub(self, String, TOPIC_RUN, self._on_run, LATCHED_QOS)
-        self._cmd_subs = [sub(self, Float64MultiArray, f"{name}/command",
+        self._cmd_subs = [sub(self, Float64MultiArray, f"{name}/{LEAF_COMMAND}",
                               lambda msg, r=r: self._on_command(r, msg), LOCKSTEP_QOS)
                           for r, name in enumerate(self.robots)]
         self._run_srv = self.create_service(Trigger, "~/run_batch", self._on_run_batch)
