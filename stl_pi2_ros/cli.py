@@ -11,6 +11,7 @@ Commands::
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
     stl-pi2 scenario NAME --robots M --out FILE
+    stl-pi2 keystore DIR SCENARIO [--shards S] [--domain-id D]
     stl-pi2 experiment NAME [SCENARIO ...] [--seeds 0-9] [--jobs J] [--out DIR] [--quick] ...
 
 ``--set`` overrides any PI^2 setting (``iterations``, ``samples``, ``elite``, ``h``,
@@ -20,6 +21,10 @@ Commands::
 ``--deployment``, ``--latency``, ``--noise`` and ``--start-offset`` judge the policy under
 deployment conditions (docs/robustness.md). Every other setting is the scenario's; ``summary.json``
 records where each one came from.
+
+``keystore`` makes (or completes) the SROS2 keystore DIR for the scenario's robots: an enclave
+per node of both launch files (``security:=true``), each allowed exactly its topics and
+services (``security/permissions.py``; needs ROS 2's sros2, docs/faults.md, *SROS2*).
 
 ``--resume RUN_DIR`` continues an interrupted run from its last complete iteration (its
 ``checkpoint.npz``) and ends with the same bits as a run that was not interrupted: give the
@@ -323,6 +328,21 @@ def cmd_scenario(args) -> int:
     return 0
 
 
+def cmd_keystore(args) -> int:
+    from .security.keystore import make_keystore
+
+    s = load_scenario(args.scenario)
+    try:
+        grants = make_keystore(args.dir, s.robots, shards=args.shards, domain_id=args.domain_id)
+    except ValueError as e:
+        raise ConfigError(str(e)) from None
+    print(f"{args.dir}: {len(grants)} enclaves for {s.name} (robots {', '.join(s.robots)}, "
+          f"{args.shards} shard(s)); policy {Path(args.dir) / 'policy.xml'}")
+    for g in grants:
+        print(f"  {g.enclave}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="stl-pi2", description=__doc__.split("\n")[0])
     p.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
@@ -397,6 +417,16 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--robots", type=int, required=True, metavar="M", help="robot count M")
     sc.add_argument("--out", required=True, help="scenario YAML file to write")
     sc.set_defaults(func=cmd_scenario)
+
+    k = sub.add_parser("keystore", help="make the SROS2 keystore and permissions of a "
+                                        "scenario's nodes (needs ROS 2's sros2)")
+    k.add_argument("dir", help="keystore directory (created, or completed if it is one)")
+    k.add_argument("scenario", help="scenario YAML: its robots name the enclaves")
+    k.add_argument("--shards", type=int, default=1, help="simulators S of the training "
+                   "graph (consensus.launch.py shards:=S; default 1)")
+    k.add_argument("--domain-id", type=int, default=None, metavar="D",
+                   help="the DDS domain the permissions allow (default ROS_DOMAIN_ID, else 0)")
+    k.set_defaults(func=cmd_keystore)
 
     from .experiments import add_parser as add_experiment_parser
     add_experiment_parser(sub)

@@ -21,6 +21,7 @@ LAYERS = [
     {"recording"},
     {"training"},
     {"graph", "deploy"},
+    {"security"},
     {"plotting"},
     {"experiments"},
     {"nodes"},

@@ -1,0 +1,1 @@
+"""SROS2 for the graphs (no rclpy): who may use which topic, the policy and the keystore."""

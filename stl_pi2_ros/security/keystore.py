@@ -1,0 +1,168 @@
+"""An SROS2 keystore for a scenario's robots: the policy XML and sros2's artifacts.
+
+``stl-pi2 keystore DIR SCENARIO`` writes ``DIR/policy.xml`` (sros2's policy format, one
+enclave per grant of ``permissions.scenario_grants``) and runs
+``ros2 security generate_artifacts -k DIR -p DIR/policy.xml``: sros2 creates the keystore if
+``DIR`` is not one yet (its CAs and governance, as ``ros2 security create_keystore``), an
+enclave per policy enclave (``create_enclave``: key and certificate) and each enclave's
+``permissions.xml`` signed (``create_permission``). sros2 maps the ROS names to DDS topics
+(``rt/``, ``rq/...Request``, ``rr/...Reply``); the policy names ROS names only.
+
+The permissions are for one DDS domain, ``ROS_DOMAIN_ID`` at creation (``--domain-id``).
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+from pathlib import Path
+from xml.sax.saxutils import escape
+
+from ..errors import ConfigError
+from .permissions import Grant, scenario_grants
+
+#: The policy file written into the keystore directory.
+POLICY_FILE = "policy.xml"
+#: What a user installs (binary Jazzy) for ``security:=true``.
+INSTALL_HINT = ("install ros-jazzy-sros2 and ros-jazzy-rmw-cyclonedds-cpp and source "
+                "/opt/ros/jazzy/setup.bash")
+
+
+def policy_xml(grants: list[Grant]) -> str:
+    """The sros2 policy (version 0.2.0) of ``grants``: one enclave and profile per grant.
+
+    Every name is absolute, so the profile's ``ns`` and ``node`` only document whose it is.
+    """
+    lines = ['<?xml version="1.0" encoding="UTF-8"?>', '<policy version="0.2.0">',
+             "  <enclaves>"]
+    for g in grants:
+        lines += [f'    <enclave path="{escape(g.enclave)}">', "      <profiles>",
+                  f'        <profile ns="{escape(g.namespace)}" node="{escape(g.name)}">']
+        for tag, item, rule, names in (("topics", "topic", "publish", g.publish),
+                                       ("topics", "topic", "subscribe", g.subscribe),
+                                       ("services", "service", "reply", g.serve),
+                                       ("services", "service", "request", g.call)):
+            if names:
+                lines.append(f'          <{tag} {rule}="ALLOW">')
+                lines += [f"            <{item}>{escape(n)}</{item}>" for n in names]
+                lines.append(f"          </{tag}>")
+        lines += ["        </profile>", "      </profiles>", "    </enclave>"]
+    lines += ["  </enclaves>", "</policy>", ""]
+    return "\n".join(lines)
+
+
+def write_policy(directory, grants: list[Grant]) -> Path:
+    """Write ``directory/policy.xml`` atomically; return its path."""
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    path = d / POLICY_FILE
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(policy_xml(grants))
+    os.replace(tmp, path)
+    return path
+
+
+def sros2_missing() -> str | None:
+    """Why sros2's ``ros2 security`` cannot be run here, or None."""
+    try:
+        import sros2  # noqa: F401
+    except ImportError:
+        return f"the Python package sros2 is not importable: {INSTALL_HINT}"
+    if shutil.which("ros2") is None:
+        return f"no ros2 command on PATH: {INSTALL_HINT}"
+    return None
+
+
+def make_keystore(directory, robots, *, shards: int = 1, domain_id: int | None = None,
+                  timeout: float = 600.0) -> list[Grant]:
+    """Make (or complete) the keystore ``directory`` for ``robots``; return the grants.
+
+    ``domain_id``: the DDS domain the permissions allow (default ``ROS_DOMAIN_ID``, else 0).
+    Raises ``ConfigError`` (one line) if sros2 is missing or ``ros2 security`` fails.
+    """
+    grants = scenario_grants(robots, shards)
+    if domain_id is None:
+        text = os.environ.get("ROS_DOMAIN_ID", "") or "0"
+        try:
+            domain_id = int(text)
+        except ValueError:
+            raise ConfigError(f"ROS_DOMAIN_ID = {text!r}: expected an integer 0..232") from None
+    if not isinstance(domain_id, int) or not 0 <= domain_id <= 232:
+        raise ConfigError(f"domain id {domain_id!r}: expected an integer 0..232")
+    why = sros2_missing()
+    if why:
+        raise ConfigError(f"cannot make the keystore {directory}: {why}")
+    policy = write_policy(directory, grants)
+    env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+    cmd = ["ros2", "security", "generate_artifacts", "-k", str(Path(directory).resolve()),
+           "-p", str(policy.resolve())]
+    try:
+        done = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise ConfigError(f"{' '.join(cmd)}: no answer within {timeout:.0f} s") from None
+    if done.returncode != 0:
+        last = (done.stderr.strip() or done.stdout.strip()).splitlines()[-1:] or ["no output"]
+        raise ConfigError(f"{' '.join(cmd)} failed (exit {done.returncode}): {last[0]}")
+    missing = [g.enclave for g in grants if not enclave_ready(directory, g.enclave)]
+    if missing:
+        raise ConfigError(f"ros2 security generate_artifacts left no permissions for "
+                          f"{missing[0]} in {directory}")
+    return grants
+
+
+def enclave_dir(keystore, enclave: str) -> Path:
+    """The directory of ``enclave`` in ``keystore`` (sros2's layout: ``enclaves/<path>``)."""
+    return Path(keystore) / "enclaves" / enclave.lstrip("/")
+
+
+#: The files rcl needs in an enclave's directory.
+ENCLAVE_FILES = ("cert.pem", "key.pem", "permissions.p7s", "governance.p7s",
+                 "identity_ca.cert.pem", "permissions_ca.cert.pem")
+
+
+def enclave_ready(keystore, enclave: str) -> bool:
+    """True if ``keystore`` holds every file rcl needs for ``enclave``."""
+    d = enclave_dir(keystore, enclave)
+    return all((d / f).exists() for f in ENCLAVE_FILES)
+
+
+def missing_enclave(keystore, enclaves) -> str | None:
+    """A one-line refusal naming the first of ``enclaves`` that ``keystore`` lacks, or None."""
+    if not keystore:
+        return ("security:=true needs a keystore: keystore:=DIR or ROS_SECURITY_KEYSTORE "
+                "(make one with: stl-pi2 keystore DIR SCENARIO)")
+    if not (Path(keystore) / "enclaves").is_dir():
+        return (f"keystore {keystore} is not an SROS2 keystore (make one with: stl-pi2 "
+                f"keystore {keystore} SCENARIO)")
+    for e in enclaves:
+        if not enclave_ready(keystore, e):
+            return (f"keystore {keystore} has no enclave {e} (made for other robots? make it "
+                    f"with: stl-pi2 keystore {keystore} SCENARIO)")
+    return None
+
+
+#: The environment of every node with ``security:=true`` (with ``ROS_SECURITY_KEYSTORE``).
+SECURITY_ENV = {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce"}
+
+
+def launch_security(keystore: str, nodes) -> dict[str, dict]:
+    """What the launch files give each node of ``nodes`` (fully qualified names) to run in
+    its own enclave: ``{node: {"additional_env": {...}, "ros_arguments": [...]}}``.
+
+    ``keystore``: the ``keystore:=`` argument, empty for ``ROS_SECURITY_KEYSTORE``. Raises
+    ``ValueError`` (one line) if the keystore lacks a node's enclave. The enclave is passed
+    as ``--enclave`` (Jazzy's rcl reads ``ROS_SECURITY_ENCLAVE_OVERRIDE`` or that argument,
+    not ``ROS_SECURITY_ENCLAVE``).
+    """
+    from .permissions import enclave_of
+
+    keystore = keystore or os.environ.get("ROS_SECURITY_KEYSTORE", "")
+    keystore = os.path.abspath(keystore) if keystore else ""
+    enclaves = {n: enclave_of(n) for n in nodes}
+    why = missing_enclave(keystore, enclaves.values())
+    if why:
+        raise ValueError(why)
+    env = {**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": keystore}
+    return {n: {"additional_env": dict(env), "ros_arguments": ["--enclave", e]}
+            for n, e in enclaves.items()}
