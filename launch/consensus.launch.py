@@ -4,7 +4,7 @@
         [base_law:=ppc|lin|none] [record_every:=10] [out_dir:=runs/mine] [deploy:=true]
         [learning:=central|robots] [shards:=1] [executor:=events|single]
         [scenario:=consensus.yaml] [params_file:=/path/to/params.yaml] [respawn:=false]
-        [robots_per_process:=1]
+        [robots_per_process:=1] [security:=false] [keystore:=DIR]
 
 The robots are read from the scenario file when the launch runs, so a scenario with other
 robots needs no other launch file. ``shards:=S`` starts S simulators, each with its own
@@ -25,6 +25,12 @@ block back from the learner), and the learner gets ``max_retries`` ``RESPAWN_RET
 try that meets a node still starting fails after the simulator's ``step_timeout``). The run
 ends with the same bits as without the crash. The learner is not respawned: a learner that
 died is continued with ``resume:=true`` (its ``checkpoint.npz``).
+
+``security:=true`` runs every node in its own SROS2 enclave (``/stl_pi2/<node>``) of the
+keystore ``keystore:=DIR`` (default ``ROS_SECURITY_KEYSTORE``), with
+``ROS_SECURITY_ENABLE=true`` and ``ROS_SECURITY_STRATEGY=Enforce``: each node may use exactly
+its topics and services. Make the keystore with ``stl-pi2 keystore DIR SCENARIO [--shards S]``
+(``stl_pi2_ros.security``); one controller per process (``robots_per_process:=1``).
 
 To add a launch argument for the learner, add a line to ``LEARNER_ARGS``.
 """
@@ -63,6 +69,9 @@ GRAPH_ARGS = {
                          "run at the next try of the batch"),
     "robots_per_process": ("1", "controllers per process (one executor): 1 is one process per "
                                 "robot; R > 1 starts ceil(M / R) 'controllers' processes"),
+    "security": ("false", "true: every node in its own SROS2 enclave of keystore:=DIR "
+                          "(Enforce); make it with 'stl-pi2 keystore DIR SCENARIO'"),
+    "keystore": ("", "SROS2 keystore of security:=true (empty: ROS_SECURITY_KEYSTORE)"),
 }
 
 #: Seconds before a node that died is started again (respawn:=true).
@@ -98,6 +107,20 @@ def robots_of(scenario: str) -> list:
     return robots
 
 
+def secure_node(keystore: str, namespace, name: str) -> dict:
+    """The ``Node`` arguments that run node ``namespace/name`` in its own SROS2 enclave of
+    ``keystore`` (empty: ``ROS_SECURITY_KEYSTORE``): ``--enclave`` and the environment
+    (``stl_pi2_ros.security.keystore.launch_security``).
+    """
+    from stl_pi2_ros.security.keystore import launch_security
+
+    fqn = f"/{(namespace or '').strip('/')}/{name}".replace("//", "/")
+    try:
+        return launch_security(keystore, [fqn])[fqn]
+    except ValueError as e:
+        raise RuntimeError(f"security:=true: {e}") from None
+
+
 def _convert(kind, text: str):
     if kind is bool:
         if text.lower() not in ("true", "false"):
@@ -131,6 +154,10 @@ def _graph(context):
         per_process = 0
     if per_process < 1:
         raise RuntimeError(f"robots_per_process:={text!r}: expected an integer >= 1")
+    security = _convert(bool, LaunchConfiguration("security").perform(context))
+    if security and per_process != 1:
+        raise RuntimeError("security:=true needs robots_per_process:=1 (an enclave per node "
+                           "and process)")
     learner = {**common, "use_sim_time": True, "shards": shards}
     if respawn:
         learner["max_retries"] = RESPAWN_RETRIES
@@ -138,16 +165,24 @@ def _graph(context):
         text = LaunchConfiguration(name).perform(context)
         if text != "":
             learner[name] = _convert(kind, text)
+    keystore = LaunchConfiguration("keystore").perform(context)
+
+    def node(**kw):
+        # with security:=true, the node's enclave (its fully qualified name under /stl_pi2)
+        if security:
+            kw.update(secure_node(keystore, kw.get("namespace"), kw["name"]))
+        return Node(package=PACKAGE, output="screen", **kw)
+
     nodes = []
     for k in range(shards):
         ns = f"/shard_{k}" if shards > 1 else ""
-        nodes.append(Node(package=PACKAGE, executable="simulator", name="simulator",
-                          namespace=ns or None, output="screen", **again,
+        nodes.append(node(executable="simulator", name="simulator", namespace=ns or None,
+                          **again,
                           parameters=[params_file, {**common, "publish_clock": k == 0}]))
         if per_process == 1:
             for robot in robots_of(scenario):
-                nodes.append(Node(package=PACKAGE, executable="controller", name="controller",
-                                  namespace=f"{ns}/{robot}", output="screen", **again,
+                nodes.append(node(executable="controller", name="controller",
+                                  namespace=f"{ns}/{robot}", **again,
                                   parameters=[params_file, {**common, "robot": robot,
                                                             "use_sim_time": True}]))
             continue
@@ -158,8 +193,7 @@ def _graph(context):
             nodes.append(Node(package=PACKAGE, executable="controllers", output="screen", **again,
                               arguments=["--robots", ",".join(group), "--namespace", ns],
                               parameters=[params_file, {**common, "use_sim_time": True}]))
-    nodes.append(Node(package=PACKAGE, executable="learner", name="learner", output="screen",
-                      parameters=[params_file, learner],
+    nodes.append(node(executable="learner", name="learner", parameters=[params_file, learner],
                       on_exit=Shutdown(reason="the learner has exited")))
     return nodes
 

@@ -5,7 +5,7 @@ r"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, 
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \
         [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \
-        [autostart:=true] [respawn:=false]
+        [autostart:=true] [respawn:=false] [security:=false] [keystore:=DIR]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -30,6 +30,9 @@ and remapped here to the names users see: ``/<robot>/cmd_vel``, ``/<robot>/polic
 ``/monitor/*``.
 ``respawn:=true`` restarts a controller or the plant that dies (after ``RESPAWN_DELAY`` s)
 instead of stopping the launch; the monitor's exit (the verdict) still ends it.
+``security:=true`` runs every node in its own SROS2 enclave (``/stl_pi2/<node>``) of
+``keystore:=DIR`` (default ``ROS_SECURITY_KEYSTORE``), Enforce, as ``consensus.launch.py``
+does; ``stl-pi2 keystore DIR SCENARIO`` makes it (the run's scenario, or any with its robots).
 """
 
 import os
@@ -37,7 +40,7 @@ import os
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import Node as RosNode
 
 PACKAGE = "stl_pi2_ros"
 
@@ -66,6 +69,9 @@ ARGUMENTS = {
     "autostart": ("true", "configure and activate the (lifecycle) deploy controllers at once; "
                           "false: by hand with 'ros2 lifecycle set'"),
     "respawn": ("false", "true: restart a controller or the plant that dies"),
+    "security": ("false", "true: every node in its own SROS2 enclave of keystore:=DIR "
+                          "(Enforce); make it with 'stl-pi2 keystore DIR SCENARIO'"),
+    "keystore": ("", "SROS2 keystore of security:=true (empty: ROS_SECURITY_KEYSTORE)"),
 }
 
 #: Seconds before a node that died is started again (respawn:=true).
@@ -89,6 +95,23 @@ def _float(name: str, text: str) -> float:
         return float(text)
     except ValueError:
         raise RuntimeError(f"{name}:={text!r}: expected a number") from None
+
+
+def secure_node(keystore: str, namespace, name: str) -> dict:
+    """The ``Node`` arguments that run node ``namespace/name`` in its own SROS2 enclave of
+    ``keystore`` (empty: ``ROS_SECURITY_KEYSTORE``): ``--enclave`` and the environment
+    (``stl_pi2_ros.security.keystore.launch_security``).
+    """
+    try:
+        from stl_pi2_ros.security.keystore import launch_security
+    except ImportError as e:
+        raise RuntimeError(f"security:=true needs the package stl_pi2_ros importable: {e}") \
+            from None
+    fqn = f"/{(namespace or '').strip('/')}/{name}".replace("//", "/")
+    try:
+        return launch_security(keystore, [fqn])[fqn]
+    except ValueError as e:
+        raise RuntimeError(f"security:=true: {e}") from None
 
 
 def robots_of(run_dir: str) -> list:
@@ -159,6 +182,13 @@ def _nodes(context):
     again = ({"respawn": True, "respawn_delay": RESPAWN_DELAY} if respawn
              else {"on_exit": stop})
     autostart = _bool("autostart", arg["autostart"])
+    security = _bool("security", arg["security"])
+
+    def Node(**kw):                      # noqa: N802 (launch_ros's Node, secured if asked)
+        if security:
+            kw.update(secure_node(arg["keystore"], kw.get("namespace"), kw["name"]))
+        return RosNode(**kw)
+
     nodes = [Node(
         package=PACKAGE, executable="monitor", name="monitor", output="screen", on_exit=stop,
         remappings=[(f"~/{n}", f"/monitor/{n}") for n in MONITOR_NAMES],
