@@ -1,0 +1,233 @@
+"""SROS2 on a real Jazzy: ``security:=true`` keeps the bits and keeps strangers out.
+
+Both launch files run with ``security:=true`` (Enforce), every node in its own process and
+enclave of a keystore made by ``stl-pi2 keystore`` (``security.keystore.make_keystore``):
+
+* a short training (K = 2, N = 8) in each learning mode ends with the bits of one process;
+* a short deployment in lockstep gives the verdict of ``stl-pi2 evaluate`` to 1e-9;
+* beside each, probes (test/sros2_probe.py) listen to the graph's topics and publish forged
+  ``/simulator/state``, commands and ``cmd_vel``: a node without an enclave and a node with
+  an enclave of another keystore (named ``/stl_pi2/simulator``, node ``simulator``, sros2's
+  default permissions that allow everything: the best forgery) hear nothing and no node of
+  the graph matches their publishers; the graph's own
+  ``observer`` enclave hears the data (the control: the probe can hear) and may not publish.
+* what discovery shows of every node's topics and services lies within its grant, and the
+  grant allows nothing the node does not use in one of the learning modes (the rest of
+  "exactly": ``security.permissions``).
+
+Needs rclpy, sros2, ``ros2 launch`` and the built, sourced package; slow:
+``python -m pytest -m slow test/test_sros2.py``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rclpy = pytest.importorskip("rclpy")
+pytest.importorskip("sros2")
+
+import stl_pi2_ros  # noqa: E402
+from stl_pi2_ros import cli  # noqa: E402
+from stl_pi2_ros.security.keystore import SECURITY_ENV, make_keystore  # noqa: E402
+from stl_pi2_ros.security.permissions import (ENCLAVE_ROOT, OBSERVER,  # noqa: E402
+                                              training_grants)
+
+pytestmark = pytest.mark.slow
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent
+ROBOTS = ("robot1", "robot2", "robot3")
+#: What the probes forge, and what they listen to, in each graph.
+TRAINING_FORGE = ["/simulator/state=Float64MultiArray", "/robot1/command=Float64MultiArray",
+                  "/robot1/cmd_vel=TwistStamped", "/learner/batch=Float64MultiArray"]
+TRAINING_LISTEN = ["/simulator/state=Float64MultiArray", "/learner/run=String",
+                   "/learner/batch=Float64MultiArray", "/robot1/command=Float64MultiArray",
+                   "/learner/progress=String"]
+DEPLOY_FORGE = [f"/{r}/cmd_vel=TwistStamped" for r in ROBOTS] + ["/deploy/start=Header"]
+DEPLOY_LISTEN = ["/robot1/pose=PoseStamped", "/robot1/cmd_vel=TwistStamped",
+                 "/monitor/verdict=String"]
+
+
+def _requirements() -> str | None:
+    if shutil.which("ros2") is None:
+        return "needs ros2 on PATH"
+    if subprocess.run(["ros2", "pkg", "prefix", "stl_pi2_ros"], capture_output=True).returncode:
+        return "needs the ROS package stl_pi2_ros (build and source the workspace)"
+    return None
+
+
+@pytest.fixture(scope="module")
+def keystores(tmp_path_factory):
+    reason = _requirements()
+    if reason:
+        pytest.skip(reason)
+    from ros_domain import domain_id
+    base = tmp_path_factory.mktemp("sros2")
+    ours, theirs = base / "keystore", base / "other_keystore"
+    make_keystore(ours, ROBOTS, domain_id=domain_id())
+    # another CA, and an enclave of the simulator's name with sros2's default permissions
+    # (everything allowed): the strongest stranger, a valid certificate of the wrong keystore
+    for cmd in (["create_keystore", str(theirs)],
+                ["create_enclave", str(theirs), f"{ENCLAVE_ROOT}/simulator"]):
+        subprocess.run(["ros2", "security", *cmd], env=_env(), check=True,
+                       capture_output=True, timeout=120)
+    return ours, theirs
+
+
+def _env(**extra) -> dict:
+    from ros_domain import domain_id
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROS_SECURITY_")}
+    env.update(ROS_DOMAIN_ID=str(domain_id()), PYTHONUNBUFFERED="1", **extra)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    env["PYTHONPATH"] = os.pathsep.join(filter(None, [str(ROOT), os.environ.get("PYTHONPATH")]))
+    return env
+
+
+def start_probes(tmp: Path, keystores, listen, forge):
+    """The stranger, the other keystore's node and the observer, each in its own process."""
+    ours, theirs = keystores
+    stop = tmp / "stop"
+    common = ["--duration", "600", "--stop-file", str(stop)]
+    for t in listen:
+        common += ["--listen", t]
+    for t in forge:
+        common += ["--publish", t]
+    probes = {}
+    kinds = {"stranger": ({}, []),
+             "other_keystore": ({**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": str(theirs)},
+                                ["--name", "simulator", "--ros-args", "--enclave",
+                                 f"{ENCLAVE_ROOT}/simulator"]),
+             "observer": ({**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": str(ours)},
+                          ["--graph", "--ros-args", "--enclave", f"{ENCLAVE_ROOT}/{OBSERVER}"])}
+    for name, (env, args) in kinds.items():
+        out = tmp / f"{name}.json"
+        probes[name] = (subprocess.Popen(
+            [sys.executable, str(HERE / "sros2_probe.py"), "--out", str(out), *common, *args],
+            env=_env(**env), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True), out)
+    return probes, stop
+
+
+def stop_probes(probes, stop: Path) -> dict:
+    stop.write_text("")
+    results = {}
+    for name, (p, out) in probes.items():
+        try:
+            p.wait(timeout=60)
+        except subprocess.TimeoutExpired:
+            p.kill()
+            p.wait()
+        err = p.stderr.read()
+        assert out.exists(), f"probe {name} wrote nothing: {err[-3000:]}"
+        results[name] = json.loads(out.read_text())
+    return results
+
+
+def run_launch(args, timeout=600) -> str:
+    launch = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", *args], env=_env(),
+                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              start_new_session=True)
+    try:
+        out, _ = launch.communicate(timeout=timeout)
+    finally:
+        if launch.poll() is None:
+            os.killpg(launch.pid, signal.SIGINT)
+            try:
+                launch.wait(timeout=30)
+            except subprocess.TimeoutExpired:
+                os.killpg(launch.pid, signal.SIGKILL)
+                launch.wait()
+    return out
+
+
+def check_strangers(results, listen, forge) -> None:
+    for name in ("stranger", "other_keystore"):
+        r = results[name]
+        assert r["refused"] == [], (name, r)           # it may create them: nobody listens
+        assert r["sent"] > 100, (name, r)
+        assert all(v == 0 for v in r["heard"].values()), (name, r["heard"])
+        assert all(v == 0 for v in r["matched_subscribers"].values()), (name, r)
+        assert all(v == 0 for v in r["matched_publishers"].values()), (name, r)
+    obs = results["observer"]
+    # the control: with the graph's keystore and the observer's enclave, the same probe hears
+    # the data, and its permissions refuse every publisher it tries
+    assert len(obs["refused"]) == len(forge), obs["refused"]
+    assert obs["sent"] == 0
+    return obs
+
+
+def without(entry: dict, *keys) -> dict:
+    return {k: v for k, v in entry.items() if k not in keys}
+
+
+#: What a node uses in one learning mode only (the grant covers both).
+MODE_ONLY = {"central": ("feedforward",), "robots": ("update", "block", "restore")}
+
+
+@pytest.mark.parametrize("learning", ["central", "robots"])
+def test_secured_training_keeps_the_bits_and_strangers_out(keystores, tmp_path, config_dir,
+                                                           learning):
+    K, N = 2, 8
+    run = tmp_path / "run"
+    probes, stop = start_probes(tmp_path, keystores, TRAINING_LISTEN, TRAINING_FORGE)
+    try:
+        out = run_launch(["consensus.launch.py", "security:=true", f"keystore:={keystores[0]}",
+                          f"learning:={learning}", f"iterations:={K}", f"samples:={N}",
+                          f"out_dir:={run}", "record_every:=1"])
+    finally:
+        results = stop_probes(probes, stop)
+    assert out.count("Found security directory") >= 5, out[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == "finished", out[-5000:]
+    reference = stl_pi2_ros.train(
+        stl_pi2_ros.load_scenario(config_dir / "consensus.yaml"), seed=0, iterations=K,
+        samples=N, **({"cov_structure": "per_robot"} if learning == "robots" else {}))
+    got = np.load(run / "theta.npz")
+    np.testing.assert_array_equal(got["theta_next"], reference.theta)
+    assert ([without(e, "wall_s") for e in summary["history"]]
+            == [without(e, "wall_s") for e in reference.history])
+
+    obs = check_strangers(results, TRAINING_LISTEN, TRAINING_FORGE)
+    assert obs["heard"]["/simulator/state"] > 0 and obs["heard"]["/learner/run"] >= 1, obs
+    # what the nodes use, as discovery showed it to the observer, against their grants
+    grants = {g.node: g for g in training_grants(ROBOTS)}
+    seen = obs["graph"]
+    assert set(grants) <= set(seen), sorted(seen)
+    for node, g in grants.items():
+        for key in ("publish", "subscribe", "serve", "call"):
+            used, allowed = set(seen[node][key]), set(getattr(g, key))
+            assert used <= allowed, (node, key, sorted(used - allowed))
+            unused = allowed - used - {"/parameter_events"}
+            assert all(t.rsplit("/", 1)[-1] in MODE_ONLY[learning] for t in unused), \
+                (node, key, sorted(unused))
+    print(f"{learning}: finished with the bits of one process; observer heard "
+          f"{obs['heard']}; strangers sent {results['stranger']['sent']} and "
+          f"{results['other_keystore']['sent']} messages, none matched")
+
+
+def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
+        keystores, tmp_path, consensus_run):
+    run_dir, _ = consensus_run
+    probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE)
+    try:
+        out = run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true",
+                          "lockstep:=true", "noise:=false", "security:=true",
+                          f"keystore:={keystores[0]}"], timeout=400)
+    finally:
+        results = stop_probes(probes, stop)
+    obs = check_strangers(results, DEPLOY_LISTEN, DEPLOY_FORGE)
+    assert obs["heard"]["/robot1/pose"] > 0, (obs, out[-3000:])
+    verdict = json.loads(obs["last"]["/monitor/verdict"])
+    assert cli.main(["evaluate", str(run_dir), "--runs", "1"]) == 0
+    evaluation = json.loads((run_dir / "evaluation.json").read_text())
+    assert verdict["held_samples"] == 0 and verdict["exact"] is True, verdict
+    assert verdict["robustness"] == pytest.approx(evaluation["robustness_mean"], abs=1e-9)
+    assert verdict["cost"] == pytest.approx(evaluation["cost_mean"], abs=1e-9)
