@@ -20,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import signal
 import sys
 import time
 
@@ -88,7 +89,13 @@ def main(argv=None) -> int:
                     help="record every node's topics and services (as discovery shows them)")
     args, ros_args = ap.parse_known_args(argv)
     types = _types()
-    rclpy.init(args=[sys.argv[0], *ros_args])
+    # SIGTERM or SIGINT (tools/netns_graph.sh stops its intruder so) ends the probe with its
+    # report written, like --duration
+    from rclpy.signals import SignalHandlerOptions
+    stopping = []
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        signal.signal(sig, lambda *_: stopping.append(True))
+    rclpy.init(args=[sys.argv[0], *ros_args], signal_handler_options=SignalHandlerOptions.NO)
     node = rclpy.create_node(args.name)
     qos = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                      durability=DurabilityPolicy.VOLATILE)
@@ -153,7 +160,7 @@ def main(argv=None) -> int:
         if args.graph and time.monotonic() >= next_look:
             next_look += 1.0
             look()
-        if args.stop_file and os.path.exists(args.stop_file):
+        if stopping or (args.stop_file and os.path.exists(args.stop_file)):
             break
         executor.spin_once(timeout_sec=0.005)
         if time.monotonic() >= next_send:

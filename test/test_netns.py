@@ -95,6 +95,29 @@ def test_bad_options_are_refused(args, words):
     assert r.returncode == 2 and words in r.stderr, r.stderr
 
 
+def test_dry_run_with_security_gives_every_node_its_enclave(config_dir, tmp_path):
+    from stl_pi2_ros.security import keystore as ks
+    from stl_pi2_ros.security.permissions import training_grants
+
+    keystore = tmp_path / "ks"
+    (keystore / "enclaves").mkdir(parents=True)
+    r = run_script("--dry-run", "--scenario", config_dir / "consensus.yaml", "--security",
+                   keystore)
+    assert r.returncode == 2 and "has no enclave /stl_pi2/simulator" in r.stderr, r.stderr
+    for g in training_grants(["robot1", "robot2", "robot3"], shards=2):
+        d = ks.enclave_dir(keystore, g.enclave)
+        d.mkdir(parents=True)
+        (d / "permissions.p7s").write_text("")
+    r = run_script("--dry-run", "--scenario", config_dir / "consensus.yaml", "--shards", 2,
+                   "--security", keystore, "--intruder", "sleep 1")
+    assert r.returncode == 0, r.stderr
+    lines = {line.split()[0]: line for line in r.stdout.splitlines()[1:]}
+    assert "--enclave /stl_pi2/shard_1/simulator" in lines["shard_1-simulator"]
+    assert "--enclave /stl_pi2/shard_0/robot2/controller" in lines["shard_0-robot2"]
+    assert "--enclave /stl_pi2/learner" in lines["learner"]
+    assert "enclave" not in lines["intruder"] and lines["intruder"].endswith("sleep\\ 1")
+
+
 # ----- as root, for real
 # --------------------------------------------------------------------------
 def _requirements() -> str | None:
@@ -231,6 +254,58 @@ def test_a_failing_learner_fails_the_script_and_leaves_nothing(netns, config_dir
     assert p.returncode == 2, out[-3000:]                  # the learner refuses N = 1
     assert "samples = 1" in out
     assert namespaces_of(p.pid) == []
+
+
+#: What the stranger's namespace listens to and forges (test/sros2_probe.py).
+STRANGER = ["--listen", "/simulator/state=Float64MultiArray", "--listen", "/learner/run=String",
+            "--listen", "/robot1/command=Float64MultiArray",
+            "--publish", "/simulator/state=Float64MultiArray",
+            "--publish", "/robot1/command=Float64MultiArray",
+            "--publish", "/robot1/cmd_vel=TwistStamped"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("security", [False, True], ids=["open", "sros2"])
+def test_a_namespace_without_an_enclave_neither_hears_nor_reaches_the_graph(
+        netns, config_dir, tmp_path, security):
+    """A stranger in a namespace of its own on the graph's bridge, a unicast peer of every
+    node, without an enclave. Without security it hears the states (the control: it can);
+    with ``--security`` it hears nothing, no node matches its forged ``/simulator/state``,
+    command or ``cmd_vel``, and the training ends with the bits of one process.
+    """
+    import shlex
+
+    import stl_pi2_ros
+    domain = DOMAIN + 3
+    args = []
+    if security:
+        pytest.importorskip("sros2")
+        from stl_pi2_ros.security.keystore import make_keystore
+        make_keystore(tmp_path / "ks", ["robot1", "robot2", "robot3"], domain_id=domain)
+        args = ["--security", tmp_path / "ks"]
+    report = tmp_path / "stranger.json"
+    probe = shlex.join([sys.executable, str(ROOT / "test" / "sros2_probe.py"), "--out",
+                        str(report), "--duration", "600", *STRANGER])
+    p = start("--scenario", config_dir / "consensus.yaml", "--out", tmp_path / "run",
+              "--seed", 0, "--iterations", 2, "--samples", 8, *args, "--intruder", probe,
+              "--keep-logs", domain=domain)
+    out, _ = p.communicate(timeout=600)
+    assert p.returncode == 0, out[-4000:]
+    assert namespaces_of(p.pid) == [], out[-2000:]
+    r = json.loads(report.read_text())
+    assert r["sent"] > 100, r
+    if not security:            # (its forgeries may have changed this run: no bits checked)
+        assert r["heard"]["/simulator/state"] > 0 and r["heard"]["/learner/run"] >= 1, r
+        assert r["matched_subscribers"]["/simulator/state"] >= 3, r     # the controllers
+        return
+    reference = stl_pi2_ros.train(stl_pi2_ros.load_scenario(config_dir / "consensus.yaml"),
+                                  seed=0, iterations=2, samples=8)
+    np.testing.assert_array_equal(np.load(tmp_path / "run" / "theta.npz")["theta_next"],
+                                  reference.theta)
+    assert all(v == 0 for v in r["heard"].values()), r
+    assert all(v == 0 for v in r["matched_subscribers"].values()), r
+    assert all(v == 0 for v in r["matched_publishers"].values()), r
+    print(f"stranger: sent {r['sent']} forged messages, heard {r['heard']}, matched nobody")
 
 
 @pytest.mark.slow

@@ -27,7 +27,6 @@ import shutil
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -93,7 +92,7 @@ def _env(**extra) -> dict:
 
 
 def start_probes(tmp: Path, keystores, listen, forge):
-    """The stranger, the other keystore's node and the observer, each in its own process."""
+    """Start the stranger, the other keystore's node and the observer, each a process."""
     ours, theirs = keystores
     stop = tmp / "stop"
     common = ["--duration", "600", "--stop-file", str(stop)]
@@ -206,7 +205,8 @@ def test_secured_training_keeps_the_bits_and_strangers_out(keystores, tmp_path, 
             used, allowed = set(seen[node][key]), set(getattr(g, key))
             assert used <= allowed, (node, key, sorted(used - allowed))
             unused = allowed - used - {"/parameter_events"}
-            assert all(t.rsplit("/", 1)[-1] in MODE_ONLY[learning] for t in unused), \
+            other = "robots" if learning == "central" else "central"
+            assert all(t.rsplit("/", 1)[-1] in MODE_ONLY[other] for t in unused), \
                 (node, key, sorted(unused))
     print(f"{learning}: finished with the bits of one process; observer heard "
           f"{obs['heard']}; strangers sent {results['stranger']['sent']} and "

@@ -36,6 +36,15 @@
 #                       namespace (`numgen random mod 100 < PCT drop`; these kernels have no
 #                       netem); needs nft (nftables). The packets dropped are logged at the end
 #                       (and with --keep-logs written to DIR/logs/loss.txt). Default 0: none
+#   --security KEYSTORE every node in its own SROS2 enclave of KEYSTORE, /stl_pi2/<node> (its
+#                       fully qualified name), with ROS_SECURITY_ENABLE=true and
+#                       ROS_SECURITY_STRATEGY=Enforce; make it with `stl-pi2 keystore KEYSTORE
+#                       SCENARIO --domain-id D` (the permissions name the domain). With
+#                       --nodes, each line gives its own `--enclave ENCLAVE` instead
+#   --intruder 'CMD'    run CMD (bash -c) in a namespace of its own on the same bridge, a peer
+#                       of every node, without any enclave (no ROS_SECURITY_* variables): a
+#                       stranger on the network. It gets SIGTERM with the nodes; its output is
+#                       in the logs (intruder.log)
 #   -- ARGS...          extra ROS arguments for the learner only (e.g. -p record_every:=-1)
 #
 # Exit code: the learner's (0 finished, 1 failed, 130 interrupted); 2 for bad usage or a
@@ -52,7 +61,7 @@ log() { echo "netns_graph: $*" >&2; }
 # ----- options ----------------------------------------------------------------------------------
 OUT="" SCENARIO="consensus.yaml" PARAMS_FILE="" ITERATIONS="" SAMPLES="" SEED="" RUN_ID=1
 SHARDS=1 NODES_FILE="" PYTHON="" DOMAIN_ID=0 SUBNET="10.231.7" KEEP_LOGS=0 DRY_RUN=0 TIMEOUT=""
-LOSS=0
+LOSS=0 SECURITY="" INTRUDER=""
 ALL_ARGS=() LEARNER_ARGS=()
 need() { [[ $# -ge 2 ]] || die "$1 needs a value"; }
 while [[ $# -gt 0 ]]; do
@@ -73,6 +82,8 @@ while [[ $# -gt 0 ]]; do
         --subnet) need "$@"; SUBNET=$2; shift 2 ;;
         --timeout) need "$@"; TIMEOUT=$2; shift 2 ;;
         --loss) need "$@"; LOSS=$2; shift 2 ;;
+        --security) need "$@"; SECURITY=$2; shift 2 ;;
+        --intruder) need "$@"; INTRUDER=$2; shift 2 ;;
         --keep-logs) KEEP_LOGS=1; shift ;;
         --dry-run) DRY_RUN=1; shift ;;
         --) shift; LEARNER_ARGS=("$@"); break ;;
@@ -97,10 +108,15 @@ is_uint "$LOSS" && ((10#$LOSS <= 100)) \
 LOSS=$((10#$LOSS))
 [[ -z $PARAMS_FILE || -f $PARAMS_FILE ]] || die "--params-file '$PARAMS_FILE': no such file"
 [[ -z $PARAMS_FILE ]] || PARAMS_FILE=$(realpath "$PARAMS_FILE")
+if [[ -n $SECURITY ]]; then
+    [[ -d $SECURITY/enclaves ]] || die "--security '$SECURITY': not an SROS2 keystore (make it with: stl-pi2 keystore DIR SCENARIO)"
+    SECURITY=$(realpath "$SECURITY")
+fi
 PYTHON=$(command -v "${PYTHON:-python3}") || die "--python '${PYTHON:-python3}': not found"
 
 # ----- the node list (from a file, or from the scenario's robots below) --------------------
 ROLES=() EXES=() NODE_ARGS=()     # NODE_ARGS[i]: the node's own ROS args, one string, unquoted
+ENCLAVES=()                       # ENCLAVES[i]: node i's enclave with --security (or empty)
 if [[ -n $NODES_FILE ]]; then
     [[ -f $NODES_FILE ]] || die "--nodes '$NODES_FILE': no such file"
     while read -r role exe rest; do
@@ -108,7 +124,7 @@ if [[ -n $NODES_FILE ]]; then
         [[ $role =~ ^[A-Za-z0-9_]+([-.][A-Za-z0-9_]+)*$ ]] \
             || die "--nodes: role '$role': expected letters, digits, '_', '-' and '.'"
         [[ -n $exe ]] || die "--nodes: role '$role' has no executable"
-        ROLES+=("$role") EXES+=("$exe") NODE_ARGS+=("${rest%%#*}")
+        ROLES+=("$role") EXES+=("$exe") NODE_ARGS+=("${rest%%#*}") ENCLAVES+=("")
     done <"$NODES_FILE"
     [[ " ${ROLES[*]} " == *" learner "* ]] || die "--nodes '$NODES_FILE' has no role 'learner'"
 fi
@@ -141,15 +157,28 @@ OUT=$(realpath -m "$OUT")
 if [[ -z $NODES_FILE ]]; then
     for ((k = 0; k < SHARDS; k++)); do
         if ((SHARDS == 1)); then ns="" tag=""; else ns="/shard_$k" tag="shard_$k-"; fi
-        ROLES+=("${tag}simulator") EXES+=(simulator)
+        ROLES+=("${tag}simulator") EXES+=(simulator) ENCLAVES+=("/stl_pi2$ns/simulator")
         NODE_ARGS+=("${ns:+-r __ns:=$ns}")
         for robot in "${ROBOTS[@]}"; do
-            ROLES+=("$tag$robot") EXES+=(controller)
+            ROLES+=("$tag$robot") EXES+=(controller) ENCLAVES+=("/stl_pi2$ns/$robot/controller")
             NODE_ARGS+=("-r __ns:=$ns/$robot -p robot:=$robot -p use_sim_time:=true")
         done
     done
-    ROLES+=(learner) EXES+=(learner)
+    ROLES+=(learner) EXES+=(learner) ENCLAVES+=(/stl_pi2/learner)
     NODE_ARGS+=("-p use_sim_time:=true$( ((SHARDS > 1)) && echo " -p shards:=$SHARDS")")
+fi
+INTRUDER_I=-1
+if [[ -n $INTRUDER ]]; then
+    [[ " ${ROLES[*]} " != *" intruder "* ]] || die "--intruder: the node list has a role 'intruder'"
+    INTRUDER_I=${#ROLES[@]}
+    ROLES+=(intruder) EXES+=(-) NODE_ARGS+=("") ENCLAVES+=("")
+fi
+if [[ -n $SECURITY ]]; then
+    for i in "${!ROLES[@]}"; do
+        e=${ENCLAVES[$i]}
+        [[ -z $e ]] || [[ -f $SECURITY/enclaves$e/permissions.p7s ]] \
+            || die "--security '$SECURITY' has no enclave $e (make it with: stl-pi2 keystore $SECURITY SCENARIO)"
+    done
 fi
 LEARNER=-1
 for i in "${!ROLES[@]}"; do [[ ${ROLES[$i]} == learner ]] && LEARNER=$i; done
@@ -163,8 +192,13 @@ learner_own=(-p "run_id:=$RUN_ID" -p "out_dir:=$OUT")
 # the full command of node i, in CMD
 command_of() {
     local i=$1 own
+    if ((i == INTRUDER_I)); then
+        CMD=(bash -c "$INTRUDER")
+        return
+    fi
     read -r -a own <<<"${NODE_ARGS[$i]}"
     CMD=(ros2 run --prefix "$PYTHON" stl_pi2_ros "${EXES[$i]}" --ros-args)
+    [[ -z $SECURITY || -z ${ENCLAVES[$i]} ]] || CMD+=(--enclave "${ENCLAVES[$i]}")
     [[ -z $PARAMS_FILE ]] || CMD+=(--params-file "$PARAMS_FILE")
     CMD+=(-p "scenario:=$SCENARIO" "${own[@]}" "${ALL_ARGS[@]}")
     ((i != LEARNER)) || CMD+=("${learner_own[@]}" "${LEARNER_ARGS[@]}")
@@ -172,7 +206,7 @@ command_of() {
 address_of() { echo "$SUBNET.$(($1 + 1))"; }
 
 if ((DRY_RUN)); then
-    echo "scenario $SCEN_NAME ($SCENARIO), robots ${ROBOTS[*]}, ${#ROLES[@]} nodes, out $OUT, loss $LOSS %"
+    echo "scenario $SCEN_NAME ($SCENARIO), robots ${ROBOTS[*]}, ${#ROLES[@]} nodes, out $OUT, loss $LOSS %${SECURITY:+, keystore $SECURITY}"
     for i in "${!ROLES[@]}"; do
         command_of "$i"
         printf '%s %s:' "${ROLES[$i]}" "$(address_of "$i")"
@@ -328,9 +362,15 @@ done
 start_node() {
     local i=$1 role=${ROLES[$1]}
     local envs=(env -u ROS_AUTOMATIC_DISCOVERY_RANGE -u ROS_STATIC_PEERS -u ROS_LOCALHOST_ONLY
+                -u ROS_SECURITY_ENABLE -u ROS_SECURITY_STRATEGY -u ROS_SECURITY_KEYSTORE
+                -u ROS_SECURITY_ENCLAVE_OVERRIDE
                 RMW_IMPLEMENTATION=rmw_cyclonedds_cpp ROS_DOMAIN_ID="$DOMAIN_ID"
                 CYCLONEDDS_URI="file://$WORK/$role.cyclonedds.xml"
                 ROS_LOG_DIR="$WORK/ros/$role" PYTHONUNBUFFERED=1)
+    if [[ -n $SECURITY && -n ${ENCLAVES[$i]} ]]; then
+        envs+=(ROS_SECURITY_ENABLE=true ROS_SECURITY_STRATEGY=Enforce
+               ROS_SECURITY_KEYSTORE="$SECURITY")
+    fi
     command_of "$i"
     echo "${CMD[*]}" >"$WORK/$role.log"
     # setsid: a session and process group of its own, so that one kill reaches `ros2 run` and
