@@ -17,7 +17,11 @@ Both for every configuration asked for: ``S`` shards (S simulators, each with it
 controllers and its share of the rows; the floor likewise), each node spinning in the
 ``single`` (``SingleThreadedExecutor``) or the ``events`` (``rclpy.experimental.EventsExecutor``,
 falling back to ``single`` where this rclpy lacks it) executor, and ``central`` or ``robots``
-learning. It ends with a Markdown table: floor, graph, their ratio, training wall time.
+learning, and ``--security off,on``: on runs every process of both measurements (the floor's
+nodes too) in its own SROS2 enclave, Enforce (a keystore made per shard count with
+``security.keystore.make_keystore``: the graph's grants plus the floor's), so the cost of
+authentication and encryption is read off side by side. It ends with a Markdown table: floor,
+graph, their ratio, training wall time.
 
 Run (after ``source /opt/ros/jazzy/setup.bash``, or a workspace's ``install/setup.bash``)::
 
@@ -26,6 +30,7 @@ Run (after ``source /opt/ros/jazzy/setup.bash``, or a workspace's ``install/setu
                                      [--learning central,robots] [--floor-steps 2000]
                                      [--floor-repeat 3] [--floor-stages] [--domain ID] [--out DIR]
                                      [--controller-param display_every:=0 ...]
+                                     [--security off,on]
 
 Without rclpy it prints why and exits 0.
 """
@@ -200,12 +205,45 @@ def _floor_controller(args) -> None:
 
 
 # ----- the parent ----------------------------------------------------------------------------
-def _env(domain: int) -> dict:
-    env = dict(os.environ)
+def _env(domain: int, keystore=None, enclave: str | None = None) -> dict:
+    """A child's environment; with ``keystore``, in ``enclave`` (Enforce)."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("ROS_SECURITY_")}
     env["ROS_DOMAIN_ID"] = str(domain)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     env["PYTHONUNBUFFERED"] = "1"
+    if keystore is not None:
+        from stl_pi2_ros.security.keystore import SECURITY_ENV
+        env.update(SECURITY_ENV, ROS_SECURITY_KEYSTORE=str(keystore),
+                   ROS_SECURITY_ENCLAVE_OVERRIDE=enclave)
     return env
+
+
+def floor_grants(robots: int, shards: int) -> list:
+    """The SROS2 grants of the floor's nodes (``_floor_sim``, ``_floor_controller``)."""
+    from stl_pi2_ros.security.permissions import node_grant
+
+    out = []
+    for k in range(shards):
+        p = f"/floor{k}"
+        out.append(node_grant(f"{p}/floor_simulator", publish=[f"{p}/floor/state"],
+                              subscribe=[f"{p}/floor/command{r}" for r in range(robots)]))
+        out += [node_grant(f"{p}/floor_controller{r}", publish=[f"{p}/floor/command{r}"],
+                           subscribe=[f"{p}/floor/state"]) for r in range(robots)]
+    return out
+
+
+def make_bench_keystore(directory: Path, robots, shards: int, domain: int) -> Path:
+    """A keystore for the graph of ``robots`` with ``shards`` and the floor's nodes."""
+    from stl_pi2_ros.security.keystore import make_keystore
+
+    make_keystore(directory, robots, shards=shards, domain_id=domain,
+                  extra=tuple(floor_grants(len(robots), shards)))
+    return directory
+
+
+def _enclave(node: str) -> str:
+    from stl_pi2_ros.security.permissions import enclave_of
+    return enclave_of(node)
 
 
 def _stop(procs) -> None:
@@ -222,7 +260,7 @@ def _stop(procs) -> None:
 
 def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: str = "single",
                   shards: int = 1, floor_with: str = "bare",
-                  scenario: str = "consensus.yaml") -> dict:
+                  scenario: str = "consensus.yaml", keystore=None) -> dict:
     """The bare protocol of ``shards`` simulators (each with ``robots`` controllers and its
     share of ``batch`` rows) at once; the step time is the slowest shard's. ``floor_with``
     ``protocol`` or ``maths`` adds the nodes' own header coding, then their maths (those of
@@ -230,7 +268,6 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
     """
     from stl_pi2_ros.graph.shards import split_rows
 
-    env = _env(domain)
     me = [sys.executable, str(Path(__file__).resolve())]
     procs, sims = [], []
     start_at = time.time() + 3.0 + 0.5 * shards * robots
@@ -240,11 +277,14 @@ def measure_floor(robots: int, batch: int, steps: int, domain: int, executor: st
                       str(steps), "--prefix", f"/floor{k}", "--executor", executor,
                       "--start-at", str(start_at), "--floor-with", floor_with,
                       "--scenario", scenario]
-            procs += [subprocess.Popen(me + ["--role", "floor-controller", "--index", str(r)]
-                                       + common, env=env, stdout=subprocess.DEVNULL)
-                      for r in range(robots)]
-            sims.append(subprocess.Popen(me + ["--role", "floor-sim"] + common, env=env,
-                                         stdout=subprocess.PIPE, text=True))
+            procs += [subprocess.Popen(
+                me + ["--role", "floor-controller", "--index", str(r)] + common,
+                env=_env(domain, keystore, _enclave(f"/floor{k}/floor_controller{r}")),
+                stdout=subprocess.DEVNULL) for r in range(robots)]
+            sims.append(subprocess.Popen(
+                me + ["--role", "floor-sim"] + common,
+                env=_env(domain, keystore, _enclave(f"/floor{k}/floor_simulator")),
+                stdout=subprocess.PIPE, text=True))
         outs = [json.loads(p.communicate(timeout=600)[0].strip().splitlines()[-1])
                 for p in sims]
     finally:
@@ -279,8 +319,10 @@ def print_floor_stages(robots, batch, steps, domain, executor, shards, repeat,
 
 def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_dir: Path,
                   domain: int, extra: dict | None = None, *, shards: int = 1,
-                  executor: str = "events", learning: str = "central") -> dict:
-    """A whole training through the graph: one process per node, as ``ros2 launch`` runs it."""
+                  executor: str = "events", learning: str = "central", keystore=None) -> dict:
+    """A whole training through the graph: one process per node, as ``ros2 launch`` runs it
+    (with ``keystore``: as ``security:=true`` runs it, each node in its own enclave).
+    """
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from std_msgs.msg import String
@@ -292,7 +334,6 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
 
     path = str(resolve_scenario(scenario))
     robots = load_scenario(path).robots
-    env = _env(domain)
     extra = extra or {}
 
     def more(role):
@@ -318,7 +359,14 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
                         "-p", "startup_timeout:=120.0"] + ex + more("learner")
 
     ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=domain)
+    saved = dict(os.environ)
+    if keystore is not None:              # this process reads the status as the observer
+        os.environ.update(_env(domain, keystore, _enclave("/observer")))
+    try:
+        rclpy.init(context=ctx, domain_id=domain)
+    finally:
+        os.environ.clear()
+        os.environ.update(saved)
     node = rclpy.create_node("bench_observer", context=ctx)
     events = []
     for k in range(shards):
@@ -328,8 +376,16 @@ def measure_graph(scenario: str, iterations: int, samples: int, seed: int, out_d
     spinner = SingleThreadedExecutor(context=ctx)
     spinner.add_node(node)
     t_launch = time.perf_counter()
-    procs = [subprocess.Popen(c, env=env, stderr=subprocess.DEVNULL) for c in cmds]
-    learner = subprocess.Popen(learner_cmd, env=env, stderr=subprocess.PIPE, text=True)
+
+    def env_of(cmd):                      # the node's fully qualified name: its enclave
+        module = cmd[2].rsplit(".", 1)[1]
+        ns = next((a[len("__ns:="):] for a in cmd if a.startswith("__ns:=")), "/")
+        return _env(domain, keystore, _enclave(f"{ns.rstrip('/')}/{module}")
+                    if keystore is not None else None)
+
+    procs = [subprocess.Popen(c, env=env_of(c), stderr=subprocess.DEVNULL) for c in cmds]
+    learner = subprocess.Popen(learner_cmd, env=env_of(learner_cmd), stderr=subprocess.PIPE,
+                               text=True)
     procs.append(learner)
     try:
         while learner.poll() is None:
@@ -396,6 +452,9 @@ def main(argv=None) -> int:
                     help="comma-separated executors to measure: single, events")
     ap.add_argument("--learning", default="central",
                     help="comma-separated learning modes to measure: central, robots")
+    ap.add_argument("--security", default="off",
+                    help="comma-separated: off, on (every process in its own SROS2 enclave, "
+                         "Enforce; needs sros2)")
     ap.add_argument("--floor-steps", type=int, default=2000)
     ap.add_argument("--floor-repeat", type=int, default=3,
                     help="floor measurements per configuration (the median is the floor)")
@@ -464,50 +523,65 @@ def main(argv=None) -> int:
         print_floor_stages(s.R, B, args.floor_steps, domain, executors[0], shard_counts[0],
                            max(1, args.floor_repeat), args.scenario)
         return 0
+    securities = args.security.split(",")
+    if set(securities) - {"off", "on"}:
+        ap.error(f"--security {args.security}: expected off, on or off,on")
+    keystores = {}
+    work = tempfile.TemporaryDirectory(prefix="bench_graph_keystore_")
+    if "on" in securities:
+        for S in shard_counts:
+            keystores[S] = make_bench_keystore(Path(work.name) / f"S{S}", s.robots, S, domain)
     rows = []
-    for S in shard_counts:
-        for ex in executors:
-            runs = sorted(measure_floor(s.R, B, args.floor_steps, domain, ex, S)["step_ms"]
-                          for _ in range(max(1, args.floor_repeat)))
-            floor = statistics.median(runs)
-            print(f"floor S={S} executor={ex}: {floor:.3f} ms per step (median of {len(runs)} "
-                  f"runs of {args.floor_steps} steps, min {runs[0]:.3f}, max {runs[-1]:.3f})",
-                  flush=True)
-            for learning in learnings:
-                row = {"S": S, "executor": ex, "learning": learning, "floor": floor}
-                if not args.skip_graph:
-                    with tempfile.TemporaryDirectory() as tmp:
-                        out = Path(args.out) / f"S{S}-{ex}-{learning}" if args.out \
-                            else Path(tmp) / "run"
-                        g = measure_graph(args.scenario, args.iterations, args.samples,
-                                          args.seed, out, domain,
-                                          {"simulator": args.simulator_param,
-                                           "controller": args.controller_param,
-                                           "learner": args.learner_param},
-                                          shards=S, executor=ex, learning=learning)
-                    row.update(g)
-                    print(f"graph S={S} executor={ex} learning={learning}: "
-                          f"{g['step_ms_median']:.3f} ms per step (median; min "
-                          f"{g['step_ms_min']:.3f}, max {g['step_ms_max']:.3f}), training "
-                          f"{g['training_s']:.1f} s, {g['status']}, cost {g['final_cost']:.4f},"
-                          f" robustness {g['final_robustness']:.4f}; between batches "
-                          f"{g['gap_s_median']:.2f} s (median; max {g['gap_s_max']:.2f})",
-                          flush=True)
-                rows.append(row)
+    for S, ex, sec in ((S, ex, sec) for S in shard_counts for ex in executors
+                       for sec in securities):
+        ks = keystores.get(S) if sec == "on" else None
+        runs = sorted(measure_floor(s.R, B, args.floor_steps, domain, ex, S,
+                                    keystore=ks)["step_ms"]
+                      for _ in range(max(1, args.floor_repeat)))
+        floor = statistics.median(runs)
+        print(f"floor S={S} executor={ex} security={sec}: {floor:.3f} ms per step (median "
+              f"of {len(runs)} runs of {args.floor_steps} steps, min {runs[0]:.3f}, max "
+              f"{runs[-1]:.3f}); {_load()}", flush=True)
+        for learning in learnings:
+            row = {"S": S, "executor": ex, "learning": learning, "floor": floor,
+                   "security": sec}
+            if not args.skip_graph:
+                with tempfile.TemporaryDirectory() as tmp:
+                    out = Path(args.out) / f"S{S}-{ex}-{learning}-{sec}" if args.out \
+                        else Path(tmp) / "run"
+                    g = measure_graph(args.scenario, args.iterations, args.samples,
+                                      args.seed, out, domain,
+                                      {"simulator": args.simulator_param,
+                                       "controller": args.controller_param,
+                                       "learner": args.learner_param},
+                                      shards=S, executor=ex, learning=learning,
+                                      keystore=ks)
+                row.update(g)
+                print(f"graph S={S} executor={ex} learning={learning} security={sec}: "
+                      f"{g['step_ms_median']:.3f} ms per step (median; min "
+                      f"{g['step_ms_min']:.3f}, max {g['step_ms_max']:.3f}), training "
+                      f"{g['training_s']:.1f} s, {g['status']}, cost {g['final_cost']:.4f},"
+                      f" robustness {g['final_robustness']:.4f}; between batches "
+                      f"{g['gap_s_median']:.2f} s (median; max {g['gap_s_max']:.2f}); "
+                      f"{_load()}", flush=True)
+            rows.append(row)
     print()
-    print(f"| S | executor | learning | floor ms/step | graph ms/step | graph / floor | "
-          f"between batches s | training s (K = {args.iterations}, N = {args.samples}) | "
-          f"final C, rho |")
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    print(f"| S | executor | learning | security | floor ms/step | graph ms/step | graph / "
+          f"floor | between batches s | training s (K = {args.iterations}, N = "
+          f"{args.samples}) | final C, rho |")
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for r in rows:
         if "step_ms_median" in r:
-            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | "
+            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['security']} | "
+                  f"{r['floor']:.3f} | "
                   f"{r['step_ms_median']:.3f} | {r['step_ms_median'] / r['floor']:.2f} | "
                   f"{r['gap_s_median']:.2f} | {r['training_s']:.1f} | {r['final_cost']:.4f}, "
                   f"{r['final_robustness']:.4f} |")
         else:
-            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['floor']:.3f} | | | | | |")
+            print(f"| {r['S']} | {r['executor']} | {r['learning']} | {r['security']} | "
+                  f"{r['floor']:.3f} | | | | | |")
     print(f"\n{_load()} at the end")
+    work.cleanup()
     return 0
 
 

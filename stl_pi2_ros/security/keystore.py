@@ -75,13 +75,14 @@ def sros2_missing() -> str | None:
 
 
 def make_keystore(directory, robots, *, shards: int = 1, domain_id: int | None = None,
-                  timeout: float = 600.0) -> list[Grant]:
+                  extra: tuple[Grant, ...] = (), timeout: float = 600.0) -> list[Grant]:
     """Make (or complete) the keystore ``directory`` for ``robots``; return the grants.
 
-    ``domain_id``: the DDS domain the permissions allow (default ``ROS_DOMAIN_ID``, else 0).
-    Raises ``ConfigError`` (one line) if sros2 is missing or ``ros2 security`` fails.
+    ``domain_id``: the DDS domain the permissions allow (default ``ROS_DOMAIN_ID``, else 0);
+    ``extra``: more grants (a benchmark's own nodes). Raises ``ConfigError`` (one line) if
+    sros2 is missing or ``ros2 security`` fails.
     """
-    grants = scenario_grants(robots, shards)
+    grants = scenario_grants(robots, shards) + list(extra)
     if domain_id is None:
         text = os.environ.get("ROS_DOMAIN_ID", "") or "0"
         try:

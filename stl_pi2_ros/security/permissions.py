@@ -82,8 +82,11 @@ def enclave_of(node: str) -> str:
     return ENCLAVE_ROOT + node
 
 
-def _grant(node: str, *, publish=(), subscribe=(), serve=(), call=(), lifecycle=False) -> Grant:
-    """A node's grant with what ROS needs of every node (and of a managed node) added."""
+def node_grant(node: str, *, publish=(), subscribe=(), serve=(), call=(),
+               lifecycle=False) -> Grant:
+    """Return node ``node``'s grant with what ROS needs of every node (and of a managed
+    node) added.
+    """
     own = [f"{node}/{s}" for s in HIDDEN_SERVICES]
     topics = list(HIDDEN_TOPICS)
     if lifecycle:
@@ -125,12 +128,12 @@ def training_grants(robots, shards: int = 1) -> list[Grant]:
         sim_pub += [leaf(r, x) for r in robots for x in (P.LEAF_POSE, P.LEAF_PATH)]
         if k == 0:
             sim_pub.append(P.TOPIC_CLOCK)
-        out.append(_grant(f"{p}/{P.SIMULATOR}", publish=sim_pub,
+        out.append(node_grant(f"{p}/{P.SIMULATOR}", publish=sim_pub,
                           subscribe=[batch, P.TOPIC_RUN] + [leaf(r, P.LEAF_COMMAND)
                                                             for r in robots],
                           serve=services))
         for r in robots:
-            out.append(_grant(
+            out.append(node_grant(
                 f"{p}/{r}/{CONTROLLER}",
                 publish=[leaf(r, x) for x in (P.LEAF_COMMAND, P.LEAF_BLOCK, P.LEAF_STATUS,
                                               P.LEAF_CMD_VEL)],
@@ -142,7 +145,7 @@ def training_grants(robots, shards: int = 1) -> list[Grant]:
                                                for x in (P.LEAF_BLOCK, P.LEAF_STATUS)]
         learner_call += services
     learner_pub += [P.TOPIC_RUN, P.TOPIC_PROGRESS, P.TOPIC_COST, P.TOPIC_ROBUSTNESS, P.TOPIC_LAM]
-    out.append(_grant(f"/{P.LEARNER}", publish=learner_pub, subscribe=learner_sub,
+    out.append(node_grant(f"/{P.LEARNER}", publish=learner_pub, subscribe=learner_sub,
                       call=learner_call))
     return out
 
@@ -163,18 +166,18 @@ def deploy_grants(robots) -> list[Grant]:
     all_poses = [t for r in robots for t in poses(r)]
     delayed = [f"/{r}/{n.DELAYED_LEAF}" for r in robots]
     monitor = f"/{n.MONITOR}"
-    out = [_grant(
+    out = [node_grant(
         monitor,
         publish=[n.TOPIC_ROBUSTNESS, n.TOPIC_VERDICT, n.TOPIC_START, n.TOPIC_ACK, n.TOPIC_READY],
         subscribe=all_poses + [f"/{r}/{n.INPUT_LEAF}" for r in robots]
         + [n.TOPIC_START, n.TOPIC_CLOCK],
         serve=[n.SERVICE_START])]
     for r in robots:
-        out.append(_grant(
+        out.append(node_grant(
             f"/{r}/{n.DEPLOY_CONTROLLER}",
             publish=[f"/{r}/{leaf}" for leaf in n.CONTROLLER_OUTPUTS] + [n.TOPIC_READY],
             subscribe=all_poses + delayed + [n.TOPIC_START, n.TOPIC_CLOCK], lifecycle=True))
-    out.append(_grant(
+    out.append(node_grant(
         f"/{n.PLANT}",
         publish=all_poses + delayed + [n.TOPIC_START, n.TOPIC_CLOCK],
         subscribe=[f"/{r}/{n.CMD_VEL_LEAF}" for r in robots] + [n.TOPIC_READY, n.TOPIC_ACK]))
