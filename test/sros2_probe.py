@@ -1,7 +1,8 @@
 """A stranger (or an observer) beside a graph: what it hears, and whether its messages reach.
 
     python test/sros2_probe.py --out FILE.json --duration S [--listen TOPIC=TYPE ...]
-                               [--publish TOPIC=TYPE ...] [--stop-file PATH]
+                               [--publish TOPIC=TYPE ...] [--stop-file PATH] [--graph]
+                               [--name NODE] [--ros-args ...]
 
 It runs with whatever SROS2 settings its environment and ``--ros-args`` give it (none: a node
 without an enclave; another keystore; the graph's ``/stl_pi2/observer``). For ``--duration``
@@ -9,10 +10,12 @@ seconds (or until ``--stop-file`` exists) it subscribes to every ``--listen`` to
 publishes a message on every ``--publish`` topic every 20 ms: garbage on the lockstep topics
 (``Float64MultiArray`` of the state's and command's kinds), a fast ``TwistStamped`` on a
 ``cmd_vel``, each marked (``MARK``) so that it does not count what it hears of its own. It
-writes, as JSON: the messages heard per topic (and the last one of each
-``String`` topic), the most subscribers any of its publishers matched, the most publishers any
-of its subscriptions matched, and which publishers or subscriptions could not even be created
-(SROS2 permissions refuse them at creation). Used by test/test_sros2.py and test/test_netns.py.
+writes, as JSON, every second and when it ends (SIGTERM and SIGINT end it): the messages heard
+per topic (and the last one of each ``String`` topic), the most subscribers any of its
+publishers matched, the most publishers any of its subscriptions matched, which publishers or
+subscriptions could not even be created (SROS2 permissions refuse them at creation), and with
+``--graph`` every node's topics and services as discovery shows them. Used by
+test/test_sros2.py and test/test_netns.py.
 """
 
 from __future__ import annotations
@@ -134,7 +137,8 @@ def main(argv=None) -> int:
     executor = SingleThreadedExecutor()
     executor.add_node(node)
     end = time.monotonic() + args.duration
-    k = sent = 0
+    k = 0
+    sent = 0
     next_send = time.monotonic()
     graph: dict[str, dict[str, set]] = {}
     next_look = time.monotonic()
@@ -156,7 +160,21 @@ def main(argv=None) -> int:
                 except Exception:               # noqa: BLE001 (the node has just gone)
                     pass
 
+    def report():
+        result = {"heard": heard, "last": last, "refused": refused, "sent": sent,
+                  "matched_subscribers": matched_subscribers,
+                  "matched_publishers": matched_publishers,
+                  "graph": {n: {k: sorted(v) for k, v in g.items()} for n, g in graph.items()}}
+        tmp = args.out + ".tmp"
+        with open(tmp, "w") as f:
+            json.dump(result, f)
+        os.replace(tmp, args.out)
+
+    next_report = time.monotonic() + 1.0
     while time.monotonic() < end:
+        if time.monotonic() >= next_report:        # also while running: a test may poll it
+            next_report += 1.0
+            report()
         if args.graph and time.monotonic() >= next_look:
             next_look += 1.0
             look()
@@ -176,14 +194,7 @@ def main(argv=None) -> int:
                 own = [int(topic in pubs and i == 0) for i in range(len(ss))]
                 matched_publishers[topic] = max([matched_publishers[topic]] + [
                     s.get_publisher_count() - o for s, o in zip(ss, own)])
-    result = {"heard": heard, "last": last, "refused": refused, "sent": sent,
-              "matched_subscribers": matched_subscribers,
-              "matched_publishers": matched_publishers,
-              "graph": {n: {k: sorted(v) for k, v in g.items()} for n, g in graph.items()}}
-    tmp = args.out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump(result, f)
-    os.replace(tmp, args.out)
+    report()
     node.destroy_node()
     rclpy.try_shutdown()
     return 0

@@ -27,6 +27,8 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -130,12 +132,24 @@ def stop_probes(probes, stop: Path) -> dict:
     return results
 
 
-def run_launch(args, timeout=600) -> str:
+def run_launch(args, timeout=600, until=None) -> str:
+    """``ros2 launch`` until it exits, or until ``until()`` (then SIGINT, as Ctrl-C)."""
+    log = tempfile.TemporaryFile("w+")
     launch = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", *args], env=_env(),
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                              stdout=log, stderr=subprocess.STDOUT, text=True,
                               start_new_session=True)
     try:
-        out, _ = launch.communicate(timeout=timeout)
+        deadline = time.monotonic() + timeout
+        while launch.poll() is None and time.monotonic() < deadline:
+            if until is not None and until():
+                os.killpg(launch.pid, signal.SIGINT)
+                launch.wait(timeout=60)
+                break
+            time.sleep(0.2)
+        log.seek(0)
+        out = log.read()
+        if launch.poll() is None:
+            raise AssertionError(f"the launch has not ended within {timeout} s: {out[-3000:]}")
     finally:
         if launch.poll() is None:
             os.killpg(launch.pid, signal.SIGINT)
@@ -217,10 +231,18 @@ def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
         keystores, tmp_path, consensus_run):
     run_dir, _ = consensus_run
     probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE)
+    observer = tmp_path / "observer.json"
+
+    def verdict_heard():       # the monitor does not exit: the launch is stopped at the verdict
+        try:
+            return "/monitor/verdict" in json.loads(observer.read_text())["last"]
+        except (OSError, ValueError, KeyError):
+            return False
+
     try:
         out = run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true",
                           "lockstep:=true", "noise:=false", "security:=true",
-                          f"keystore:={keystores[0]}"], timeout=400)
+                          f"keystore:={keystores[0]}"], timeout=400, until=verdict_heard)
     finally:
         results = stop_probes(probes, stop)
     obs = check_strangers(results, DEPLOY_LISTEN, DEPLOY_FORGE)
