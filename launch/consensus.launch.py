@@ -108,9 +108,10 @@ def robots_of(scenario: str) -> list:
 
 
 def secure_node(keystore: str, namespace, name: str) -> dict:
-    """The ``Node`` arguments that run node ``namespace/name`` in its own SROS2 enclave of
-    ``keystore`` (empty: ``ROS_SECURITY_KEYSTORE``): ``--enclave`` and the environment
-    (``stl_pi2_ros.security.keystore.launch_security``).
+    """Return the ``Node`` arguments that run ``namespace/name`` in its own SROS2 enclave.
+
+    The enclave is of ``keystore`` (empty: ``ROS_SECURITY_KEYSTORE``): ``--enclave`` and the
+    environment (``stl_pi2_ros.security.keystore.launch_security``).
     """
     from stl_pi2_ros.security.keystore import launch_security
 

@@ -268,8 +268,10 @@ STRANGER = ["--listen", "/simulator/state=Float64MultiArray", "--listen", "/lear
 @pytest.mark.parametrize("security", [False, True], ids=["open", "sros2"])
 def test_a_namespace_without_an_enclave_neither_hears_nor_reaches_the_graph(
         netns, config_dir, tmp_path, security):
-    """A stranger in a namespace of its own on the graph's bridge, a unicast peer of every
-    node, without an enclave. Without security it hears the states (the control: it can);
+    """A stranger's namespace without an enclave neither hears nor reaches the graph.
+
+    The stranger is in a namespace of its own on the graph's bridge, a unicast peer of every
+    node. Without security it hears the states (the control: it can);
     with ``--security`` it hears nothing, no node matches its forged ``/simulator/state``,
     command or ``cmd_vel``, and the training ends with the bits of one process.
     """

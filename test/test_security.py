@@ -153,7 +153,8 @@ def test_the_policy_names_each_enclave_and_its_names():
         assert (profile.get("ns"), profile.get("node")) == (g.namespace, g.name)
         got = {}
         for item in profile:
-            rule = next(k for k in ("publish", "subscribe", "reply", "request") if k in item.attrib)
+            rule = next(k for k in ("publish", "subscribe", "reply", "request")
+                        if k in item.attrib)
             assert item.get(rule) == "ALLOW"
             got[rule] = tuple(x.text for x in item)
         want = {"publish": g.publish, "subscribe": g.subscribe, "reply": g.serve,
@@ -162,10 +163,11 @@ def test_the_policy_names_each_enclave_and_its_names():
 
 
 def test_the_training_nodes_name_their_topics_with_the_protocol_constants():
-    """The training nodes name every topic with ``protocol``'s constants (which the grants
-    use): in a publisher's or subscription's name the only literals are ``/`` and a node's
-    own ``~/<leaf>`` of a ``protocol.TOPIC_*``. A literal ``"command"`` would be a name the
-    grants do not follow.
+    """The training nodes name every topic with ``protocol``'s constants.
+
+    The grants use those constants: in a publisher's or subscription's name the only literals
+    are ``/`` and a node's own ``~/<leaf>`` of a ``protocol.TOPIC_*``. A literal
+    ``"command"`` would be a name the grants do not follow.
     """
     from stl_pi2_ros.graph import protocol
 
@@ -221,8 +223,8 @@ def _fake_enclave(keystore: Path, enclave: str) -> None:
         (d / f).write_text("")
 
 
-def test_launch_security_gives_each_node_its_enclave_or_names_what_is_missing(tmp_path,
-                                                                             monkeypatch):
+def test_launch_security_gives_each_node_its_enclave_or_names_what_is_missing(
+        tmp_path, monkeypatch):
     monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
     with pytest.raises(ValueError, match="needs a keystore: keystore:=DIR"):
         ks.launch_security("", ["/learner"])

@@ -30,7 +30,7 @@ INSTALL_HINT = ("install ros-jazzy-sros2 and ros-jazzy-rmw-cyclonedds-cpp and so
 
 
 def policy_xml(grants: list[Grant]) -> str:
-    """The sros2 policy (version 0.2.0) of ``grants``: one enclave and profile per grant.
+    """Return the sros2 policy (version 0.2.0) of ``grants``: an enclave and profile each.
 
     Every name is absolute, so the profile's ``ns`` and ``node`` only document whose it is.
     """
@@ -64,7 +64,7 @@ def write_policy(directory, grants: list[Grant]) -> Path:
 
 
 def sros2_missing() -> str | None:
-    """Why sros2's ``ros2 security`` cannot be run here, or None."""
+    """Say why sros2's ``ros2 security`` cannot be run here, or return None."""
     try:
         import sros2  # noqa: F401
     except ImportError:
@@ -113,7 +113,7 @@ def make_keystore(directory, robots, *, shards: int = 1, domain_id: int | None =
 
 
 def enclave_dir(keystore, enclave: str) -> Path:
-    """The directory of ``enclave`` in ``keystore`` (sros2's layout: ``enclaves/<path>``)."""
+    """Return the directory of ``enclave`` in ``keystore`` (``enclaves/<path>``, sros2's)."""
     return Path(keystore) / "enclaves" / enclave.lstrip("/")
 
 
@@ -123,13 +123,13 @@ ENCLAVE_FILES = ("cert.pem", "key.pem", "permissions.p7s", "governance.p7s",
 
 
 def enclave_ready(keystore, enclave: str) -> bool:
-    """True if ``keystore`` holds every file rcl needs for ``enclave``."""
+    """Tell whether ``keystore`` holds every file rcl needs for ``enclave``."""
     d = enclave_dir(keystore, enclave)
     return all((d / f).exists() for f in ENCLAVE_FILES)
 
 
 def missing_enclave(keystore, enclaves) -> str | None:
-    """A one-line refusal naming the first of ``enclaves`` that ``keystore`` lacks, or None."""
+    """Return a one-line refusal naming the first of ``enclaves`` ``keystore`` lacks, or None."""
     if not keystore:
         return ("security:=true needs a keystore: keystore:=DIR or ROS_SECURITY_KEYSTORE "
                 "(make one with: stl-pi2 keystore DIR SCENARIO)")
@@ -148,8 +148,10 @@ SECURITY_ENV = {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce
 
 
 def launch_security(keystore: str, nodes) -> dict[str, dict]:
-    """What the launch files give each node of ``nodes`` (fully qualified names) to run in
-    its own enclave: ``{node: {"additional_env": {...}, "ros_arguments": [...]}}``.
+    """Return what the launch files give each node of ``nodes`` to run in its own enclave.
+
+    ``nodes``: fully qualified names; the result is ``{node: {"additional_env": {...},
+    "ros_arguments": [...]}}``.
 
     ``keystore``: the ``keystore:=`` argument, empty for ``ROS_SECURITY_KEYSTORE``. Raises
     ``ValueError`` (one line) if the keystore lacks a node's enclave. The enclave is passed

@@ -76,7 +76,7 @@ class Grant:
 
 
 def enclave_of(node: str) -> str:
-    """The enclave of the node with fully qualified name ``node``: ``/stl_pi2/<node>``."""
+    """Return the enclave of the node with fully qualified name ``node``: ``/stl_pi2<node>``."""
     if not node.startswith("/") or node.endswith("/") or "//" in node:
         raise ValueError(f"node {node!r}: expected a fully qualified node name like /a/b")
     return ENCLAVE_ROOT + node
@@ -84,8 +84,9 @@ def enclave_of(node: str) -> str:
 
 def node_grant(node: str, *, publish=(), subscribe=(), serve=(), call=(),
                lifecycle=False) -> Grant:
-    """Return node ``node``'s grant with what ROS needs of every node (and of a managed
-    node) added.
+    """Return node ``node``'s grant, with what ROS needs of any node added.
+
+    ``lifecycle``: a managed node (its lifecycle services and transition topic too).
     """
     own = [f"{node}/{s}" for s in HIDDEN_SERVICES]
     topics = list(HIDDEN_TOPICS)
@@ -103,7 +104,7 @@ def _full(name: str, prefix: str = "") -> str:
 
 
 def training_grants(robots, shards: int = 1) -> list[Grant]:
-    """The grants of the training graph of ``robots`` with ``shards`` simulators.
+    """Return the grants of the training graph of ``robots`` with ``shards`` simulators.
 
     As ``consensus.launch.py`` starts it: ``P/simulator`` and ``P/<robot>/controller`` per
     shard ``P`` (``graph.shards.shard_prefix``), one ``/learner``; shard 0's simulator owns
@@ -128,10 +129,10 @@ def training_grants(robots, shards: int = 1) -> list[Grant]:
         sim_pub += [leaf(r, x) for r in robots for x in (P.LEAF_POSE, P.LEAF_PATH)]
         if k == 0:
             sim_pub.append(P.TOPIC_CLOCK)
-        out.append(node_grant(f"{p}/{P.SIMULATOR}", publish=sim_pub,
-                          subscribe=[batch, P.TOPIC_RUN] + [leaf(r, P.LEAF_COMMAND)
-                                                            for r in robots],
-                          serve=services))
+        out.append(node_grant(
+            f"{p}/{P.SIMULATOR}", publish=sim_pub,
+            subscribe=[batch, P.TOPIC_RUN] + [leaf(r, P.LEAF_COMMAND) for r in robots],
+            serve=services))
         for r in robots:
             out.append(node_grant(
                 f"{p}/{r}/{CONTROLLER}",
@@ -146,12 +147,12 @@ def training_grants(robots, shards: int = 1) -> list[Grant]:
         learner_call += services
     learner_pub += [P.TOPIC_RUN, P.TOPIC_PROGRESS, P.TOPIC_COST, P.TOPIC_ROBUSTNESS, P.TOPIC_LAM]
     out.append(node_grant(f"/{P.LEARNER}", publish=learner_pub, subscribe=learner_sub,
-                      call=learner_call))
+                          call=learner_call))
     return out
 
 
 def deploy_grants(robots) -> list[Grant]:
-    """The grants of the deployment graph of ``robots``, as ``deploy.launch.py`` starts it.
+    """Return the grants of the deployment graph of ``robots`` (``deploy.launch.py``).
 
     ``/monitor``, ``/<robot>/deploy_controller`` (managed) and ``/plant``; pose inputs of
     either type and the plant's delayed poses (``latency``); a controller may read every
@@ -185,7 +186,7 @@ def deploy_grants(robots) -> list[Grant]:
 
 
 def observer_grant(grants) -> Grant:
-    """The read-only observer: subscribes to every topic ``grants`` publish.
+    """Return the read-only observer's grant: it reads every topic ``grants`` publish.
 
     Its own hidden topics and services are allowed under any node name (``/*/...``): a
     ``ros2`` command names its node at random.
@@ -196,7 +197,7 @@ def observer_grant(grants) -> Grant:
 
 
 def scenario_grants(robots, shards: int = 1) -> list[Grant]:
-    """Every grant of a scenario's robots: training, deployment and the observer."""
+    """Return every grant of a scenario's robots: training, deployment, the observer."""
     grants = training_grants(robots, shards) + deploy_grants(robots)
     return grants + [observer_grant(grants)]
 
