@@ -11,9 +11,9 @@ enclave of a keystore made by ``stl-pi2 keystore`` (``security.keystore.make_key
   default permissions that allow everything: the best forgery) hear nothing and no node of
   the graph matches their publishers; the graph's own
   ``observer`` enclave hears the data (the control: the probe can hear) and may not publish.
-* what discovery shows of every node's topics and services lies within its grant, and the
-  grant allows nothing the node does not use in one of the learning modes (the rest of
-  "exactly": ``security.permissions``).
+* what discovery shows of every node's topics and services lies within its grant, and a
+  training node's grant allows nothing the node does not use in one of the learning modes
+  (the rest of "exactly": ``security.permissions``).
 
 Needs rclpy, sros2, ``ros2 launch`` and the built, sourced package; slow:
 ``python -m pytest -m slow test/test_sros2.py``.
@@ -41,7 +41,7 @@ import stl_pi2_ros  # noqa: E402
 from stl_pi2_ros import cli  # noqa: E402
 from stl_pi2_ros.security.keystore import SECURITY_ENV, make_keystore  # noqa: E402
 from stl_pi2_ros.security.permissions import (ENCLAVE_ROOT, OBSERVER,  # noqa: E402
-                                              training_grants)
+                                              deploy_grants, training_grants)
 
 pytestmark = pytest.mark.slow
 HERE = Path(__file__).resolve().parent
@@ -253,3 +253,10 @@ def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
     assert verdict["held_samples"] == 0 and verdict["exact"] is True, verdict
     assert verdict["robustness"] == pytest.approx(evaluation["robustness_mean"], abs=1e-9)
     assert verdict["cost"] == pytest.approx(evaluation["cost_mean"], abs=1e-9)
+    # what the deployment nodes use, as discovery showed it, lies within their grants
+    seen = obs["graph"]
+    for node, g in {g.node: g for g in deploy_grants(ROBOTS)}.items():
+        assert node in seen, sorted(seen)
+        for key in ("publish", "subscribe", "serve", "call"):
+            used, allowed = set(seen[node][key]), set(getattr(g, key))
+            assert used <= allowed, (node, key, sorted(used - allowed))
