@@ -252,7 +252,8 @@ def test_a_failing_learner_fails_the_script_and_leaves_nothing(netns, config_dir
               "--nodes", nodes, "--", "-p", "samples:=1", domain=DOMAIN + 1)
     out, _ = p.communicate(timeout=180)
     assert p.returncode == 2, out[-3000:]                  # the learner refuses N = 1
-    assert "samples = 1" in out
+    # refused by the parameter's range (rclpy's words) or by the learner's own check
+    assert "samples = 1" in out or "samples out of range" in out, out[-3000:]
     assert namespaces_of(p.pid) == []
 
 
