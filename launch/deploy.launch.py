@@ -5,8 +5,8 @@ r"""Deploy a learned policy: one deploy-mode controller per robot, the monitor, 
         [lockstep:=false|true] [look_ahead:=0.1] [max_linear:=1.0] [max_angular:=4.0] \
         [pose_timeout:=0.5] [pose_type:=pose|odom] [add_drift:=auto|true|false] \
         [use_sim_time:=false] [seed:=0] [noise_std:=-1.0] [start_offset:=0.0] [latency:=0.0] \
-        [autostart:=true] [respawn:=false] [replan:=false [replan_period:=0.2 ...]] \
-        [robots_per_process:=1]
+        [autostart:=true] [respawn:=false] [security:=false] [keystore:=DIR] \
+        [replan:=false [replan_period:=0.2 ...]] [robots_per_process:=1]
 
 Everything comes from the run directory (its scenario.yaml names the robots). Without the
 plant the controllers drive whatever publishes ``/<robot>/pose`` (or ``/<robot>/odom`` with
@@ -31,6 +31,9 @@ and remapped here to the names users see: ``/<robot>/cmd_vel``, ``/<robot>/polic
 ``/monitor/*``.
 ``respawn:=true`` restarts a controller or the plant that dies (after ``RESPAWN_DELAY`` s)
 instead of stopping the launch; the monitor's exit (the verdict) still ends it.
+``security:=true`` runs every node in its own SROS2 enclave (``/stl_pi2/<node>``) of
+``keystore:=DIR`` (default ``ROS_SECURITY_KEYSTORE``), Enforce, as ``consensus.launch.py``
+does; ``stl-pi2 keystore DIR SCENARIO`` makes it (the run's scenario, or any with its robots).
 
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
@@ -51,7 +54,7 @@ import os
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument, OpaqueFunction, Shutdown
 from launch.substitutions import LaunchConfiguration
-from launch_ros.actions import Node
+from launch_ros.actions import Node as RosNode
 
 PACKAGE = "stl_pi2_ros"
 
@@ -80,6 +83,9 @@ ARGUMENTS = {
     "autostart": ("true", "configure and activate the (lifecycle) deploy controllers at once; "
                           "false: by hand with 'ros2 lifecycle set'"),
     "respawn": ("false", "true: restart a controller or the plant that dies"),
+    "security": ("false", "true: every node in its own SROS2 enclave of keystore:=DIR "
+                          "(Enforce); make it with 'stl-pi2 keystore DIR SCENARIO'"),
+    "keystore": ("", "SROS2 keystore of security:=true (empty: ROS_SECURITY_KEYSTORE)"),
 }
 
 #: The replanner's launch arguments (replan:=true): name -> (default, type, description), the
@@ -122,6 +128,24 @@ def _float(name: str, text: str) -> float:
         return float(text)
     except ValueError:
         raise RuntimeError(f"{name}:={text!r}: expected a number") from None
+
+
+def secure_node(keystore: str, namespace, name: str) -> dict:
+    """Return the ``Node`` arguments that run ``namespace/name`` in its own SROS2 enclave.
+
+    The enclave is of ``keystore`` (empty: ``ROS_SECURITY_KEYSTORE``): ``--enclave`` and the
+    environment (``stl_pi2_ros.security.keystore.launch_security``).
+    """
+    try:
+        from stl_pi2_ros.security.keystore import launch_security
+    except ImportError as e:
+        raise RuntimeError(f"security:=true needs the package stl_pi2_ros importable: {e}") \
+            from None
+    fqn = f"/{(namespace or '').strip('/')}/{name}".replace("//", "/")
+    try:
+        return launch_security(keystore, [fqn])[fqn]
+    except ValueError as e:
+        raise RuntimeError(f"security:=true: {e}") from None
 
 
 def robots_of(run_dir: str) -> list:
@@ -194,6 +218,18 @@ def _nodes(context):
     autostart = _bool("autostart", arg["autostart"])
     replan = _bool("replan", arg["replan"])
     follow = {"wait_for_replanner": True} if replan else {}
+    security = _bool("security", arg["security"])
+    per_process = _per_process(arg["robots_per_process"])
+    if security and (replan or per_process > 1):
+        raise RuntimeError("security:=true with replan:=true or robots_per_process:=R > 1: not "
+                           "supported yet (the keystore has no enclave for the replanner, nor "
+                           "for several controllers in one process)")
+
+    def Node(**kw):                      # noqa: N802 (launch_ros's Node, secured if asked)
+        if security:
+            kw.update(secure_node(arg["keystore"], kw.get("namespace"), kw["name"]))
+        return RosNode(**kw)
+
     nodes = [Node(
         package=PACKAGE, executable="monitor", name="monitor", output="screen", on_exit=stop,
         remappings=[(f"~/{n}", f"/monitor/{n}") for n in MONITOR_NAMES],
@@ -203,7 +239,6 @@ def _nodes(context):
                   "add_drift": add_drift, "look_ahead": look_ahead, "max_linear": max_linear,
                   "max_angular": _float("max_angular", arg["max_angular"]),
                   "pose_timeout": _float("pose_timeout", arg["pose_timeout"])}
-    per_process = _per_process(arg["robots_per_process"])
     if per_process == 1:
         for robot in robots:
             nodes.append(Node(
@@ -215,7 +250,7 @@ def _nodes(context):
         # several robots' controllers per process (nodes.deploy_controllers): each node in its
         # robot's namespace, its robot from it, its outputs remapped by the process itself
         for i in range(0, len(robots), per_process):
-            nodes.append(Node(
+            nodes.append(RosNode(
                 package=PACKAGE, executable="deploy_controllers", output="screen", **again,
                 arguments=["--robots", ",".join(robots[i:i + per_process])],
                 remappings=delayed, parameters=[controller]))
@@ -255,7 +290,7 @@ def _replanner(context, common, poses, arg, mode, look_ahead, max_linear, latenc
         except ValueError:
             what = "an integer" if kind is int else "a number"
             raise RuntimeError(f"{name}:={text!r}: expected {what}") from None
-    return Node(
+    return RosNode(
         package=PACKAGE, executable="replanner", name="replanner", output="screen",
         parameters=[{**common, **poses, **params, "seed": int(arg["seed"]), "latency": latency,
                      "max_linear": max_linear,

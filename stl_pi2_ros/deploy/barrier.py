@@ -19,10 +19,11 @@ of step ``k + 1`` are published only after the monitor has read those of step ``
 
 from __future__ import annotations
 
+# the participant name of the replanner in both waits (``deploy.replan_loop``)
+from .names import REPLANNER  # noqa: F401 (re-exported: the name lives in deploy/names.py)
+
 #: The participant name of the monitor in both waits.
 MONITOR = "monitor"
-#: The participant name of the replanner in both waits (``deploy.replan_loop``).
-REPLANNER = "replanner"
 
 
 class StartGate:
