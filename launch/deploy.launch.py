@@ -38,7 +38,8 @@ does; ``stl-pi2 keystore DIR SCENARIO`` makes it (the run's scenario, or any wit
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
 ``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (its parameters; ``replan_cov``
-and ``replan_lam`` 0 for the scenario's defaults) and the plant's ``seed`` and ``latency``; the
+and ``replan_lam`` 0, ``replan_margin`` negative for the scenario-derived defaults) and the
+plant's ``seed`` and ``latency``; the
 controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-start plan (and in
 lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
 ``plan_latency_ms``. A replanner that dies leaves the controllers on its last plan and does not
@@ -89,8 +90,8 @@ ARGUMENTS = {
 }
 
 #: The replanner's launch arguments (replan:=true): name -> (default, type, description), the
-#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov and replan_lam: the
-#: scenario's defaults).
+#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov and replan_lam, -1
+#: for replan_margin: the scenario-derived defaults).
 REPLAN_ARGUMENTS = {
     "replan_period": ("0.2", float, "replanner: seconds between cycles"),
     "replan_iterations": ("3", int, "replanner: PI2 iterations per cycle"),
@@ -98,7 +99,8 @@ REPLAN_ARGUMENTS = {
     "replan_delay": ("0.05", float, "replanner: seconds from the poses to the plan's first "
                                     "step"),
     "replan_cov": ("0.0", float, "replanner: per-step covariance (0: pi2.cov_init / 10)"),
-    "replan_margin": ("0.0", float, "replanner: plan for rho >= rho_min + margin"),
+    "replan_margin": ("-1.0", float, "replanner: plan for rho >= rho_min + margin "
+                                     "(negative: 1.5 rho_min)"),
     "replan_lam": ("0.0", float, "replanner: penalty weight (0: 100 pi2.lam_end)"),
     "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
 }

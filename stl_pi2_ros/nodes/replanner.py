@@ -21,10 +21,10 @@ then reproduces ``stl-pi2 evaluate RUN --replan`` for the same ``seed`` exactly.
 Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``,
 ``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (as
 ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``; ``replan_cov`` and
-``replan_lam`` 0 for their scenario-derived defaults), ``seed`` (the random streams: those
-of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the controllers' latency, seconds:
-the replanner plans with it, from the poses the controllers have), ``sync``, ``look_ahead``,
-the pose inputs and the pose filter's.
+``replan_lam`` 0, ``replan_margin`` negative for their scenario-derived defaults), ``seed``
+(the random streams: those of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the
+controllers' latency, seconds: the replanner plans with it, from the poses the controllers
+have), ``sync``, ``look_ahead``, the pose inputs and the pose filter's.
 
 The protocol (the trace by step, when a cycle is due, stamps, first steps, acknowledgements)
 is ``deploy.ReplanLoop``'s; the cycles ``deploy.Replanner``'s. A cycle runs inside a callback:
@@ -39,7 +39,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header
 
 from ..deploy.plant import latency_steps
-from ..deploy.replan import ReplanSettings, Replanner
+from ..deploy.replan import MARGIN_FACTOR, ReplanSettings, Replanner
 from ..deploy.replan_loop import ReplanLoop
 from ..graph.protocol import scenario_fingerprint
 from .common import CheckedParameters, Range, declare_executor, spin_node, stamp, steady_clock
@@ -78,6 +78,8 @@ def declare_settings(params) -> ReplanSettings:
                          "0: the scenario's pi2.cov_init / 10", bounds=NON_NEGATIVE)
     lam = params.declare("replan_lam", 0.0, "Penalty weight of the constraint; 0: 100 times "
                          "the scenario's pi2.lam_end", bounds=NON_NEGATIVE)
+    margin = params.declare("replan_margin", -1.0, f"Plan for rho >= rho_min + this margin; "
+                            f"negative: {MARGIN_FACTOR:g} rho_min (ReplanSettings' default)")
     return ReplanSettings(
         replan_period=params.declare("replan_period", d.replan_period, "Seconds between "
                                      "cycles (rounded to whole steps, at least one)",
@@ -90,8 +92,7 @@ def declare_settings(params) -> ReplanSettings:
                                     "a cycle plans from to its plan's first step (rounded up "
                                     "to whole steps, at least one)", bounds=NON_NEGATIVE),
         replan_cov=cov if cov > 0 else None,
-        replan_margin=params.declare("replan_margin", d.replan_margin, "Plan for rho >= "
-                                     "rho_min + this margin", bounds=NON_NEGATIVE),
+        replan_margin=margin if margin >= 0 else None,
         replan_lam=lam if lam > 0 else None,
         replan_initial_iterations=params.declare(
             "replan_initial_iterations", d.replan_initial_iterations, "Iterations of the "
