@@ -289,7 +289,9 @@ def test_the_plant_waits_for_a_monitor_that_comes_late(graph, nav_run):
     deadline = time.monotonic() + 1.5
     while time.monotonic() < deadline:
         graph.executor.spin_once(timeout_sec=0.05)
-    assert not plant.started and plant.core.t == 0 and plant.gate.missing == ["monitor"]
+    # the controller, too, is ready only once the monitor hears its inputs (ReadyAnnouncer)
+    assert not plant.started and plant.core.t == 0
+    assert sorted(plant.gate.missing) == ["monitor", "robot1"]
     add_monitor(graph, [P("run_dir", str(run_dir)), P("use_sim_time", True), P("sync", True)])
     graph.spin_until(lambda: ears.verdicts, 120, "the verdict")
     v = ears.verdicts[-1]

@@ -286,7 +286,9 @@ def test_a_killed_replanner_leaves_the_last_plan_and_the_verdict_comes(nav_run, 
     rp = StoppingReplanner(s, run.law, run.kff, ReplanSettings(**settings), seed=seed,
                            cycles=v["replans"])
     full = 1 + len(range(rp.period, s.T - rp.delay, rp.period))   # a whole run's plans
-    assert 6 <= v["replans"] < full - 5, (v, full)
+    # killed right after the listener heard its sixth plan: a SIGKILL can cut the delivery of
+    # that plan to the controllers, so they applied five or six
+    assert 5 <= v["replans"] < full - 5, (v, full)
     assert set(v["replans_per_robot"].values()) == {v["replans"]}
     assert v["exact"], v
     x, u, book = closed_loop(s, run.law, run.kff,

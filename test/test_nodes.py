@@ -506,9 +506,15 @@ def test_deployment_training_through_the_graph_equals_train(make_graph, config_d
     """
     path = config_dir / scenario
     if learning == "robots":            # risk.draws > 1 needs learning: central
+        # consensus_deploy ships train_under: nominal (docs/robustness.md): trained here under
+        # its conditions
         path = tmp_path / scenario
-        path.write_text(re.sub(r"risk: \{draws: \d+", "risk: {draws: 1",
-                               (config_dir / scenario).read_text()))
+        text = re.sub(r"risk: \{draws: \d+", "risk: {draws: 1",
+                      (config_dir / scenario).read_text())
+        if not re.search(r"^ +train_under:", text, flags=re.M):
+            text = text.replace("  cov_center: new\n",
+                                "  cov_center: new\n  train_under: deployment\n")
+        path.write_text(text)
     g = make_graph(scenario=str(path), shards=shards, learning=learning,
                    learner=[P("iterations", 2), P("samples", 4)])
     g.spin_until(lambda: g.learner.done, timeout=400)

@@ -190,15 +190,22 @@ def warn_rejections(node, rejections) -> None:
 
 class ReadyAnnouncer:
     """Publishes ``/deploy/ready`` (``frame_id`` = ``name``) once, when every subscription in
-    ``subscriptions`` has a publisher and, on sim time, the clock has started (checked on a
+    ``subscriptions`` has a publisher, every ``(publisher, n)`` of ``publishers`` has at least
+    ``n`` matched subscriptions and, on sim time, the clock has started (checked on a
     wall-clock timer; see ``deploy.barrier``).
+
+    ``publishers``: a reliable writer delivers only to the readers it has matched, so an input
+    published before the monitor (or the replanner) matched it is lost to them: a controller
+    configured by hand just before the start lost its step-0 input that way, and the lockstep
+    plant then waited for the monitor forever.
     """
 
-    def __init__(self, node, name: str, subscriptions, period: float = 0.05):
+    def __init__(self, node, name: str, subscriptions, period: float = 0.05, publishers=()):
         from .common import steady_clock
         self.node = node
         self.name = name
         self.subscriptions = list(subscriptions)
+        self.publishers = list(publishers)
         self.sent = False
         self._pub = node.create_publisher(Header, TOPIC_READY, READY_QOS)
         self._timer = node.create_timer(period, self._check, clock=steady_clock())
@@ -207,6 +214,8 @@ class ReadyAnnouncer:
         if self.sent:
             return
         if not all(sub.get_publisher_count() > 0 for sub in self.subscriptions):
+            return
+        if not all(pub.get_subscription_count() >= n for pub, n in self.publishers):
             return
         now = self.node.get_clock().now().nanoseconds
         if self.node.get_parameter("use_sim_time").value and now == 0:

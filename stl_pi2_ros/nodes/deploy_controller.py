@@ -133,7 +133,10 @@ class DeployControllerNode(LifecycleNode):
 
     def on_activate(self, state) -> TransitionCallbackReturn:
         self.active = True
-        self._ready = ReadyAnnouncer(self, self.robot, self._pose_subs + self._plan_subs)
+        # ready once the monitor (and a replanner followed) hears this robot's inputs
+        readers = 1 + int(bool(self._plan_subs))
+        self._ready = ReadyAnnouncer(self, self.robot, self._pose_subs + self._plan_subs,
+                                     publishers=[(self._input_pub, readers)])
         if self.core.clock.started:                 # the start came while inactive
             self._ticks.start_at(self.core.clock.t0_ns)
         self.get_logger().info(f"active: commanding {self.robot}")
