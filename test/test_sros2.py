@@ -256,6 +256,8 @@ def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
     # what the deployment nodes use, as discovery showed it, lies within their grants
     seen = obs["graph"]
     for node, g in {g.node: g for g in deploy_grants(ROBOTS)}.items():
+        if node == "/replanner":        # replan:=true: refused with security:=true for now
+            continue
         assert node in seen, sorted(seen)
         for key in ("publish", "subscribe", "serve", "call"):
             used, allowed = set(seen[node][key]), set(getattr(g, key))
