@@ -1,6 +1,9 @@
+import subprocess
 import sys
+import threading
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,3 +49,29 @@ def context():
 
 #: trained run directories for the deployment tests (fixtures nav_run, consensus_run, run_copy)
 pytest_plugins = ["deploy_runs"]
+
+
+@pytest.fixture(scope="module")
+def loaded_cpu():
+    """Load the CPU while a module's tests run: a spinning process and a BLAS thread.
+
+    The scheduling of every thread pool is disturbed (test_same_bits_loaded,
+    test_graph_bits_loaded).
+    """
+    spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    stop = threading.Event()
+
+    def blas():
+        a = np.random.default_rng(0).normal(size=(300, 300))
+        while not stop.is_set():
+            a = np.tanh(a @ a.T / 300.0)
+
+    t = threading.Thread(target=blas, daemon=True)
+    t.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        t.join()
+        spin.kill()
+        spin.wait()

@@ -12,12 +12,10 @@ the built, sourced package; slow: ``python -m pytest -m slow test/test_graph_bit
 from __future__ import annotations
 
 import json
-import multiprocessing
 import os
 import shutil
 import signal
 import subprocess
-import threading
 import time
 
 import numpy as np
@@ -74,38 +72,6 @@ def _requirements() -> str | None:
     if subprocess.run(["ros2", "pkg", "prefix", "stl_pi2_ros"], capture_output=True).returncode:
         return "needs the ROS package stl_pi2_ros (build and source the workspace)"
     return None
-
-
-def _spin(stop):
-    x = 0
-    while not stop.is_set():
-        x += 1
-
-
-@pytest.fixture
-def loaded_cpu():
-    """Load the CPU: a spinning process and a thread multiplying matrices (BLAS)."""
-    stop_p = multiprocessing.Event()
-    spinner = multiprocessing.Process(target=_spin, args=(stop_p,), daemon=True)
-    spinner.start()
-    stop_t = threading.Event()
-
-    def blas():
-        a = np.random.default_rng(0).standard_normal((300, 300))
-        while not stop_t.is_set():
-            a = np.tanh(a @ a.T / 300.0)
-
-    t = threading.Thread(target=blas, daemon=True)
-    t.start()
-    try:
-        yield
-    finally:
-        stop_t.set()
-        stop_p.set()
-        t.join(timeout=10)
-        spinner.join(timeout=10)
-        if spinner.is_alive():
-            spinner.kill()
 
 
 def config_params_text() -> str:

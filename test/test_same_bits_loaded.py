@@ -6,13 +6,9 @@ while a busy process and a thread doing BLAS work compete for the two cores; and
 through the learner's state machine (both learning modes, both weightings) against ``train``.
 """
 
-import subprocess
-import sys
-import threading
 
 import numba
 import numpy as np
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -25,30 +21,6 @@ from stl_pi2_ros.scenario.loader import Scenario
 from stl_pi2_ros.training.runner import Batch, batch_noise
 
 from test_learner_machine import drive, make, strip
-
-
-@pytest.fixture(scope="module")
-def loaded_cpu():
-    """A spinning process and a thread multiplying matrices (BLAS threads) while the module's
-    tests run: the scheduling of every thread pool is disturbed.
-    """
-    spin = subprocess.Popen([sys.executable, "-c", "while True: pass"])
-    stop = threading.Event()
-
-    def blas():
-        a = np.random.default_rng(0).normal(size=(300, 300))
-        while not stop.is_set():
-            a = np.tanh(a @ a.T / 300.0)
-
-    t = threading.Thread(target=blas, daemon=True)
-    t.start()
-    try:
-        yield
-    finally:
-        stop.set()
-        t.join()
-        spin.kill()
-        spin.wait()
 
 
 # ----- random scenarios --------------------------------------------------------------------

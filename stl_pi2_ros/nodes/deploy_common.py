@@ -240,6 +240,19 @@ def subscribe_poses(node, inputs: dict[str, tuple[type, str]], robots, callback,
     return subs
 
 
+def whole_steps(dt: float) -> "callable":
+    """A parameter check: seconds that are a whole number of steps ``dt`` (a latency)."""
+    from ..deploy.plant import latency_steps
+
+    def check(value):
+        try:
+            latency_steps(value, dt)
+        except ValueError as e:
+            return str(e).split(": ", 1)[1]
+        return None
+    return check
+
+
 def one_of(options) -> "callable":
     def check(value):
         return None if value in options else f"expected one of {list(options)}"

@@ -79,6 +79,7 @@ from .deploy_common import (
     POSITIVE,
     start_message,
     time_ns,
+    whole_steps,
 )
 
 #: Sim time of step 0 in lockstep (ns): not zero, which ROS reads as "no stamp".
@@ -158,7 +159,7 @@ class PlantNode(Node):
         latency = params.declare(
             "latency", 0.0, "Seconds (a whole number of steps d) by which the state the "
             "controllers see lags: the command of step k from the state of step k - d, on "
-            f"/<robot>/{DELAYED_LEAF}", check=lambda v: self._latency_check(v, s.dt))
+            f"/<robot>/{DELAYED_LEAF}", check=whole_steps(s.dt))
         wait_replanner = params.declare(
             "wait_for_replanner", False, f"Wait for the replanner: its {TOPIC_READY} (its "
             f"pre-start plan is out) before the start and, in lockstep, its "
@@ -226,14 +227,6 @@ class PlantNode(Node):
             f"{np.max(self.core.noise_std):g} m/s, add_drift={add_drift}, start offset "
             f"{start_offset:g} m, latency "
             f"{self.core.latency_steps} step(s); waiting for {', '.join(self.gate.missing)}")
-
-    @staticmethod
-    def _latency_check(value, dt) -> str | None:
-        try:
-            latency_steps(value, dt)
-        except ValueError as e:
-            return str(e).split(": ", 1)[1]
-        return None
 
     # ----- connection and start --------------------------------------------------------------
     def _on_ready(self, msg: Header) -> None:

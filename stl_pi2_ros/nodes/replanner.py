@@ -65,6 +65,7 @@ from .deploy_common import (
     subscribe_poses,
     time_ns,
     warn_rejections,
+    whole_steps,
 )
 
 #: Wall seconds to wait for every controller to acknowledge a plan (lockstep, pre-start).
@@ -125,7 +126,7 @@ class ReplannerNode(Node):
         latency = params.declare(
             "latency", 0.0, "The controllers' latency (seconds, a whole number of steps d): "
             "a command of step k sees the state of step k - d; the cycles plan with it",
-            check=lambda v: self._latency_check(v, s.dt))
+            check=whole_steps(s.dt))
         sync = params.declare("sync", False, "Lockstep with a plant: a cycle runs when its "
                               "step's poses and inputs are in, and every step is "
                               f"acknowledged on {TOPIC_REPLANNER_ACK}")
@@ -170,14 +171,6 @@ class ReplannerNode(Node):
             f"{settings.replan_samples} rollouts ({settings.replan_initial_iterations} before "
             f"the start), latency {replanner.latency} step(s), seed {seed}, "
             f"{'lockstep' if sync else 'real time'}; waiting for the poses")
-
-    @staticmethod
-    def _latency_check(value, dt) -> str | None:
-        try:
-            latency_steps(value, dt)
-        except ValueError as e:
-            return str(e).split(": ", 1)[1]
-        return None
 
     def _now(self) -> int:
         return self.get_clock().now().nanoseconds
