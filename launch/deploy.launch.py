@@ -37,8 +37,9 @@ does; ``stl-pi2 keystore DIR SCENARIO`` makes it (the run's scenario, or any wit
 
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
-``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (its parameters; ``replan_cov``
-and ``replan_lam`` 0, ``replan_margin`` negative for the scenario-derived defaults) and the
+``replan_margin``, ``replan_lam``, ``replan_initial_iterations``, ``replan_budget`` (its
+parameters; ``replan_cov``, ``replan_lam`` and ``replan_budget`` 0, ``replan_margin`` negative
+for the scenario-derived defaults) and the
 plant's ``seed`` and ``latency``; the
 controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-start plan (and in
 lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
@@ -90,19 +91,21 @@ ARGUMENTS = {
 }
 
 #: The replanner's launch arguments (replan:=true): name -> (default, type, description), the
-#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov and replan_lam, -1
-#: for replan_margin: the scenario-derived defaults).
+#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov, replan_lam and
+#: replan_budget, -1 for replan_margin: the derived defaults; test_replan checks they agree).
 REPLAN_ARGUMENTS = {
     "replan_period": ("0.2", float, "replanner: seconds between cycles"),
     "replan_iterations": ("3", int, "replanner: PI2 iterations per cycle"),
     "replan_samples": ("50", int, "replanner: rollouts per iteration"),
-    "replan_delay": ("0.05", float, "replanner: seconds from the poses to the plan's first "
-                                    "step"),
+    "replan_delay": ("0.1", float, "replanner: seconds from the poses to the plan's first "
+                                   "step"),
     "replan_cov": ("0.0", float, "replanner: per-step covariance (0: pi2.cov_init / 10)"),
     "replan_margin": ("-1.0", float, "replanner: plan for rho >= rho_min + margin "
                                      "(negative: 1.5 rho_min)"),
     "replan_lam": ("0.0", float, "replanner: penalty weight (0: 100 pi2.lam_end)"),
     "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
+    "replan_budget": ("0.0", float, "replanner, real time: seconds a cycle may iterate "
+                                    "(0: 0.8 replan_delay)"),
 }
 ARGUMENTS["replan"] = ("false", "true: start the replanner; the controllers follow its plans")
 ARGUMENTS["robots_per_process"] = ("1", "deploy controllers per process (one executor): 1 is "

@@ -252,10 +252,10 @@ class StoppingReplanner(Replanner):
         super().__init__(*args, **kw)
         self.stop_after = cycles
 
-    def replan(self, x_obs, u_sent, first_step=None):
+    def replan(self, x_obs, u_sent, first_step=None, deadline=None):
         if self.cycles >= self.stop_after:
             return None
-        return super().replan(x_obs, u_sent, first_step=first_step)
+        return super().replan(x_obs, u_sent, first_step=first_step, deadline=deadline)
 
 
 def test_a_killed_replanner_leaves_the_last_plan_and_the_verdict_comes(nav_run, run_copy):

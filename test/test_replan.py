@@ -7,6 +7,8 @@ a stopped replanner against an injected clock. Besides: the continued rollout, t
 prediction coming true, reproducibility, the per-robot blocks and the settings' errors.
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -167,7 +169,8 @@ def test_learning_robots_keeps_each_robot_block_separate(consensus_run):
 @pytest.mark.parametrize("key,value", [("replan_period", 0), ("replan_iterations", 0),
                                        ("replan_samples", 1), ("replan_cov", -1.0),
                                        ("replan_margin", -0.1), ("replan_delay", float("nan")),
-                                       ("replan_lam", 0.0), ("replan_initial_iterations", 1.5)])
+                                       ("replan_lam", 0.0), ("replan_initial_iterations", 1.5),
+                                       ("replan_budget", 0.0), ("replan_budget", float("inf"))])
 def test_bad_settings_are_refused_naming_the_key(key, value):
     with pytest.raises(ConfigError, match=f"^{key} = "):
         ReplanSettings(**{key: value})
@@ -179,6 +182,77 @@ def test_period_and_delay_in_steps():
     assert st_.period_steps(0.05) == 4 and st_.delay_steps(0.05) == 1
     assert ReplanSettings(replan_delay=0.0).delay_steps(0.01) == 1
     assert ReplanSettings(replan_delay=0.051).delay_steps(0.01) == 6
+
+
+def test_the_budget_is_four_fifths_of_the_delay_in_whole_steps_unless_given():
+    assert ReplanSettings().replan_delay == 0.1
+    assert ReplanSettings().budget(0.01) == pytest.approx(0.08)
+    assert ReplanSettings(replan_delay=0.051).budget(0.01) == pytest.approx(0.8 * 0.06)
+    assert ReplanSettings(replan_delay=0.0).budget(0.01) == pytest.approx(0.008)   # a = 1
+    assert ReplanSettings(replan_budget=0.3).budget(0.01) == 0.3
+
+
+class TickClock:
+    """A clock that advances one second per reading.
+
+    A deadline ``t`` is passed at the ``t``-th reading.
+    """
+
+    def __init__(self):
+        self.t = 0.0
+
+    def __call__(self):
+        self.t += 1.0
+        return self.t
+
+
+def test_a_cycle_past_its_deadline_is_a_cycle_of_the_iterations_it_ran(consensus_run):
+    """A deadline cuts the cycle after the iteration under way.
+
+    Its plan is, to the bit, that of a cycle asked for that many iterations; at least one
+    always runs; far deadlines and None change nothing.
+    """
+    run = load_run(consensus_run[0])
+    s = run.scenario
+    x_obs = s.x0[None] + 0.01
+
+    def cycle(deadline, **settings):
+        settings = {**FAST, "replan_iterations": 3, **settings}
+        rp = Replanner(s, run.law, run.kff, ReplanSettings(**settings), seed=3)
+        rp.clock = TickClock()
+        return rp, rp.replan(x_obs, np.zeros((0, s.m)), deadline=deadline)
+
+    n = 3
+    full_rp, full = cycle(None)
+    assert full.predicted["iterations"] == n and full_rp.cut == 0
+    far_rp, far = cycle(1e9)
+    assert np.array_equal(far.kff, full.kff) and far_rp.cut == 0
+    # the clock is read 6 times per sampling iteration (around ask, rollout, score and tell):
+    # a deadline of 0 is passed at the end of the first, one of 9 at the end of the second
+    for deadline, ran in ((0.0, 1), (9.0, 2)):
+        rp, cut = cycle(deadline)
+        alone = cycle(None, replan_iterations=ran)[1]
+        assert cut.predicted["iterations"] == ran and rp.cut == 1
+        assert np.array_equal(cut.kff, alone.kff)
+        assert cut.predicted["J"] == alone.predicted["J"]
+    assert not np.array_equal(cycle(0.0)[1].kff, full.kff)
+
+
+def test_the_launch_defaults_are_the_settings_defaults(config_dir):
+    """deploy.launch.py's replan_* defaults are ReplanSettings' (0 / -1: the derived ones)."""
+    pytest.importorskip("launch")
+    pytest.importorskip("launch_ros")
+    import importlib.util
+    path = config_dir.parent / "launch" / "deploy.launch.py"
+    spec = importlib.util.spec_from_file_location("deploy_launch_defaults", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    d = ReplanSettings()
+    derived = {"replan_cov": 0.0, "replan_lam": 0.0, "replan_budget": 0.0, "replan_margin": -1.0}
+    for name, (text, kind, _) in mod.REPLAN_ARGUMENTS.items():
+        value = getattr(d, name)
+        assert kind(text) == (derived[name] if value is None else value), name
+    assert set(mod.REPLAN_ARGUMENTS) == {f.name for f in dataclasses.fields(ReplanSettings)}
 
 
 def test_the_default_margin_is_one_and_a_half_rho_min(nav_run):
@@ -281,7 +355,8 @@ def test_evaluate_replan_without_replanning_gives_evaluates_figures(nav_run):
     c = evaluate_replan(s, run.theta, runs=2, seed=2, conditions=cond,
                         settings=ReplanSettings(**FAST))
     assert c["replan"]["replans"] >= s.T // 4 - 1
-    assert c["replan"]["plan_latency_ms"]["max"] == pytest.approx(50.0)
+    # in virtual time a plan arrives exactly at its first step: the default delay, 0.1 s
+    assert c["replan"]["plan_latency_ms"]["max"] == pytest.approx(100.0)
     assert set(a) - {"x"} <= set(c)
 
 

@@ -35,16 +35,20 @@ def STEP(s):
 class FakeReplanner:
     """Records each cycle's arguments; plans a constant feedforward (the schedule is tested)."""
 
-    def __init__(self, scenario, period=20, delay=5, latency=0):
+    def __init__(self, scenario, period=20, delay=5, latency=0, settings=None):
         self.scenario = scenario
         self.period, self.delay, self.latency = period, delay, latency
+        self.settings = settings or ReplanSettings()
+        self.clock = lambda: 100.0
         self.calls = []
+        self.deadlines = []
 
-    def replan(self, x_obs, u_sent, first_step=None):
+    def replan(self, x_obs, u_sent, first_step=None, deadline=None):
         s = self.scenario
         k = len(u_sent)
         first = k + self.delay if first_step is None else first_step
         self.calls.append((np.array(x_obs), np.array(u_sent), first))
+        self.deadlines.append(deadline)
         if first >= s.T:
             return None
         return Plan(len(self.calls), first, np.zeros((s.T - first, s.m)),
@@ -140,6 +144,25 @@ def test_real_time_cycles_follow_the_clock_and_the_inputs_that_are_in(consensus)
     assert loop.next_cycle == 40                               # the next multiple after 33
     assert loop.poll(T0 + 39 * STEP(s)) == []
     assert loop.take_acks() == []                              # nobody waits in real time
+    # an anytime cycle: its deadline is its start on the replanner's clock plus the budget
+    # (0.8 of the default 0.1 s delay); the pre-start cycle has none (the robots wait for it)
+    assert fake.deadlines == [None, 100.0 + 0.08]
+
+
+def test_lockstep_cycles_have_no_deadline(consensus):
+    s = consensus
+    fake = FakeReplanner(s, period=20, delay=5, settings=ReplanSettings(replan_budget=0.01))
+    loop = ReplanLoop(fake, sync=True)
+    x = s.x0.copy()
+    feed_step(loop, s, x, -1, T0 - 50 * MS)
+    loop.poll(T0 - 50 * MS)
+    loop.on_start(T0)
+    for k in range(0, 45):
+        feed_step(loop, s, x, k, T0 + k * STEP(s))
+        if k > 0:
+            feed_inputs(loop, s, np.zeros(s.m), k - 1)
+        loop.poll(T0 + k * STEP(s))
+    assert len(fake.deadlines) == 3 and fake.deadlines == [None] * 3    # pre-start, 20, 40
 
 
 def test_closed_loop_is_the_loop_fed_as_the_nodes_are(nav_run):

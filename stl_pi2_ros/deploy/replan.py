@@ -64,6 +64,12 @@ from ..kernels.prefix import base_plus_cumsum
 #: of runs above rho_min and 1.5 rho_min 95-100 %, and on navigation under noise and offsets.
 MARGIN_FACTOR = 1.5
 
+#: The default real-time budget of a cycle, ``BUDGET_FACTOR * replan_delay``: the plan is due
+#: at its first step, ``replan_delay`` after the poses; the rest is for the final rollout, the
+#: message and the controllers (measured in docs/replanning.md: a cycle's plan arrives
+#: 3-10 ms after it is handed on).
+BUDGET_FACTOR = 0.8
+
 
 @dataclass(frozen=True)
 class ReplanSettings:
@@ -96,16 +102,25 @@ class ReplanSettings:
         Iterations of the cycle run before the start (``first_step=0``), while the robots wait
         for their first plan (>= 1): the plan of the measured start, which no later cycle can
         correct for the steps before it takes effect.
+    replan_budget : float or None
+        Real time only: seconds of the clock a cycle may spend on its iterations (> 0). Once
+        they are spent, the cycle stops after the iteration under way and hands on the best
+        plan so far (at least one iteration always runs): a loaded machine gets fewer
+        iterations, never a late plan. None (the default): ``BUDGET_FACTOR * replan_delay``,
+        the rest of the delay for the last rollout and the delivery. Lockstep and
+        ``stl-pi2 evaluate --replan`` run in virtual time and always run every iteration (the
+        same plans whatever the machine).
     """
 
     replan_period: float = 0.2
     replan_iterations: int = 3
     replan_samples: int = 50
-    replan_delay: float = 0.05
+    replan_delay: float = 0.1
     replan_cov: float | None = None
     replan_margin: float | None = None
     replan_lam: float | None = None
     replan_initial_iterations: int = 100
+    replan_budget: float | None = None
 
     def __post_init__(self):
         def real(v):
@@ -135,6 +150,9 @@ class ReplanSettings:
             ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
                                                        and self.replan_lam > 0),
              "a finite number > 0 (or null: 100 pi2.lam_end)"),
+            ("replan_budget", self.replan_budget is None or (real(self.replan_budget)
+                                                             and self.replan_budget > 0),
+             "a finite number of seconds > 0 (or null: 0.8 replan_delay)"),
         ]
         for key, ok, expected in checks:
             if not ok:
@@ -145,6 +163,16 @@ class ReplanSettings:
         if self.replan_margin is None:
             return MARGIN_FACTOR * max(float(rho_min), 0.0)
         return float(self.replan_margin)
+
+    def budget(self, dt: float) -> float:
+        """Return a real-time cycle's seconds for its iterations.
+
+        ``replan_budget`` or, when None, ``BUDGET_FACTOR`` times the delay ``a dt``
+        (``delay_steps``).
+        """
+        if self.replan_budget is None:
+            return BUDGET_FACTOR * self.delay_steps(dt) * dt
+        return float(self.replan_budget)
 
     def period_steps(self, dt: float) -> int:
         """Steps between cycles: ``replan_period / dt`` rounded, at least 1."""
@@ -269,6 +297,10 @@ class Replanner:
         self.plan = Plan(0, 0, kff.copy())
         self.cycles = 0
         self.improved = 0
+        #: cycles that stopped early at their ``deadline`` (``replan_budget``)
+        self.cut = 0
+        #: the clock of ``deadline`` and of ``timings`` (seconds; injectable for tests)
+        self.clock = time.perf_counter
         self._buffers = None
         self._flat: dict[str, np.ndarray] = {}
         #: seconds spent per phase, summed over the cycles (``benchmarks/bench_replan.py``)
@@ -344,12 +376,14 @@ class Replanner:
         return buf[:size].reshape(shape)
 
     def replan(self, x_obs: np.ndarray, u_sent: np.ndarray, *,
-               first_step: int | None = None) -> Plan | None:
+               first_step: int | None = None, deadline: float | None = None) -> Plan | None:
         """One cycle at step ``k = len(u_sent)``; the new plan from ``s = k + a``, or None.
 
         ``first_step`` overrides ``s`` (``>= k``): ``0`` for the cycle run before the start,
         from the measured start, while the robots wait. None when ``s >= T`` (nothing left to
-        plan). See the module docstring.
+        plan). ``deadline`` (a time of ``self.clock``): no new iteration starts after it (the
+        first always runs; ``replan_budget``); the plan's ``predicted["iterations"]`` says how
+        many ran, and ``cut`` counts the cycles it shortened. See the module docstring.
         """
         s = self.scenario
         x_past = self.predict_to(x_obs, u_sent)
@@ -383,9 +417,10 @@ class Replanner:
                self._work("us", (N + 1, s.T - k, s.n)))
         best = None                                       # (J, rho, C, kff rows s..T-1)
         J0 = rho0 = None
-        clock, spent = time.perf_counter, self.timings
-        for it in range(config.iterations + 1):
-            last = it == config.iterations
+        clock, spent = self.clock, self.timings
+        it, cut = 0, False
+        while True:
+            last = it == config.iterations or cut
             t0 = clock()
             if last:                                      # the final mean alone
                 samples, B = None, 1
@@ -415,11 +450,16 @@ class Replanner:
             for b in range(B):
                 if better(float(J[b]), float(rho[b]), best[0], best[1]):
                     best = (float(J[b]), float(rho[b]), float(C[b]), rows[b, head:].copy())
-            if not last:
-                t4 = clock()
-                pi2.tell(samples, J[:N])
-                spent["tell"] += clock() - t4
+            if last:
+                break
+            t4 = clock()
+            pi2.tell(samples, J[:N])
+            t5 = clock()
+            spent["tell"] += t5 - t4
+            it += 1
+            cut = deadline is not None and it < config.iterations and t5 >= deadline
         self.cycles += 1
+        self.cut += cut
         improved = best[3] is not None
         if improved:
             self.improved += 1
@@ -428,5 +468,6 @@ class Replanner:
         self.plan = Plan(self.plan.plan_id + 1, first, self.kff[first:].copy(),
                          pose_step=np.asarray(x_obs).shape[0] - 1,
                          predicted={"J": best[0], "robustness": best[1], "cost": best[2],
-                                    "improved": improved, "J0": J0, "robustness0": rho0})
+                                    "improved": improved, "J0": J0, "robustness0": rho0,
+                                    "iterations": it})
         return self.plan

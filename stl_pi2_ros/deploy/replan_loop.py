@@ -30,7 +30,10 @@ nanoseconds) it
      delays the next one, cycles never pile up);
 4. **stamps** each plan with ``t_0 + k dt``, the time of the step it planned from (the plan
    latency ``PlanBook`` measures counts from it), its first step being ``k + a``
-   (``a = replan_delay / dt`` rounded up, at least 1, ``Replanner.delay``);
+   (``a = replan_delay / dt`` rounded up, at least 1, ``Replanner.delay``); in real time a
+   cycle stops iterating once its budget is spent (``replan_budget``, by default
+   ``0.8 a dt``) and hands on the best plan so far, so that it is with the controllers by its
+   first step (lockstep runs every iteration: virtual time);
 5. in lockstep **acknowledges** step ``k`` (``take_acks``) once its sample and every input
    before it are in and, at a cycle's step, once that cycle's plan is out: the plant waits for
    it (``barrier.CommandBarrier``), so that the plan is with the controllers before the poses
@@ -74,6 +77,8 @@ class ReplanLoop:
         self.replanner = replanner
         self.scenario = s
         self.sync = bool(sync)
+        #: real time: the seconds a cycle's iterations may take (``ReplanSettings.budget``)
+        self.budget = replanner.settings.budget(s.dt)
         self.filter = pose_filter
         self._rejections: list[Rejection] = []
         self.clock = StepClock(s.dt, s.T)
@@ -204,7 +209,10 @@ class ReplanLoop:
         else:
             u, missing = self.inputs.held(k)
             self.held_inputs = max(self.held_inputs, missing)
-        plan = self.replanner.replan(self.x[:j + 1], u)
+        # real time: an anytime cycle, cut at its budget (``replan_budget``), so that a loaded
+        # machine gets a plan with fewer iterations on time rather than a late one
+        deadline = None if self.sync else self.replanner.clock() + self.budget
+        plan = self.replanner.replan(self.x[:j + 1], u, deadline=deadline)
         if plan is None:
             self.finished = True
             return None

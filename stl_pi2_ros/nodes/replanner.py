@@ -21,7 +21,9 @@ then reproduces ``stl-pi2 evaluate RUN --replan`` for the same ``seed`` exactly.
 Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``,
 ``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (as
 ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``; ``replan_cov`` and
-``replan_lam`` 0, ``replan_margin`` negative for their scenario-derived defaults), ``seed``
+``replan_lam`` 0, ``replan_margin`` negative for their scenario-derived defaults),
+``replan_budget`` (real time only: a cycle stops iterating after it and hands on its best
+plan; 0: 0.8 ``replan_delay``), ``seed``
 (the random streams: those of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the
 controllers' latency, seconds: the replanner plans with it, from the poses the controllers
 have), ``sync``, ``look_ahead``, the pose inputs and the pose filter's.
@@ -39,7 +41,7 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header
 
 from ..deploy.plant import latency_steps
-from ..deploy.replan import MARGIN_FACTOR, ReplanSettings, Replanner
+from ..deploy.replan import BUDGET_FACTOR, MARGIN_FACTOR, ReplanSettings, Replanner
 from ..deploy.replan_loop import ReplanLoop
 from ..graph.protocol import scenario_fingerprint
 from .common import CheckedParameters, Range, declare_executor, spin_node, stamp, steady_clock
@@ -81,6 +83,9 @@ def declare_settings(params) -> ReplanSettings:
                          "the scenario's pi2.lam_end", bounds=NON_NEGATIVE)
     margin = params.declare("replan_margin", -1.0, f"Plan for rho >= rho_min + this margin; "
                             f"negative: {MARGIN_FACTOR:g} rho_min (ReplanSettings' default)")
+    budget = params.declare("replan_budget", 0.0, f"Real time: seconds a cycle may iterate, "
+                            f"then it hands on its best plan; 0: {BUDGET_FACTOR:g} "
+                            f"replan_delay", bounds=NON_NEGATIVE)
     return ReplanSettings(
         replan_period=params.declare("replan_period", d.replan_period, "Seconds between "
                                      "cycles (rounded to whole steps, at least one)",
@@ -95,6 +100,7 @@ def declare_settings(params) -> ReplanSettings:
         replan_cov=cov if cov > 0 else None,
         replan_margin=margin if margin >= 0 else None,
         replan_lam=lam if lam > 0 else None,
+        replan_budget=budget if budget > 0 else None,
         replan_initial_iterations=params.declare(
             "replan_initial_iterations", d.replan_initial_iterations, "Iterations of the "
             "cycle before the start, from the measured start", bounds=Range(1)))
