@@ -3,7 +3,7 @@
     python benchmarks/bench_replan.py [--repeat 5] [--run-dir RUN_DIR] [--steps 0,500]
 
 The issue's case: the three robots, the remaining horizon up to 1,000 steps (a cycle at step
-``k = 0`` plans steps ``a..T-1``, ``a`` = 5 steps of ``replan_delay``), N = 50 rollouts,
+``k = 0`` plans steps ``a..T-1``, ``a`` = 10 steps of the default ``replan_delay``), N = 50 rollouts,
 3 iterations, each sample scored on the robustness of the full trace. numba and BLAS run on one
 thread (``numba.set_num_threads(1)``, ``threadpoolctl``). Prints, per cycle, the wall time and
 the CPU time of this process (the CPU time is the honest figure on a shared machine: it does

@@ -307,3 +307,29 @@ def test_mutated_shipped_scenarios_raise_only_config_error(tmp_path_factory, tex
     except ConfigError:
         return
     assert s.T >= 1 and np.all(np.isfinite(s.x0))
+
+
+def test_reads_psi_lists_exactly_the_costs_that_read_it(consensus, navigation):
+    """``READS_PSI`` names exactly the costs that read ``rho_psi``.
+
+    A cost outside it gives the same with ``rho_psi=None``; one inside fails without it (so a
+    new cost that reads it cannot be left out), and ``Scenario.cost`` computes ``rho_psi``
+    only for those.
+    """
+    from stl_pi2_ros.core.costs import COSTS, READS_PSI
+    rng = np.random.default_rng(4)
+    for s in (consensus, navigation):
+        x = s.x0 + np.cumsum(rng.normal(0, 0.02, (3, s.T + 1, s.n)), axis=1)
+        u = rng.normal(0, 0.3, (3, s.T, s.m))
+        rho_psi = s.task.psi_robustness(x)
+        for name, (fn, params) in COSTS.items():
+            kw = dict(dt=s.dt, rho_min=s.rho_min, **params)
+            full = fn(x, u, rho_psi=rho_psi, **kw)
+            if name in READS_PSI:
+                with pytest.raises((IndexError, TypeError, ValueError)):
+                    fn(x, u, rho_psi=None, **kw)
+            else:
+                np.testing.assert_array_equal(fn(x, u, rho_psi=None, **kw), full)
+        assert s.cost_reads_psi == (s.cost_name in READS_PSI)
+        np.testing.assert_array_equal(s.cost(x, u), s.cost(x, u, rho_psi=rho_psi))
+    assert consensus.cost_reads_psi is False and navigation.cost_reads_psi is True

@@ -54,6 +54,10 @@ COSTS: dict[str, tuple[Callable, dict]] = {
     "time_to_reach": (time_to_reach, {"subtask": 1}),
 }
 
+#: the costs that read ``rho_psi``; the others take ``rho_psi=None`` (a caller that needs only
+#: the robustness then skips the per-time robustness: ``Task.evaluate(x, psi=False)``)
+READS_PSI = frozenset({"time_to_reach"})
+
 
 def make_cost(spec: dict, n_subtasks: int):
     """Validate a ``cost`` mapping from a scenario file; return ``(name, params)``."""

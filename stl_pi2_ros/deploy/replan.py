@@ -355,7 +355,8 @@ class Replanner:
         x, u = xb[:B], ub[:B]
         x[:, k:] = xs
         u[:, k:] = us
-        rho_psi, sub, rho = s.task.evaluate(x)
+        # the per-time robustness only where the cost reads it (a fifth of the score's time)
+        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi)
         C = s.cost(x, u, rho_psi=rho_psi)
         # one penalty per subtask: a violation already in the past (which no plan can undo)
         # leaves the others' constraints in force, which the penalty of the minimum would not

@@ -157,6 +157,7 @@ class ReplannerNode(Node):
         self.sync = sync
         self.fingerprint = scenario_fingerprint(s)
         self.published = 0
+        self._cut_reported = False
         self.ready_sent = False
         self._plan_pub = self.create_publisher(Float64MultiArray, TOPIC_PLAN, PLAN_QOS)
         self._ready_pub = self.create_publisher(Header, TOPIC_READY, READY_QOS)
@@ -222,8 +223,20 @@ class ReplannerNode(Node):
                 f"plan {plan.plan_id} from step {plan.first_step} (poses of step "
                 f"{plan.pose_step}): predicted rho {p.get('robustness', float('nan')):.5f}, "
                 f"C {p.get('cost', float('nan')):.4f}"
-                + ("" if p.get("improved") else " (unchanged)"),
+                + ("" if p.get("improved") else " (unchanged)")
+                + f", {p.get('iterations', 0)} iterations",
                 throttle_duration_sec=0.0 if self.sync else 1.0)
+        if self.loop.finished and not self._cut_reported:
+            self._cut_reported = True
+            rp = self.loop.replanner
+            if rp.cut:
+                self.get_logger().warning(
+                    f"{rp.cut} of {rp.cycles} cycles stopped at their budget of "
+                    f"{self.loop.budget * 1e3:.0f} ms (replan_budget) with fewer iterations: "
+                    f"the machine is slower than the cycle")
+            else:
+                self.get_logger().info(f"{rp.cycles} cycles, every one within its budget of "
+                                       f"{self.loop.budget * 1e3:.0f} ms")
             if self.sync or plan.first_step == 0:
                 # the plan must be with every controller before the step the plant goes on to
                 self._plan_pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))

@@ -62,7 +62,7 @@ from . import checks
 from . import yaml12
 from ..core.conditions import Conditions
 from ..core.control_laws import BaseLaw
-from ..core.costs import COSTS, make_cost
+from ..core.costs import COSTS, READS_PSI, make_cost
 from ..core.credit import subtask_robots
 from ..core.dynamics import drift_matrix
 from ..errors import ConfigError, ShapeError
@@ -285,6 +285,11 @@ class Scenario:
         return BaseLaw(kind=base_law, gain=gain)
 
     # ----- public evaluation -----------------------------------------------------------------
+    @property
+    def cost_reads_psi(self) -> bool:
+        """Whether the cost reads the per-time robustness ``rho_psi`` (``costs.READS_PSI``)."""
+        return self.cost_name in READS_PSI
+
     def cost(self, x, u, *, rho_psi=None) -> np.ndarray:
         """The scenario's cost ``C(tau)`` of states (..., T+1, n) and inputs (..., T, m)."""
         x = np.asarray(x, dtype=float)
@@ -292,7 +297,7 @@ class Scenario:
         if u.shape[-2:] != (self.T, self.m) or x.shape[-2:] != (self.T + 1, self.n):
             raise ShapeError(f"expected x (..., {self.T + 1}, {self.n}) and u "
                              f"(..., {self.T}, {self.m}); got {x.shape} and {u.shape}")
-        if rho_psi is None:
+        if rho_psi is None and self.cost_reads_psi:
             rho_psi = self.task.psi_robustness(x)
         fn = COSTS[self.cost_name][0]
         return fn(x, u, rho_psi=rho_psi, dt=self.dt, rho_min=self.rho_min, **self.cost_params)
