@@ -38,8 +38,8 @@ does; ``stl-pi2 keystore DIR SCENARIO`` makes it (the run's scenario, or any wit
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
 ``replan_margin``, ``replan_lam``, ``replan_initial_iterations``, ``replan_budget`` (its
-parameters; ``replan_cov``, ``replan_lam`` and ``replan_budget`` 0, ``replan_margin`` negative
-for the scenario-derived defaults) and the
+parameters; ``replan_cov``, ``replan_lam`` and ``replan_budget`` 0, ``replan_margin`` and
+``replan_delay`` negative for the derived defaults) and the
 plant's ``seed`` and ``latency``; the
 controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-start plan (and in
 lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
@@ -92,13 +92,14 @@ ARGUMENTS = {
 
 #: The replanner's launch arguments (replan:=true): name -> (default, type, description), the
 #: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov, replan_lam and
-#: replan_budget, -1 for replan_margin: the derived defaults; test_replan checks they agree).
+#: replan_budget, -1 for replan_margin and replan_delay: the derived defaults; test_replan
+#: checks they agree).
 REPLAN_ARGUMENTS = {
     "replan_period": ("0.2", float, "replanner: seconds between cycles"),
     "replan_iterations": ("3", int, "replanner: PI2 iterations per cycle"),
     "replan_samples": ("50", int, "replanner: rollouts per iteration"),
-    "replan_delay": ("0.1", float, "replanner: seconds from the poses to the plan's first "
-                                   "step"),
+    "replan_delay": ("-1.0", float, "replanner: seconds from the poses to the plan's first "
+                                    "step (negative: 0.05 in lockstep, 0.1 in real time)"),
     "replan_cov": ("0.0", float, "replanner: per-step covariance (0: pi2.cov_init / 10)"),
     "replan_margin": ("-1.0", float, "replanner: plan for rho >= rho_min + margin "
                                      "(negative: 1.5 rho_min)"),

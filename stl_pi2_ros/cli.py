@@ -387,7 +387,8 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-period", float, "seconds between cycles (default 0.2)"),
             ("--replan-iterations", int, "PI2 iterations per cycle (default 3)"),
             ("--replan-samples", int, "rollouts per iteration (default 50)"),
-            ("--replan-delay", float, "seconds from poses to the plan's first step (0.1)"),
+            ("--replan-delay", float, "seconds from poses to the plan's first step (0.05: "
+             "virtual time, a plan arrives when it is due)"),
             ("--replan-cov", float, "per-step covariance of the samples (pi2.cov_init / 10)"),
             ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 1.5 rho_min)"),
             ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),

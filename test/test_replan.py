@@ -184,9 +184,17 @@ def test_period_and_delay_in_steps():
     assert ReplanSettings(replan_delay=0.051).delay_steps(0.01) == 6
 
 
+def test_the_default_delay_is_half_in_virtual_time_of_what_it_is_in_real_time():
+    d = ReplanSettings()
+    assert d.replan_delay is None
+    assert d.delay_steps(0.01) == 5 and d.delay_steps(0.01, real_time=True) == 10
+    assert d.delay_steps(0.05) == 1 and d.delay_steps(0.05, real_time=True) == 2
+    given = ReplanSettings(replan_delay=0.03)                  # as given in both
+    assert given.delay_steps(0.01) == given.delay_steps(0.01, real_time=True) == 3
+
+
 def test_the_budget_is_four_fifths_of_the_delay_in_whole_steps_unless_given():
-    assert ReplanSettings().replan_delay == 0.1
-    assert ReplanSettings().budget(0.01) == pytest.approx(0.08)
+    assert ReplanSettings().budget(0.01) == pytest.approx(0.08)       # the real-time delay
     assert ReplanSettings(replan_delay=0.051).budget(0.01) == pytest.approx(0.8 * 0.06)
     assert ReplanSettings(replan_delay=0.0).budget(0.01) == pytest.approx(0.008)   # a = 1
     assert ReplanSettings(replan_budget=0.3).budget(0.01) == 0.3
@@ -248,7 +256,8 @@ def test_the_launch_defaults_are_the_settings_defaults(config_dir):
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     d = ReplanSettings()
-    derived = {"replan_cov": 0.0, "replan_lam": 0.0, "replan_budget": 0.0, "replan_margin": -1.0}
+    derived = {"replan_cov": 0.0, "replan_lam": 0.0, "replan_budget": 0.0, "replan_margin": -1.0,
+               "replan_delay": -1.0}
     for name, (text, kind, _) in mod.REPLAN_ARGUMENTS.items():
         value = getattr(d, name)
         assert kind(text) == (derived[name] if value is None else value), name
@@ -355,8 +364,8 @@ def test_evaluate_replan_without_replanning_gives_evaluates_figures(nav_run):
     c = evaluate_replan(s, run.theta, runs=2, seed=2, conditions=cond,
                         settings=ReplanSettings(**FAST))
     assert c["replan"]["replans"] >= s.T // 4 - 1
-    # in virtual time a plan arrives exactly at its first step: the default delay, 0.1 s
-    assert c["replan"]["plan_latency_ms"]["max"] == pytest.approx(100.0)
+    # in virtual time a plan arrives exactly at its first step: the default delay there, 0.05 s
+    assert c["replan"]["plan_latency_ms"]["max"] == pytest.approx(50.0)
     assert set(a) - {"x"} <= set(c)
 
 

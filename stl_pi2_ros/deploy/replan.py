@@ -64,6 +64,14 @@ from ..kernels.prefix import base_plus_cumsum
 #: of runs above rho_min and 1.5 rho_min 95-100 %, and on navigation under noise and offsets.
 MARGIN_FACTOR = 1.5
 
+#: The default ``replan_delay`` (s) in virtual time (``stl-pi2 evaluate --replan``, lockstep),
+#: where a plan arrives exactly when it is due, and in real time, where it must cover the
+#: cycle's wall time: 50-90 ms on two cores beside the deployment (docs/replanning.md; with
+#: 0.05 s most real-time plans came late). In virtual time a shorter delay plans from fresher
+#: poses, and 0.1 s there met rho_min less often (docs/replanning.md compares the two).
+DELAY_VIRTUAL = 0.05
+DELAY_REAL_TIME = 0.1
+
 #: The default real-time budget of a cycle, ``BUDGET_FACTOR * replan_delay``: the plan is due
 #: at its first step, ``replan_delay`` after the poses; the rest is for the final rollout, the
 #: message and the controllers (measured in docs/replanning.md: a cycle's plan arrives
@@ -83,9 +91,10 @@ class ReplanSettings:
         PI^2 iterations per cycle (>= 1).
     replan_samples : int
         Rollouts per iteration (>= 2).
-    replan_delay : float
+    replan_delay : float or None
         Seconds from the poses a cycle starts from to the step its plan takes effect at
-        (>= 0; rounded up to whole steps, at least one).
+        (>= 0; rounded up to whole steps, at least one). None (the default): ``DELAY_VIRTUAL``
+        (0.05 s) in virtual time, ``DELAY_REAL_TIME`` (0.1 s) in real time.
     replan_cov : float or None
         Per-step covariance ``c I`` of the sampled increments (> 0); None: a tenth of the
         scenario's ``pi2.cov_init`` (training's first exploration explores the whole plan; a
@@ -115,7 +124,7 @@ class ReplanSettings:
     replan_period: float = 0.2
     replan_iterations: int = 3
     replan_samples: int = 50
-    replan_delay: float = 0.1
+    replan_delay: float | None = None
     replan_cov: float | None = None
     replan_margin: float | None = None
     replan_lam: float | None = None
@@ -139,8 +148,10 @@ class ReplanSettings:
              "an integer >= 2"),
             ("replan_initial_iterations", integer(self.replan_initial_iterations)
              and self.replan_initial_iterations >= 1, "an integer >= 1"),
-            ("replan_delay", real(self.replan_delay) and self.replan_delay >= 0,
-             "a finite number of seconds >= 0"),
+            ("replan_delay", self.replan_delay is None or (real(self.replan_delay)
+                                                           and self.replan_delay >= 0),
+             "a finite number of seconds >= 0 (or null: 0.05 s in virtual time, 0.1 s in "
+             "real time)"),
             ("replan_cov", self.replan_cov is None or (real(self.replan_cov)
                                                        and self.replan_cov > 0),
              "a finite number > 0 (or null: pi2.cov_init / 10)"),
@@ -167,20 +178,26 @@ class ReplanSettings:
     def budget(self, dt: float) -> float:
         """Return a real-time cycle's seconds for its iterations.
 
-        ``replan_budget`` or, when None, ``BUDGET_FACTOR`` times the delay ``a dt``
-        (``delay_steps``).
+        ``replan_budget`` or, when None, ``BUDGET_FACTOR`` times the real-time delay ``a dt``
+        (``delay_steps(dt, real_time=True)``).
         """
         if self.replan_budget is None:
-            return BUDGET_FACTOR * self.delay_steps(dt) * dt
+            return BUDGET_FACTOR * self.delay_steps(dt, real_time=True) * dt
         return float(self.replan_budget)
 
     def period_steps(self, dt: float) -> int:
         """Steps between cycles: ``replan_period / dt`` rounded, at least 1."""
         return max(1, int(round(self.replan_period / dt)))
 
-    def delay_steps(self, dt: float) -> int:
-        """``a``: ``replan_delay / dt`` rounded up (to 1e-9), at least 1."""
-        return max(1, int(math.ceil(self.replan_delay / dt - 1e-9)))
+    def delay_steps(self, dt: float, real_time: bool = False) -> int:
+        """``a``: ``replan_delay / dt`` rounded up (to 1e-9), at least 1.
+
+        ``replan_delay`` None: ``DELAY_REAL_TIME`` with ``real_time``, else ``DELAY_VIRTUAL``.
+        """
+        delay = self.replan_delay
+        if delay is None:
+            delay = DELAY_REAL_TIME if real_time else DELAY_VIRTUAL
+        return max(1, int(math.ceil(delay / dt - 1e-9)))
 
 
 @dataclass
@@ -256,11 +273,14 @@ class Replanner:
     latency_steps : int
         ``d``: the controllers' command of step ``t`` sees the state of step ``max(t - d, 0)``
         (``core.conditions``); the predictions run the model with that latency.
+    real_time : bool
+        The cycles run on a real clock (the node outside lockstep): the default delay is then
+        ``DELAY_REAL_TIME`` (``ReplanSettings.delay_steps``).
     """
 
     def __init__(self, scenario, law, kff: np.ndarray, settings: ReplanSettings | None = None,
                  *, seed: int = 0, run: int = 0, learning: str = "central",
-                 latency_steps: int = 0):
+                 latency_steps: int = 0, real_time: bool = False):
         s = scenario
         self.scenario = s
         self.law = law
@@ -279,7 +299,8 @@ class Replanner:
         self.run = int(run)
         st = self.settings
         self.period = st.period_steps(s.dt)
-        self.delay = st.delay_steps(s.dt)
+        self.real_time = bool(real_time)
+        self.delay = st.delay_steps(s.dt, real_time=self.real_time)
         self.lam = float(100.0 * s.pi2.lam_end if st.replan_lam is None else st.replan_lam)
         self.margin = st.margin(s.rho_min)
         self.rho_req = float(s.rho_min + self.margin)

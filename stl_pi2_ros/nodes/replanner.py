@@ -21,10 +21,10 @@ then reproduces ``stl-pi2 evaluate RUN --replan`` for the same ``seed`` exactly.
 Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``,
 ``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (as
 ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``; ``replan_cov`` and
-``replan_lam`` 0, ``replan_margin`` negative for their scenario-derived defaults),
-``replan_budget`` (real time only: a cycle stops iterating after it and hands on its best
-plan; 0: 0.8 ``replan_delay``), ``seed``
-(the random streams: those of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the
+``replan_lam`` 0, ``replan_margin`` and ``replan_delay`` negative for their derived defaults:
+``replan_delay`` 0.05 s in lockstep, 0.1 s in real time), ``replan_budget`` (real time only:
+a cycle stops iterating after it and hands on its best plan; 0: 0.8 ``replan_delay``),
+``seed`` (the random streams: those of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the
 controllers' latency, seconds: the replanner plans with it, from the poses the controllers
 have), ``sync``, ``look_ahead``, the pose inputs and the pose filter's.
 
@@ -41,7 +41,8 @@ from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, Header
 
 from ..deploy.plant import latency_steps
-from ..deploy.replan import BUDGET_FACTOR, MARGIN_FACTOR, ReplanSettings, Replanner
+from ..deploy.replan import (BUDGET_FACTOR, DELAY_REAL_TIME, DELAY_VIRTUAL, MARGIN_FACTOR,
+                             ReplanSettings, Replanner)
 from ..deploy.replan_loop import ReplanLoop
 from ..graph.protocol import scenario_fingerprint
 from .common import CheckedParameters, Range, declare_executor, spin_node, stamp, steady_clock
@@ -83,6 +84,10 @@ def declare_settings(params) -> ReplanSettings:
                          "the scenario's pi2.lam_end", bounds=NON_NEGATIVE)
     margin = params.declare("replan_margin", -1.0, f"Plan for rho >= rho_min + this margin; "
                             f"negative: {MARGIN_FACTOR:g} rho_min (ReplanSettings' default)")
+    delay = params.declare("replan_delay", -1.0, f"Seconds from the poses a cycle plans "
+                           f"from to its plan's first step (rounded up to whole steps, at "
+                           f"least one); negative: {DELAY_VIRTUAL:g} s in lockstep, "
+                           f"{DELAY_REAL_TIME:g} s in real time")
     budget = params.declare("replan_budget", 0.0, f"Real time: seconds a cycle may iterate, "
                             f"then it hands on its best plan; 0: {BUDGET_FACTOR:g} "
                             f"replan_delay", bounds=NON_NEGATIVE)
@@ -94,9 +99,7 @@ def declare_settings(params) -> ReplanSettings:
                                          "PI^2 iterations per cycle", bounds=Range(1)),
         replan_samples=params.declare("replan_samples", d.replan_samples, "Rollouts per "
                                       "iteration", bounds=Range(2)),
-        replan_delay=params.declare("replan_delay", d.replan_delay, "Seconds from the poses "
-                                    "a cycle plans from to its plan's first step (rounded up "
-                                    "to whole steps, at least one)", bounds=NON_NEGATIVE),
+        replan_delay=delay if delay >= 0 else None,
         replan_cov=cov if cov > 0 else None,
         replan_margin=margin if margin >= 0 else None,
         replan_lam=lam if lam > 0 else None,
@@ -150,7 +153,7 @@ class ReplannerNode(Node):
         topics = {r: inputs[r][1] for r in s.robots}
         replanner = Replanner(s, run.law, run.kff, settings, seed=seed, run=0,
                               learning=run.summary.get("learning", "central"),
-                              latency_steps=latency_steps(latency, s.dt))
+                              latency_steps=latency_steps(latency, s.dt), real_time=not sync)
         self.loop = ReplanLoop(replanner, sync=sync, look_ahead=look_ahead,
                                pose_filter=declare_pose_filter(params, s.robots, topics,
                                                                max_linear))
