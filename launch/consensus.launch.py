@@ -30,7 +30,9 @@ died is continued with ``resume:=true`` (its ``checkpoint.npz``).
 keystore ``keystore:=DIR`` (default ``ROS_SECURITY_KEYSTORE``), with
 ``ROS_SECURITY_ENABLE=true`` and ``ROS_SECURITY_STRATEGY=Enforce``: each node may use exactly
 its topics and services. Make the keystore with ``stl-pi2 keystore DIR SCENARIO [--shards S]``
-(``stl_pi2_ros.security``); one controller per process (``robots_per_process:=1``).
+(``stl_pi2_ros.security``). With ``robots_per_process:=R > 1`` each ``controllers`` process
+runs in one enclave of its robots (``/stl_pi2[/shard_k]/controllers/robot1/robot2``), the union
+of their grants, made with ``--robots-per-process R``.
 
 To add a launch argument for the learner, add a line to ``LEARNER_ARGS``.
 """
@@ -156,9 +158,6 @@ def _graph(context):
     if per_process < 1:
         raise RuntimeError(f"robots_per_process:={text!r}: expected an integer >= 1")
     security = _convert(bool, LaunchConfiguration("security").perform(context))
-    if security and per_process != 1:
-        raise RuntimeError("security:=true needs robots_per_process:=1 (an enclave per node "
-                           "and process)")
     learner = {**common, "use_sim_time": True, "shards": shards}
     if respawn:
         learner["max_retries"] = RESPAWN_RETRIES
@@ -188,12 +187,20 @@ def _graph(context):
                                                             "use_sim_time": True}]))
             continue
         from stl_pi2_ros.graph.shards import robot_groups
+        from stl_pi2_ros.security.keystore import process_security
         for group in robot_groups(robots_of(scenario), per_process):
             # each node's namespace is <ns>/<robot> (set by the process: a launch namespace
-            # would remap every node of it), its robot taken from the namespace
+            # would remap every node of it), its robot taken from the namespace; the process
+            # has one enclave (an rclpy context has one), the union of its robots' grants
+            try:
+                secured = process_security(keystore, "controllers", group, per_process, ns) \
+                    if security else {}
+            except ValueError as e:
+                raise RuntimeError(f"security:=true: {e}") from None
             nodes.append(Node(package=PACKAGE, executable="controllers", output="screen", **again,
                               arguments=["--robots", ",".join(group), "--namespace", ns],
-                              parameters=[params_file, {**common, "use_sim_time": True}]))
+                              parameters=[params_file, {**common, "use_sim_time": True}],
+                              **secured))
     nodes.append(node(executable="learner", name="learner", parameters=[params_file, learner],
                       on_exit=Shutdown(reason="the learner has exited")))
     return nodes

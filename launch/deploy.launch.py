@@ -34,6 +34,10 @@ instead of stopping the launch; the monitor's exit (the verdict) still ends it.
 ``security:=true`` runs every node in its own SROS2 enclave (``/stl_pi2/<node>``) of
 ``keystore:=DIR`` (default ``ROS_SECURITY_KEYSTORE``), Enforce, as ``consensus.launch.py``
 does; ``stl-pi2 keystore DIR SCENARIO`` makes it (the run's scenario, or any with its robots).
+The replanner too (``/stl_pi2/replanner``); with ``robots_per_process:=R > 1`` each
+``deploy_controllers`` process runs in one enclave of its robots
+(``/stl_pi2/deploy_controllers/robot1/robot2``), made by ``stl-pi2 keystore DIR SCENARIO
+--robots-per-process R``.
 
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
@@ -150,6 +154,20 @@ def secure_node(keystore: str, namespace, name: str) -> dict:
         raise RuntimeError(f"security:=true: {e}") from None
 
 
+def secure_process(keystore: str, robots, per_process: int) -> dict:
+    """Return the ``Node`` arguments that run a ``deploy_controllers`` process in its enclave.
+
+    The enclave of the process of ``robots`` (``stl_pi2_ros.security.keystore.
+    process_security``), the union of its robots' grants.
+    """
+    from stl_pi2_ros.security.keystore import process_security
+
+    try:
+        return process_security(keystore, "deploy_controllers", robots, per_process)
+    except ValueError as e:
+        raise RuntimeError(f"security:=true: {e}") from None
+
+
 def robots_of(run_dir: str) -> list:
     """Return the robots of a run directory, refusing a missing or inconsistent one.
 
@@ -222,10 +240,6 @@ def _nodes(context):
     follow = {"wait_for_replanner": True} if replan else {}
     security = _bool("security", arg["security"])
     per_process = _per_process(arg["robots_per_process"])
-    if security and (replan or per_process > 1):
-        raise RuntimeError("security:=true with replan:=true or robots_per_process:=R > 1: not "
-                           "supported yet (the keystore has no enclave for the replanner, nor "
-                           "for several controllers in one process)")
 
     def Node(**kw):                      # noqa: N802 (launch_ros's Node, secured if asked)
         if security:
@@ -250,15 +264,18 @@ def _nodes(context):
                 parameters=[{**controller, "robot": robot}]))
     else:
         # several robots' controllers per process (nodes.deploy_controllers): each node in its
-        # robot's namespace, its robot from it, its outputs remapped by the process itself
-        for i in range(0, len(robots), per_process):
+        # robot's namespace, its robot from it, its outputs remapped by the process itself;
+        # one enclave per process (an rclpy context has one), the union of its robots' grants
+        from stl_pi2_ros.graph.shards import robot_groups
+        for group in robot_groups(robots, per_process):
+            secured = secure_process(arg["keystore"], group, per_process) if security else {}
             nodes.append(RosNode(
                 package=PACKAGE, executable="deploy_controllers", output="screen", **again,
-                arguments=["--robots", ",".join(robots[i:i + per_process])],
-                remappings=delayed, parameters=[controller]))
+                arguments=["--robots", ",".join(group)], remappings=delayed,
+                parameters=[controller], **secured))
     if replan:
-        nodes.append(_replanner(context, common, poses, arg, mode, look_ahead, max_linear,
-                                latency))
+        nodes.append(Node(**_replanner(context, common, poses, arg, mode, look_ahead,
+                                       max_linear, latency)))
     if plant:
         nodes.append(Node(
             package=PACKAGE, executable="plant", name="plant", output="screen", **again,
@@ -283,7 +300,10 @@ def _per_process(text: str) -> int:
 
 
 def _replanner(context, common, poses, arg, mode, look_ahead, max_linear, latency):
-    """Return the replanner node of replan:=true (its exit does not end the launch)."""
+    """Return the ``Node`` arguments of the replanner of replan:=true.
+
+    Its exit does not end the launch.
+    """
     params = {}
     for name, (_, kind, _) in REPLAN_ARGUMENTS.items():
         text = LaunchConfiguration(name).perform(context)
@@ -292,7 +312,7 @@ def _replanner(context, common, poses, arg, mode, look_ahead, max_linear, latenc
         except ValueError:
             what = "an integer" if kind is int else "a number"
             raise RuntimeError(f"{name}:={text!r}: expected {what}") from None
-    return RosNode(
+    return dict(
         package=PACKAGE, executable="replanner", name="replanner", output="screen",
         parameters=[{**common, **poses, **params, "seed": int(arg["seed"]), "latency": latency,
                      "max_linear": max_linear,

@@ -11,7 +11,7 @@ Commands::
     stl-pi2 plot RUN_DIR [--out DIR]
     stl-pi2 check CONFIG
     stl-pi2 scenario NAME --robots M --out FILE
-    stl-pi2 keystore DIR SCENARIO [--shards S] [--domain-id D]
+    stl-pi2 keystore DIR SCENARIO [--shards S] [--robots-per-process R[,R...]] [--domain-id D]
     stl-pi2 experiment NAME [SCENARIO ...] [--seeds 0-9] [--jobs J] [--out DIR] [--quick] ...
 
 ``--set`` overrides any PI^2 setting (``iterations``, ``samples``, ``elite``, ``h``,
@@ -24,7 +24,9 @@ records where each one came from.
 
 ``keystore`` makes (or completes) the SROS2 keystore DIR for the scenario's robots: an enclave
 per node of both launch files (``security:=true``), each allowed exactly its topics and
-services (``security/permissions.py``; needs ROS 2's sros2, docs/faults.md, *SROS2*).
+services, one per process of ``robots_per_process:=R`` for each R of ``--robots-per-process``,
+and the ``observer`` and ``operator`` enclaves of a user's tools (``security/permissions.py``;
+needs ROS 2's sros2, docs/faults.md, *SROS2*).
 
 ``--resume RUN_DIR`` continues an interrupted run from its last complete iteration (its
 ``checkpoint.npz``) and ends with the same bits as a run that was not interrupted: give the
@@ -331,15 +333,26 @@ def cmd_scenario(args) -> int:
 def cmd_keystore(args) -> int:
     from .security.keystore import make_keystore
 
+    from .security.permissions import enclaves
+
+    text = args.robots_per_process
+    try:
+        per_process = sorted({int(x) for x in text.split(",")})
+    except ValueError:
+        raise ConfigError(f"--robots-per-process {text!r}: expected integers >= 1, comma-"
+                          f"separated (e.g. 1,3)") from None
     s = load_scenario(args.scenario)
     try:
-        grants = make_keystore(args.dir, s.robots, shards=args.shards, domain_id=args.domain_id)
+        grants = make_keystore(args.dir, s.robots, shards=args.shards, per_process=per_process,
+                               domain_id=args.domain_id)
     except ValueError as e:
         raise ConfigError(str(e)) from None
-    print(f"{args.dir}: {len(grants)} enclaves for {s.name} (robots {', '.join(s.robots)}, "
-          f"{args.shards} shard(s)); policy {Path(args.dir) / 'policy.xml'}")
-    for g in grants:
-        print(f"  {g.enclave}")
+    made = enclaves(grants)
+    print(f"{args.dir}: {len(made)} enclaves for {s.name} (robots {', '.join(s.robots)}, "
+          f"{args.shards} shard(s), robots per process {text}); policy "
+          f"{Path(args.dir) / 'policy.xml'}")
+    for e in made:
+        print(f"  {e}")
     return 0
 
 
@@ -424,6 +437,9 @@ def build_parser() -> argparse.ArgumentParser:
     k.add_argument("scenario", help="scenario YAML: its robots name the enclaves")
     k.add_argument("--shards", type=int, default=1, help="simulators S of the training "
                    "graph (consensus.launch.py shards:=S; default 1)")
+    k.add_argument("--robots-per-process", default="1", metavar="R[,R...]",
+                   help="also the enclaves of the processes that share R robots' controllers "
+                   "(robots_per_process:=R of both launch files; default 1: none)")
     k.add_argument("--domain-id", type=int, default=None, metavar="D",
                    help="the DDS domain the permissions allow (default ROS_DOMAIN_ID, else 0)")
     k.set_defaults(func=cmd_keystore)

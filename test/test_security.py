@@ -18,7 +18,9 @@ from stl_pi2_ros import cli
 from stl_pi2_ros.errors import ConfigError
 from stl_pi2_ros.security import keystore as ks
 from stl_pi2_ros.security.permissions import (HIDDEN_SERVICES, HIDDEN_TOPICS, LIFECYCLE_SERVICES,
-                                              deploy_grants, enclave_of, observer_grant,
+                                              PARAMETER_SERVICES, deploy_grants, enclave_of,
+                                              enclaves, observer_grant, operator_grant,
+                                              process_enclave, process_grants,
                                               scenario_grants, training_grants)
 
 ROBOTS = ("robot1", "robot2", "robot3")
@@ -135,7 +137,50 @@ def test_the_observer_reads_everything_and_publishes_nothing_of_the_graph():
     assert set(obs.publish) == set(HIDDEN_TOPICS) and obs.call == ()
     assert all(s.startswith("/*/") for s in obs.serve)
     names = [g.enclave for g in scenario_grants(ROBOTS)]
-    assert len(names) == len(set(names)) == 5 + 6 + 1 and "/stl_pi2/observer" in names
+    assert len(names) == len(set(names)) == 5 + 6 + 2 and "/stl_pi2/observer" in names
+
+
+def test_the_operator_calls_parameters_lifecycle_and_start_and_nothing_else():
+    grants = training_grants(ROBOTS) + deploy_grants(ROBOTS)
+    op = operator_grant(grants)
+    nodes = [g.node for g in grants]
+    assert set(op.call) == ({f"{n}/{s}" for n in nodes for s in PARAMETER_SERVICES}
+                            | {f"/{r}/deploy_controller/{s}" for r in ROBOTS
+                               for s in LIFECYCLE_SERVICES} | {"/monitor/start"})
+    assert "/simulator/run_batch" not in op.call and "/learner/get_type_description" not in op.call
+    assert set(op.publish) == set(HIDDEN_TOPICS) and op.subscribe == ()
+    assert op.enclave == "/stl_pi2/operator" and all(s.startswith("/*/") for s in op.serve)
+    # every service it calls is served by a node of the graph
+    assert set(op.call) <= {s for g in grants for s in g.serve}
+
+
+def test_a_shared_process_has_one_enclave_with_its_robots_grants_as_profiles():
+    robots = ROBOTS + ("robot4", "robot5")
+    own = by_node(training_grants(robots, shards=2) + deploy_grants(robots))
+    shared = process_grants(robots, 2, shards=2)
+    groups = enclaves(shared)
+    assert list(groups) == [
+        "/stl_pi2/shard_0/controllers/robot1/robot2", "/stl_pi2/shard_1/controllers/robot1/robot2",
+        "/stl_pi2/deploy_controllers/robot1/robot2",
+        "/stl_pi2/shard_0/controllers/robot3/robot4", "/stl_pi2/shard_1/controllers/robot3/robot4",
+        "/stl_pi2/deploy_controllers/robot3/robot4"]       # robot5 alone: its node's enclave
+    assert [g.node for g in groups["/stl_pi2/shard_1/controllers/robot3/robot4"]] == [
+        "/shard_1/robot3/controller", "/shard_1/robot4/controller"]
+    for g in shared:            # each profile is the node's own grant, in the shared enclave
+        mine = own[g.node]
+        assert (g.publish, g.subscribe, g.serve, g.call) == (
+            mine.publish, mine.subscribe, mine.serve, mine.call)
+        assert g.enclave != mine.enclave == enclave_of(g.node)
+    assert process_grants(robots, 1) == []
+    assert process_enclave("deploy_controllers", ["robot5"]) == "/stl_pi2/robot5/deploy_controller"
+    assert process_enclave("controllers", ["robot5"], "/shard_1") == \
+        "/stl_pi2/shard_1/robot5/controller"
+    # the keystore's grants: every node's own enclave and those of each R asked for
+    all_grants = enclaves(scenario_grants(ROBOTS, per_process=(1, 2, 3)))
+    assert "/stl_pi2/deploy_controllers/robot1/robot2/robot3" in all_grants
+    assert "/stl_pi2/controllers/robot1/robot2" in all_grants
+    assert "/stl_pi2/robot3/deploy_controller" in all_grants
+    assert not any("robot2/robot3" in e and "robot1" not in e for e in all_grants)
 
 
 def test_bad_robots_and_shards_are_refused():
@@ -167,6 +212,22 @@ def test_the_policy_names_each_enclave_and_its_names():
         want = {"publish": g.publish, "subscribe": g.subscribe, "reply": g.serve,
                 "request": g.call}
         assert got == {k: v for k, v in want.items() if v}
+
+
+def test_a_shared_enclave_has_one_profile_per_node_of_its_process():
+    grants = scenario_grants(ROBOTS, per_process=(3,))
+    root = ET.fromstring(ks.policy_xml(grants))
+    paths = [e.get("path") for e in root.find("enclaves")]
+    assert paths == list(enclaves(grants)) and len(paths) == len(set(paths))
+    (shared,) = [e for e in root.find("enclaves")
+                 if e.get("path") == "/stl_pi2/deploy_controllers/robot1/robot2/robot3"]
+    profiles = shared.find("profiles")
+    assert [(x.get("ns"), x.get("node")) for x in profiles] == [
+        (f"/{r}", "deploy_controller") for r in ROBOTS]
+    own = by_node(deploy_grants(ROBOTS))
+    for x, r in zip(profiles, ROBOTS):       # each profile: the node's own grant, whole
+        published = [t.text for item in x if item.get("publish") for t in item]
+        assert published == list(own[f"/{r}/deploy_controller"].publish)
 
 
 def test_the_training_nodes_name_their_topics_with_the_protocol_constants():
@@ -221,6 +282,11 @@ def test_keystore_domain_and_shards_are_checked(tmp_path, monkeypatch, capsys):
         ks.make_keystore(tmp_path, ROBOTS)
     assert cli.main(["keystore", str(tmp_path), "config/consensus.yaml", "--shards", "0"]) == 2
     assert "shards = 0" in capsys.readouterr().err
+    for bad, words in (("two", "--robots-per-process 'two': expected integers >= 1"),
+                       ("0", "robots_per_process = 0: expected an integer >= 1")):
+        assert cli.main(["keystore", str(tmp_path), "config/consensus.yaml",
+                         "--robots-per-process", bad]) == 2
+        assert words in capsys.readouterr().err
 
 
 def _fake_enclave(keystore: Path, enclave: str) -> None:
@@ -240,6 +306,12 @@ def test_launch_security_gives_each_node_its_enclave_or_names_what_is_missing(
     _fake_enclave(tmp_path, "/stl_pi2/learner")
     with pytest.raises(ValueError, match="has no enclave /stl_pi2/robot1/controller"):
         ks.launch_security(str(tmp_path), ["/learner", "/robot1/controller"])
+    with pytest.raises(ValueError, match="has no enclave /stl_pi2/shard_1/controllers/robot1/"
+                                         "robot2 .*SCENARIO --robots-per-process 2"):
+        ks.process_security(str(tmp_path), "controllers", ["robot1", "robot2"], 2, "/shard_1")
+    _fake_enclave(tmp_path, "/stl_pi2/deploy_controllers/robot1/robot2")
+    how = ks.process_security(str(tmp_path), "deploy_controllers", ["robot1", "robot2"], 2)
+    assert how["ros_arguments"] == ["--enclave", "/stl_pi2/deploy_controllers/robot1/robot2"]
     monkeypatch.setenv("ROS_SECURITY_KEYSTORE", str(tmp_path))
     how = ks.launch_security("", ["/learner"])["/learner"]
     assert how["ros_arguments"] == ["--enclave", "/stl_pi2/learner"]

@@ -20,7 +20,7 @@ from pathlib import Path
 from xml.sax.saxutils import escape
 
 from ..errors import ConfigError
-from .permissions import Grant, scenario_grants
+from .permissions import Grant, enclaves, scenario_grants
 
 #: The policy file written into the keystore directory.
 POLICY_FILE = "policy.xml"
@@ -30,24 +30,28 @@ INSTALL_HINT = ("install ros-jazzy-sros2 and ros-jazzy-rmw-cyclonedds-cpp and so
 
 
 def policy_xml(grants: list[Grant]) -> str:
-    """Return the sros2 policy (version 0.2.0) of ``grants``: an enclave and profile each.
+    """Return the sros2 policy (version 0.2.0) of ``grants``: a profile each, in its enclave.
 
-    Every name is absolute, so the profile's ``ns`` and ``node`` only document whose it is.
+    The grants of one enclave (``permissions.enclaves``: the nodes of a shared process) are
+    the profiles of that enclave; sros2 makes one DDS grant of them, their union. Every name
+    is absolute, so a profile's ``ns`` and ``node`` only document whose it is.
     """
     lines = ['<?xml version="1.0" encoding="UTF-8"?>', '<policy version="0.2.0">',
              "  <enclaves>"]
-    for g in grants:
-        lines += [f'    <enclave path="{escape(g.enclave)}">', "      <profiles>",
-                  f'        <profile ns="{escape(g.namespace)}" node="{escape(g.name)}">']
-        for tag, item, rule, names in (("topics", "topic", "publish", g.publish),
-                                       ("topics", "topic", "subscribe", g.subscribe),
-                                       ("services", "service", "reply", g.serve),
-                                       ("services", "service", "request", g.call)):
-            if names:
-                lines.append(f'          <{tag} {rule}="ALLOW">')
-                lines += [f"            <{item}>{escape(n)}</{item}>" for n in names]
-                lines.append(f"          </{tag}>")
-        lines += ["        </profile>", "      </profiles>", "    </enclave>"]
+    for enclave, members in enclaves(grants).items():
+        lines += [f'    <enclave path="{escape(enclave)}">', "      <profiles>"]
+        for g in members:
+            lines.append(f'        <profile ns="{escape(g.namespace)}" node="{escape(g.name)}">')
+            for tag, item, rule, names in (("topics", "topic", "publish", g.publish),
+                                           ("topics", "topic", "subscribe", g.subscribe),
+                                           ("services", "service", "reply", g.serve),
+                                           ("services", "service", "request", g.call)):
+                if names:
+                    lines.append(f'          <{tag} {rule}="ALLOW">')
+                    lines += [f"            <{item}>{escape(n)}</{item}>" for n in names]
+                    lines.append(f"          </{tag}>")
+            lines.append("        </profile>")
+        lines += ["      </profiles>", "    </enclave>"]
     lines += ["  </enclaves>", "</policy>", ""]
     return "\n".join(lines)
 
@@ -74,15 +78,18 @@ def sros2_missing() -> str | None:
     return None
 
 
-def make_keystore(directory, robots, *, shards: int = 1, domain_id: int | None = None,
-                  extra: tuple[Grant, ...] = (), timeout: float = 600.0) -> list[Grant]:
+def make_keystore(directory, robots, *, shards: int = 1, per_process=(1,),
+                  domain_id: int | None = None, extra: tuple[Grant, ...] = (),
+                  timeout: float = 600.0) -> list[Grant]:
     """Make (or complete) the keystore ``directory`` for ``robots``; return the grants.
 
+    ``per_process``: the ``robots_per_process`` values to make the shared processes'
+    enclaves for (``permissions.process_grants``; every node's own enclave is always made);
     ``domain_id``: the DDS domain the permissions allow (default ``ROS_DOMAIN_ID``, else 0);
     ``extra``: more grants (a benchmark's own nodes). Raises ``ConfigError`` (one line) if
     sros2 is missing or ``ros2 security`` fails.
     """
-    grants = scenario_grants(robots, shards) + list(extra)
+    grants = scenario_grants(robots, shards, per_process) + list(extra)
     if domain_id is None:
         text = os.environ.get("ROS_DOMAIN_ID", "") or "0"
         try:
@@ -128,18 +135,21 @@ def enclave_ready(keystore, enclave: str) -> bool:
     return all((d / f).exists() for f in ENCLAVE_FILES)
 
 
-def missing_enclave(keystore, enclaves) -> str | None:
-    """Return a one-line refusal naming the first of ``enclaves`` ``keystore`` lacks, or None."""
+def missing_enclave(keystore, enclaves, make: str = "SCENARIO") -> str | None:
+    """Return a one-line refusal naming the first of ``enclaves`` ``keystore`` lacks, or None.
+
+    ``make``: the arguments of ``stl-pi2 keystore`` after the directory that make them.
+    """
     if not keystore:
         return ("security:=true needs a keystore: keystore:=DIR or ROS_SECURITY_KEYSTORE "
-                "(make one with: stl-pi2 keystore DIR SCENARIO)")
+                f"(make one with: stl-pi2 keystore DIR {make})")
     if not (Path(keystore) / "enclaves").is_dir():
         return (f"keystore {keystore} is not an SROS2 keystore (make one with: stl-pi2 "
-                f"keystore {keystore} SCENARIO)")
+                f"keystore {keystore} {make})")
     for e in enclaves:
         if not enclave_ready(keystore, e):
             return (f"keystore {keystore} has no enclave {e} (made for other robots? make it "
-                    f"with: stl-pi2 keystore {keystore} SCENARIO)")
+                    f"with: stl-pi2 keystore {keystore} {make})")
     return None
 
 
@@ -147,25 +157,46 @@ def missing_enclave(keystore, enclaves) -> str | None:
 SECURITY_ENV = {"ROS_SECURITY_ENABLE": "true", "ROS_SECURITY_STRATEGY": "Enforce"}
 
 
+def enclave_security(keystore: str, enclave: str, make: str = "SCENARIO") -> dict:
+    """Return what a launch file gives a process to run in ``enclave`` of ``keystore``.
+
+    ``{"additional_env": {...}, "ros_arguments": ["--enclave", enclave]}``. ``keystore``: the
+    ``keystore:=`` argument, empty for ``ROS_SECURITY_KEYSTORE``. Raises ``ValueError`` (one
+    line, ``missing_enclave``) if the keystore lacks the enclave. The enclave is passed as
+    ``--enclave`` (Jazzy's rcl reads ``ROS_SECURITY_ENCLAVE_OVERRIDE`` or that argument, not
+    ``ROS_SECURITY_ENCLAVE``); it is the process's (its rclpy context's), so every node of
+    the process runs in it.
+    """
+    keystore = keystore or os.environ.get("ROS_SECURITY_KEYSTORE", "")
+    keystore = os.path.abspath(keystore) if keystore else ""
+    why = missing_enclave(keystore, [enclave], make)
+    if why:
+        raise ValueError(why)
+    return {"additional_env": {**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": keystore},
+            "ros_arguments": ["--enclave", enclave]}
+
+
 def launch_security(keystore: str, nodes) -> dict[str, dict]:
-    """Return what the launch files give each node of ``nodes`` to run in its own enclave.
+    """Return ``enclave_security`` of each node of ``nodes`` in its own enclave.
 
     ``nodes``: fully qualified names; the result is ``{node: {"additional_env": {...},
     "ros_arguments": [...]}}``.
-
-    ``keystore``: the ``keystore:=`` argument, empty for ``ROS_SECURITY_KEYSTORE``. Raises
-    ``ValueError`` (one line) if the keystore lacks a node's enclave. The enclave is passed
-    as ``--enclave`` (Jazzy's rcl reads ``ROS_SECURITY_ENCLAVE_OVERRIDE`` or that argument,
-    not ``ROS_SECURITY_ENCLAVE``).
     """
     from .permissions import enclave_of
 
-    keystore = keystore or os.environ.get("ROS_SECURITY_KEYSTORE", "")
-    keystore = os.path.abspath(keystore) if keystore else ""
-    enclaves = {n: enclave_of(n) for n in nodes}
-    why = missing_enclave(keystore, enclaves.values())
-    if why:
-        raise ValueError(why)
-    env = {**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": keystore}
-    return {n: {"additional_env": dict(env), "ros_arguments": ["--enclave", e]}
-            for n, e in enclaves.items()}
+    return {n: enclave_security(keystore, enclave_of(n)) for n in nodes}
+
+
+def process_security(keystore: str, executable: str, robots, per_process: int,
+                     prefix: str = "") -> dict:
+    """Return ``enclave_security`` of a process of several robots' controllers.
+
+    ``executable``: ``controllers`` or ``deploy_controllers``, ``robots``: its robots (one
+    group of ``robots_per_process:=per_process``), ``prefix``: its shard's. Its enclave is
+    ``permissions.process_enclave``, made by ``stl-pi2 keystore DIR SCENARIO
+    --robots-per-process per_process``.
+    """
+    from .permissions import process_enclave
+
+    return enclave_security(keystore, process_enclave(executable, robots, prefix),
+                            f"SCENARIO --robots-per-process {per_process}")

@@ -16,31 +16,45 @@ and type-description services (``HIDDEN_SERVICES``), and the lifecycle services 
 ``~/transition_event`` of the (managed) deploy controllers. ``ros_discovery_info`` is added by
 sros2 for Cyclone DDS.
 
-The ``observer`` enclave is for a user's tools (``ros2 topic echo --ros-args --enclave
-/stl_pi2/observer``, a test's listener): it may read every topic the graph's nodes publish and
-publish nothing but what ROS needs of any node.
+The ``observer`` enclave is for a user's tools (``ros2 topic echo`` with
+``ROS_SECURITY_ENCLAVE_OVERRIDE=/stl_pi2/observer``, a test's listener): it may read every
+topic the graph's nodes publish and publish nothing but what ROS needs of any node. The
+``operator`` enclave is for ``ros2 param`` and ``ros2 lifecycle``: it may call every node's
+parameter services, the deploy controllers' lifecycle services and ``/monitor/start``, and read
+or publish no topic of the graph.
+
+An enclave belongs to a process (an rclpy context), not to a node: with
+``robots_per_process:=R > 1`` the controllers of R robots share a process, hence one enclave,
+``process_enclave`` (``/stl_pi2/controllers/robot1/robot2``), whose policy holds the profiles
+of its robots' nodes, each the grant of one controller per process: sros2 makes the enclave's
+permissions their union (``process_grants``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from ..deploy import names as deploy_names
 from ..graph import protocol as P
-from ..graph.shards import shard_prefix
+from ..graph.shards import robot_groups, shard_prefix
 
 #: The enclaves' common root: the enclave of node ``/a/b`` is ``/stl_pi2/a/b``.
 ENCLAVE_ROOT = "/stl_pi2"
 #: The enclave of the read-only observer (a user's ``ros2 topic echo``, a test's listener).
 OBSERVER = "observer"
+#: The enclave of a user's ``ros2 param`` and ``ros2 lifecycle`` (parameter and lifecycle calls).
+OPERATOR = "operator"
 #: Node names of consensus.launch.py (a controller in ``P/<robot>``).
 CONTROLLER = "controller"
+#: The executables that run several robots' controllers in one process (robots_per_process).
+CONTROLLERS_PROCESS = "controllers"
+DEPLOY_CONTROLLERS_PROCESS = "deploy_controllers"
 #: Topics every rclpy node publishes.
 HIDDEN_TOPICS = ("/rosout", "/parameter_events")
 #: Services every rclpy node serves (``~/<name>``): parameters and the type description.
-HIDDEN_SERVICES = ("describe_parameters", "get_parameter_types", "get_parameters",
-                   "get_type_description", "list_parameters", "set_parameters",
-                   "set_parameters_atomically")
+PARAMETER_SERVICES = ("describe_parameters", "get_parameter_types", "get_parameters",
+                      "list_parameters", "set_parameters", "set_parameters_atomically")
+HIDDEN_SERVICES = tuple(sorted(PARAMETER_SERVICES + ("get_type_description",)))
 #: A managed (lifecycle) node's services and its transition topic (``~/<name>``).
 LIFECYCLE_SERVICES = ("change_state", "get_available_states", "get_available_transitions",
                       "get_state", "get_transition_graph")
@@ -53,7 +67,8 @@ class Grant:
 
     ``publish`` / ``subscribe``: topics; ``serve``: services it answers (reply); ``call``:
     services it calls (request). ``node`` is the fully qualified node name (``/robot1/
-    controller``); the enclave is ``ENCLAVE_ROOT + node``.
+    controller``); the enclave is ``ENCLAVE_ROOT + node``, or ``process`` when the node
+    shares its process (``process_enclave``) with other robots' nodes.
     """
 
     node: str
@@ -61,10 +76,11 @@ class Grant:
     subscribe: tuple[str, ...] = ()
     serve: tuple[str, ...] = ()
     call: tuple[str, ...] = ()
+    process: str = ""
 
     @property
     def enclave(self) -> str:
-        return enclave_of(self.node)
+        return self.process or enclave_of(self.node)
 
     @property
     def namespace(self) -> str:
@@ -185,11 +201,52 @@ def deploy_grants(robots) -> list[Grant]:
         publish=all_poses + delayed + [n.TOPIC_START, n.TOPIC_CLOCK],
         subscribe=[f"/{r}/{n.CMD_VEL_LEAF}" for r in robots]
         + [n.TOPIC_READY, n.TOPIC_ACK, n.TOPIC_REPLANNER_ACK]))
-    out.append(node_grant(      # replan:=true (deploy.launch.py refuses it with security yet)
+    out.append(node_grant(      # replan:=true
         f"/{n.REPLANNER}",
         publish=[n.TOPIC_PLAN, n.TOPIC_READY, n.TOPIC_REPLANNER_ACK],
         subscribe=all_poses + [f"/{r}/{n.INPUT_LEAF}" for r in robots]
         + [n.TOPIC_START, n.TOPIC_CLOCK]))
+    return out
+
+
+def process_enclave(executable: str, robots, prefix: str = "") -> str:
+    """Return the enclave of a process that runs several robots' controllers.
+
+    ``/stl_pi2<prefix>/<executable>/<robot>/<robot>...``: ``executable`` is
+    ``CONTROLLERS_PROCESS`` (training; ``prefix`` the shard's) or
+    ``DEPLOY_CONTROLLERS_PROCESS``; one path component per robot, in the process's order, so
+    that two groups never share a name. A group of one robot runs in its node's own enclave.
+    """
+    robots = _robot_names(robots)
+    if len(robots) == 1:
+        node = f"{prefix}/{robots[0]}/" + (CONTROLLER if executable == CONTROLLERS_PROCESS
+                                           else deploy_names.DEPLOY_CONTROLLER)
+        return enclave_of(node)
+    return f"{ENCLAVE_ROOT}{prefix}/{executable}/" + "/".join(robots)
+
+
+def process_grants(robots, per_process: int, shards: int = 1) -> list[Grant]:
+    """Return the grants of the shared processes of ``robots_per_process:=per_process``.
+
+    For every group of ``graph.shards.robot_groups(robots, per_process)`` of two robots or
+    more: the grants of its robots' controllers (training, in every shard, and deployment),
+    each a profile of the group's ``process_enclave`` (``Grant.process``). Empty for
+    ``per_process = 1``.
+    """
+    robots = _robot_names(robots)
+    training = {g.node: g for g in training_grants(robots, shards)}
+    deploy = {g.node: g for g in deploy_grants(robots)}
+    out = []
+    for group in robot_groups(robots, per_process):
+        if len(group) < 2:
+            continue
+        for k in range(shards):
+            p = shard_prefix(k, shards)
+            enclave = process_enclave(CONTROLLERS_PROCESS, group, p)
+            out += [replace(training[f"{p}/{r}/{CONTROLLER}"], process=enclave) for r in group]
+        enclave = process_enclave(DEPLOY_CONTROLLERS_PROCESS, group)
+        out += [replace(deploy[f"/{r}/{deploy_names.DEPLOY_CONTROLLER}"], process=enclave)
+                for r in group]
     return out
 
 
@@ -204,10 +261,44 @@ def observer_grant(grants) -> Grant:
                  serve=tuple(f"/*/{s}" for s in HIDDEN_SERVICES))
 
 
-def scenario_grants(robots, shards: int = 1) -> list[Grant]:
-    """Return every grant of a scenario's robots: training, deployment, the observer."""
+def operator_grant(grants) -> Grant:
+    """Return the operator's grant: it may call the services a user drives a graph with.
+
+    Every parameter service (``PARAMETER_SERVICES``) and lifecycle service the nodes of
+    ``grants`` serve, and the monitor's ``/monitor/start``; no topic of the graph. Its own
+    hidden topics and services are allowed under any node name, as the observer's.
+    """
+    leaves = set(PARAMETER_SERVICES) | set(LIFECYCLE_SERVICES)
+    served = {s for g in grants for s in g.serve if "*" not in s}
+    call = {s for s in served if s.rpartition("/")[2] in leaves}
+    call |= {s for s in served if s == deploy_names.SERVICE_START}
+    return Grant(f"/{OPERATOR}", publish=HIDDEN_TOPICS, call=tuple(sorted(call)),
+                 serve=tuple(f"/*/{s}" for s in HIDDEN_SERVICES))
+
+
+def scenario_grants(robots, shards: int = 1, per_process=(1,)) -> list[Grant]:
+    """Return every grant of a scenario's robots.
+
+    Training (``shards``), deployment, the shared processes of every ``robots_per_process``
+    in ``per_process`` (``process_grants``; a group two values of R share is made once), the
+    observer and the operator. No two enclaves share a name: a node's own has one or two
+    components below ``ENCLAVE_ROOT`` (three in a shard: ``shard_k/<robot>/controller``), a
+    shared process's three or more, the first (or, in a shard, the second) of them
+    ``controllers`` or ``deploy_controllers``, never a shard's.
+    """
     grants = training_grants(robots, shards) + deploy_grants(robots)
-    return grants + [observer_grant(grants)]
+    shared: list[Grant] = []
+    for r in sorted(set(per_process)):
+        shared += [g for g in process_grants(robots, r, shards) if g not in shared]
+    return grants + shared + [observer_grant(grants), operator_grant(grants)]
+
+
+def enclaves(grants) -> dict[str, list[Grant]]:
+    """Return ``{enclave: its grants}`` in the order of ``grants``: one profile each."""
+    out: dict[str, list[Grant]] = {}
+    for g in grants:
+        out.setdefault(g.enclave, []).append(g)
+    return out
 
 
 def _robot_names(robots) -> tuple[str, ...]:
