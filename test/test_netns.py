@@ -311,6 +311,107 @@ def test_a_namespace_without_an_enclave_neither_hears_nor_reaches_the_graph(
     print(f"stranger: sent {r['sent']} forged messages, heard {r['heard']}, matched nobody")
 
 
+#: What the stranger of the deployment listens to and forges: the robots' commands (the
+#: plant's inputs) and a robot's pose (the monitor's and controllers' inputs).
+DEPLOY_STRANGER = ["--listen", "/robot1/pose=PoseStamped", "--listen",
+                   "/robot1/cmd_vel=TwistStamped", "--listen", "/monitor/verdict=String",
+                   "--publish", "/robot1/cmd_vel=TwistStamped",
+                   "--publish", "/robot2/cmd_vel=TwistStamped",
+                   "--publish", "/robot1/pose=PoseStamped"]
+
+
+def test_dry_run_of_the_deployment_gives_each_node_its_host_and_enclave(consensus_run,
+                                                                        tmp_path):
+    from stl_pi2_ros.security import keystore as ks
+    from stl_pi2_ros.security.permissions import deploy_grants
+
+    run_dir, _ = consensus_run
+    keystore = tmp_path / "ks"
+    for e in [g.enclave for g in deploy_grants(["robot1", "robot2", "robot3"])] + [
+            "/stl_pi2/observer"]:
+        d = ks.enclave_dir(keystore, e)
+        d.mkdir(parents=True)
+        (d / "permissions.p7s").write_text("")
+    r = run_script("--dry-run", "--deploy", run_dir, "--security", keystore, "--out",
+                   tmp_path / "out")
+    assert r.returncode == 0, r.stderr
+    lines = {line.split()[0]: line for line in r.stdout.splitlines()[1:]}
+    assert list(lines) == ["monitor", "robot1", "robot2", "robot3", "plant", "verdict"]
+    c = lines["robot2"]
+    for words in ("stl_pi2_ros deploy_controller", "--enclave /stl_pi2/robot2/deploy_controller",
+                  "-r __ns:=/robot2 -p robot:=robot2", f"-p run_dir:={run_dir}",
+                  "-p sync:=true", "-p autostart:=true", "-p add_drift:=false",
+                  r"-r \~/cmd_vel:=/robot2/cmd_vel"):
+        assert words in c, (words, c)
+    assert "-p lockstep:=true -p add_drift:=true -p noise:=false" in lines["plant"]
+    assert r"-r \~/verdict:=/monitor/verdict" in lines["monitor"]
+    assert "ros2 topic echo --once" in lines["verdict"] and "/monitor/verdict" in lines["verdict"]
+    assert "scenario:=" not in r.stdout
+    (ks.enclave_dir(keystore, "/stl_pi2/plant") / "permissions.p7s").unlink()
+    r = run_script("--dry-run", "--deploy", run_dir, "--security", keystore)
+    assert r.returncode == 2 and "has no enclave /stl_pi2/plant" in r.stderr, r.stderr
+    r = run_script("--dry-run", "--deploy", tmp_path)
+    assert r.returncode == 2 and "no scenario.yaml" in r.stderr, r.stderr
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("security", [False, True], ids=["open", "sros2"])
+def test_a_namespace_without_an_enclave_neither_hears_nor_commands_the_deployment(
+        netns, consensus_run, run_copy, tmp_path, security):
+    """A stranger's namespace neither hears the deployment nor moves its robots.
+
+    ``netns_graph.sh --deploy``: the monitor, three deploy controllers and the plant in
+    lockstep, each on a host of its own, and a stranger on the bridge, without an enclave,
+    forging ``/robot1/cmd_vel``, ``/robot2/cmd_vel`` (the plant's inputs) and ``/robot1/pose``
+    (the monitor's and the controllers') every 20 ms. The control, without security: it hears
+    the poses, the commands and the verdict, the plant and the monitor match its forgeries,
+    and the verdict is not ``stl-pi2 evaluate``'s (or the monitor rejected its poses). With
+    ``--security``: it hears nothing, matches nobody, and the verdict is evaluate's to 1e-9.
+    """
+    import shlex
+
+    run_dir = run_copy(consensus_run[0])
+    domain = DOMAIN + 5
+    args = []
+    if security:
+        pytest.importorskip("sros2")
+        from stl_pi2_ros.security.keystore import make_keystore
+        make_keystore(tmp_path / "ks", ["robot1", "robot2", "robot3"], domain_id=domain)
+        args = ["--security", tmp_path / "ks"]
+    report = tmp_path / "stranger.json"
+    probe = shlex.join([sys.executable, str(ROOT / "test" / "sros2_probe.py"), "--out",
+                        str(report), "--duration", "600", *DEPLOY_STRANGER])
+    p = start("--deploy", run_dir, "--out", tmp_path / "out", *args, "--intruder", probe,
+              "--timeout", 400, "--keep-logs", domain=domain)
+    out, _ = p.communicate(timeout=500)
+    assert p.returncode == 0, out[-4000:]
+    assert namespaces_of(p.pid) == [], out[-2000:]
+    verdict = json.loads((tmp_path / "out" / "verdict.json").read_text())
+    r = json.loads(report.read_text())
+    from stl_pi2_ros.cli import main as cli
+    assert cli(["evaluate", str(run_dir), "--runs", "1", "--quiet"]) == 0
+    evaluation = json.loads((run_dir / "evaluation.json").read_text())
+    assert r["sent"] > 100 and verdict["exact"] is True, (r, verdict)
+    reached = (abs(verdict["robustness"] - evaluation["robustness_mean"]) > 1e-6
+               or sum(verdict["rejected_poses"].values()) > 0)
+    print(f"{'sros2' if security else 'open'}: verdict rho {verdict['robustness']:.6g} "
+          f"(evaluate {evaluation['robustness_mean']:.6g}), rejected "
+          f"{verdict['rejected_poses']}; stranger sent {r['sent']}, heard {r['heard']}, "
+          f"matched {r['matched_subscribers']}")
+    if not security:
+        assert r["heard"]["/robot1/pose"] > 0 and r["heard"]["/monitor/verdict"] >= 1, r
+        assert r["matched_subscribers"]["/robot1/cmd_vel"] >= 1, r          # the plant
+        assert r["matched_subscribers"]["/robot1/pose"] >= 2, r     # monitor, controllers
+        assert reached, (verdict, evaluation)
+        return
+    assert not reached, (verdict, evaluation)
+    assert verdict["robustness"] == pytest.approx(evaluation["robustness_mean"], abs=1e-9)
+    assert verdict["cost"] == pytest.approx(evaluation["cost_mean"], abs=1e-9)
+    assert all(v == 0 for v in r["heard"].values()), r
+    assert all(v == 0 for v in r["matched_subscribers"].values()), r
+    assert all(v == 0 for v in r["matched_publishers"].values()), r
+
+
 @pytest.mark.slow
 def test_ctrl_c_stops_the_graph_and_leaves_nothing(netns, config_dir, tmp_path):
     p = start("--scenario", config_dir / "consensus.yaml", "--out", tmp_path / "run",

@@ -13,7 +13,16 @@ enclave of a keystore made by ``stl-pi2 keystore`` (``security.keystore.make_key
   ``observer`` enclave hears the data (the control: the probe can hear) and may not publish.
 * what discovery shows of every node's topics and services lies within its grant, and a
   training node's grant allows nothing the node does not use in one of the learning modes
-  (the rest of "exactly": ``security.permissions``).
+  (the rest of "exactly": ``security.permissions``);
+* a secured deployment with ``replan:=true`` (the replanner in its enclave), with one
+  controller per process and with the three in one process (``robots_per_process:=3``, one
+  enclave the union of their grants), gives the verdict of ``stl-pi2 evaluate --replan`` to
+  1e-9; a secured training with ``robots_per_process:=3`` keeps the bits;
+* the ``operator`` enclave drives a secured ``autostart:=false`` deployment with
+  ``ros2 param get/set`` and ``ros2 lifecycle set`` (the CLI takes its enclave from
+  ``ROS_SECURITY_ENCLAVE_OVERRIDE``: it accepts no ``--ros-args``), and its verdict is
+  evaluate's; the same commands without an enclave do not find the nodes, and the
+  observer's enclave may not even create the service clients.
 
 Needs rclpy, sros2, ``ros2 launch`` and the built, sourced package; slow:
 ``python -m pytest -m slow test/test_sros2.py``.
@@ -41,7 +50,7 @@ import stl_pi2_ros  # noqa: E402
 from stl_pi2_ros import cli  # noqa: E402
 from stl_pi2_ros.security.keystore import SECURITY_ENV, make_keystore  # noqa: E402
 from stl_pi2_ros.security.permissions import (ENCLAVE_ROOT, OBSERVER,  # noqa: E402
-                                              deploy_grants, training_grants)
+                                              OPERATOR, deploy_grants, training_grants)
 
 pytestmark = pytest.mark.slow
 HERE = Path(__file__).resolve().parent
@@ -74,7 +83,7 @@ def keystores(tmp_path_factory):
     from ros_domain import domain_id
     base = tmp_path_factory.mktemp("sros2")
     ours, theirs = base / "keystore", base / "other_keystore"
-    make_keystore(ours, ROBOTS, domain_id=domain_id())
+    make_keystore(ours, ROBOTS, per_process=(1, 3), domain_id=domain_id())
     # another CA, and an enclave of the simulator's name with sros2's default permissions
     # (everything allowed): the strongest stranger, a valid certificate of the wrong keystore
     for cmd in (["create_keystore", str(theirs)],
@@ -132,13 +141,18 @@ def stop_probes(probes, stop: Path) -> dict:
     return results
 
 
-def run_launch(args, timeout=600, until=None) -> str:
-    """``ros2 launch`` until it exits, or until ``until()`` (then SIGINT, as Ctrl-C)."""
+def run_launch(args, timeout=600, until=None, during=None) -> str:
+    """``ros2 launch`` until it exits, or until ``until()`` (then SIGINT, as Ctrl-C).
+
+    ``during()``, if given, runs once the launch has started (a test's calls into it).
+    """
     log = tempfile.TemporaryFile("w+")
     launch = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", *args], env=_env(),
                               stdout=log, stderr=subprocess.STDOUT, text=True,
                               start_new_session=True)
     try:
+        if during is not None:
+            during()
         deadline = time.monotonic() + timeout
         while launch.poll() is None and time.monotonic() < deadline:
             if until is not None and until():
@@ -150,6 +164,10 @@ def run_launch(args, timeout=600, until=None) -> str:
         out = log.read()
         if launch.poll() is None:
             raise AssertionError(f"the launch has not ended within {timeout} s: {out[-3000:]}")
+    except BaseException:
+        log.seek(0)
+        print(log.read()[-5000:])               # what the nodes said, for the failure
+        raise
     finally:
         if launch.poll() is None:
             os.killpg(launch.pid, signal.SIGINT)
@@ -159,6 +177,25 @@ def run_launch(args, timeout=600, until=None) -> str:
                 os.killpg(launch.pid, signal.SIGKILL)
                 launch.wait()
     return out
+
+
+def verdict_in(path: Path):
+    """``until`` of a deployment: the observer probe (writing ``path``) has the verdict."""
+    def heard():                # the monitor does not exit: the launch is stopped at it
+        try:
+            return "/monitor/verdict" in json.loads(path.read_text())["last"]
+        except (OSError, ValueError, KeyError):
+            return False
+    return heard
+
+
+def check_within_grants(seen, grants) -> None:
+    """Check that what discovery showed of each node of ``grants`` is within its grant."""
+    for node, g in {g.node: g for g in grants}.items():
+        assert node in seen, sorted(seen)
+        for key in ("publish", "subscribe", "serve", "call"):
+            used, allowed = set(seen[node][key]), set(getattr(g, key))
+            assert used <= allowed, (node, key, sorted(used - allowed))
 
 
 def check_strangers(results, listen, forge) -> None:
@@ -231,18 +268,11 @@ def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
         keystores, tmp_path, consensus_run):
     run_dir, _ = consensus_run
     probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE)
-    observer = tmp_path / "observer.json"
-
-    def verdict_heard():       # the monitor does not exit: the launch is stopped at the verdict
-        try:
-            return "/monitor/verdict" in json.loads(observer.read_text())["last"]
-        except (OSError, ValueError, KeyError):
-            return False
-
     try:
         out = run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true",
                           "lockstep:=true", "noise:=false", "security:=true",
-                          f"keystore:={keystores[0]}"], timeout=400, until=verdict_heard)
+                          f"keystore:={keystores[0]}"], timeout=400,
+                         until=verdict_in(tmp_path / "observer.json"))
     finally:
         results = stop_probes(probes, stop)
     obs = check_strangers(results, DEPLOY_LISTEN, DEPLOY_FORGE)
@@ -253,12 +283,163 @@ def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
     assert verdict["held_samples"] == 0 and verdict["exact"] is True, verdict
     assert verdict["robustness"] == pytest.approx(evaluation["robustness_mean"], abs=1e-9)
     assert verdict["cost"] == pytest.approx(evaluation["cost_mean"], abs=1e-9)
-    # what the deployment nodes use, as discovery showed it, lies within their grants
-    seen = obs["graph"]
-    for node, g in {g.node: g for g in deploy_grants(ROBOTS)}.items():
-        if node == "/replanner":        # replan:=true: refused with security:=true for now
-            continue
-        assert node in seen, sorted(seen)
-        for key in ("publish", "subscribe", "serve", "call"):
-            used, allowed = set(seen[node][key]), set(getattr(g, key))
-            assert used <= allowed, (node, key, sorted(used - allowed))
+    # what the deployment nodes use, as discovery showed it, lies within their grants (the
+    # replanner's: test_secured_replanning_deployment_is_evaluate_replan)
+    check_within_grants(obs["graph"], [g for g in deploy_grants(ROBOTS)
+                                       if g.node != "/replanner"])
+
+
+@pytest.mark.parametrize("per_process", [1, 3])
+def test_secured_replanning_deployment_is_evaluate_replan(keystores, tmp_path, consensus_run,
+                                                          run_copy, per_process):
+    """``replan:=true`` with ``security:=true``: the verdict of ``evaluate --replan``.
+
+    ``per_process`` 3: the three deploy controllers in one process, in the enclave
+    ``/stl_pi2/deploy_controllers/robot1/robot2/robot3``. The strangers also forge plans.
+    """
+    from test_deploy_replan_processes import CONDITIONS, SMALL, assert_is_evaluation, \
+        evaluate_replan_cli
+
+    run_dir = run_copy(consensus_run[0])
+    latency, noise, offset, seed = cond = CONDITIONS["consensus"]
+    ev = evaluate_replan_cli(run_dir, cond, SMALL)
+    forge = DEPLOY_FORGE + ["/deploy/plan=Float64MultiArray"]
+    probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, forge)
+    args = [f"run_dir:={run_dir}", "plant:=true", "lockstep:=true", "replan:=true",
+            "noise:=true", f"noise_std:={noise}", f"start_offset:={offset}",
+            f"latency:={latency}", f"seed:={seed}", f"robots_per_process:={per_process}",
+            "security:=true", f"keystore:={keystores[0]}"]
+    args += [f"{k}:={v}" for k, v in SMALL.items()]
+    try:
+        out = run_launch(["deploy.launch.py", *args], timeout=400,
+                         until=verdict_in(tmp_path / "observer.json"))
+    finally:
+        results = stop_probes(probes, stop)
+    enclaves = 3 + (3 if per_process == 1 else 1)       # monitor, plant, replanner; controllers
+    assert out.count("Found security directory") >= enclaves, out[-3000:]
+    if per_process == 3:
+        assert "enclaves/stl_pi2/deploy_controllers/robot1/robot2/robot3" in out, out[-3000:]
+    obs = check_strangers(results, DEPLOY_LISTEN, forge)
+    v = json.loads(obs["last"]["/monitor/verdict"])
+    assert_is_evaluation(v, ev)
+    assert v["replans"] > 1
+    check_within_grants(obs["graph"], deploy_grants(ROBOTS))
+    print(f"robots_per_process {per_process}: verdict rho {v['robustness']:.6g} = evaluate "
+          f"--replan's, {v['replans']} replans; strangers matched nobody")
+
+
+def test_secured_training_with_robots_per_process_keeps_the_bits(keystores, tmp_path,
+                                                                 config_dir):
+    """``robots_per_process:=3``: one ``controllers`` process in the group's enclave."""
+    K, N = 2, 8
+    run = tmp_path / "run"
+    out = run_launch(["consensus.launch.py", "security:=true", f"keystore:={keystores[0]}",
+                      "robots_per_process:=3", f"iterations:={K}", f"samples:={N}",
+                      f"out_dir:={run}", "record_every:=-1"])
+    assert "enclaves/stl_pi2/controllers/robot1/robot2/robot3" in out, out[-3000:]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["status"] == "finished", out[-5000:]
+    reference = stl_pi2_ros.train(stl_pi2_ros.load_scenario(config_dir / "consensus.yaml"),
+                                  seed=0, iterations=K, samples=N)
+    np.testing.assert_array_equal(np.load(run / "theta.npz")["theta_next"], reference.theta)
+
+
+def ros2_cli(keystore, enclave, *args, timeout=60):
+    """``ros2 ARGS --no-daemon`` in ``enclave`` of ``keystore`` (None: no security at all).
+
+    ``--spin-time 2``: two seconds to discover the nodes (the default 0.5 s is short for
+    secured participants on a loaded machine), for the operator and the stranger alike.
+
+    ros2cli's own node is made by ``ros2cli.node.direct.DirectNode``, which calls
+    ``rclpy.init(args=args.argv)``, and only ``ros2 run`` has an ``argv``: ``--ros-args
+    --enclave`` is refused by the argument parser, so the enclave comes from
+    ``ROS_SECURITY_ENCLAVE_OVERRIDE``, which rcl reads for every context.
+    """
+    extra = {} if enclave is None else {
+        **SECURITY_ENV, "ROS_SECURITY_KEYSTORE": str(keystore),
+        "ROS_SECURITY_ENCLAVE_OVERRIDE": enclave}
+    return subprocess.run(["ros2", *args, "--no-daemon", "--spin-time", "2"], env=_env(**extra),
+                          capture_output=True, text=True, timeout=timeout)
+
+
+def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot(
+        keystores, tmp_path, consensus_run, run_copy):
+    """A secured ``autostart:=false`` deployment, configured and activated by the operator."""
+    from lifecycle_msgs.srv import ChangeState
+
+    run_dir = run_copy(consensus_run[0])
+    ks = keystores[0]
+    operator, observer = f"{ENCLAVE_ROOT}/{OPERATOR}", f"{ENCLAVE_ROOT}/{OBSERVER}"
+    node1 = "/robot1/deploy_controller"
+    probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE)
+    done = {}
+
+    def operate():
+        # the nodes come up unconfigured: wait until the operator sees the first
+        deadline = time.monotonic() + 120
+        while True:
+            r = ros2_cli(ks, operator, "lifecycle", "get", node1)
+            if r.returncode == 0 and "unconfigured" in r.stdout:
+                break
+            assert time.monotonic() < deadline, (r.stdout, r.stderr[-2000:])
+            time.sleep(1.0)
+        # a stranger (no enclave) does not even find the node
+        for cmd in (["lifecycle", "set", node1, "configure"],
+                    ["param", "get", "/monitor", "sync"]):
+            r = ros2_cli(ks, None, *cmd)
+            assert r.returncode != 0 and "Node not found" in r.stdout + r.stderr, (cmd, r)
+        # the CLI has no --ros-args: the reason ros2_cli uses the override
+        r = subprocess.run(["ros2", "param", "get", "--no-daemon", "/monitor", "sync",
+                            "--ros-args", "--enclave", operator], env=_env(),
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode != 0 and "unrecognized arguments: --ros-args" in r.stderr, r
+        # the observer's enclave (of the graph's keystore) may not call the services
+        ctx = rclpy.context.Context()
+        old = {k: os.environ.get(k) for k in (*SECURITY_ENV, "ROS_SECURITY_KEYSTORE")}
+        os.environ.update(SECURITY_ENV, ROS_SECURITY_KEYSTORE=str(ks))
+        try:
+            rclpy.init(context=ctx, domain_id=int(_env()["ROS_DOMAIN_ID"]),
+                       args=["observer", "--ros-args", "--enclave", observer])
+            node = rclpy.create_node("would_be_operator", context=ctx)
+            with pytest.raises(Exception, match="failed to create client"):
+                node.create_client(ChangeState, f"{node1}/change_state")
+            node.destroy_node()
+        finally:
+            ctx.try_shutdown()
+            for k, v in old.items():
+                if v is None:
+                    os.environ.pop(k, None)
+                else:
+                    os.environ[k] = v
+        assert "unconfigured" in ros2_cli(ks, operator, "lifecycle", "get", node1).stdout
+        for r_ in ROBOTS:
+            r = ros2_cli(ks, operator, "lifecycle", "set", f"/{r_}/deploy_controller",
+                         "configure")
+            assert "Transitioning successful" in r.stdout, (r.stdout, r.stderr[-2000:])
+        r = ros2_cli(ks, operator, "param", "get", node1, "pose_timeout")
+        assert "Double value is: 0.5" in r.stdout, (r.stdout, r.stderr[-2000:])
+        r = ros2_cli(ks, None, "param", "set", node1, "pose_timeout", "0.9")
+        assert "Node not found" in r.stdout + r.stderr, r
+        r = ros2_cli(ks, operator, "param", "set", node1, "pose_timeout", "0.7")
+        assert "Set parameter successful" in r.stdout, (r.stdout, r.stderr[-2000:])
+        done["pose_timeout"] = ros2_cli(ks, operator, "param", "get", node1,
+                                        "pose_timeout").stdout
+        for r_ in ROBOTS:
+            r = ros2_cli(ks, operator, "lifecycle", "set", f"/{r_}/deploy_controller",
+                         "activate")
+            assert "Transitioning successful" in r.stdout, (r.stdout, r.stderr[-2000:])
+        done["activated"] = True
+
+    try:
+        run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true", "lockstep:=true",
+                    "noise:=false", "autostart:=false", "security:=true", f"keystore:={ks}"],
+                   timeout=400, until=verdict_in(tmp_path / "observer.json"), during=operate)
+    finally:
+        results = stop_probes(probes, stop)
+    assert done.get("activated") and "Double value is: 0.7" in done["pose_timeout"], done
+    obs = check_strangers(results, DEPLOY_LISTEN, DEPLOY_FORGE)
+    verdict = json.loads(obs["last"]["/monitor/verdict"])
+    assert cli.main(["evaluate", str(run_dir), "--runs", "1", "--quiet"]) == 0
+    evaluation = json.loads((run_dir / "evaluation.json").read_text())
+    assert verdict["exact"] is True, verdict
+    assert verdict["robustness"] == pytest.approx(evaluation["robustness_mean"], abs=1e-9)

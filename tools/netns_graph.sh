@@ -4,6 +4,7 @@
 # peers by unicast (multicast off). The same setup as several machines on one LAN.
 #
 #   sudo -E tools/netns_graph.sh [options] [-- EXTRA_LEARNER_ROS_ARGS...]
+#   sudo -E tools/netns_graph.sh --deploy RUN_DIR [options]
 #
 # Needs root, iproute2, a sourced ROS 2 Jazzy with rmw_cyclonedds_cpp and a built (sourced)
 # stl_pi2_ros. The nodes run with `ros2 run --prefix PYTHON`, the python3 on PATH by default, so
@@ -11,7 +12,17 @@
 # when the installed executables' shebang names another one.
 #
 # Options:
-#   --out DIR           run directory of the learner (default runs/netns-<scenario>-s<seed>)
+#   --out DIR           run directory of the learner (default runs/netns-<scenario>-s<seed>);
+#                       with --deploy, where verdict.json (and the logs) go (default
+#                       runs/netns-deploy-<scenario>)
+#   --deploy RUN_DIR    run the deployment graph of a trained run instead of the training: as
+#                       `deploy.launch.py run_dir:=RUN_DIR plant:=true lockstep:=true
+#                       noise:=false` starts it, the monitor, one deploy controller per robot
+#                       and the plant, each on a host of its own, and a `verdict` host that
+#                       waits for the monitor's verdict (`ros2 topic echo --once`; with
+#                       --security in the observer enclave) and writes it to OUT/verdict.json.
+#                       The script ends when the verdict is in (exit 0) or with --timeout; the
+#                       robots come from RUN_DIR/scenario.yaml (--scenario is ignored)
 #   --scenario FILE     a path, or a file in the package's config/ (default consensus.yaml)
 #   --params-file FILE  node parameters for every node (default: none; the nodes' defaults)
 #   --iterations K, --samples N, --seed S    the learner's parameters (default: the scenario's)
@@ -30,7 +41,8 @@
 #                       each node's bridge-port counters (bytes sent and received) in
 #                       DIR/logs/bridge_traffic.txt
 #   --dry-run           print the node list and each node's command, then exit (no root needed)
-#   --timeout SEC       kill the graph if the learner has not exited after SEC (default: none)
+#   --timeout SEC       kill the graph if the learner (with --deploy: the verdict) has not
+#                       exited after SEC (default: none)
 #   --loss PCT          drop PCT % (an integer 0..100) of the UDP packets every node's host
 #                       sends on its eth0, at random: an nftables rule inside each node's
 #                       namespace (`numgen random mod 100 < PCT drop`; these kernels have no
@@ -47,7 +59,8 @@
 #                       in the logs (intruder.log)
 #   -- ARGS...          extra ROS arguments for the learner only (e.g. -p record_every:=-1)
 #
-# Exit code: the learner's (0 finished, 1 failed, 130 interrupted); 2 for bad usage or a
+# Exit code: the learner's (0 finished, 1 failed, 130 interrupted), with --deploy the verdict
+# host's (0: the verdict is in); 2 for bad usage or a
 # missing requirement; 3 if something the script created was left behind; 124 on --timeout.
 # Whatever happens (success, failure, Ctrl-C, SIGTERM), the nodes are stopped and every
 # namespace and link the script created is deleted. It touches no other interface or namespace.
@@ -61,7 +74,7 @@ log() { echo "netns_graph: $*" >&2; }
 # ----- options ----------------------------------------------------------------------------------
 OUT="" SCENARIO="consensus.yaml" PARAMS_FILE="" ITERATIONS="" SAMPLES="" SEED="" RUN_ID=1
 SHARDS=1 NODES_FILE="" PYTHON="" DOMAIN_ID=0 SUBNET="10.231.7" KEEP_LOGS=0 DRY_RUN=0 TIMEOUT=""
-LOSS=0 SECURITY="" INTRUDER=""
+LOSS=0 SECURITY="" INTRUDER="" DEPLOY=""
 ALL_ARGS=() LEARNER_ARGS=()
 need() { [[ $# -ge 2 ]] || die "$1 needs a value"; }
 while [[ $# -gt 0 ]]; do
@@ -84,6 +97,7 @@ while [[ $# -gt 0 ]]; do
         --loss) need "$@"; LOSS=$2; shift 2 ;;
         --security) need "$@"; SECURITY=$2; shift 2 ;;
         --intruder) need "$@"; INTRUDER=$2; shift 2 ;;
+        --deploy) need "$@"; DEPLOY=$2; shift 2 ;;
         --keep-logs) KEEP_LOGS=1; shift ;;
         --dry-run) DRY_RUN=1; shift ;;
         --) shift; LEARNER_ARGS=("$@"); break ;;
@@ -113,6 +127,12 @@ if [[ -n $SECURITY ]]; then
     SECURITY=$(realpath "$SECURITY")
 fi
 PYTHON=$(command -v "${PYTHON:-python3}") || die "--python '${PYTHON:-python3}': not found"
+if [[ -n $DEPLOY ]]; then
+    [[ -z $NODES_FILE ]] || die "--deploy and --nodes: give one node list"
+    [[ -f $DEPLOY/scenario.yaml ]] || die "--deploy '$DEPLOY': no scenario.yaml (expected the run directory of 'stl-pi2 train')"
+    DEPLOY=$(realpath "$DEPLOY")
+    SCENARIO=$DEPLOY/scenario.yaml
+fi
 
 # ----- the node list (from a file, or from the scenario's robots below) --------------------
 ROLES=() EXES=() NODE_ARGS=()     # NODE_ARGS[i]: the node's own ROS args, one string, unquoted
@@ -151,10 +171,41 @@ s = load_scenario(sys.argv[1])
 print(s.name, *s.robots)' "$SCENARIO") \
     || die "cannot read the robots of $SCENARIO with $PYTHON (see --python)"
 read -r -a ROBOTS <<<"$ROBOTS"
-[[ -n $OUT ]] || OUT="runs/netns-$SCEN_NAME-s${SEED:-0}"
+if [[ -n $DEPLOY ]]; then
+    [[ -n $OUT ]] || OUT="runs/netns-deploy-$SCEN_NAME"
+else
+    [[ -n $OUT ]] || OUT="runs/netns-$SCEN_NAME-s${SEED:-0}"
+fi
 OUT=$(realpath -m "$OUT")
 
-if [[ -z $NODES_FILE ]]; then
+# a node's own remaps, from the package's names (deploy/names.py): NAME ARGS per line
+remaps_of() {
+    "$PYTHON" -c '
+import sys
+from stl_pi2_ros.deploy.names import controller_remaps, monitor_remaps
+print("monitor", *(f"-r {a}:={b}" for a, b in monitor_remaps()))
+for r in sys.argv[1:]:
+    print(r, *(f"-r {a}:={b}" for a, b in controller_remaps(r)))' "$@"
+}
+MAIN_ROLE=learner
+if [[ -n $DEPLOY ]]; then
+    # deploy.launch.py plant:=true lockstep:=true noise:=false (holonomic): the controllers on
+    # the plant's /clock, the plant adds the drift, the monitor acknowledges every step
+    declare -A REMAPS=()
+    while read -r name rest; do REMAPS[$name]=$rest; done < <(remaps_of "${ROBOTS[@]}")
+    [[ -n ${REMAPS[monitor]:-} ]] || die "cannot read the deployment's names with $PYTHON"
+    common="-p run_dir:=$DEPLOY -p use_sim_time:=true -p sync:=true"
+    ROLES+=(monitor) EXES+=(monitor) ENCLAVES+=(/stl_pi2/monitor)
+    NODE_ARGS+=("$common ${REMAPS[monitor]}")
+    for robot in "${ROBOTS[@]}"; do
+        ROLES+=("$robot") EXES+=(deploy_controller) ENCLAVES+=("/stl_pi2/$robot/deploy_controller")
+        NODE_ARGS+=("-r __ns:=/$robot -p robot:=$robot $common -p add_drift:=false -p autostart:=true ${REMAPS[$robot]}")
+    done
+    ROLES+=(plant) EXES+=(plant) ENCLAVES+=(/stl_pi2/plant)
+    NODE_ARGS+=("-p run_dir:=$DEPLOY -p lockstep:=true -p add_drift:=true -p noise:=false")
+    ROLES+=(verdict) EXES+=(@verdict) ENCLAVES+=(/stl_pi2/observer) NODE_ARGS+=("")
+    MAIN_ROLE=verdict
+elif [[ -z $NODES_FILE ]]; then
     for ((k = 0; k < SHARDS; k++)); do
         if ((SHARDS == 1)); then ns="" tag=""; else ns="/shard_$k" tag="shard_$k-"; fi
         ROLES+=("${tag}simulator") EXES+=(simulator) ENCLAVES+=("/stl_pi2$ns/simulator")
@@ -180,9 +231,9 @@ if [[ -n $SECURITY ]]; then
             || die "--security '$SECURITY' has no enclave $e (make it with: stl-pi2 keystore $SECURITY SCENARIO)"
     done
 fi
-LEARNER=-1
-for i in "${!ROLES[@]}"; do [[ ${ROLES[$i]} == learner ]] && LEARNER=$i; done
-((LEARNER >= 0)) || die "the node list has no role 'learner'"
+MAIN=-1          # the node the script waits for: the learner, or the verdict host
+for i in "${!ROLES[@]}"; do [[ ${ROLES[$i]} == "$MAIN_ROLE" ]] && MAIN=$i; done
+((MAIN >= 0)) || die "the node list has no role '$MAIN_ROLE'"
 ((${#ROLES[@]} <= 250)) || die "${#ROLES[@]} nodes: at most 250 fit the /24"
 learner_own=(-p "run_id:=$RUN_ID" -p "out_dir:=$OUT")
 [[ -z $SEED ]] || learner_own+=(-p "seed:=$SEED")
@@ -196,12 +247,21 @@ command_of() {
         CMD=(bash -c "$INTRUDER")
         return
     fi
+    if [[ ${EXES[$i]} == @verdict ]]; then
+        # ros2 topic echo takes no --ros-args: its enclave comes from
+        # ROS_SECURITY_ENCLAVE_OVERRIDE (start_node)
+        CMD=(ros2 topic echo --once --no-daemon --full-length --field data
+             --qos-durability transient_local --qos-reliability reliable
+             /monitor/verdict std_msgs/msg/String)
+        return
+    fi
     read -r -a own <<<"${NODE_ARGS[$i]}"
     CMD=(ros2 run --prefix "$PYTHON" stl_pi2_ros "${EXES[$i]}" --ros-args)
     [[ -z $SECURITY || -z ${ENCLAVES[$i]} ]] || CMD+=(--enclave "${ENCLAVES[$i]}")
     [[ -z $PARAMS_FILE ]] || CMD+=(--params-file "$PARAMS_FILE")
-    CMD+=(-p "scenario:=$SCENARIO" "${own[@]}" "${ALL_ARGS[@]}")
-    ((i != LEARNER)) || CMD+=("${learner_own[@]}" "${LEARNER_ARGS[@]}")
+    [[ -n $DEPLOY ]] || CMD+=(-p "scenario:=$SCENARIO")
+    CMD+=("${own[@]}" "${ALL_ARGS[@]}")
+    ((i != MAIN)) || [[ -n $DEPLOY ]] || CMD+=("${learner_own[@]}" "${LEARNER_ARGS[@]}")
 }
 address_of() { echo "$SUBNET.$(($1 + 1))"; }
 
@@ -369,7 +429,7 @@ start_node() {
                 ROS_LOG_DIR="$WORK/ros/$role" PYTHONUNBUFFERED=1)
     if [[ -n $SECURITY && -n ${ENCLAVES[$i]} ]]; then
         envs+=(ROS_SECURITY_ENABLE=true ROS_SECURITY_STRATEGY=Enforce
-               ROS_SECURITY_KEYSTORE="$SECURITY")
+               ROS_SECURITY_KEYSTORE="$SECURITY" ROS_SECURITY_ENCLAVE_OVERRIDE="${ENCLAVES[$i]}")
     fi
     command_of "$i"
     echo "${CMD[*]}" >"$WORK/$role.log"
@@ -377,7 +437,7 @@ start_node() {
     # the node it starts, and the terminal's Ctrl-C reaches only this script (which stops the
     # nodes); the tee of the learner's output ignores it, so the learner can still write
     # while it closes its run directory
-    if ((i == LEARNER)); then
+    if ((i == MAIN)); then
         setsid ip netns exec "$PREFIX-$role" "${envs[@]}" "${CMD[@]}" \
             > >(trap '' INT; exec tee -a "$WORK/$role.log") 2>&1 </dev/null &
     else
@@ -390,36 +450,43 @@ start_node() {
 log "scenario $SCEN_NAME, ${#ROLES[@]} nodes in namespaces $PREFIX-*, subnet $SUBNET.0/24," \
     "domain $DOMAIN_ID, run_id $RUN_ID, out $OUT"
 T0_US=${EPOCHREALTIME/./}
-for i in "${!ROLES[@]}"; do ((i == LEARNER)) || start_node "$i"; done
-start_node "$LEARNER"
+for i in "${!ROLES[@]}"; do ((i == MAIN)) || start_node "$i"; done
+start_node "$MAIN"
 if [[ -n $TIMEOUT ]]; then
     sleep "$TIMEOUT" &
     TIMER=$!
 fi
 
-# wait for the learner; report any node that exits before it (the learner then times out and
-# fails on its own: it never waits forever)
+# wait for the learner (or the verdict); report any node that exits before it (the learner
+# then times out and fails on its own: it never waits forever; the verdict host waits for
+# --timeout)
 WAITING=("${PIDS[@]}" $TIMER)
 while :; do
     finished=""
     wait -n -p finished "${WAITING[@]}"
     rc=$?
     [[ -n $finished ]] || continue           # a trap interrupted the wait
-    [[ $finished != "${PIDS[$LEARNER]}" ]] || break
+    [[ $finished != "${PIDS[$MAIN]}" ]] || break
     if [[ $finished == "$TIMER" ]]; then
         TIMER=""
-        log "the learner has not exited after $TIMEOUT s: stopping the graph"
+        log "the $MAIN_ROLE has not exited after $TIMEOUT s: stopping the graph"
         STATUS=124
         exit 124
     fi
     for i in "${!PIDS[@]}"; do
-        [[ ${PIDS[$i]} == "$finished" ]] && log "${ROLES[$i]} exited with code $rc before the learner"
+        [[ ${PIDS[$i]} == "$finished" ]] && log "${ROLES[$i]} exited with code $rc before the $MAIN_ROLE"
     done
     rest=()
     for pid in "${WAITING[@]}"; do [[ $pid == "$finished" ]] || rest+=("$pid"); done
     WAITING=("${rest[@]}")
 done
 elapsed_us=$(( ${EPOCHREALTIME/./} - T0_US ))
-log "learner exited with code $rc after $((elapsed_us / 1000000)).$(printf '%03d' $((elapsed_us / 1000 % 1000))) s"
+log "$MAIN_ROLE exited with code $rc after $((elapsed_us / 1000000)).$(printf '%03d' $((elapsed_us / 1000 % 1000))) s"
+if [[ -n $DEPLOY ]] && ((rc == 0)); then
+    # the verdict host's output: its command, the verdict (JSON, one line), then ---
+    grep -m1 '^{' "$WORK/verdict.log" >"$OUT/verdict.json" \
+        || { log "the verdict host printed no verdict"; rc=1; }
+    ((rc)) || log "verdict in $OUT/verdict.json"
+fi
 STATUS=$rc
 exit "$rc"
