@@ -102,8 +102,11 @@ def _env(**extra) -> dict:
     return env
 
 
-def start_probes(tmp: Path, keystores, listen, forge):
-    """Start the stranger, the other keystore's node and the observer, each a process."""
+def start_probes(tmp: Path, keystores, listen, forge, only=None):
+    """Start the stranger, the other keystore's node and the observer, each a process.
+
+    ``only``: the names of the probes to start (default all three).
+    """
     ours, theirs = keystores
     stop = tmp / "stop"
     common = ["--duration", "600", "--stop-file", str(stop)]
@@ -119,6 +122,8 @@ def start_probes(tmp: Path, keystores, listen, forge):
              "observer": ({**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": str(ours)},
                           ["--graph", "--ros-args", "--enclave", f"{ENCLAVE_ROOT}/{OBSERVER}"])}
     for name, (env, args) in kinds.items():
+        if only is not None and name not in only:
+            continue
         out = tmp / f"{name}.json"
         probes[name] = (subprocess.Popen(
             [sys.executable, str(HERE / "sros2_probe.py"), "--out", str(out), *common, *args],
@@ -362,6 +367,29 @@ def ros2_cli(keystore, enclave, *args, timeout=60):
                           capture_output=True, text=True, timeout=timeout)
 
 
+def transition(keystore, enclave, node, label, state, tries=3):
+    """``ros2 lifecycle set NODE LABEL`` until ``ros2 lifecycle get`` says ``state``.
+
+    A call whose DDS handshake timed out on the loaded machine hangs (ros2cli waits for the
+    reply without a deadline): it is stopped after 60 s and tried again, at most ``tries``
+    times, as an operator would.
+    """
+    for _ in range(tries):
+        try:
+            r = ros2_cli(keystore, enclave, "lifecycle", "set", node, label)
+            if "Transitioning successful" in r.stdout:
+                return
+        except subprocess.TimeoutExpired:
+            pass
+        try:
+            now = ros2_cli(keystore, enclave, "lifecycle", "get", node).stdout
+        except subprocess.TimeoutExpired:
+            continue
+        if now.startswith(f"{state} "):
+            return
+    raise AssertionError(f"{node}: {label} not done in {tries} tries")
+
+
 def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot(
         keystores, tmp_path, consensus_run, run_copy):
     """A secured ``autostart:=false`` deployment, configured and activated by the operator."""
@@ -371,7 +399,9 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
     ks = keystores[0]
     operator, observer = f"{ENCLAVE_ROOT}/{OPERATOR}", f"{ENCLAVE_ROOT}/{OBSERVER}"
     node1 = "/robot1/deploy_controller"
-    probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE)
+    # the observer alone (it hears the verdict): the strangers' forgeries are other tests'
+    probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE,
+                                only=("observer",))
     done = {}
 
     def operate():
@@ -413,9 +443,7 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
                     os.environ[k] = v
         assert "unconfigured" in ros2_cli(ks, operator, "lifecycle", "get", node1).stdout
         for r_ in ROBOTS:
-            r = ros2_cli(ks, operator, "lifecycle", "set", f"/{r_}/deploy_controller",
-                         "configure")
-            assert "Transitioning successful" in r.stdout, (r.stdout, r.stderr[-2000:])
+            transition(ks, operator, f"/{r_}/deploy_controller", "configure", "inactive")
         r = ros2_cli(ks, operator, "param", "get", node1, "pose_timeout")
         assert "Double value is: 0.5" in r.stdout, (r.stdout, r.stderr[-2000:])
         r = ros2_cli(ks, None, "param", "set", node1, "pose_timeout", "0.9")
@@ -425,9 +453,7 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
         done["pose_timeout"] = ros2_cli(ks, operator, "param", "get", node1,
                                         "pose_timeout").stdout
         for r_ in ROBOTS:
-            r = ros2_cli(ks, operator, "lifecycle", "set", f"/{r_}/deploy_controller",
-                         "activate")
-            assert "Transitioning successful" in r.stdout, (r.stdout, r.stderr[-2000:])
+            transition(ks, operator, f"/{r_}/deploy_controller", "activate", "active")
         done["activated"] = True
 
     try:
@@ -437,7 +463,7 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
     finally:
         results = stop_probes(probes, stop)
     assert done.get("activated") and "Double value is: 0.7" in done["pose_timeout"], done
-    obs = check_strangers(results, DEPLOY_LISTEN, DEPLOY_FORGE)
+    obs = results["observer"]
     verdict = json.loads(obs["last"]["/monitor/verdict"])
     assert cli.main(["evaluate", str(run_dir), "--runs", "1", "--quiet"]) == 0
     evaluation = json.loads((run_dir / "evaluation.json").read_text())
