@@ -4,7 +4,9 @@ The dry-run tests need neither root nor ROS. The others run the script for real:
 root, ``ip`` (iproute2), rclpy and ``ros2 run stl_pi2_ros`` (a built, sourced package with
 rmw_cyclonedds_cpp), and skip otherwise, naming what is missing. A training across the
 namespaces (K = 2, N = 8) takes 18 to 38 s on the loaded 2-core development machine, so it and the
-Ctrl-C test are ``slow`` (``pytest -m slow test/test_netns.py``).
+Ctrl-C test are ``slow`` (``pytest -m slow test/test_netns.py``), as are the strangers beside
+the training and the deployment (``--deploy``, with and without ``--security``, about 50 s
+each).
 """
 
 import json

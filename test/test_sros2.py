@@ -102,11 +102,8 @@ def _env(**extra) -> dict:
     return env
 
 
-def start_probes(tmp: Path, keystores, listen, forge, only=None):
-    """Start the stranger, the other keystore's node and the observer, each a process.
-
-    ``only``: the names of the probes to start (default all three).
-    """
+def start_probes(tmp: Path, keystores, listen, forge):
+    """Start the stranger, the other keystore's node and the observer, each a process."""
     ours, theirs = keystores
     stop = tmp / "stop"
     common = ["--duration", "600", "--stop-file", str(stop)]
@@ -122,8 +119,6 @@ def start_probes(tmp: Path, keystores, listen, forge, only=None):
              "observer": ({**SECURITY_ENV, "ROS_SECURITY_KEYSTORE": str(ours)},
                           ["--graph", "--ros-args", "--enclave", f"{ENCLAVE_ROOT}/{OBSERVER}"])}
     for name, (env, args) in kinds.items():
-        if only is not None and name not in only:
-            continue
         out = tmp / f"{name}.json"
         probes[name] = (subprocess.Popen(
             [sys.executable, str(HERE / "sros2_probe.py"), "--out", str(out), *common, *args],
@@ -146,10 +141,11 @@ def stop_probes(probes, stop: Path) -> dict:
     return results
 
 
-def run_launch(args, timeout=600, until=None, during=None) -> str:
+def run_launch(args, timeout=600, until=None, during=None, until_output=None) -> str:
     """``ros2 launch`` until it exits, or until ``until()`` (then SIGINT, as Ctrl-C).
 
-    ``during()``, if given, runs once the launch has started (a test's calls into it).
+    ``during()``, if given, runs once the launch has started (a test's calls into it);
+    ``until_output``: stop also once the launch's output holds this text.
     """
     log = tempfile.TemporaryFile("w+")
     launch = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", *args], env=_env(),
@@ -160,7 +156,11 @@ def run_launch(args, timeout=600, until=None, during=None) -> str:
             during()
         deadline = time.monotonic() + timeout
         while launch.poll() is None and time.monotonic() < deadline:
-            if until is not None and until():
+            if until_output is not None:
+                log.seek(0)
+                seen = until_output in log.read()
+                log.seek(0, os.SEEK_END)
+            if (until is not None and until()) or (until_output is not None and seen):
                 os.killpg(launch.pid, signal.SIGINT)
                 launch.wait(timeout=60)
                 break
@@ -367,6 +367,10 @@ def ros2_cli(keystore, enclave, *args, timeout=60):
                           capture_output=True, text=True, timeout=timeout)
 
 
+#: The monitor's log line of its verdict (then the verdict's JSON).
+MONITOR_VERDICT = "[monitor]: verdict: "
+
+
 def transition(keystore, enclave, node, label, state, tries=3):
     """``ros2 lifecycle set NODE LABEL`` until ``ros2 lifecycle get`` says ``state``.
 
@@ -399,9 +403,9 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
     ks = keystores[0]
     operator, observer = f"{ENCLAVE_ROOT}/{OPERATOR}", f"{ENCLAVE_ROOT}/{OBSERVER}"
     node1 = "/robot1/deploy_controller"
-    # the observer alone (it hears the verdict): the strangers' forgeries are other tests'
-    probes, stop = start_probes(tmp_path, keystores, DEPLOY_LISTEN, DEPLOY_FORGE,
-                                only=("observer",))
+    # no probes: the strangers' forgeries are other tests', and the verdict is read from the
+    # monitor's log line (an observer whose DDS handshake timed out on the loaded machine
+    # once heard nothing of a deployment that ran)
     done = {}
 
     def operate():
@@ -456,15 +460,13 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
             transition(ks, operator, f"/{r_}/deploy_controller", "activate", "active")
         done["activated"] = True
 
-    try:
-        run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true", "lockstep:=true",
-                    "noise:=false", "autostart:=false", "security:=true", f"keystore:={ks}"],
-                   timeout=400, until=verdict_in(tmp_path / "observer.json"), during=operate)
-    finally:
-        results = stop_probes(probes, stop)
+    out = run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true",
+                      "lockstep:=true", "noise:=false", "autostart:=false", "security:=true",
+                      f"keystore:={ks}"], timeout=400, during=operate,
+                     until_output=MONITOR_VERDICT)
     assert done.get("activated") and "Double value is: 0.7" in done["pose_timeout"], done
-    obs = results["observer"]
-    verdict = json.loads(obs["last"]["/monitor/verdict"])
+    line = next(x for x in out.splitlines() if MONITOR_VERDICT in x)
+    verdict = json.loads(line.split(MONITOR_VERDICT, 1)[1])
     assert cli.main(["evaluate", str(run_dir), "--runs", "1", "--quiet"]) == 0
     evaluation = json.loads((run_dir / "evaluation.json").read_text())
     assert verdict["exact"] is True, verdict
