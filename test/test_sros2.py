@@ -184,14 +184,18 @@ def run_launch(args, timeout=600, until=None, during=None, until_output=None) ->
     return out
 
 
-def verdict_in(path: Path):
-    """``until`` of a deployment: the observer probe (writing ``path``) has the verdict."""
-    def heard():                # the monitor does not exit: the launch is stopped at it
-        try:
-            return "/monitor/verdict" in json.loads(path.read_text())["last"]
-        except (OSError, ValueError, KeyError):
-            return False
-    return heard
+#: The monitor's log line of its verdict (then the verdict's JSON). The deployment tests stop
+#: the launch at it (the monitor does not exit) and read the verdict from it, not from the
+#: observer: on the loaded machine a secured participant's DDS handshake with another can
+#: time out (Cyclone gives up after 100 s), and an observer that missed the monitor would make
+#: the test wait for nothing.
+MONITOR_VERDICT = "[monitor]: verdict: "
+
+
+def logged_verdict(out: str) -> dict:
+    """Return the verdict the monitor logged in a launch's output ``out``."""
+    line = next(x for x in out.splitlines() if MONITOR_VERDICT in x)
+    return json.loads(line.split(MONITOR_VERDICT, 1)[1])
 
 
 def check_within_grants(seen, grants) -> None:
@@ -277,12 +281,12 @@ def test_secured_lockstep_deployment_is_exact_and_takes_no_stranger_command(
         out = run_launch(["deploy.launch.py", f"run_dir:={run_dir}", "plant:=true",
                           "lockstep:=true", "noise:=false", "security:=true",
                           f"keystore:={keystores[0]}"], timeout=400,
-                         until=verdict_in(tmp_path / "observer.json"))
+                         until_output=MONITOR_VERDICT)
     finally:
         results = stop_probes(probes, stop)
     obs = check_strangers(results, DEPLOY_LISTEN, DEPLOY_FORGE)
     assert obs["heard"]["/robot1/pose"] > 0, (obs, out[-3000:])
-    verdict = json.loads(obs["last"]["/monitor/verdict"])
+    verdict = logged_verdict(out)
     assert cli.main(["evaluate", str(run_dir), "--runs", "1"]) == 0
     evaluation = json.loads((run_dir / "evaluation.json").read_text())
     assert verdict["held_samples"] == 0 and verdict["exact"] is True, verdict
@@ -317,7 +321,7 @@ def test_secured_replanning_deployment_is_evaluate_replan(keystores, tmp_path, c
     args += [f"{k}:={v}" for k, v in SMALL.items()]
     try:
         out = run_launch(["deploy.launch.py", *args], timeout=400,
-                         until=verdict_in(tmp_path / "observer.json"))
+                         until_output=MONITOR_VERDICT)
     finally:
         results = stop_probes(probes, stop)
     enclaves = 3 + (3 if per_process == 1 else 1)       # monitor, plant, replanner; controllers
@@ -325,7 +329,8 @@ def test_secured_replanning_deployment_is_evaluate_replan(keystores, tmp_path, c
     if per_process == 3:
         assert "enclaves/stl_pi2/deploy_controllers/robot1/robot2/robot3" in out, out[-3000:]
     obs = check_strangers(results, DEPLOY_LISTEN, forge)
-    v = json.loads(obs["last"]["/monitor/verdict"])
+    assert obs["heard"]["/robot1/pose"] > 0, obs
+    v = logged_verdict(out)
     assert_is_evaluation(v, ev)
     assert v["replans"] > 1
     check_within_grants(obs["graph"], deploy_grants(ROBOTS))
@@ -367,10 +372,6 @@ def ros2_cli(keystore, enclave, *args, timeout=60):
                           capture_output=True, text=True, timeout=timeout)
 
 
-#: The monitor's log line of its verdict (then the verdict's JSON).
-MONITOR_VERDICT = "[monitor]: verdict: "
-
-
 def transition(keystore, enclave, node, label, state, tries=3):
     """``ros2 lifecycle set NODE LABEL`` until ``ros2 lifecycle get`` says ``state``.
 
@@ -403,9 +404,8 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
     ks = keystores[0]
     operator, observer = f"{ENCLAVE_ROOT}/{OPERATOR}", f"{ENCLAVE_ROOT}/{OBSERVER}"
     node1 = "/robot1/deploy_controller"
-    # no probes: the strangers' forgeries are other tests', and the verdict is read from the
-    # monitor's log line (an observer whose DDS handshake timed out on the loaded machine
-    # once heard nothing of a deployment that ran)
+    # no probes: the strangers' forgeries are other tests' (and an observer whose DDS
+    # handshake timed out on the loaded machine once heard nothing of a deployment that ran)
     done = {}
 
     def operate():
@@ -465,8 +465,7 @@ def test_the_operator_sets_parameters_and_drives_the_lifecycle_a_stranger_cannot
                       f"keystore:={ks}"], timeout=400, during=operate,
                      until_output=MONITOR_VERDICT)
     assert done.get("activated") and "Double value is: 0.7" in done["pose_timeout"], done
-    line = next(x for x in out.splitlines() if MONITOR_VERDICT in x)
-    verdict = json.loads(line.split(MONITOR_VERDICT, 1)[1])
+    verdict = logged_verdict(out)
     assert cli.main(["evaluate", str(run_dir), "--runs", "1", "--quiet"]) == 0
     evaluation = json.loads((run_dir / "evaluation.json").read_text())
     assert verdict["exact"] is True, verdict
