@@ -21,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -147,6 +148,16 @@ def stop(procs):
             p.wait(5)
 
 
+MONITOR_VERDICT = "[monitor]: verdict: "
+
+
+def logged_verdict(out: str) -> dict:
+    """Return the verdict the monitor logged in a launch's output ``out``."""
+    line = next((x for x in out.splitlines() if MONITOR_VERDICT in x), None)
+    assert line is not None, out[-3000:]
+    return json.loads(line.split(MONITOR_VERDICT, 1)[1])
+
+
 def assert_is_evaluation(v, ev):
     assert v["exact"] and v["held_samples"] == 0 and v["held_inputs"] == 0, v
     assert v["robustness"] == pytest.approx(ev["robustness"][0], abs=1e-9)
@@ -171,13 +182,22 @@ def test_replan_lockstep_launch_reproduces_evaluate_replan(which, per_process, c
             f"noise:={'true' if noise else 'false'}", f"noise_std:={noise}",
             f"start_offset:={offset}", f"latency:={latency}", f"seed:={seed}"]
     args += [f"{k}:={v}" for k, v in SMALL.items()] + [f"robots_per_process:={per_process}"]
+    log = tempfile.TemporaryFile("w+")          # a file, not a pipe nobody reads
     proc = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", "deploy.launch.py", *args],
                             env={**os.environ, "ROS_DOMAIN_ID": str(domain_id())},
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                            stdout=log, stderr=subprocess.STDOUT, text=True,
                             start_new_session=True)
     try:
-        listener.spin_until(lambda: listener.verdicts, 300, "the verdict", procs=[proc])
-        v = listener.verdicts[-1]
+        # the verdict on /monitor/verdict; or, if the launch ended first (the monitor gone
+        # before this listener matched it, seen once in a run of the whole file), the verdict
+        # the monitor logged: the same JSON
+        listener.spin_until(lambda: listener.verdicts or proc.poll() == 0, 300, "the verdict",
+                            procs=[proc])
+        if listener.verdicts:
+            v = listener.verdicts[-1]
+        else:
+            log.seek(0)
+            v = logged_verdict(log.read())
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGINT)
