@@ -269,6 +269,25 @@ STRANGER = ["--listen", "/simulator/state=Float64MultiArray", "--listen", "/lear
 
 @pytest.mark.slow
 @pytest.mark.parametrize("security", [False, True], ids=["open", "sros2"])
+def _stranger(tmp_path, domain, security, topics):
+    """``(netns_graph.sh args, report path, intruder command)`` of a stranger's namespace.
+
+    With ``security`` the three robots' keystore is made for ``domain`` and passed on.
+    """
+    import shlex
+
+    args = []
+    if security:
+        pytest.importorskip("sros2")
+        from stl_pi2_ros.security.keystore import make_keystore
+        make_keystore(tmp_path / "ks", ["robot1", "robot2", "robot3"], domain_id=domain)
+        args = ["--security", tmp_path / "ks"]
+    report = tmp_path / "stranger.json"
+    probe = shlex.join([sys.executable, str(ROOT / "test" / "sros2_probe.py"), "--out",
+                        str(report), "--duration", "600", *topics])
+    return args, report, probe
+
+
 def test_a_namespace_without_an_enclave_neither_hears_nor_reaches_the_graph(
         netns, config_dir, tmp_path, security):
     """A stranger's namespace without an enclave neither hears nor reaches the graph.
@@ -278,19 +297,9 @@ def test_a_namespace_without_an_enclave_neither_hears_nor_reaches_the_graph(
     with ``--security`` it hears nothing, no node matches its forged ``/simulator/state``,
     command or ``cmd_vel``, and the training ends with the bits of one process.
     """
-    import shlex
-
     import stl_pi2_ros
     domain = DOMAIN + 3
-    args = []
-    if security:
-        pytest.importorskip("sros2")
-        from stl_pi2_ros.security.keystore import make_keystore
-        make_keystore(tmp_path / "ks", ["robot1", "robot2", "robot3"], domain_id=domain)
-        args = ["--security", tmp_path / "ks"]
-    report = tmp_path / "stranger.json"
-    probe = shlex.join([sys.executable, str(ROOT / "test" / "sros2_probe.py"), "--out",
-                        str(report), "--duration", "600", *STRANGER])
+    args, report, probe = _stranger(tmp_path, domain, security, STRANGER)
     p = start("--scenario", config_dir / "consensus.yaml", "--out", tmp_path / "run",
               "--seed", 0, "--iterations", 2, "--samples", 8, *args, "--intruder", probe,
               "--keep-logs", domain=domain)
@@ -370,19 +379,9 @@ def test_a_namespace_without_an_enclave_neither_hears_nor_commands_the_deploymen
     and the verdict is not ``stl-pi2 evaluate``'s (or the monitor rejected its poses). With
     ``--security``: it hears nothing, matches nobody, and the verdict is evaluate's to 1e-9.
     """
-    import shlex
-
     run_dir = run_copy(consensus_run[0])
     domain = DOMAIN + 5
-    args = []
-    if security:
-        pytest.importorskip("sros2")
-        from stl_pi2_ros.security.keystore import make_keystore
-        make_keystore(tmp_path / "ks", ["robot1", "robot2", "robot3"], domain_id=domain)
-        args = ["--security", tmp_path / "ks"]
-    report = tmp_path / "stranger.json"
-    probe = shlex.join([sys.executable, str(ROOT / "test" / "sros2_probe.py"), "--out",
-                        str(report), "--duration", "600", *DEPLOY_STRANGER])
+    args, report, probe = _stranger(tmp_path, domain, security, DEPLOY_STRANGER)
     p = start("--deploy", run_dir, "--out", tmp_path / "out", *args, "--intruder", probe,
               "--timeout", 400, "--keep-logs", domain=domain)
     out, _ = p.communicate(timeout=500)
