@@ -267,8 +267,6 @@ STRANGER = ["--listen", "/simulator/state=Float64MultiArray", "--listen", "/lear
             "--publish", "/robot1/cmd_vel=TwistStamped"]
 
 
-@pytest.mark.slow
-@pytest.mark.parametrize("security", [False, True], ids=["open", "sros2"])
 def _stranger(tmp_path, domain, security, topics):
     """``(netns_graph.sh args, report path, intruder command)`` of a stranger's namespace.
 
@@ -288,6 +286,8 @@ def _stranger(tmp_path, domain, security, topics):
     return args, report, probe
 
 
+@pytest.mark.slow
+@pytest.mark.parametrize("security", [False, True], ids=["open", "sros2"])
 def test_a_namespace_without_an_enclave_neither_hears_nor_reaches_the_graph(
         netns, config_dir, tmp_path, security):
     """A stranger's namespace without an enclave neither hears nor reaches the graph.
