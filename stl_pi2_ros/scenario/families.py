@@ -32,6 +32,21 @@ law mixes the subtasks with ``mix: per_robot`` (``beta_i = 1 / max_{r in R_i} n_
 docs/decisions.md §22): with the paper's ``beta_i = 1/M`` every robot's base command shrinks as
 ``1/M`` with the number of squads, and the law all but vanishes at ``M = 48``.
 
+``ring`` (a second family: the shape of the issue's table)
+----------------------------------------------------------
+
+``M`` robots stand evenly on a circle around a central obstacle, ``RING_SPACING`` apart (the
+circle's radius grows with ``M``, at least ``RING_MIN_RADIUS``), and the whole ring turns by an
+arc of ``RING_ARC`` around the obstacle: robot ``i`` reaches the point ``RING_ARC`` further on
+the circle within 7 s and stays there (``F[0,7] G[0,inf]``), every robot stays outside the
+obstacle, whose edge is ``RING_CLEARANCE`` inside the circle, and ring neighbours (``i``,
+``i + 1`` and ``M``, ``1``) keep at least ``RING_GAP`` apart at all times: ``3 M`` subtasks
+for ``M >= 3``. The dynamics are the consensus drift on the ring graph (coupling 0.1), which
+pulls every robot towards its neighbours' mean, inside the circle: towards the obstacle. It
+is built as the issue's description of the family it measured (goals, a central obstacle,
+neighbours apart), which this work never had; the settings are the squads' (so a result on
+one family is not tuned to the other).
+
 Symbols: ``M`` robots (``robot1..robotM``), ``Q = ceil(M / 3)`` squads, 1-based robot numbers
 as in scenario files.
 """
@@ -159,8 +174,66 @@ def squads(M: int) -> dict:
     }
 
 
+#: the ring family: metres between neighbours at the start, the least radius of the circle,
+#: the arc the ring turns by, how far inside the circle the obstacle's edge is, and the least
+#: distance between neighbours
+RING_SPACING = 1.0
+RING_MIN_RADIUS = 1.5
+RING_ARC = 1.5
+RING_CLEARANCE = 0.5
+RING_GAP = 0.5
+
+
+def ring(M: int) -> dict:
+    """The ``ring`` scenario of ``M`` robots as a scenario mapping (module docstring)."""
+    if isinstance(M, bool) or not isinstance(M, int) or not 1 <= M <= MAX_ROBOTS:
+        raise ConfigError(f"--robots = {M!r}: expected an integer in 1..{MAX_ROBOTS}")
+    radius = RING_MIN_RADIUS
+    if M >= 2:
+        radius = max(RING_MIN_RADIUS, RING_SPACING / (2 * math.sin(math.pi / M)))
+    turn = RING_ARC / radius
+
+    def on_circle(angle):
+        return [round(radius * math.cos(angle), 10), round(radius * math.sin(angle), 10)]
+
+    angles = [2 * math.pi * i / M for i in range(M)]
+    robots = [f"robot{i + 1}" for i in range(M)]
+    x0 = [on_circle(a) for a in angles]
+    task = []
+    for i, a in enumerate(angles):
+        task.append({"name": f"r{i + 1}_goal", "temporal": "F[0,7] G[0,inf]",
+                     "psi": [{"type": "point", "robot": i + 1, "op": "within",
+                              "center": on_circle(a + turn), "radius": 0.1}],
+                     "funnel": dict(_GOAL_FUNNEL), "transform": dict(_GOAL_TRANSFORM)})
+    for i in range(M):
+        task.append({"name": f"r{i + 1}_avoid", "temporal": "G[0,inf]",
+                     "psi": [{"type": "point", "robot": i + 1, "op": "outside",
+                              "center": [0.0, 0.0], "radius": radius - RING_CLEARANCE}],
+                     "funnel": _g_funnel(1.0), "transform": dict(_G_TRANSFORM)})
+    # ring neighbours; two robots are one pair, one robot has none
+    pairs = [[i + 1, i + 2] for i in range(M - 1)] + ([[M, 1]] if M >= 3 else [])
+    for a, b in pairs:
+        task.append({"name": f"r{a}_r{b}_apart", "temporal": "G[0,inf]",
+                     "psi": [{"type": "pair", "robots": [a, b], "op": "at_least",
+                              "distance": RING_GAP}],
+                     "funnel": _g_funnel(1.0), "transform": dict(_G_TRANSFORM)})
+    return {
+        "name": f"ring{M}",
+        "description": (f"{M} robots on a ring around a central obstacle turn by "
+                        f"{RING_ARC} m; ring neighbours keep {RING_GAP} m apart. Minimise "
+                        f"input energy. Made by: stl-pi2 scenario ring --robots {M}"),
+        "dt": 0.01, "horizon": 10.0, "robots": robots, "initial_state": x0,
+        "dynamics": {"coupling": 0.1, "graph": pairs or "none"},
+        "input_bound": 1.0, "process_noise": {"std": 0.0}, "rho_min": 0.02,
+        "task": task, "cost": {"name": "energy"},
+        "base_law": {"type": "ppc", "gain": 1.0, "mix": "per_robot"},
+        "pi2": squads(1)["pi2"],
+        "recording": {"every": 10},
+    }
+
+
 #: family name -> generator ``M -> scenario mapping``
-FAMILIES = {"squads": squads}
+FAMILIES = {"squads": squads, "ring": ring}
 
 
 def generate(name: str, M: int) -> dict:
