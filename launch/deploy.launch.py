@@ -41,9 +41,10 @@ The replanner too (``/stl_pi2/replanner``); with ``robots_per_process:=R > 1`` e
 
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
-``replan_margin``, ``replan_lam``, ``replan_initial_iterations``, ``replan_budget`` (its
-parameters; ``replan_cov``, ``replan_lam`` and ``replan_budget`` 0, ``replan_margin`` and
-``replan_delay`` negative for the derived defaults) and the
+``replan_margin``, ``replan_lam``, ``replan_initial_iterations``, ``replan_initial_cov``,
+``replan_budget`` (its parameters; ``replan_cov``, ``replan_lam``, ``replan_initial_cov`` and
+``replan_budget`` 0, ``replan_margin`` and ``replan_delay`` negative for the derived defaults)
+and the
 plant's ``seed`` and ``latency``; the
 controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-start plan (and in
 lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
@@ -95,9 +96,9 @@ ARGUMENTS = {
 }
 
 #: The replanner's launch arguments (replan:=true): name -> (default, type, description), the
-#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov, replan_lam and
-#: replan_budget, -1 for replan_margin and replan_delay: the derived defaults; test_replan
-#: checks they agree).
+#: defaults of stl_pi2_ros.deploy.replan.ReplanSettings (0 for replan_cov, replan_lam,
+#: replan_initial_cov and replan_budget, -1 for replan_margin and replan_delay: the derived
+#: defaults; test_replan checks they agree).
 REPLAN_ARGUMENTS = {
     "replan_period": ("0.2", float, "replanner: seconds between cycles"),
     "replan_iterations": ("3", int, "replanner: PI2 iterations per cycle"),
@@ -109,6 +110,8 @@ REPLAN_ARGUMENTS = {
                                      "(negative: 1.5 rho_min)"),
     "replan_lam": ("0.0", float, "replanner: penalty weight (0: 100 pi2.lam_end)"),
     "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
+    "replan_initial_cov": ("0.0", float, "replanner: per-step covariance of the pre-start "
+                                         "cycle (0: pi2.cov_init / 3)"),
     "replan_budget": ("0.0", float, "replanner, real time: seconds a cycle may iterate "
                                     "(0: 0.8 replan_delay)"),
 }

@@ -238,7 +238,8 @@ def cmd_evaluate(args) -> int:
         given = {k: getattr(args, k) for k in ("replan_period", "replan_iterations",
                                                "replan_samples", "replan_delay", "replan_cov",
                                                "replan_margin", "replan_lam",
-                                               "replan_initial_iterations")
+                                               "replan_initial_iterations",
+                                               "replan_initial_cov")
                  if getattr(args, k) is not None}
         settings = ReplanSettings(**given)
         bar = _progress(args.runs, args.quiet)
@@ -406,7 +407,9 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 1.5 rho_min)"),
             ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),
             ("--replan-initial-iterations", int,
-             "iterations of the cycle before the start (100)")):
+             "iterations of the cycle before the start (100)"),
+            ("--replan-initial-cov", float,
+             "per-step covariance of that cycle's samples (pi2.cov_init / 3)")):
         e.add_argument(flag, type=kind, default=None, help=text)
     e.add_argument("--quiet", action="store_true", help="no progress bar (--replan)")
     e.set_defaults(func=cmd_evaluate)

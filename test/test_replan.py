@@ -65,9 +65,61 @@ def test_past_plus_future_robustness_is_that_of_the_concatenated_trace(navigatio
     u = np.concatenate([np.broadcast_to(u_past, (B, k, s.m)), us], axis=1)
     assert np.array_equal(rho, s.task.robustness(x))
     assert np.array_equal(C, s.cost(x, u))
-    sub = s.task.subtask_robustness(x)
+    sub = forgiven_reference(s.task, x, k, rp.rho_req)
     gap = np.maximum(rp.rho_req - sub, 0.0)
     np.testing.assert_allclose(J, C + rp.lam * np.sum(gap ** 3, axis=-1), rtol=1e-12, atol=0)
+
+
+def forgiven_reference(task, x, fixed, rho_req):
+    """Slow reference of the penalised robustness of ``G`` and ``F`` subtasks.
+
+    An ``F`` reads its samples as they are; a ``G`` reads those up to ``fixed`` raised to
+    ``rho_req``.
+    """
+    r = task.psi_robustness(x)
+    out = []
+    for i, sub in enumerate(task.subtasks):
+        col = r[..., i].copy()
+        assert sub.op in ("G", "F")
+        if sub.op == "G":
+            col[..., :fixed + 1] = np.maximum(col[..., :fixed + 1], rho_req)
+        out.append(sub.robustness_from_psi(col, task.dt))
+    return np.stack(out, axis=-1)
+
+
+def test_a_dip_in_the_past_leaves_the_future_of_its_subtask_penalised(navigation):
+    """A past dip of the obstacle subtask is forgiven, its future still penalised (by hand).
+
+    Navigation (goal F[0,10], obstacle G[0,inf] at (2.5, 2.0), radius 1.2): the past
+    enters the obstacle (rho^psi = -0.1 at step 5). Future A keeps 1.5 m from its centre, B
+    only 1.22 m. The trace robustness of the obstacle is -0.1 for both, so its penalty could
+    not tell them apart; forgiven, A's is rho_req (no penalty) and B's 0.02 (penalised). The
+    goal, a maximum, is never raised.
+    """
+    from stl_pi2_ros.deploy.replan import forgive
+
+    s = navigation
+    rp = Replanner(s, s.base_law, np.zeros((s.T, s.m)), ReplanSettings(**FAST))
+    k = 10
+    x = np.empty((2, s.T + 1, s.n))
+    x[:, :k + 1] = s.x0
+    x[:, 5] = (2.5, 0.9)                                  # 1.1 m from the centre: -0.1
+    x[0, k + 1:] = (2.5, 0.5)                             # A: 1.5 m
+    x[1, k + 1:] = (2.5, 0.78)                            # B: 1.22 m
+    rho_psi, sub, rho = s.task.evaluate(x)
+    np.testing.assert_allclose(sub[:, 1], -0.1, atol=1e-12)
+    got = forgive(s.task, rho_psi.copy(), sub, k, rp.rho_req)
+    assert got[0, 1] == rp.rho_req
+    np.testing.assert_allclose(got[1, 1], 0.02, atol=1e-12)
+    assert np.array_equal(got[:, 0], sub[:, 0])
+    J, C, _ = rp.score(x[0, :k + 1], np.zeros((k, s.m)), x[:, k:], np.zeros((2, s.T - k, s.m)))
+    P_goal = rp.lam * np.maximum(rp.rho_req - sub[:, 0], 0.0) ** 3
+    np.testing.assert_allclose(J - C - P_goal, [0.0, rp.lam * (rp.rho_req - 0.02) ** 3],
+                               rtol=1e-9, atol=1e-12)
+    # a past without such a dip: nothing is raised, the very array comes back (the same bits)
+    x[:, 5] = s.x0
+    rho_psi, sub, _ = s.task.evaluate(x)
+    assert forgive(s.task, rho_psi, sub, k, rp.rho_req) is sub
 
 
 def test_better_never_trades_robustness_for_cost():
@@ -257,7 +309,7 @@ def test_the_launch_defaults_are_the_settings_defaults(config_dir):
     spec.loader.exec_module(mod)
     d = ReplanSettings()
     derived = {"replan_cov": 0.0, "replan_lam": 0.0, "replan_budget": 0.0, "replan_margin": -1.0,
-               "replan_delay": -1.0}
+               "replan_delay": -1.0, "replan_initial_cov": 0.0}
     for name, (text, kind, _) in mod.REPLAN_ARGUMENTS.items():
         value = getattr(d, name)
         assert kind(text) == (derived[name] if value is None else value), name

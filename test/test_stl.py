@@ -513,3 +513,35 @@ def test_rho_psi_of_the_wrong_shape_is_rejected():
         task.robustness(rho_psi=np.zeros((6, 2)))
     with pytest.raises(ShapeError, match="columns"):
         task.robustness(np.zeros((6, 3)))
+
+
+# ----- the samples every evaluation takes the minimum over (Task.always) ---------------------
+@pytest.mark.parametrize("spec, T, want", [
+    ("G[2,5]", 10, (2, 5)),
+    ("G[0,inf]", 10, (0, 10)),
+    ("F[0,7]", 10, (0, -1)),                    # a maximum: none
+    ("F[0,3] G[0,inf]", 10, (3, 10)),           # every t1 <= 3 holds from t1 on: 3..T
+    ("F[1,3] G[2,4]", 10, (5, 5)),              # windows [t1+2, t1+4], t1 = 1..3: only 5
+    ("F[1,3] G[0,1]", 10, (3, 2)),              # [1,2] and [3,4] share nothing: empty
+    ("F[0,9] G[2,inf]", 10, (10, 10)),          # t1 + 2 > 10 is not read: t1 <= 8, so 10
+])
+def test_always_samples_by_hand(spec, T, want):
+    psi = Conjunction((Predicate.halfplane(0, (1.0, 0.0), 0.0, 1),))
+    task = Task((Temporal.parse(spec, psi),), 1.0, T)
+    assert tuple(task.always[0]) == want
+
+
+@settings(max_examples=200, deadline=None)
+@given(tasks_and_traces(), st.data())
+def test_always_samples_cap_the_robustness(tx, data):
+    """At every sample ``t`` of ``Task.always[i]``, ``rho_i(r) = min(rho_i(r'), r(t))`` where
+    ``r'`` raises ``r(t)`` by any amount: ``r(t)`` is a cap every branch of the formula takes.
+    """
+    task, x = tx
+    r = data.draw(signals((task.T + 1, task.M), scale=5.0))
+    sub = task.subtask_robustness(rho_psi=r)
+    for i, (first, last) in enumerate(task.always):
+        for t in range(first, last + 1):
+            up = r.copy()
+            up[t, i] += data.draw(st.floats(0.0, 10.0, allow_nan=False))
+            assert sub[i] == min(task.subtask_robustness(rho_psi=up)[i], r[t, i]), (i, t)

@@ -28,7 +28,13 @@ at step ``k`` (every ``replan_period`` seconds):
    robustness ``rho_i`` (``rho = min_i rho_i``: the same constraint as training's
    ``P^lam(rho)``, but a violation already in the past, which no plan can undo, leaves the
    other subtasks' constraints in force). ``rho(tau)`` is ``Task.robustness`` of the
-   concatenated trace (the test checks it).
+   concatenated trace (the test checks it). The penalty forgives the past (``forgive``): a
+   dip below ``rho_min + delta`` before the plan's first step, at a sample the subtask's
+   robustness is capped by (``Task.always``: a ``G`` window, the samples every inner window of
+   an ``F G`` shares), is raised to ``rho_min + delta`` there, so that it caps no candidate
+   and the penalty still measures the future. Without it one noisy dip froze a subtask's
+   penalty for the rest of the run, and the cycles, free to spend nothing on that subtask,
+   let it sink to the dip while the noise made new ones (docs/replanning.md).
 5. **Hand on** the best plan seen: a candidate (every sample and mean of the cycle) replaces
    the incumbent, the current plan, only if it is better under that score and not less robust
    (``better``: a lower ``J`` and a predicted robustness at least the incumbent's). A plan
@@ -72,6 +78,13 @@ MARGIN_FACTOR = 1.5
 DELAY_VIRTUAL = 0.05
 DELAY_REAL_TIME = 0.1
 
+#: The default ``replan_initial_cov`` of the pre-start cycle, ``INITIAL_COV_FACTOR *
+#: pi2.cov_init``: measured (docs/replanning.md) on the three robots under 50 ms latency and
+#: 0.2 m/s noise (seed 8, 30 runs) a tenth (the cycles' covariance) left 56.7 % of runs above
+#: rho_min at C 9.18, a third 86.7 % at C 9.23, cov_init itself 83.3 % at C 9.48; on a squad
+#: (seed 0, 20 runs) a third 95 %, cov_init 90 %.
+INITIAL_COV_FACTOR = 1.0 / 3.0
+
 #: The default real-time budget of a cycle, ``BUDGET_FACTOR * replan_delay``: the plan is due
 #: at its first step, ``replan_delay`` after the poses; the rest is for the final rollout, the
 #: message and the controllers (measured in docs/replanning.md: a cycle's plan arrives
@@ -111,6 +124,11 @@ class ReplanSettings:
         Iterations of the cycle run before the start (``first_step=0``), while the robots wait
         for their first plan (>= 1): the plan of the measured start, which no later cycle can
         correct for the steps before it takes effect.
+    replan_initial_cov : float or None
+        Per-step covariance of that cycle's samples (> 0); None: ``INITIAL_COV_FACTOR``
+        (a third) of the scenario's ``pi2.cov_init``, more than the cycles' tenth: it is a short
+        training of the whole plan (100 iterations, not 3), the one chance to reshape the first
+        steps, where a learned plan that sits at ``rho_min`` dips first.
     replan_budget : float or None
         Real time only: seconds of the clock a cycle may spend on its iterations (> 0). Once
         they are spent, the cycle stops after the iteration under way and hands on the best
@@ -129,6 +147,7 @@ class ReplanSettings:
     replan_margin: float | None = None
     replan_lam: float | None = None
     replan_initial_iterations: int = 100
+    replan_initial_cov: float | None = None
     replan_budget: float | None = None
 
     def __post_init__(self):
@@ -155,6 +174,9 @@ class ReplanSettings:
             ("replan_cov", self.replan_cov is None or (real(self.replan_cov)
                                                        and self.replan_cov > 0),
              "a finite number > 0 (or null: pi2.cov_init / 10)"),
+            ("replan_initial_cov", self.replan_initial_cov is None or (
+                real(self.replan_initial_cov) and self.replan_initial_cov > 0),
+             "a finite number > 0 (or null: pi2.cov_init / 3)"),
             ("replan_margin", self.replan_margin is None or (
                 real(self.replan_margin) and self.replan_margin >= 0),
              "a finite number >= 0 (or null: 1.5 rho_min)"),
@@ -254,6 +276,31 @@ def better(J_a: float, rho_a: float, J_b: float, rho_b: float) -> bool:
     return J_a < J_b and rho_a >= rho_b
 
 
+def forgive(task, rho_psi: np.ndarray, sub: np.ndarray, fixed: int,
+            rho_req: float) -> np.ndarray:
+    """Each subtask's robustness with the dips no plan can undo raised to ``rho_req``.
+
+    ``rho_psi (B, T + 1, M)`` and ``sub (B, M)`` of ``B`` traces that share their states up to
+    ``fixed``. At a sample ``t <= fixed`` that subtask ``i``'s robustness takes the minimum
+    over (``Task.always``), ``rho^psi_i(t) < rho_req`` caps ``rho_i`` of every candidate
+    alike: its penalty would be the same for all of them, and the candidates would differ only
+    in cost, free to let that subtask sink to the dip while the noise makes new ones. Raised to
+    ``rho_req`` there, the penalty measures what the candidates can still change. Samples a
+    maximum reads (``F``) keep their values: a goal not reached in the past is still to be
+    reached. Nothing to raise: ``sub`` itself (the same bits). ``rho_psi`` is changed in place.
+    """
+    raised = False
+    for i, (first, last) in enumerate(task.always):
+        last = min(int(last), fixed)
+        if first > last:
+            continue
+        block = rho_psi[:, first:last + 1, i]
+        if block.min() < rho_req:
+            np.maximum(block, rho_req, out=block)
+            raised = True
+    return task.subtask_robustness(rho_psi=rho_psi) if raised else sub
+
+
 class Replanner:
     """Receding-horizon PI^2 of one deployment (see the module docstring).
 
@@ -312,6 +359,8 @@ class Replanner:
         if learning == "robots":
             overrides["cov_structure"] = "per_robot"
         self.config = s.pi2.with_overrides(**overrides)
+        self.initial_cov = float(INITIAL_COV_FACTOR * s.pi2.cov_init
+                                 if st.replan_initial_cov is None else st.replan_initial_cov)
         #: the plan in force, as a full-horizon (T, m) array (rows before its first step are
         #: those of earlier plans: what was applied there)
         self.kff = kff
@@ -323,6 +372,7 @@ class Replanner:
         #: the clock of ``deadline`` and of ``timings`` (seconds; injectable for tests)
         self.clock = time.perf_counter
         self._buffers = None
+        self._always = s.task.always
         self._flat: dict[str, np.ndarray] = {}
         #: seconds spent per phase, summed over the cycles (``benchmarks/bench_replan.py``)
         self.timings = {"ask": 0.0, "rollout": 0.0, "score": 0.0, "tell": 0.0}
@@ -352,12 +402,17 @@ class Replanner:
         return x
 
     def score(self, x_past: np.ndarray, u_past: np.ndarray, xs: np.ndarray,
-              us: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+              us: np.ndarray, fixed: int | None = None
+              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(J, C, rho)`` of the past ``x_0..x_k``, ``u_0..u_{k-1}`` followed by each rollout.
 
         ``xs (B, T - k + 1, n)`` starts with ``x_k`` (its first row is the past's last); ``us``
         is ``(B, T - k, m)``. The traces are concatenated and scored as training scores its
-        rollouts: ``Task.evaluate``, the scenario's cost, the cubic penalty.
+        rollouts: ``Task.evaluate``, the scenario's cost, the cubic penalty. ``fixed``: the
+        last state no candidate changes (the plan's first step; None: ``k``). A dip below
+        ``rho_min + delta`` at or before it, at a sample the subtask's robustness takes the
+        minimum over (``Task.always``), is forgiven in the penalty (``forgive``); ``rho`` is
+        the trace's own robustness.
         """
         s = self.scenario
         k = x_past.shape[0] - 1
@@ -376,9 +431,14 @@ class Replanner:
         x, u = xb[:B], ub[:B]
         x[:, k:] = xs
         u[:, k:] = us
-        # the per-time robustness only where the cost reads it (a fifth of the score's time)
-        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi)
+        fixed = k if fixed is None else int(fixed)
+        # the per-time robustness where the cost reads it or a past dip may be forgiven (it
+        # costs a fifth of the score's time)
+        past = self._always[:, 0] <= fixed
+        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi or bool(past.any()))
         C = s.cost(x, u, rho_psi=rho_psi)
+        if past.any():
+            sub = forgive(s.task, rho_psi, sub, fixed, self.rho_req)
         # one penalty per subtask: a violation already in the past (which no plan can undo)
         # leaves the others' constraints in force, which the penalty of the minimum would not
         return C + np.sum(penalty(sub, self.rho_req, self.lam), axis=-1), C, rho
@@ -426,7 +486,8 @@ class Replanner:
         base = self.kff[first:]                           # the incumbent's rows s..T-1
         config = self.config
         if first == 0:
-            config = config.with_overrides(iterations=self.settings.replan_initial_iterations)
+            config = config.with_overrides(iterations=self.settings.replan_initial_iterations,
+                                           cov_init=self.initial_cov)
         if self.learning == "robots":
             rngs = [replan_rng(self.seed, self.cycles, r, self.run) for r in range(s.R)]
             pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=robot_columns(s))
@@ -461,7 +522,7 @@ class Replanner:
                                    history=history,
                                    out=(out[0][:B], out[1][:B]))
             t2 = clock()
-            J, C, rho = self.score(x_past, u_past, xs, us)
+            J, C, rho = self.score(x_past, u_past, xs, us, fixed=first)
             t3 = clock()
             spent["ask"] += t1 - t0
             spent["rollout"] += t2 - t1

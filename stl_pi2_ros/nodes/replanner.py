@@ -19,9 +19,10 @@ that a plan is with the controllers before the poses of its first step exist: th
 then reproduces ``stl-pi2 evaluate RUN --replan`` for the same ``seed`` exactly.
 
 Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``,
-``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations`` (as
-``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``; ``replan_cov`` and
-``replan_lam`` 0, ``replan_margin`` and ``replan_delay`` negative for their derived defaults:
+``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations``,
+``replan_initial_cov`` (as ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``;
+``replan_cov``, ``replan_lam`` and ``replan_initial_cov`` 0, ``replan_margin`` and
+``replan_delay`` negative for their derived defaults:
 ``replan_delay`` 0.05 s in lockstep, 0.1 s in real time), ``replan_budget`` (real time only:
 a cycle stops iterating after it and hands on its best plan; 0: 0.8 ``replan_delay``),
 ``seed`` (the random streams: those of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the
@@ -88,6 +89,9 @@ def declare_settings(params) -> ReplanSettings:
                            f"from to its plan's first step (rounded up to whole steps, at "
                            f"least one); negative: {DELAY_VIRTUAL:g} s in lockstep, "
                            f"{DELAY_REAL_TIME:g} s in real time")
+    initial_cov = params.declare("replan_initial_cov", 0.0, "Per-step covariance of the "
+                                 "pre-start cycle's samples; 0: the scenario's pi2.cov_init / 3",
+                                 bounds=NON_NEGATIVE)
     budget = params.declare("replan_budget", 0.0, f"Real time: seconds a cycle may iterate, "
                             f"then it hands on its best plan; 0: {BUDGET_FACTOR:g} "
                             f"replan_delay", bounds=NON_NEGATIVE)
@@ -104,6 +108,7 @@ def declare_settings(params) -> ReplanSettings:
         replan_margin=margin if margin >= 0 else None,
         replan_lam=lam if lam > 0 else None,
         replan_budget=budget if budget > 0 else None,
+        replan_initial_cov=initial_cov if initial_cov > 0 else None,
         replan_initial_iterations=params.declare(
             "replan_initial_iterations", d.replan_initial_iterations, "Iterations of the "
             "cycle before the start, from the measured start", bounds=Range(1)))

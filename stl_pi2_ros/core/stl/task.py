@@ -19,7 +19,8 @@ class Task:
     """The conjunction of temporal formulas, ``varphi = phi_1 and … and phi_M``.
 
     ``dt`` binds time bounds (seconds) to sample indices. Built once: ``flat`` (the predicates
-    as ``FlatPredicates``) and ``windows`` (``window_table``), the tables of the kernels.
+    as ``FlatPredicates``) and ``windows`` (``window_table``), the tables of the kernels, and
+    ``always`` (``always_samples``).
     """
 
     subtasks: tuple[Temporal, ...]
@@ -35,6 +36,7 @@ class Task:
         flat = FlatPredicates.of(self)
         object.__setattr__(self, "flat", flat)
         object.__setattr__(self, "windows", window_table(self.subtasks, self.dt, self.T))
+        object.__setattr__(self, "always", always_samples(self.windows, self.T))
         object.__setattr__(self, "_n", 2 * flat.W.shape[1])
         object.__setattr__(self, "_tables", flat.arrays + (self.windows,))
 
@@ -145,6 +147,33 @@ def window_table(subtasks, dt: float, T: int) -> np.ndarray:
             first, last = lo, hi
         rows.append((_OP_CODE[s.op], lo, hi, clo, chi, first, last))
     return np.array(rows, dtype=np.int64).reshape(-1, 7)
+
+
+def always_samples(windows: np.ndarray, T: int) -> np.ndarray:
+    """Return the samples each subtask's robustness is at most: ``(M, 2)`` int64.
+
+    Row ``i`` is ``[first, last]`` (inclusive; ``last < first`` when there is none): the
+    samples ``t`` at which ``rho_i <= rho^psi_i(t)`` whatever the others hold, because every
+    branch of the formula takes the minimum over ``t``. For ``G[a,b]`` every sample of the
+    window; for ``F[a,b]`` none (a maximum: any one sample may carry it); for
+    ``F[a,b] G[c,d]`` the samples in every inner window, ``[hi + clo, lo + chi]`` (to the end
+    of the trace for ``d = inf``; inner windows that start after the trace are not read).
+
+    Their use (``deploy.replan``): a dip at such a sample caps ``rho_i`` for every
+    continuation of the trace, so once it lies in the past it says nothing about the future.
+    Defining property (tested): ``rho_i(r) = min(rho_i(r'), r(t))`` for every such ``t``,
+    where ``r'`` is ``r`` with ``r(t)`` raised to anything larger.
+    """
+    rows = []
+    for op, lo, hi, clo, chi, _, _ in np.asarray(windows, dtype=np.int64):
+        if op == _OP_CODE["G"]:
+            rows.append((lo, hi))
+        elif op == _OP_CODE["F"]:
+            rows.append((0, -1))
+        else:
+            top = min(hi, T - clo)                # the last outer sample the kernel reads
+            rows.append((top + clo, T if chi < 0 else min(lo + chi, T)))
+    return np.array(rows, dtype=np.int64).reshape(-1, 2)
 
 
 @dataclass(frozen=True, eq=False)
