@@ -231,6 +231,9 @@ def cmd_evaluate(args) -> int:
     conditions = deployment_conditions(scenario, deployment=args.deployment,
                                        latency=args.latency, noise=args.noise,
                                        start_offset=args.start_offset)
+    if args.jobs is not None and (not args.replan or args.jobs < 1):
+        raise ConfigError(f"--jobs {args.jobs}: expected an integer >= 1, with --replan (the "
+                          f"runs without it are one vectorised batch)")
     if args.replan:
         from .deploy.closed_loop import evaluate_replan
         from .deploy.replan import ReplanSettings
@@ -246,7 +249,8 @@ def cmd_evaluate(args) -> int:
         res = evaluate_replan(scenario, theta, base_law=summary["base_law"], runs=args.runs,
                               seed=args.seed, conditions=conditions, settings=settings,
                               learning=summary.get("learning", "central"),
-                              progress=None if bar is None else (lambda i: bar.update(1)))
+                              progress=None if bar is None else (lambda i: bar.update(1)),
+                              jobs=args.jobs or 1)
         if bar is not None:
             bar.close()
     else:
@@ -411,6 +415,9 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-initial-cov", float,
              "per-step covariance of that cycle's samples (pi2.cov_init / 3)")):
         e.add_argument(flag, type=kind, default=None, help=text)
+    e.add_argument("--jobs", type=int, default=None, metavar="J",
+                   help="--replan: runs in J worker processes, one thread each (the same "
+                   "results to the bit; default 1)")
     e.add_argument("--quiet", action="store_true", help="no progress bar (--replan)")
     e.set_defaults(func=cmd_evaluate)
 

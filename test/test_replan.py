@@ -421,6 +421,22 @@ def test_evaluate_replan_without_replanning_gives_evaluates_figures(nav_run):
     assert set(a) - {"x"} <= set(c)
 
 
+def test_evaluate_replan_in_worker_processes_gives_the_same_bits(nav_run):
+    """``jobs=2`` (joblib workers, one thread each) against the runs in order, in this process."""
+    run = load_run(nav_run[0])
+    s = run.scenario
+    cond = Conditions(noise_std=0.2, start_offset=0.2)
+    kw = dict(runs=3, seed=5, conditions=cond, settings=ReplanSettings(**FAST))
+    done = []
+    a = evaluate_replan(s, run.theta, **kw)
+    b = evaluate_replan(s, run.theta, jobs=2, progress=done.append, **kw)
+    assert a["robustness"] == b["robustness"] and a["cost"] == b["cost"]
+    assert a["replan"] == b["replan"]
+    assert done == [0, 1, 2]
+    with pytest.raises(ConfigError, match="jobs = 0"):
+        evaluate_replan(s, run.theta, jobs=0, **kw)
+
+
 def test_cli_evaluate_replan(nav_run, run_copy, capsys):
     import json
 
@@ -436,3 +452,5 @@ def test_cli_evaluate_replan(nav_run, run_copy, capsys):
     assert cli.main(["evaluate", str(run_dir), "--replan", "--replan-period", "0"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["stl-pi2: error: replan_period = 0.0: expected a finite number of seconds > 0"]
+    assert cli.main(["evaluate", str(run_dir), "--jobs", "2"]) == 2
+    assert "--jobs 2: expected an integer >= 1, with --replan" in capsys.readouterr().err

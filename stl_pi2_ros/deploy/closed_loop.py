@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import ConfigError
 from .planbook import PlanBook
 from .replan import Replanner
 from .replan_loop import ReplanLoop
@@ -92,9 +93,28 @@ def closed_loop(scenario, law, kff: np.ndarray, *, x0: np.ndarray | None = None,
     return x, u, book
 
 
+def _replanned_run(scenario, law, kff, settings, *, seed, run, learning, latency_steps, x0,
+                   noise, replan):
+    """Run ``run`` of ``evaluate_replan``: ``(x, u, replans, latencies_ms, improved, cycles)``."""
+    rp = (Replanner(scenario, law, kff, settings, seed=seed, run=run, learning=learning,
+                    latency_steps=latency_steps) if replan else None)
+    x, u, book = closed_loop(scenario, law, kff, x0=x0, noise=noise,
+                             latency_steps=latency_steps, replanner=rp)
+    return (x, u, book.replans, list(book.latencies_ms),
+            0 if rp is None else rp.improved, 0 if rp is None else rp.cycles)
+
+
+def _replanned_run_one_thread(*args, **kwargs):
+    """``_replanned_run`` in a worker process, its kernels and BLAS on one thread."""
+    from ..experiments.sweep import one_thread
+
+    with one_thread():
+        return _replanned_run(*args, **kwargs)
+
+
 def evaluate_replan(scenario, theta: np.ndarray, *, base_law=None, runs: int = 30,
                     seed: int = 0, conditions=None, settings=None, replan: bool = True,
-                    learning: str = "central", progress=None) -> dict:
+                    learning: str = "central", progress=None, jobs: int = 1) -> dict:
     """``runs`` simulated deployments under ``conditions``, with (or without) replanning.
 
     The draws are those of ``training.deployment.evaluate`` for the same seed (the noise from
@@ -105,7 +125,9 @@ def evaluate_replan(scenario, theta: np.ndarray, *, base_law=None, runs: int = 3
     count of plans applied per run (``replans``), the share of cycles that improved the plan
     and ``plan_latency_ms`` ``{median, max}`` over all runs.
 
-    ``progress(i)`` is called after run ``i``.
+    ``progress(i)`` is called after run ``i``. ``jobs > 1`` runs the runs in that many worker
+    processes (joblib), each on one thread: every run has its own streams, so the result is
+    the same to the bit (tested).
     """
     from dataclasses import asdict
 
@@ -114,6 +136,8 @@ def evaluate_replan(scenario, theta: np.ndarray, *, base_law=None, runs: int = 3
                                        summarize)
     from .replan import ReplanSettings
 
+    if isinstance(jobs, bool) or not isinstance(jobs, (int, np.integer)) or jobs < 1:
+        raise ConfigError(f"jobs = {jobs!r}: expected an integer >= 1")
     s = scenario
     if conditions is None:
         conditions = nominal_conditions(s)
@@ -126,17 +150,25 @@ def evaluate_replan(scenario, theta: np.ndarray, *, base_law=None, runs: int = 3
     x = np.empty((runs, s.T + 1, s.n))
     u = np.empty((runs, s.T, s.m))
     replans, improved, cycles, latencies = [], 0, 0, []
-    for i in range(runs):
-        rp = (Replanner(s, law, kff, settings, seed=seed, run=i, learning=learning,
-                        latency_steps=d) if replan else None)
-        x[i], u[i], book = closed_loop(s, law, kff, x0=None if x0 is None else x0[i],
-                                       noise=None if noise is None else noise[i],
-                                       latency_steps=d, replanner=rp)
-        replans.append(book.replans)
-        latencies += book.latencies_ms
-        if rp is not None:
-            improved += rp.improved
-            cycles += rp.cycles
+
+    def arguments(i):
+        return dict(seed=seed, run=i, learning=learning, latency_steps=d,
+                    x0=None if x0 is None else x0[i],
+                    noise=None if noise is None else noise[i], replan=replan)
+
+    if jobs == 1:
+        results = (_replanned_run(s, law, kff, settings, **arguments(i)) for i in range(runs))
+    else:
+        from joblib import Parallel, delayed
+
+        results = Parallel(n_jobs=int(jobs), return_as="generator")(
+            delayed(_replanned_run_one_thread)(s, law, kff, settings, **arguments(i))
+            for i in range(runs))
+    for i, (x[i], u[i], n_plans, lat_ms, n_improved, n_cycles) in enumerate(results):
+        replans.append(n_plans)
+        latencies += lat_ms
+        improved += n_improved
+        cycles += n_cycles
         if progress is not None:
             progress(i)
     rho_psi, sub, rho = s.task.evaluate(x)
