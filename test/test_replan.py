@@ -96,7 +96,7 @@ def test_a_dip_in_the_past_leaves_the_future_of_its_subtask_penalised(navigation
     not tell them apart; forgiven, A's is rho_req (no penalty) and B's 0.02 (penalised). The
     goal, a maximum, is never raised.
     """
-    from stl_pi2_ros.deploy.replan import forgive
+    from stl_pi2_ros.deploy.replan import forgive, past_dips
 
     s = navigation
     rp = Replanner(s, s.base_law, np.zeros((s.T, s.m)), ReplanSettings(**FAST))
@@ -108,6 +108,8 @@ def test_a_dip_in_the_past_leaves_the_future_of_its_subtask_penalised(navigation
     x[1, k + 1:] = (2.5, 0.78)                            # B: 1.22 m
     rho_psi, sub, rho = s.task.evaluate(x)
     np.testing.assert_allclose(sub[:, 1], -0.1, atol=1e-12)
+    assert past_dips(s.task, rho_psi[0], k, rp.rho_req)
+    assert not past_dips(s.task, rho_psi[0], 4, rp.rho_req)          # the dip is at step 5
     got = forgive(s.task, rho_psi.copy(), sub, k, rp.rho_req)
     assert got[0, 1] == rp.rho_req
     np.testing.assert_allclose(got[1, 1], 0.02, atol=1e-12)
@@ -119,6 +121,7 @@ def test_a_dip_in_the_past_leaves_the_future_of_its_subtask_penalised(navigation
     # a past without such a dip: nothing is raised, the very array comes back (the same bits)
     x[:, 5] = s.x0
     rho_psi, sub, _ = s.task.evaluate(x)
+    assert not past_dips(s.task, rho_psi[0], k, rp.rho_req)
     assert forgive(s.task, rho_psi, sub, k, rp.rho_req) is sub
 
 

@@ -276,6 +276,19 @@ def better(J_a: float, rho_a: float, J_b: float, rho_b: float) -> bool:
     return J_a < J_b and rho_a >= rho_b
 
 
+def past_dips(task, rho_psi: np.ndarray, fixed: int, rho_req: float) -> bool:
+    """Whether ``forgive`` has work: a dip of one trace's ``rho_psi (T + 1, M)``.
+
+    True if it is below ``rho_req`` at a sample up to ``fixed`` that caps its subtask
+    (``Task.always``).
+    """
+    for i, (first, last) in enumerate(task.always):
+        last = min(int(last), fixed)
+        if first <= last and rho_psi[first:last + 1, i].min() < rho_req:
+            return True
+    return False
+
+
 def forgive(task, rho_psi: np.ndarray, sub: np.ndarray, fixed: int,
             rho_req: float) -> np.ndarray:
     """Each subtask's robustness with the dips no plan can undo raised to ``rho_req``.
@@ -372,7 +385,6 @@ class Replanner:
         #: the clock of ``deadline`` and of ``timings`` (seconds; injectable for tests)
         self.clock = time.perf_counter
         self._buffers = None
-        self._always = s.task.always
         self._flat: dict[str, np.ndarray] = {}
         #: seconds spent per phase, summed over the cycles (``benchmarks/bench_replan.py``)
         self.timings = {"ask": 0.0, "rollout": 0.0, "score": 0.0, "tell": 0.0}
@@ -432,12 +444,13 @@ class Replanner:
         x[:, k:] = xs
         u[:, k:] = us
         fixed = k if fixed is None else int(fixed)
-        # the per-time robustness where the cost reads it or a past dip may be forgiven (it
-        # costs a fifth of the score's time)
-        past = self._always[:, 0] <= fixed
-        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi or bool(past.any()))
+        # the states up to ``fixed`` are every trace's: one trace says whether a dip is there
+        # to forgive (0.1 ms); the batch's per-time robustness only where the cost reads it or
+        # a dip is forgiven (it costs a fifth of the score's time)
+        dips = past_dips(s.task, s.task.evaluate(x[0])[0], fixed, self.rho_req)
+        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi or dips)
         C = s.cost(x, u, rho_psi=rho_psi)
-        if past.any():
+        if dips:
             sub = forgive(s.task, rho_psi, sub, fixed, self.rho_req)
         # one penalty per subtask: a violation already in the past (which no plan can undo)
         # leaves the others' constraints in force, which the penalty of the minimum would not
