@@ -16,6 +16,26 @@ def config_dir():
 
 
 @pytest.fixture(scope="session")
+def launch_module():
+    """``load(NAME)``: the module of ``launch/NAME.launch.py``.
+
+    Skips the test without the launch packages, which the launch files import.
+    """
+    import importlib.util
+
+    def load(name):
+        pytest.importorskip("launch")
+        pytest.importorskip("launch_ros")
+        path = ROOT / "launch" / f"{name}.launch.py"
+        spec = importlib.util.spec_from_file_location(f"{name}_launch_under_test", path)
+        mod = importlib.util.module_from_spec(spec)
+        spec.loader.exec_module(mod)
+        return mod
+
+    return load
+
+
+@pytest.fixture(scope="session")
 def consensus(config_dir):
     from stl_pi2_ros import load_scenario
     return load_scenario(config_dir / "consensus.yaml")

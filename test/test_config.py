@@ -1,6 +1,5 @@
 """The shipped config/: one source of truth between scenario files and node params files."""
 
-import importlib.util
 
 import pytest
 
@@ -21,13 +20,8 @@ def test_params_files_hold_only_node_settings(config_dir, name):
         assert (config_dir / section["ros__parameters"]["scenario"]).is_file()
 
 
-def test_launch_arguments_override_only_when_given(config_dir):
-    pytest.importorskip("launch")
-    pytest.importorskip("launch_ros")
-    path = config_dir.parent / "launch" / "consensus.launch.py"
-    spec = importlib.util.spec_from_file_location("graph_launch", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+def test_launch_arguments_override_only_when_given(config_dir, launch_module):
+    mod = launch_module("consensus")
     assert {"iterations", "samples", "base_law", "record_every", "seed"} <= set(mod.LEARNER_ARGS)
     assert mod.robots_of(str(config_dir / "consensus.yaml")) == ["robot1", "robot2", "robot3"]
     ld = mod.generate_launch_description()
@@ -77,15 +71,10 @@ def test_one_resolver_for_file_arguments(config_dir, tmp_path, monkeypatch):
     assert "from stl_pi2_ros.scenario.files import" in consensus
 
 
-def test_navigation_launch_includes_the_graph_launch(config_dir):
-    pytest.importorskip("launch")
-    pytest.importorskip("launch_ros")
+def test_navigation_launch_includes_the_graph_launch(config_dir, launch_module):
+    mod = launch_module("navigation")
     from launch.actions import IncludeLaunchDescription
 
-    path = config_dir.parent / "launch" / "navigation.launch.py"
-    spec = importlib.util.spec_from_file_location("navigation_launch", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     ld = mod.generate_launch_description()
     include, = [e for e in ld.entities if isinstance(e, IncludeLaunchDescription)]
     assert [k for k, _ in include.launch_arguments] == ["scenario", "params_file"]

@@ -2,7 +2,6 @@
 arguments, and (with rclpy) the nodes it makes.
 """
 
-import importlib.util
 
 import pytest
 
@@ -31,16 +30,11 @@ def test_the_process_arguments():
         parse(["--robots", "robot1,robot1"])
 
 
-def test_launch_starts_one_controllers_process_per_group(config_dir):
-    pytest.importorskip("launch")
-    pytest.importorskip("launch_ros")
+def test_launch_starts_one_controllers_process_per_group(config_dir, launch_module):
+    mod = launch_module("consensus")
     from launch import LaunchContext
     from launch.actions import OpaqueFunction
 
-    path = config_dir.parent / "launch" / "consensus.launch.py"
-    spec = importlib.util.spec_from_file_location("graph_launch_rpp", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
     ld = mod.generate_launch_description()
     ctx = LaunchContext()
     for a in ld.entities:

@@ -301,15 +301,9 @@ def test_a_cycle_past_its_deadline_is_a_cycle_of_the_iterations_it_ran(consensus
     assert not np.array_equal(cycle(0.0)[1].kff, full.kff)
 
 
-def test_the_launch_defaults_are_the_settings_defaults(config_dir):
+def test_the_launch_defaults_are_the_settings_defaults(launch_module):
     """deploy.launch.py's replan_* defaults are ReplanSettings' (0 / -1: the derived ones)."""
-    pytest.importorskip("launch")
-    pytest.importorskip("launch_ros")
-    import importlib.util
-    path = config_dir.parent / "launch" / "deploy.launch.py"
-    spec = importlib.util.spec_from_file_location("deploy_launch_defaults", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = launch_module("deploy")
     d = ReplanSettings()
     derived = {"replan_cov": 0.0, "replan_lam": 0.0, "replan_budget": 0.0, "replan_margin": -1.0,
                "replan_delay": -1.0, "replan_initial_cov": 0.0}

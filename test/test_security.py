@@ -320,19 +320,12 @@ def test_launch_security_gives_each_node_its_enclave_or_names_what_is_missing(
                                      "ROS_SECURITY_KEYSTORE": str(tmp_path)}
 
 
-def test_the_launch_files_refuse_security_without_a_keystore(tmp_path, monkeypatch):
+def test_the_launch_files_refuse_security_without_a_keystore(tmp_path, monkeypatch,
+                                                             launch_module):
     """Without ROS: the launch files' helper, imported from the file."""
-    import importlib.util
-
     monkeypatch.delenv("ROS_SECURITY_KEYSTORE", raising=False)
     for name in ("consensus", "deploy"):
-        path = PKG.parent / "launch" / f"{name}.launch.py"
-        spec = importlib.util.spec_from_file_location(f"{name}_launch", path)
-        mod = importlib.util.module_from_spec(spec)
-        try:
-            spec.loader.exec_module(mod)
-        except ImportError:
-            pytest.skip("the launch packages are not importable")
+        mod = launch_module(name)
         with pytest.raises(RuntimeError, match="security:=true: keystore .* has no enclave "
                                                "/stl_pi2/robot1/controller"):
             (tmp_path / "enclaves").mkdir(exist_ok=True)
