@@ -108,8 +108,8 @@ def test_a_dip_in_the_past_leaves_the_future_of_its_subtask_penalised(navigation
     x[1, k + 1:] = (2.5, 0.78)                            # B: 1.22 m
     rho_psi, sub, rho = s.task.evaluate(x)
     np.testing.assert_allclose(sub[:, 1], -0.1, atol=1e-12)
-    assert past_dips(s.task, rho_psi[0], k, rp.rho_req)
-    assert not past_dips(s.task, rho_psi[0], 4, rp.rho_req)          # the dip is at step 5
+    assert past_dips(s.task, rho_psi[0], k, rp.rho_req) == (1,)
+    assert past_dips(s.task, rho_psi[0], 4, rp.rho_req) == ()        # the dip is at step 5
     got = forgive(s.task, rho_psi.copy(), sub, k, rp.rho_req)
     assert got[0, 1] == rp.rho_req
     np.testing.assert_allclose(got[1, 1], 0.02, atol=1e-12)
@@ -121,8 +121,34 @@ def test_a_dip_in_the_past_leaves_the_future_of_its_subtask_penalised(navigation
     # a past without such a dip: nothing is raised, the very array comes back (the same bits)
     x[:, 5] = s.x0
     rho_psi, sub, _ = s.task.evaluate(x)
-    assert not past_dips(s.task, rho_psi[0], k, rp.rho_req)
+    assert past_dips(s.task, rho_psi[0], k, rp.rho_req) == ()
     assert forgive(s.task, rho_psi, sub, k, rp.rho_req) is sub
+
+
+@settings(max_examples=20, deadline=None)
+@given(k=st.integers(0, 1000), seed=st.integers(0, 2**16), B=st.integers(1, 4))
+def test_forgiving_the_dipping_subtasks_alone_has_the_bits_of_the_whole_task(
+        consensus, k, seed, B):
+    """``Replanner._forgiven`` (a task of the dipping subtasks alone) equals ``forgive``.
+
+    The same bits as ``forgive`` on the whole task's per-time robustness (consensus: G and
+    F G subtasks, random traces that share their states up to ``k``, robots 1 and 2 at one
+    point at step ``k // 2``: a dip of the pair distance).
+    """
+    from stl_pi2_ros.deploy.replan import forgive, past_dips
+
+    s = consensus
+    rp = Replanner(s, s.base_law, np.zeros((s.T, s.m)), ReplanSettings(**FAST))
+    rng = np.random.default_rng(seed)
+    x = np.broadcast_to(s.x0 + np.cumsum(rng.normal(0, 0.02, (s.T + 1, s.n)), axis=0),
+                        (B, s.T + 1, s.n)).copy()
+    x[:, k + 1:] += np.cumsum(rng.normal(0, 0.02, (B, s.T - k, s.n)), axis=1)
+    x[:, k // 2, 2:4] = x[:, k // 2, 0:2]
+    rho_psi, sub, _ = s.task.evaluate(x)
+    dips = past_dips(s.task, rho_psi[0], k, rp.rho_req)
+    assert dips
+    want = forgive(s.task, rho_psi.copy(), sub, k, rp.rho_req)
+    assert np.array_equal(rp._forgiven(x, sub, dips, k), want)
 
 
 def test_better_never_trades_robustness_for_cost():

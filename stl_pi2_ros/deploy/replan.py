@@ -60,6 +60,7 @@ import numpy as np
 
 from ..core.decentral import robot_columns
 from ..core.pi2 import PI2, penalty
+from ..core.stl import Task
 from ..core.streams import replan_rng
 from ..errors import ConfigError, ShapeError
 from ..kernels.prefix import base_plus_cumsum
@@ -276,17 +277,18 @@ def better(J_a: float, rho_a: float, J_b: float, rho_b: float) -> bool:
     return J_a < J_b and rho_a >= rho_b
 
 
-def past_dips(task, rho_psi: np.ndarray, fixed: int, rho_req: float) -> bool:
-    """Whether ``forgive`` has work: a dip of one trace's ``rho_psi (T + 1, M)``.
+def past_dips(task, rho_psi: np.ndarray, fixed: int, rho_req: float) -> tuple[int, ...]:
+    """The subtasks ``forgive`` has work for, from one trace's ``rho_psi (T + 1, M)``.
 
-    True if it is below ``rho_req`` at a sample up to ``fixed`` that caps its subtask
+    Those whose ``rho^psi`` is below ``rho_req`` at a sample up to ``fixed`` that caps them
     (``Task.always``).
     """
+    dips = []
     for i, (first, last) in enumerate(task.always):
         last = min(int(last), fixed)
         if first <= last and rho_psi[first:last + 1, i].min() < rho_req:
-            return True
-    return False
+            dips.append(i)
+    return tuple(dips)
 
 
 def forgive(task, rho_psi: np.ndarray, sub: np.ndarray, fixed: int,
@@ -385,6 +387,7 @@ class Replanner:
         #: the clock of ``deadline`` and of ``timings`` (seconds; injectable for tests)
         self.clock = time.perf_counter
         self._buffers = None
+        self._dip_tasks: dict[tuple[int, ...], Task] = {}
         self._flat: dict[str, np.ndarray] = {}
         #: seconds spent per phase, summed over the cycles (``benchmarks/bench_replan.py``)
         self.timings = {"ask": 0.0, "rollout": 0.0, "score": 0.0, "tell": 0.0}
@@ -444,17 +447,34 @@ class Replanner:
         x[:, k:] = xs
         u[:, k:] = us
         fixed = k if fixed is None else int(fixed)
-        # the states up to ``fixed`` are every trace's: one trace says whether a dip is there
-        # to forgive (0.1 ms); the batch's per-time robustness only where the cost reads it or
-        # a dip is forgiven (it costs a fifth of the score's time)
+        # the states up to ``fixed`` are every trace's: one trace says which subtasks dip there
+        # (0.1 ms); the batch's per-time robustness only where the cost reads it (it costs a
+        # fifth of the score's time), and that of the subtasks to forgive alone
         dips = past_dips(s.task, s.task.evaluate(x[0])[0], fixed, self.rho_req)
-        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi or dips)
+        rho_psi, sub, rho = s.task.evaluate(x, psi=s.cost_reads_psi)
         C = s.cost(x, u, rho_psi=rho_psi)
         if dips:
-            sub = forgive(s.task, rho_psi, sub, fixed, self.rho_req)
+            sub = self._forgiven(x, sub, dips, fixed)
         # one penalty per subtask: a violation already in the past (which no plan can undo)
         # leaves the others' constraints in force, which the penalty of the minimum would not
         return C + np.sum(penalty(sub, self.rho_req, self.lam), axis=-1), C, rho
+
+    def _forgiven(self, x: np.ndarray, sub: np.ndarray, dips: tuple[int, ...],
+                  fixed: int) -> np.ndarray:
+        """``sub (B, M)`` with the subtasks ``dips`` forgiven (``forgive``) on the traces ``x``.
+
+        ``forgive`` runs on a task of those subtasks alone (kept per set), whose per-time
+        robustness costs a fraction of the whole task's; the other columns are ``sub``'s.
+        """
+        small = self._dip_tasks.get(dips)
+        if small is None:
+            t = self.scenario.task
+            small = self._dip_tasks[dips] = Task(tuple(t.subtasks[i] for i in dips), t.dt, t.T,
+                                                 t.n_robots)
+        rho_psi, part, _ = small.evaluate(x)
+        out = sub.copy()
+        out[:, list(dips)] = forgive(small, rho_psi, part, fixed, self.rho_req)
+        return out
 
     # ----- one cycle ---------------------------------------------------------------------------
     def _work(self, name: str, shape: tuple) -> np.ndarray:
