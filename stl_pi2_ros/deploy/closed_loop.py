@@ -106,7 +106,7 @@ def _replanned_run(scenario, law, kff, settings, *, seed, run, learning, latency
 
 def _replanned_run_one_thread(*args, **kwargs):
     """``_replanned_run`` in a worker process, its kernels and BLAS on one thread."""
-    from ..experiments.sweep import one_thread
+    from ..training.runner import one_thread
 
     with one_thread():
         return _replanned_run(*args, **kwargs)

@@ -29,30 +29,15 @@ import json
 import os
 import sys
 import time
-from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
 
 from .._version import __version__
-from ..training.runner import evaluate, single_threaded_blas, train
+from ..training.runner import evaluate, one_thread, train
 from ..scenario.loader import Scenario
 from .spec import RunSpec, canonical_scenario
-
-
-@contextmanager
-def one_thread():
-    """The numba kernels and BLAS on one thread for the duration; restores numba's count."""
-    import numba
-
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        with single_threaded_blas():
-            yield
-    finally:
-        numba.set_num_threads(before)
 
 
 def write_json_atomic(path: Path, data) -> None:

@@ -17,7 +17,7 @@ Where the directory lives (``CACHE_DIR``):
 
 Threads: the parallel kernels (``parallel=True``, ``prange``) run on ``numba``'s thread pool
 and honour ``numba.set_num_threads`` / ``NUMBA_NUM_THREADS``
-(``experiments.sweep.one_thread`` puts them and BLAS on one thread per parallel job).
+(``training.runner.one_thread`` puts them and BLAS on one thread per parallel job).
 
 Every kernel releases the GIL (``nogil=True``): the run directory's episodes are written by a
 background thread (``runlog``), which would otherwise wait for each rollout to finish.

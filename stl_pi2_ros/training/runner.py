@@ -73,6 +73,24 @@ def single_threaded_blas():
         yield
 
 
+@contextmanager
+def one_thread():
+    """The numba kernels and BLAS on one thread for the duration; restores numba's count.
+
+    For one of several parallel jobs (``experiments.sweep``, ``stl-pi2 evaluate --jobs``): the
+    jobs use the cores, not each job's threads.
+    """
+    import numba
+
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        with single_threaded_blas():
+            yield
+    finally:
+        numba.set_num_threads(before)
+
+
 def make_pi2(scenario: Scenario, config, seed: int) -> PI2:
     """The ``PI2`` of a run: one exploration block, or one per robot (``cov_structure``)."""
     theta0 = np.zeros((scenario.T, scenario.m))
