@@ -80,7 +80,7 @@ def test_every_module_with_kernels_is_in_the_hash():
     using = {p.relative_to(PKG).as_posix() for p in PKG.rglob("*.py")
              if "__pycache__" not in p.parts and _uses_kernels(p)}
     # modules that only tune numba's threads (set_num_threads), and compile nothing
-    threads_only = {"experiments/sweep.py"}
+    threads_only = {"training/runner.py"}
     assert using - threads_only <= set(jit.KERNEL_MODULES), using - set(jit.KERNEL_MODULES)
     for rel in jit.KERNEL_MODULES:
         assert (PKG / rel).is_file(), rel
