@@ -304,16 +304,12 @@ def forgive(task, rho_psi: np.ndarray, sub: np.ndarray, fixed: int,
     maximum reads (``F``) keep their values: a goal not reached in the past is still to be
     reached. Nothing to raise: ``sub`` itself (the same bits). ``rho_psi`` is changed in place.
     """
-    raised = False
-    for i, (first, last) in enumerate(task.always):
-        last = min(int(last), fixed)
-        if first > last:
-            continue
-        block = rho_psi[:, first:last + 1, i]
-        if block.min() < rho_req:
-            np.maximum(block, rho_req, out=block)
-            raised = True
-    return task.subtask_robustness(rho_psi=rho_psi) if raised else sub
+    dips = past_dips(task, rho_psi[0], fixed, rho_req)     # the traces share those samples
+    for i in dips:
+        first, last = task.always[i]
+        block = rho_psi[:, first:min(int(last), fixed) + 1, i]
+        np.maximum(block, rho_req, out=block)
+    return task.subtask_robustness(rho_psi=rho_psi) if dips else sub
 
 
 class Replanner:

@@ -83,6 +83,28 @@ def _g_funnel(rho_max: float) -> dict:
     return {"rho_max": rho_max, "gamma_0": "rho_min", "gamma_inf": "rho_min", "t_c": 10.0}
 
 
+def _scenario(name: str, description: str, robots, x0, edges, task) -> dict:
+    """The scenario mapping of a family's robots, starts, consensus graph and task.
+
+    With the settings every family shares: the paper's horizon, step, drift, input bound,
+    ``rho_min`` and cost, and the base law and PI^2 settings of the module docstring.
+    """
+    return {
+        "name": name, "description": description,
+        "dt": 0.01, "horizon": 10.0, "robots": robots, "initial_state": x0,
+        "dynamics": {"coupling": 0.1, "graph": edges or "none"},
+        "input_bound": 1.0, "process_noise": {"std": 0.0}, "rho_min": 0.02,
+        "task": task, "cost": {"name": "energy"},
+        "base_law": {"type": "ppc", "gain": 1.0, "mix": "per_robot"},
+        "pi2": {"iterations": 50, "samples": 100, "elite": 80.0, "h": 10.0,
+                "cov_init": 2.0e-4, "cov_min": 2.0e-7,
+                "lam": {"schedule": "dual", "start": 2.0},
+                "nesterov": False, "nesterov_restart": False, "cov_center": "new",
+                "cov_structure": "per_robot", "weighting": "per_robot", "temperature": "ess"},
+        "recording": {"every": 10},
+    }
+
+
 def _shift(p, o):
     return [round(p[0] + o[0], 10), round(p[1] + o[1], 10)]
 
@@ -156,22 +178,11 @@ def squads(M: int) -> dict:
     for k in range(math.ceil(M / 3)):
         members = [number[(k, r)] for r in "abc" if (k, r) in number]
         edges += [[i, j] for a, i in enumerate(members) for j in members[a + 1:]]
-    return {
-        "name": f"squads{M}",
-        "description": (f"{M} robots in squads of three (the paper's complex task at each "
-                        f"squad); neighbouring squads keep {LANE_GAP} m apart. Minimise input "
-                        f"energy. Made by: stl-pi2 scenario squads --robots {M}"),
-        "dt": 0.01, "horizon": 10.0, "robots": robots, "initial_state": x0,
-        "dynamics": {"coupling": 0.1, "graph": edges or "none"},
-        "input_bound": 1.0, "process_noise": {"std": 0.0}, "rho_min": 0.02,
-        "task": task, "cost": {"name": "energy"}, "base_law": {"type": "ppc", "gain": 1.0, "mix": "per_robot"},
-        "pi2": {"iterations": 50, "samples": 100, "elite": 80.0, "h": 10.0,
-                "cov_init": 2.0e-4, "cov_min": 2.0e-7,
-                "lam": {"schedule": "dual", "start": 2.0},
-                "nesterov": False, "nesterov_restart": False, "cov_center": "new",
-                "cov_structure": "per_robot", "weighting": "per_robot", "temperature": "ess"},
-        "recording": {"every": 10},
-    }
+    return _scenario(f"squads{M}",
+                     f"{M} robots in squads of three (the paper's complex task at each squad); "
+                     f"neighbouring squads keep {LANE_GAP} m apart. Minimise input energy. "
+                     f"Made by: stl-pi2 scenario squads --robots {M}",
+                     robots, x0, edges, task)
 
 
 #: the ring family: metres between neighbours at the start, the least radius of the circle,
@@ -217,19 +228,11 @@ def ring(M: int) -> dict:
                      "psi": [{"type": "pair", "robots": [a, b], "op": "at_least",
                               "distance": RING_GAP}],
                      "funnel": _g_funnel(1.0), "transform": dict(_G_TRANSFORM)})
-    return {
-        "name": f"ring{M}",
-        "description": (f"{M} robots on a ring around a central obstacle turn by "
-                        f"{RING_ARC} m; ring neighbours keep {RING_GAP} m apart. Minimise "
-                        f"input energy. Made by: stl-pi2 scenario ring --robots {M}"),
-        "dt": 0.01, "horizon": 10.0, "robots": robots, "initial_state": x0,
-        "dynamics": {"coupling": 0.1, "graph": pairs or "none"},
-        "input_bound": 1.0, "process_noise": {"std": 0.0}, "rho_min": 0.02,
-        "task": task, "cost": {"name": "energy"},
-        "base_law": {"type": "ppc", "gain": 1.0, "mix": "per_robot"},
-        "pi2": squads(1)["pi2"],
-        "recording": {"every": 10},
-    }
+    return _scenario(f"ring{M}",
+                     f"{M} robots on a ring around a central obstacle turn by {RING_ARC} m; ring "
+                     f"neighbours keep {RING_GAP} m apart. Minimise input energy. Made by: "
+                     f"stl-pi2 scenario ring --robots {M}",
+                     robots, x0, pairs, task)
 
 
 #: family name -> generator ``M -> scenario mapping``
