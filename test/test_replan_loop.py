@@ -223,6 +223,35 @@ def test_the_controller_keeps_a_pre_start_plan_and_waits_for_it_in_lockstep(nav_
     assert late.plans.current.plan_id == 1 and late.plan_stats()["replans"] == 1
 
 
+def test_an_input_before_the_start_message_is_kept_for_it(consensus):
+    """A controller's input that comes before the start message counts once the start is in.
+
+    ``/deploy/start`` and ``policy_input`` are different topics: a controller's input of
+    step 0 may reach the replanner and the monitor before the start does. Dropped, their
+    lockstep acknowledgement of step 1 waited for it forever (seen once in a launch); kept, it
+    counts once the start is in. An input of an earlier run (stamped before ``t_0``) is not.
+    """
+    s = consensus
+    loop = ReplanLoop(FakeReplanner(s), sync=True)
+    mon = MonitorCore(s, {r: f"/{r}/pose" for r in s.robots}, sync=True)
+    for core in (loop, mon):
+        feed_step(core, s, s.x0, 0, T0)
+    loop.poll(T0)
+    u0 = np.arange(s.m, dtype=float) / 10
+    for core in (loop, mon):
+        for i, r in enumerate(s.robots):
+            assert core.on_input(r, T0 - 7 * STEP(s), u0[2 * i:2 * i + 2]) is False  # earlier run
+            assert core.on_input(r, T0, u0[2 * i:2 * i + 2]) is False     # held, not yet used
+        assert not core.inputs.complete_before(1)
+        assert core.on_start(T0)
+        assert core.inputs.complete_before(1) and core.inputs.prefix() == 1
+        np.testing.assert_array_equal(core.inputs.u[0], u0)
+        feed_step(core, s, s.x0, 1, T0 + STEP(s))
+    loop.poll(T0 + STEP(s))
+    assert loop.take_acks() == [T0, T0 + STEP(s)]          # steps 0 and 1: nothing waits
+    assert mon.take_acks() == [T0, T0 + STEP(s)]
+
+
 def test_the_verdict_has_replans_and_plan_latency(consensus):
     s = consensus
     topics = {r: f"/{r}/pose" for r in s.robots}

@@ -53,6 +53,7 @@ field                meaning
 from __future__ import annotations
 
 import math
+from collections import deque
 
 import numpy as np
 
@@ -226,6 +227,30 @@ class InputBook:
         return u, int(np.count_nonzero(~have))
 
 
+class EarlyInputs:
+    """Controller inputs that came before the start message, kept until it comes.
+
+    ``/deploy/start`` and a controller's ``policy_input`` are different topics, and DDS does
+    not order one reader's messages across topics: a controller that has the start may send
+    its input of step 0 before the start reaches this node. Its step is known only from
+    ``t_0``, so it is held (the newest ``limit``) and replayed once the start is in; dropped,
+    the lockstep acknowledgement of step 1 would wait for it forever. Inputs of an earlier run
+    are replayed too, and refused then as stamped before ``t_0``.
+    """
+
+    def __init__(self, limit: int):
+        self._items: deque = deque(maxlen=int(limit))
+
+    def hold(self, robot: str, stamp_ns: int, u) -> None:
+        self._items.append((robot, int(stamp_ns), np.array(u, dtype=float)))
+
+    def release(self) -> list[tuple[str, int, np.ndarray]]:
+        """The inputs held, oldest first; the store is empty after."""
+        out = list(self._items)
+        self._items.clear()
+        return out
+
+
 class MonitorCore:
     """The monitor node without messages: poses and clock in, per-step status and verdict out.
 
@@ -287,6 +312,7 @@ class MonitorCore:
         self.sync = bool(sync)
         self.run_dir = str(run_dir)
         self.clock = StepClock(scenario.dt, scenario.T)
+        self._early = EarlyInputs(8 * scenario.R)
         self._reset()
         # load (or compile) the verdict's kernels now: seen, 22 s at the horizon of a loaded
         # lockstep run, after the plant had finished
@@ -312,10 +338,12 @@ class MonitorCore:
         self._gave_up_plan_stats = False
 
     def on_start(self, t0_ns: int) -> bool:
-        """A start message; a new start begins a new trace."""
+        """A start message; a new start begins a new trace (with the inputs that came first)."""
         if not self.clock.start(t0_ns):
             return False
         self._reset()
+        for robot, stamp_ns, u in self._early.release():
+            self.on_input(robot, stamp_ns, u)
         return True
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int,
@@ -339,9 +367,13 @@ class MonitorCore:
 
     def on_input(self, robot: str, stamp_ns: int, u) -> bool:
         """A controller's input ``u (2,)`` of the step its stamp names; False if not used
-        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``).
+        (an unknown robot, a non-finite input, a repeat, a step outside ``0..T-1``; before the
+        start it is held for the start: ``EarlyInputs``).
         """
-        if robot not in self.history or not self.clock.started:
+        if robot not in self.history:
+            return False
+        if not self.clock.started:
+            self._early.hold(robot, stamp_ns, u)
             return False
         u = np.asarray(u, dtype=float)
         if u.shape != (2,) or not np.all(np.isfinite(u)):

@@ -46,7 +46,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .monitor import InputBook
+from .monitor import EarlyInputs, InputBook
 from .pose_filter import PoseFilter, Rejection
 from .replan import Plan, Replanner
 from .sampler import PoseSampler
@@ -82,6 +82,7 @@ class ReplanLoop:
         self.filter = pose_filter
         self._rejections: list[Rejection] = []
         self.clock = StepClock(s.dt, s.T)
+        self._early = EarlyInputs(8 * s.R)
         self.sampler = PoseSampler(s.robots, self.clock, sync=self.sync, look_ahead=look_ahead,
                                    keep=4 * s.T + 16)
         #: the pre-start cycle's plan once it ran
@@ -109,10 +110,15 @@ class ReplanLoop:
 
     # ----- events ----------------------------------------------------------------------------
     def on_start(self, t0_ns: int) -> bool:
-        """Take a start message; a new start begins a new trace (the plan in force stays)."""
+        """Take a start message; a new start begins a new trace (the plan in force stays).
+
+        The inputs that came before it are taken then (``EarlyInputs``).
+        """
         if not self.clock.start(t0_ns):
             return False
         self._reset()
+        for robot, stamp_ns, u in self._early.release():
+            self.on_input(robot, stamp_ns, u)
         return True
 
     def on_pose(self, robot: str, x: float, y: float, yaw: float, stamp_ns: int, now_ns: int,
@@ -128,8 +134,14 @@ class ReplanLoop:
         return self.sampler.add(robot, x, y, yaw, stamp_ns, now_ns)
 
     def on_input(self, robot: str, stamp_ns: int, u) -> bool:
-        """Take a controller's input ``u (2,)`` of the step its stamp names; False if unused."""
-        if robot not in self.sampler.history or not self.clock.started:
+        """Take a controller's input ``u (2,)`` of the step its stamp names; False if unused.
+
+        Before the start it is held for the start (``EarlyInputs``).
+        """
+        if robot not in self.sampler.history:
+            return False
+        if not self.clock.started:
+            self._early.hold(robot, stamp_ns, u)
             return False
         u = np.asarray(u, dtype=float)
         if u.shape != (2,) or not np.all(np.isfinite(u)):
