@@ -42,10 +42,9 @@ The replanner too (``/stl_pi2/replanner``); with ``robots_per_process:=R > 1`` e
 ``replan:=true`` also starts the ``replanner`` (docs/replanning.md), with the launch arguments
 ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``, ``replan_cov``,
 ``replan_margin``, ``replan_lam``, ``replan_initial_iterations``, ``replan_initial_cov``,
-``replan_budget`` (its parameters; ``replan_cov``, ``replan_lam``, ``replan_initial_cov`` and
-``replan_budget`` 0, ``replan_margin`` and ``replan_delay`` negative for the derived defaults)
-and the
-plant's ``seed`` and ``latency``; the
+``replan_refine_iterations``, ``replan_budget`` (its parameters; ``replan_cov``,
+``replan_lam``, ``replan_initial_cov`` and ``replan_budget`` 0, ``replan_margin`` and
+``replan_delay`` negative for the derived defaults) and the plant's ``seed`` and ``latency``; the
 controllers follow its plans on ``/deploy/plan``, the plant waits for its pre-start plan (and in
 lockstep for its acknowledgement of every step), the verdict adds ``replans`` and
 ``plan_latency_ms``. A replanner that dies leaves the controllers on its last plan and does not
@@ -112,6 +111,8 @@ REPLAN_ARGUMENTS = {
     "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
     "replan_initial_cov": ("0.0", float, "replanner: per-step covariance of the pre-start "
                                          "cycle (0: pi2.cov_init / 3)"),
+    "replan_refine_iterations": ("100", int, "replanner: iterations of the pre-start "
+                                             "cycle's refinement (0: none)"),
     "replan_budget": ("0.0", float, "replanner, real time: seconds a cycle may iterate "
                                     "(0: 0.8 replan_delay)"),
 }

@@ -242,7 +242,8 @@ def cmd_evaluate(args) -> int:
                                                "replan_samples", "replan_delay", "replan_cov",
                                                "replan_margin", "replan_lam",
                                                "replan_initial_iterations",
-                                               "replan_initial_cov")
+                                               "replan_initial_cov",
+                                               "replan_refine_iterations")
                  if getattr(args, k) is not None}
         settings = ReplanSettings(**given)
         bar = _progress(args.runs, args.quiet)
@@ -413,7 +414,10 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-initial-iterations", int,
              "iterations of the cycle before the start (100)"),
             ("--replan-initial-cov", float,
-             "per-step covariance of that cycle's samples (pi2.cov_init / 3)")):
+             "per-step covariance of that cycle's samples (pi2.cov_init / 3)"),
+            ("--replan-refine-iterations", int,
+             "iterations of that cycle's refinement, its covariance halved after each that "
+             "finds nothing better (100; 0: none)")):
         e.add_argument(flag, type=kind, default=None, help=text)
     e.add_argument("--jobs", type=int, default=None, metavar="J",
                    help="--replan: runs in J worker processes, one thread each (the same "

@@ -247,11 +247,72 @@ def test_learning_robots_keeps_each_robot_block_separate(consensus_run):
                                                        np.zeros((0, s.m))).kff)
 
 
+# ----- the pre-start cycle's refinement -------------------------------------------------------
+def prestart(run, **kw):
+    s = run.scenario
+    rp = Replanner(s, run.law, run.kff, ReplanSettings(**{**FAST, **kw}), seed=2,
+                   latency_steps=3)
+    return rp, rp.replan(s.x0[None] + 0.01, np.zeros((0, s.m)), first_step=0)
+
+
+def test_the_refinement_starts_after_the_broad_search_and_never_makes_it_worse(consensus_run):
+    run = load_run(consensus_run[0])
+    _, broad = prestart(run, replan_refine_iterations=0)
+    _, refined = prestart(run, replan_refine_iterations=6)
+    assert broad.predicted["iterations"] == FAST["replan_initial_iterations"]
+    assert refined.predicted["iterations"] == FAST["replan_initial_iterations"] + 6
+    assert refined.predicted["J0"] == broad.predicted["J0"]
+    assert refined.predicted["J"] <= broad.predicted["J"]
+    assert refined.predicted["robustness"] >= broad.predicted["robustness"]
+    # a later cycle has no refinement: the same plan whatever replan_refine_iterations says
+    s = run.scenario
+    later = [Replanner(s, run.law, run.kff, ReplanSettings(**FAST, replan_refine_iterations=r),
+                       seed=2).replan(s.x0[None] + 0.01, np.zeros((5, s.m))) for r in (0, 6)]
+    assert np.array_equal(later[0].kff, later[1].kff)
+
+
+def test_the_refinement_halves_the_covariance_after_each_iteration_without_gain(
+        consensus_run, monkeypatch):
+    import stl_pi2_ros.deploy.replan as replan_module
+    from stl_pi2_ros.core.pi2 import PI2
+
+    run = load_run(consensus_run[0])
+    factors = []
+    scale = PI2.scale_cov
+    monkeypatch.setattr(PI2, "scale_cov", lambda self, f: (factors.append(f), scale(self, f)))
+    prestart(run, replan_refine_iterations=4)
+    broad_and_refined = len(factors)
+    # nothing is ever better: every refinement iteration halves, the broad search never does
+    factors.clear()
+    monkeypatch.setattr(replan_module, "better", lambda *a: False)
+    _, plan = prestart(run, replan_refine_iterations=4)
+    assert factors == [replan_module.REFINE_SHRINK] * 4 and replan_module.REFINE_SHRINK == 0.5
+    assert broad_and_refined <= 4
+    assert not plan.predicted["improved"]
+    assert np.array_equal(plan.kff, run.kff)
+
+
+def test_scale_cov_scales_every_block_and_refuses_a_bad_factor():
+    from stl_pi2_ros.core.pi2 import PI2, PI2Config
+
+    cfg = PI2Config(samples=4, iterations=2, cov_init=2e-3)
+    pi2 = PI2(np.zeros((5, 4)), cfg, [np.random.default_rng(0), np.random.default_rng(1)],
+              groups=[[0, 1], [2, 3]])
+    before = pi2.cov.copy()
+    pi2.scale_cov(0.25)
+    np.testing.assert_array_equal(pi2.cov, before * 0.25)
+    for bad in (0.0, -1.0, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="factor"):
+            pi2.scale_cov(bad)
+
+
 @pytest.mark.parametrize("key,value", [("replan_period", 0), ("replan_iterations", 0),
                                        ("replan_samples", 1), ("replan_cov", -1.0),
                                        ("replan_margin", -0.1), ("replan_delay", float("nan")),
                                        ("replan_lam", 0.0), ("replan_initial_iterations", 1.5),
-                                       ("replan_budget", 0.0), ("replan_budget", float("inf"))])
+                                       ("replan_budget", 0.0), ("replan_budget", float("inf")),
+                                       ("replan_refine_iterations", -1),
+                                       ("replan_refine_iterations", 2.0)])
 def test_bad_settings_are_refused_naming_the_key(key, value):
     with pytest.raises(ConfigError, match=f"^{key} = "):
         ReplanSettings(**{key: value})

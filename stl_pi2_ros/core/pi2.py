@@ -621,6 +621,13 @@ class PI2:
         for g, b in zip(self.groups, self.blocks):
             b.cov = value[:, g[:, None], g[None, :]].copy()
 
+    def scale_cov(self, factor: float) -> None:
+        """Scale every block's covariance by ``factor > 0`` (the replanner's refinement)."""
+        if not (math.isfinite(factor) and factor > 0):
+            raise ValueError(f"scale_cov: factor must be a finite number > 0, got {factor!r}")
+        for b in self.blocks:
+            b.cov = b.cov * factor
+
     @property
     def done(self) -> bool:
         return self.k >= self.config.iterations

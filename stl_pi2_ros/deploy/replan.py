@@ -86,6 +86,13 @@ DELAY_REAL_TIME = 0.1
 #: (seed 0, 20 runs) a third 95 %, cov_init 90 %.
 INITIAL_COV_FACTOR = 1.0 / 3.0
 
+#: The refinement's covariance factor: after the pre-start cycle's broad search, its
+#: refinement (``replan_refine_iterations``) scales the covariance by this after every
+#: iteration that finds nothing better. Measured (docs/replanning.md) on the pre-start plans
+#: of four policies under 50 ms latency: 0.5 over 100 iterations lowered J on every one
+#: (a 12-robot ring 39.4 -> 6.1, where the broad search found nothing), 0.7 less so.
+REFINE_SHRINK = 0.5
+
 #: The default real-time budget of a cycle, ``BUDGET_FACTOR * replan_delay``: the plan is due
 #: at its first step, ``replan_delay`` after the poses; the rest is for the final rollout, the
 #: message and the controllers (measured in docs/replanning.md: a cycle's plan arrives
@@ -130,6 +137,15 @@ class ReplanSettings:
         (a third) of the scenario's ``pi2.cov_init``, more than the cycles' tenth: it is a short
         training of the whole plan (100 iterations, not 3), the one chance to reshape the first
         steps, where a learned plan that sits at ``rho_min`` dips first.
+    replan_refine_iterations : int
+        Iterations of the pre-start cycle's refinement (>= 0; 0: none): after the broad
+        search, PI^2 from its best plan at ``replan_initial_cov`` again, the covariance halved
+        (``REFINE_SHRINK``) after every iteration that finds nothing better. A learned plan that
+        already meets ``rho_min`` sits near its optimum among many constraints, where only steps
+        far smaller than those that reshape a failing plan improve it (on a 12-robot ring no
+        sample of the broad search did); the halving finds that scale, and a plan the broad
+        search reshaped is polished. The broad search keeps its bits (the refinement draws after
+        it, from the same streams).
     replan_budget : float or None
         Real time only: seconds of the clock a cycle may spend on its iterations (> 0). Once
         they are spent, the cycle stops after the iteration under way and hands on the best
@@ -149,6 +165,7 @@ class ReplanSettings:
     replan_lam: float | None = None
     replan_initial_iterations: int = 100
     replan_initial_cov: float | None = None
+    replan_refine_iterations: int = 100
     replan_budget: float | None = None
 
     def __post_init__(self):
@@ -168,6 +185,8 @@ class ReplanSettings:
              "an integer >= 2"),
             ("replan_initial_iterations", integer(self.replan_initial_iterations)
              and self.replan_initial_iterations >= 1, "an integer >= 1"),
+            ("replan_refine_iterations", integer(self.replan_refine_iterations)
+             and self.replan_refine_iterations >= 0, "an integer >= 0 (0: no refinement)"),
             ("replan_delay", self.replan_delay is None or (real(self.replan_delay)
                                                            and self.replan_delay >= 0),
              "a finite number of seconds >= 0 (or null: 0.05 s in virtual time, 0.1 s in "
@@ -512,64 +531,87 @@ class Replanner:
         N = self.config.samples
         head = first - k                                  # rows k..s-1: the current plan
         Tr = s.T - first
-        base = self.kff[first:]                           # the incumbent's rows s..T-1
         config = self.config
         if first == 0:
             config = config.with_overrides(iterations=self.settings.replan_initial_iterations,
                                            cov_init=self.initial_cov)
         if self.learning == "robots":
             rngs = [replan_rng(self.seed, self.cycles, r, self.run) for r in range(s.R)]
-            pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=robot_columns(s))
+            groups = robot_columns(s)
         else:
-            pi2 = PI2(np.zeros((Tr, s.m)), config, replan_rng(
-                self.seed, self.cycles, run=self.run))
+            rngs, groups = replan_rng(self.seed, self.cycles, run=self.run), None
         rows = self._work("rows", (N + 1, s.T - k, s.m))
         rows[:, :head] = self.kff[k:first]
         out = (self._work("xs", (N + 1, s.T - k + 1, s.n)),
                self._work("us", (N + 1, s.T - k, s.n)))
-        best = None                                       # (J, rho, C, kff rows s..T-1)
-        J0 = rho0 = None
         clock, spent = self.clock, self.timings
-        it, cut = 0, False
-        while True:
-            last = it == config.iterations or cut
-            t0 = clock()
-            if last:                                      # the final mean alone
-                samples, B = None, 1
-                base_plus_cumsum(pi2.theta[None], base, rows[:1, head:])
-            else:
-                samples, B = pi2.ask(out=self._work("samples", (N, Tr, s.m))), N + 1
-                # k~ = k_plan + cumsum(dtheta~), in one pass into the batch's rows
-                base_plus_cumsum(samples, base, rows[:N, head:])
-                # the mean row: the incumbent itself in the first iteration (dtheta = 0)
-                if it == 0:
-                    rows[N, head:] = base
+
+        def search(base, iterations, best, deadline=None, shrink=1.0):
+            """PI^2 around ``base`` (rows s..T-1): the best candidate seen, the iterations run,
+            whether the deadline cut them, and ``(J, rho)`` of ``base`` itself.
+
+            ``best`` None: ``base`` (the first iteration's mean, ``dtheta = 0``) is the
+            incumbent. ``shrink < 1``: the covariance is scaled by it after every iteration
+            whose candidates found nothing ``better`` (the refinement).
+            """
+            pi2 = PI2(np.zeros((Tr, s.m)), config.with_overrides(iterations=iterations),
+                      rngs, groups=groups)
+            it, cut = 0, False
+            while True:
+                last = it == iterations or cut
+                t0 = clock()
+                if last:                                  # the final mean alone
+                    samples, B = None, 1
+                    base_plus_cumsum(pi2.theta[None], base, rows[:1, head:])
                 else:
-                    base_plus_cumsum(pi2.theta[None], base, rows[N:N + 1, head:])
-            t1 = clock()
-            xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain, latency=d,
-                                   history=history,
-                                   out=(out[0][:B], out[1][:B]))
-            t2 = clock()
-            J, C, rho = self.score(x_past, u_past, xs, us, fixed=first)
-            t3 = clock()
-            spent["ask"] += t1 - t0
-            spent["rollout"] += t2 - t1
-            spent["score"] += t3 - t2
-            if it == 0:
-                J0, rho0 = float(J[N]), float(rho[N])
-                best = (J0, rho0, float(C[N]), None)
-            for b in range(B):
-                if better(float(J[b]), float(rho[b]), best[0], best[1]):
-                    best = (float(J[b]), float(rho[b]), float(C[b]), rows[b, head:].copy())
-            if last:
-                break
-            t4 = clock()
-            pi2.tell(samples, J[:N])
-            t5 = clock()
-            spent["tell"] += t5 - t4
-            it += 1
-            cut = deadline is not None and it < config.iterations and t5 >= deadline
+                    samples, B = pi2.ask(out=self._work("samples", (N, Tr, s.m))), N + 1
+                    # k~ = k_plan + cumsum(dtheta~), in one pass into the batch's rows
+                    base_plus_cumsum(samples, base, rows[:N, head:])
+                    # the mean row: the base itself in the first iteration (dtheta = 0)
+                    if it == 0:
+                        rows[N, head:] = base
+                    else:
+                        base_plus_cumsum(pi2.theta[None], base, rows[N:N + 1, head:])
+                t1 = clock()
+                xs, us = model.rollout(rows[:B], None, self.law.code, self.law.gain,
+                                       latency=d, history=history,
+                                       out=(out[0][:B], out[1][:B]))
+                t2 = clock()
+                J, C, rho = self.score(x_past, u_past, xs, us, fixed=first)
+                t3 = clock()
+                spent["ask"] += t1 - t0
+                spent["rollout"] += t2 - t1
+                spent["score"] += t3 - t2
+                if it == 0:
+                    at_base = (float(J[N]), float(rho[N]))
+                    if best is None:
+                        best = at_base + (float(C[N]), None)
+                gained = False
+                for b in range(B):
+                    if better(float(J[b]), float(rho[b]), best[0], best[1]):
+                        best = (float(J[b]), float(rho[b]), float(C[b]), rows[b, head:].copy())
+                        gained = True
+                if last:
+                    return best, it, cut, at_base
+                t4 = clock()
+                pi2.tell(samples, J[:N])
+                if shrink < 1.0 and not gained:
+                    pi2.scale_cov(shrink)
+                t5 = clock()
+                spent["tell"] += t5 - t4
+                it += 1
+                cut = deadline is not None and it < iterations and t5 >= deadline
+
+        best, it, cut, (J0, rho0) = search(self.kff[first:], config.iterations, None, deadline)
+        if first == 0 and self.settings.replan_refine_iterations:
+            # the refinement, from the best plan so far, on the same streams (the broad search
+            # keeps its bits): a plan near its optimum among many constraints (a learned plan
+            # that meets rho_min) is improved only by steps far smaller than those that
+            # reshape one that fails, and the halving finds that scale (docs/replanning.md)
+            start = self.kff[first:] if best[3] is None else best[3]
+            best, more, _, _ = search(start, self.settings.replan_refine_iterations, best,
+                                   shrink=REFINE_SHRINK)
+            it += more
         self.cycles += 1
         self.cut += cut
         improved = best[3] is not None

@@ -20,7 +20,7 @@ then reproduces ``stl-pi2 evaluate RUN --replan`` for the same ``seed`` exactly.
 
 Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``,
 ``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations``,
-``replan_initial_cov`` (as ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``;
+``replan_initial_cov``, ``replan_refine_iterations`` (as ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``;
 ``replan_cov``, ``replan_lam`` and ``replan_initial_cov`` 0, ``replan_margin`` and
 ``replan_delay`` negative for their derived defaults:
 ``replan_delay`` 0.05 s in lockstep, 0.1 s in real time), ``replan_budget`` (real time only:
@@ -111,7 +111,11 @@ def declare_settings(params) -> ReplanSettings:
         replan_initial_cov=initial_cov if initial_cov > 0 else None,
         replan_initial_iterations=params.declare(
             "replan_initial_iterations", d.replan_initial_iterations, "Iterations of the "
-            "cycle before the start, from the measured start", bounds=Range(1)))
+            "cycle before the start, from the measured start", bounds=Range(1)),
+        replan_refine_iterations=params.declare(
+            "replan_refine_iterations", d.replan_refine_iterations, "Iterations of the "
+            "pre-start cycle's refinement (covariance halved after each that finds nothing "
+            "better); 0: none", bounds=Range(0)))
 
 
 class ReplannerNode(Node):
@@ -183,8 +187,8 @@ class ReplannerNode(Node):
         self.get_logger().info(
             f"replanning {s.name} of {run.run_dir} every {replanner.period} step(s), plans "
             f"from k + {replanner.delay}, {settings.replan_iterations} x "
-            f"{settings.replan_samples} rollouts ({settings.replan_initial_iterations} before "
-            f"the start), latency {replanner.latency} step(s), seed {seed}, "
+            f"{settings.replan_samples} rollouts ({settings.replan_initial_iterations} + "
+            f"{settings.replan_refine_iterations} before the start), latency {replanner.latency} step(s), seed {seed}, "
             f"{'lockstep' if sync else 'real time'}; waiting for the poses")
 
     def _now(self) -> int:
