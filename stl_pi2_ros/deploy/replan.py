@@ -547,8 +547,10 @@ class Replanner:
         clock, spent = self.clock, self.timings
 
         def search(base, iterations, best, deadline=None, shrink=1.0):
-            """PI^2 around ``base`` (rows s..T-1): the best candidate seen, the iterations run,
-            whether the deadline cut them, and ``(J, rho)`` of ``base`` itself.
+            """PI^2 around ``base`` (rows s..T-1).
+
+            Returns the best candidate seen, the iterations run, whether the deadline cut
+            them, and ``(J, rho)`` of ``base`` itself.
 
             ``best`` None: ``base`` (the first iteration's mean, ``dtheta = 0``) is the
             incumbent. ``shrink < 1``: the covariance is scaled by it after every iteration
@@ -610,7 +612,7 @@ class Replanner:
             # reshape one that fails, and the halving finds that scale (docs/replanning.md)
             start = self.kff[first:] if best[3] is None else best[3]
             best, more, _, _ = search(start, self.settings.replan_refine_iterations, best,
-                                   shrink=REFINE_SHRINK)
+                                      shrink=REFINE_SHRINK)
             it += more
         self.cycles += 1
         self.cut += cut

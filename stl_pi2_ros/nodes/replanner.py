@@ -20,7 +20,8 @@ then reproduces ``stl-pi2 evaluate RUN --replan`` for the same ``seed`` exactly.
 
 Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``replan_delay``,
 ``replan_cov``, ``replan_margin``, ``replan_lam``, ``replan_initial_iterations``,
-``replan_initial_cov``, ``replan_refine_iterations`` (as ``deploy.ReplanSettings`` and ``stl-pi2 evaluate --replan-...``;
+``replan_initial_cov``, ``replan_refine_iterations`` (as ``deploy.ReplanSettings`` and
+``stl-pi2 evaluate --replan-...``;
 ``replan_cov``, ``replan_lam`` and ``replan_initial_cov`` 0, ``replan_margin`` and
 ``replan_delay`` negative for their derived defaults:
 ``replan_delay`` 0.05 s in lockstep, 0.1 s in real time), ``replan_budget`` (real time only:
@@ -188,7 +189,8 @@ class ReplannerNode(Node):
             f"replanning {s.name} of {run.run_dir} every {replanner.period} step(s), plans "
             f"from k + {replanner.delay}, {settings.replan_iterations} x "
             f"{settings.replan_samples} rollouts ({settings.replan_initial_iterations} + "
-            f"{settings.replan_refine_iterations} before the start), latency {replanner.latency} step(s), seed {seed}, "
+            f"{settings.replan_refine_iterations} before the start), latency "
+            f"{replanner.latency} step(s), seed {seed}, "
             f"{'lockstep' if sync else 'real time'}; waiting for the poses")
 
     def _now(self) -> int:
