@@ -1,6 +1,7 @@
 """Speed of one replanning cycle (``deploy.replan.Replanner.replan``) on one core.
 
     python benchmarks/bench_replan.py [--repeat 5] [--run-dir RUN_DIR] [--steps 0,500]
+    python benchmarks/bench_replan.py --prestart [--repeat 3] [--run-dir RUN_DIR] [--latency 5]
 
 The issue's case: the three robots, the remaining horizon up to 1,000 steps (a cycle at step
 ``k = 0`` plans steps ``a..T-1``, ``a`` = 10 steps of the default ``replan_delay``), N = 50 rollouts,
@@ -10,6 +11,9 @@ the CPU time of this process (the CPU time is the honest figure on a shared mach
 not count the time the process waits for a core), best and median of ``--repeat`` cycles, and
 the phases (drawing the samples, rolling out, scoring, the PI^2 update). Figures, no pass/fail.
 Without ``--run-dir`` the plan is the base law alone (theta = 0): the same work per cycle.
+``--prestart``: the cycle before the start instead (``first_step=0``, the robots' wait for
+their first plan), without and with its refinement (``replan_refine_iterations``), and the
+predicted J of its plan.
 """
 
 import argparse
@@ -32,6 +36,8 @@ def main():
     p.add_argument("--run-dir", default=None)
     p.add_argument("--steps", default="0,500", help="cycle steps k, comma-separated")
     p.add_argument("--latency", type=int, default=0, help="controllers' latency in steps")
+    p.add_argument("--prestart", action="store_true",
+                   help="time the pre-start cycle, without and with its refinement")
     args = p.parse_args()
     numba.set_num_threads(1)
     if args.run_dir:
@@ -45,6 +51,10 @@ def main():
     x, u = s.model.rollout(kff[None], None, law.code, law.gain)
     print(f"{s.name}: T = {s.T}, m = {s.m}, N = {settings.replan_samples}, "
           f"{settings.replan_iterations} iterations, latency {args.latency} steps, one thread")
+    if args.prestart:
+        with threadpool_limits(limits=1):
+            prestart(s, law, kff, settings, args)
+        return
     with threadpool_limits(limits=1):
         for k in (int(v) for v in args.steps.split(",")):
             rp = Replanner(s, law, kff, settings, latency_steps=args.latency)
@@ -62,6 +72,28 @@ def main():
                   f"{1e3 * min(walls):.1f} ms, median {1e3 * np.median(walls):.1f} ms; CPU best "
                   f"{1e3 * min(cpus):.1f} ms, median {1e3 * np.median(cpus):.1f} ms; phases (wall, "
                   f"ms per cycle): {phases}")
+
+
+def prestart(s, law, kff, settings, args):
+    """CPU time of the pre-start cycle without and with its refinement; its plan's J."""
+    import dataclasses
+
+    Replanner(s, law, kff, dataclasses.replace(settings, replan_initial_iterations=1,
+                                               replan_refine_iterations=1),
+              latency_steps=args.latency).replan(s.x0[None], np.zeros((0, s.m)),
+                                                 first_step=0)            # compile
+    for refine in (0, settings.replan_refine_iterations):
+        st = dataclasses.replace(settings, replan_refine_iterations=refine)
+        cpus, Js = [], []
+        for r in range(args.repeat):
+            rp = Replanner(s, law, kff, st, run=r, latency_steps=args.latency)
+            c0 = time.process_time()
+            plan = rp.replan(s.x0[None], np.zeros((0, s.m)), first_step=0)
+            cpus.append(time.process_time() - c0)
+            Js.append(plan.predicted["J"])
+        print(f"pre-start, {st.replan_initial_iterations} + {refine} iterations: CPU best "
+              f"{min(cpus):.2f} s, median {np.median(cpus):.2f} s; plan J median "
+              f"{np.median(Js):.3f} (the learned plan {plan.predicted['J0']:.3f})")
 
 
 if __name__ == "__main__":

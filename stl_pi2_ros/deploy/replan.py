@@ -40,6 +40,13 @@ at step ``k`` (every ``replan_period`` seconds):
    (``better``: a lower ``J`` and a predicted robustness at least the incumbent's). A plan
    already optimal is not made worse, and robustness is never traded for cost.
 
+Before the start (``first_step=0``) one longer cycle plans from the measured start: a broad
+search (``replan_initial_iterations`` at ``replan_initial_cov``), then its refinement
+(``replan_refine_iterations``) from the best plan found, the covariance halved after every
+iteration that finds nothing better. A plan the conditions break needs the broad steps; one
+that still meets ``rho_min`` among many constraints is improved only by far smaller ones
+(docs/replanning.md, "The refinement of the pre-start cycle").
+
 Randomness: cycle ``c`` of run ``r`` draws from ``streams.replan_rng(seed, c, run=r)`` (one
 stream per robot block with ``learning: robots``), so a cycle is reproducible alone.
 
