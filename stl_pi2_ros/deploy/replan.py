@@ -553,8 +553,8 @@ class Replanner:
                self._work("us", (N + 1, s.T - k, s.n)))
         clock, spent = self.clock, self.timings
 
-        def search(base, iterations, best, deadline=None, shrink=1.0):
-            """PI^2 around ``base`` (rows s..T-1).
+        def search(base, config, best, deadline=None, shrink=1.0):
+            """``config.iterations`` of PI^2 around ``base`` (rows s..T-1).
 
             Returns the best candidate seen, the iterations run, whether the deadline cut
             them, and ``(J, rho)`` of ``base`` itself.
@@ -563,8 +563,8 @@ class Replanner:
             incumbent. ``shrink < 1``: the covariance is scaled by it after every iteration
             whose candidates found nothing ``better`` (the refinement).
             """
-            pi2 = PI2(np.zeros((Tr, s.m)), config.with_overrides(iterations=iterations),
-                      rngs, groups=groups)
+            pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=groups)
+            iterations = config.iterations
             it, cut = 0, False
             while True:
                 last = it == iterations or cut
@@ -611,15 +611,15 @@ class Replanner:
                 it += 1
                 cut = deadline is not None and it < iterations and t5 >= deadline
 
-        best, it, cut, (J0, rho0) = search(self.kff[first:], config.iterations, None, deadline)
+        best, it, cut, (J0, rho0) = search(self.kff[first:], config, None, deadline)
         if first == 0 and self.settings.replan_refine_iterations:
             # the refinement, from the best plan so far, on the same streams (the broad search
             # keeps its bits): a plan near its optimum among many constraints (a learned plan
             # that meets rho_min) is improved only by steps far smaller than those that
             # reshape one that fails, and the halving finds that scale (docs/replanning.md)
             start = self.kff[first:] if best[3] is None else best[3]
-            best, more, _, _ = search(start, self.settings.replan_refine_iterations, best,
-                                      shrink=REFINE_SHRINK)
+            refine = config.with_overrides(iterations=self.settings.replan_refine_iterations)
+            best, more, _, _ = search(start, refine, best, shrink=REFINE_SHRINK)
             it += more
         self.cycles += 1
         self.cut += cut
