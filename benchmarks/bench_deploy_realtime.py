@@ -96,16 +96,28 @@ def one_launch(run_dir, extra, robots, timeout):
         node.destroy_node()
         ctx.try_shutdown()
     v = verdicts[-1]
-    # commands of the horizon's zero and the stop are left out: the steps 0..T-1 only
-    all_lat = np.concatenate([np.asarray(x[:-1]) for x in lat.values() if len(x) > 1])
     gaps = np.diff(sorted(plans)) if len(plans) > 1 else np.array([np.nan])
     return {"satisfied": v["satisfied"], "robustness": v["robustness"],
             "held_samples": v["held_samples"], "held_inputs": v.get("held_inputs"),
             "replans": v.get("replans"), "plan_latency_ms": v.get("plan_latency_ms"),
-            "cmd_latency_ms": {"median": float(np.median(all_lat)),
-                               "p95": float(np.percentile(all_lat, 95)),
-                               "max": float(all_lat.max())},
+            "cmd_latency_ms": latency_summary(lat),
             "plans": len(plans) + 1, "plan_gap_max_s": float(np.max(gaps))}
+
+
+def latency_summary(lat: dict) -> dict | None:
+    """``{median, p95, max}`` (ms) of every robot's commands, or None if none arrived.
+
+    The last command of each robot (the stop after the horizon) is left out: the steps
+    ``0..T-1`` only. None when no ``cmd_vel`` reached the listener (another launch in the
+    same ``ROS_DOMAIN_ID`` took the start, or the controllers never activated): the run's
+    verdict is then reported without a latency rather than lost.
+    """
+    parts = [np.asarray(x[:-1]) for x in lat.values() if len(x) > 1]
+    if not parts:
+        return None
+    all_lat = np.concatenate(parts)
+    return {"median": float(np.median(all_lat)), "p95": float(np.percentile(all_lat, 95)),
+            "max": float(all_lat.max())}
 
 
 def main(argv=None) -> int:
@@ -132,11 +144,16 @@ def main(argv=None) -> int:
         print(f"run {i}: {json.dumps(r)} ({time.monotonic() - t0:.0f} s)", flush=True)
     sat = sum(r["satisfied"] for r in out)
     held = [r["held_samples"] for r in out]
-    med = [r["cmd_latency_ms"]["median"] for r in out]
+    timed = [r["cmd_latency_ms"] for r in out if r["cmd_latency_ms"] is not None]
+    med = [c["median"] for c in timed]
+    latency = ("no cmd_vel reached the listener in any run" if not timed else
+               f"command latency median {np.median(med):.2f} ms (runs' medians "
+               f"{min(med):.2f}-{max(med):.2f}), worst p95 "
+               f"{max(c['p95'] for c in timed):.2f} ms"
+               + (f" ({len(out) - len(timed)} runs without any cmd_vel)"
+                  if len(timed) < len(out) else ""))
     print(f"satisfied {sat} of {len(out)}; held_samples {min(held)}-{max(held)} "
-          f"(median {np.median(held):g}); command latency median {np.median(med):.2f} ms "
-          f"(runs' medians {min(med):.2f}-{max(med):.2f}), worst p95 "
-          f"{max(r['cmd_latency_ms']['p95'] for r in out):.2f} ms; longest plan gap "
+          f"(median {np.median(held):g}); {latency}; longest plan gap "
           f"{max(r['plan_gap_max_s'] for r in out):.3f} s; load average after: "
           f"{os.getloadavg()}", flush=True)
     return 0
