@@ -106,7 +106,7 @@ REPLAN_ARGUMENTS = {
                                     "step (negative: 0.05 in lockstep, 0.1 in real time)"),
     "replan_cov": ("0.0", float, "replanner: per-step covariance (0: pi2.cov_init / 10)"),
     "replan_margin": ("-1.0", float, "replanner: plan for rho >= rho_min + margin "
-                                     "(negative: 1.5 rho_min)"),
+                                     "(negative: 2 rho_min)"),
     "replan_lam": ("0.0", float, "replanner: penalty weight (0: 100 pi2.lam_end)"),
     "replan_initial_iterations": ("100", int, "replanner: iterations of the pre-start cycle"),
     "replan_initial_cov": ("0.0", float, "replanner: per-step covariance of the pre-start "

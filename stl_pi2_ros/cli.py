@@ -409,7 +409,7 @@ def build_parser() -> argparse.ArgumentParser:
             ("--replan-delay", float, "seconds from poses to the plan's first step (0.05: "
              "virtual time, a plan arrives when it is due)"),
             ("--replan-cov", float, "per-step covariance of the samples (pi2.cov_init / 10)"),
-            ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 1.5 rho_min)"),
+            ("--replan-margin", float, "plan for rho >= rho_min + MARGIN (default 2 rho_min)"),
             ("--replan-lam", float, "penalty weight (default 100 pi2.lam_end)"),
             ("--replan-initial-iterations", int,
              "iterations of the cycle before the start (100)"),

@@ -400,14 +400,14 @@ def test_the_launch_defaults_are_the_settings_defaults(launch_module):
     assert set(mod.REPLAN_ARGUMENTS) == {f.name for f in dataclasses.fields(ReplanSettings)}
 
 
-def test_the_default_margin_is_one_and_a_half_rho_min(nav_run):
-    assert ReplanSettings().margin(0.02) == pytest.approx(0.03)
+def test_the_default_margin_is_twice_rho_min(nav_run):
+    assert ReplanSettings().margin(0.02) == pytest.approx(0.04)
     assert ReplanSettings().margin(-0.5) == 0.0                 # a task without a requirement
     assert ReplanSettings(replan_margin=0.0).margin(0.02) == 0.0   # explicit: as given
     run = load_run(nav_run[0])
     s = run.scenario
     rp = Replanner(s, run.law, run.kff, ReplanSettings(**FAST))
-    assert rp.margin == 1.5 * s.rho_min and rp.rho_req == s.rho_min + 1.5 * s.rho_min
+    assert rp.margin == 2.0 * s.rho_min and rp.rho_req == s.rho_min + 2.0 * s.rho_min
 
 
 # ----- the plan book, against an injected clock ------------------------------------------------

@@ -74,9 +74,12 @@ from ..kernels.prefix import base_plus_cumsum
 
 
 #: The default margin ``delta = MARGIN_FACTOR * rho_min``: measured (docs/replanning.md) on the
-#: three robots under 50 ms latency and 0.2 m/s noise, where 0, 0.5 and 1 rho_min left 35-90 %
-#: of runs above rho_min and 1.5 rho_min 95-100 %, and on navigation under noise and offsets.
-MARGIN_FACTOR = 1.5
+#: three robots under 50 ms latency and 0.2 m/s noise. There the failures are dips of the pair
+#: distance while the constraint is active for seconds (the consensus drift pulls the pair
+#: together, and the cheapest plan rides the margin), by the noise of one cycle: 1.5 rho_min
+#: left 86.7-93.3 % of the runs above rho_min on seeds 2, 5 and 7 (runs 0-59), 2 rho_min
+#: 96.7-98.3 % at a mean C 0.3-1.3 % lower (fewer late corrections).
+MARGIN_FACTOR = 2.0
 
 #: The default ``replan_delay`` (s) in virtual time (``stl-pi2 evaluate --replan``, lockstep),
 #: where a plan arrives exactly when it is due, and in real time, where it must cover the
@@ -206,7 +209,7 @@ class ReplanSettings:
              "a finite number > 0 (or null: pi2.cov_init / 3)"),
             ("replan_margin", self.replan_margin is None or (
                 real(self.replan_margin) and self.replan_margin >= 0),
-             "a finite number >= 0 (or null: 1.5 rho_min)"),
+             "a finite number >= 0 (or null: 2 rho_min)"),
             ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
                                                        and self.replan_lam > 0),
              "a finite number > 0 (or null: 100 pi2.lam_end)"),
