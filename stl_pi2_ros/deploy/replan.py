@@ -209,7 +209,7 @@ class ReplanSettings:
              "a finite number > 0 (or null: pi2.cov_init / 3)"),
             ("replan_margin", self.replan_margin is None or (
                 real(self.replan_margin) and self.replan_margin >= 0),
-             "a finite number >= 0 (or null: 2 rho_min)"),
+             f"a finite number >= 0 (or null: {MARGIN_FACTOR:g} rho_min)"),
             ("replan_lam", self.replan_lam is None or (real(self.replan_lam)
                                                        and self.replan_lam > 0),
              "a finite number > 0 (or null: 100 pi2.lam_end)"),
