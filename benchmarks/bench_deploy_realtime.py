@@ -8,13 +8,15 @@ time, the plant's default noise unless given) ``--runs`` times, one after the ot
 listener in this process that records
 
 * the monitor's ``/monitor/verdict``: ``satisfied``, ``robustness``, ``held_samples``,
-  ``held_inputs`` and, with ``replan:=true``, ``replans`` and ``plan_latency_ms``;
+  ``held_inputs`` and, with ``replan:=true``, ``replans``, ``plan_latency_ms`` and
+  ``plan_gap_max_ms`` (the longest time between two plans taking effect at a controller:
+  the replanning rate "throughout" is ``1000 / plan_gap_max_ms``);
 * the **command latency** of every robot: the listener's receive time of each
   ``/<robot>/cmd_vel`` (``TwistStamped``) minus its stamp ``t_0 + k dt`` (the time its step
   began): how late the command of a step is, the controller's reaction included;
 * with ``replan:=true``, the plans on ``/deploy/plan`` (a KEEP_ALL reader: every one): their
-  count and the longest gap between the stamps of two consecutive cycles (the times of the
-  steps they planned from: the replanning rate "throughout" is ``1 / longest gap``).
+  count and the longest gap between the stamps of two consecutive cycles (the steps their
+  delays count from: longer than the period only where a cycle gave its scheduled step up).
 
 The listener is one more process on the machine (it takes every command); the figures
 include its load. Needs Jazzy sourced and the package built (``colcon build
@@ -100,6 +102,7 @@ def one_launch(run_dir, extra, robots, timeout):
     return {"satisfied": v["satisfied"], "robustness": v["robustness"],
             "held_samples": v["held_samples"], "held_inputs": v.get("held_inputs"),
             "replans": v.get("replans"), "plan_latency_ms": v.get("plan_latency_ms"),
+            "plan_gap_max_ms": v.get("plan_gap_max_ms"),
             "cmd_latency_ms": latency_summary(lat),
             "plans": len(plans) + 1, "plan_gap_max_s": float(np.max(gaps))}
 
@@ -152,8 +155,12 @@ def main(argv=None) -> int:
                f"{max(c['p95'] for c in timed):.2f} ms"
                + (f" ({len(out) - len(timed)} runs without any cmd_vel)"
                   if len(timed) < len(out) else ""))
+    effect = [r["plan_gap_max_ms"] for r in out if r["plan_gap_max_ms"] is not None]
+    effect = (f"{min(effect):.0f}-{max(effect):.0f} ms (runs' longest)" if effect
+              else "- (no plan took effect twice)")
     print(f"satisfied {sat} of {len(out)}; held_samples {min(held)}-{max(held)} "
-          f"(median {np.median(held):g}); {latency}; longest plan gap "
+          f"(median {np.median(held):g}); {latency}; longest time between two plans "
+          f"taking effect {effect}; longest gap between two cycles' stamps "
           f"{max(r['plan_gap_max_s'] for r in out):.3f} s; load average after: "
           f"{os.getloadavg()}", flush=True)
     return 0

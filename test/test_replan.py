@@ -377,9 +377,12 @@ def test_a_cycle_past_its_deadline_is_a_cycle_of_the_iterations_it_ran(consensus
     assert full.predicted["iterations"] == n and full_rp.cut == 0
     far_rp, far = cycle(1e9)
     assert np.array_equal(far.kff, full.kff) and far_rp.cut == 0
-    # the clock is read 6 times per sampling iteration (around ask, rollout, score and tell):
-    # a deadline of 0 is passed at the end of the first, one of 9 at the end of the second
-    for deadline, ran in ((0.0, 1), (9.0, 2)):
+    # the clock is read 6 times per sampling iteration (around ask, rollout, score and tell),
+    # from reading 1: the first ends at 6, 5 after it began. No iteration starts that would
+    # end at or after the deadline, judged by the mean so far: 0 and 11 (6 + 5) cut after the
+    # first; 12 lets the second run; it ends at 12, the mean is then 5.5, and 17 (< 17.5) cuts
+    # the third
+    for deadline, ran in ((0.0, 1), (11.0, 1), (12.0, 2), (17.0, 2)):
         rp, cut = cycle(deadline)
         alone = cycle(None, replan_iterations=ran)[1]
         assert cut.predicted["iterations"] == ran and rp.cut == 1
@@ -432,6 +435,7 @@ def test_plans_switch_at_step_boundaries_only():
     row = book.feedforward(clock.step_at(k3), k3)
     assert row[0] == 1.0 and row[1] == 3.0
     assert book.replans == 1 and book.latency_stats() == {"median": 20.0, "max": 20.0}
+    assert book.adopted_steps == [3]
 
 
 def test_a_late_plan_is_used_from_the_current_step_with_its_first_rows_dropped():
@@ -441,6 +445,7 @@ def test_a_late_plan_is_used_from_the_current_step_with_its_first_rows_dropped()
     assert row[0] == 1.0 and row[1] == 6.0
     assert book.feedforward(7, seconds_to_ns(0.07))[1] == 7.0
     assert book.latency_stats()["max"] == pytest.approx(60.0)
+    assert book.adopted_steps == [6]                   # where it took effect, not step 2
 
 
 def test_newest_due_plan_wins_and_stale_plans_are_ignored():

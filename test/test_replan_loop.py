@@ -10,6 +10,7 @@ plant's draws being ``stl-pi2 evaluate``'s.
 """
 
 import numpy as np
+import pytest
 
 from stl_pi2_ros.core.conditions import Conditions
 from stl_pi2_ros.core.streams import evaluation_offset_rng, evaluation_rng
@@ -144,9 +145,78 @@ def test_real_time_cycles_follow_the_clock_and_the_inputs_that_are_in(consensus)
     assert loop.next_cycle == 40                               # the next multiple after 33
     assert loop.poll(T0 + 39 * STEP(s)) == []
     assert loop.take_acks() == []                              # nobody waits in real time
-    # an anytime cycle: its deadline is its start on the replanner's clock plus the budget
-    # (0.8 of the default 0.1 s delay); the pre-start cycle has none (the robots wait for it)
+    # 13 steps late, past the budget (0.8 of the default 0.1 s delay): the cycle gave step 20
+    # up, with a whole budget from its start on the replanner's clock; the pre-start cycle has
+    # no deadline (the robots wait for it)
     assert fake.deadlines == [None, 100.0 + 0.08]
+    assert loop.late_cycles == 1
+
+
+def _real_time_loop(s, fake):
+    loop = ReplanLoop(fake, sync=False)
+    feed_step(loop, s, s.x0, -1, T0 - 50 * MS)
+    loop.poll(T0 - 50 * MS)
+    loop.on_start(T0)
+    return loop
+
+
+def test_a_real_time_cycle_that_starts_late_keeps_its_scheduled_first_step(consensus):
+    """Late in its budget, a cycle still plans for ``K + a``: what is left is its budget."""
+    s = consensus
+    fake = FakeReplanner(s, period=20, delay=5)
+    loop = _real_time_loop(s, fake)
+    u = np.zeros(s.m)
+    for k in range(0, 24):
+        feed_step(loop, s, s.x0, k, T0 + k * STEP(s))
+        if k > 0:
+            feed_inputs(loop, s, u, k - 1)
+    now = T0 + 23 * STEP(s) + 2 * MS                           # 32 ms into the cycle's time
+    plans = loop.poll(now)
+    x_obs, u_sent, first = fake.calls[-1]
+    assert len(u_sent) == 23 and x_obs.shape[0] == 24          # from the clock's step 23 ...
+    assert first == 25 == plans[0].first_step                  # ... for step 20's first step
+    assert plans[0].stamp_ns == T0 + 20 * STEP(s)              # the step its delay counts from
+    assert fake.deadlines[-1] == pytest.approx(100.0 + 0.08 - 0.032)
+    assert loop.next_cycle == 40 and loop.late_cycles == 0
+
+
+@pytest.mark.parametrize("late_ms", [0, 1, 7, 31, 44, 79])
+def test_real_time_plans_take_effect_every_period_however_late_their_cycles_start(
+        consensus, late_ms):
+    """Cycles late by up to the budget: first steps ``K + a`` exactly, one per period."""
+    s = consensus
+    fake = FakeReplanner(s, period=20, delay=10)
+    loop = _real_time_loop(s, fake)
+    rng = np.random.default_rng(late_ms)
+    u = np.zeros(s.m)
+    plans = []
+    for k in range(0, s.T + 1):
+        feed_step(loop, s, s.x0, k, T0 + k * STEP(s))
+        if k > 0:
+            feed_inputs(loop, s, u, k - 1)
+        if k % 20 == 0 and k > 0:                               # a poll per cycle, late by
+            late = int(rng.integers(0, late_ms + 1)) * MS       # up to late_ms
+            plans += loop.poll(T0 + k * STEP(s) + late)
+    firsts = [p.first_step for p in plans]
+    assert firsts == list(range(30, s.T, 20))                   # 30, 50, ..., 990
+    assert loop.late_cycles == 0 and loop.finished
+
+
+def test_a_cycle_past_its_budget_gives_its_step_up_and_the_schedule_resumes(consensus):
+    s = consensus
+    fake = FakeReplanner(s, period=20, delay=10)
+    loop = _real_time_loop(s, fake)
+    u = np.zeros(s.m)
+    plans = []
+    for k in range(0, 70):
+        feed_step(loop, s, s.x0, k, T0 + k * STEP(s))
+        if k > 0:
+            feed_inputs(loop, s, u, k - 1)
+        if k in (20, 48, 60):                                   # the second 8 steps late
+            plans += loop.poll(T0 + k * STEP(s) + 1 * MS)
+    assert [p.first_step for p in plans] == [30, 58, 70]       # 40 + 10 given up for 48 + 10
+    assert [p.stamp_ns for p in plans] == [T0 + k * STEP(s) for k in (20, 48, 60)]
+    assert loop.late_cycles == 1
 
 
 def test_lockstep_cycles_have_no_deadline(consensus):
@@ -263,13 +333,20 @@ def test_the_verdict_has_replans_and_plan_latency(consensus):
             if k < s.T:
                 m.on_input(r, k * STEP(s), (0.0, 0.0))
     assert m.verdict is None and m.waiting_for_plan_stats
-    m.on_plan_stats(s.robots[0], 3, [0.0, 50.0, 70.0])
-    m.on_plan_stats(s.robots[1], 3, [0.0, 50.0, 50.0])
+    m.on_plan_stats(s.robots[0], 3, [0.0, 50.0, 70.0], [0, 25, 47])
+    m.on_plan_stats(s.robots[1], 3, [0.0, 50.0, 50.0], [0, 25, 45])
     assert m.verdict is None
     m.give_up_plan_stats()                                     # robot3's never came
     v = m.verdict
     assert v["replans"] == 3 and v["plan_stats_missing"] == [s.robots[2]]
     assert v["plan_latency_ms"] == {"median": 50.0, "max": 70.0}
+    # the adoptions after step 0 (the pre-start plan's): 25 -> 47 is the longest, 22 steps
+    assert v["plan_gap_max_ms"] == pytest.approx(22 * s.dt * 1e3)
+    one = MonitorCore(s, topics, sync=True, plan_stats=True)
+    one.on_start(0)
+    one.on_plan_stats(s.robots[0], 1, [50.0], [25])
+    one.give_up_plan_stats()
+    assert one._plan_fields()["plan_gap_max_ms"] is None       # one adoption: no gap
     plain = MonitorCore(s, topics, sync=True)
     assert plain.expect_plan_stats is False
 

@@ -207,9 +207,10 @@ class ControllerCore:
         return kept
 
     def plan_stats(self) -> dict:
-        """``{robot, replans, latencies_ms}`` of the plans adopted so far (``PlanBook``)."""
+        """``{robot, replans, latencies_ms, adopted_steps}``: the plans adopted (``PlanBook``)."""
         return {"robot": self.robot, "replans": self.plans.replans,
-                "latencies_ms": list(self.plans.latencies_ms)}
+                "latencies_ms": list(self.plans.latencies_ms),
+                "adopted_steps": list(self.plans.adopted_steps)}
 
     def on_tick(self, now_ns: int) -> Command | None:
         """A timer tick; by the clock, the command of the current step if it is new."""

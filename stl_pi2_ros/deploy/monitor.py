@@ -46,7 +46,12 @@ field                meaning
                      reports its ``PlanBook``'s at the horizon; the fewest of any), with
                      ``replans_per_robot`` and ``plan_stats_missing``
 ``plan_latency_ms``  ``{median, max}`` over every adoption of every controller: from the plan's
-                     stamp (the time of the step it planned from) to the command that used it
+                     stamp (the time of the step its delay counts from) to the command that
+                     used it
+``plan_gap_max_ms``  the longest time between two plans taking effect at one controller (the
+                     steps of consecutive adoptions after step 0, times ``dt``; the most of
+                     any): ``1000 / plan_gap_max_ms`` is the replanning rate throughout, as the
+                     robots see it; None with fewer than two such adoptions
 ===================  ========================================================================
 """
 
@@ -333,7 +338,8 @@ class MonitorCore:
         #: the latest step acknowledged (-1: none) and the stamps not yet handed out
         self.acked = -1
         self._acks: list[int] = []
-        #: per robot, ``{replans, latencies_ms}`` from its controller (``on_plan_stats``)
+        #: per robot, ``{replans, latencies_ms, adopted_steps}`` from its controller
+        #: (``on_plan_stats``)
         self.plan_stats: dict[str, dict] = {}
         self._gave_up_plan_stats = False
 
@@ -389,12 +395,14 @@ class MonitorCore:
         out, self._rejections = self._rejections, []
         return out
 
-    def on_plan_stats(self, robot: str, replans: int, latencies_ms) -> bool:
+    def on_plan_stats(self, robot: str, replans: int, latencies_ms,
+                      adopted_steps=()) -> bool:
         """A controller's plan statistics at the horizon (``ControllerCore.plan_stats``)."""
         if robot not in self.history or not self.clock.started:
             return False
         self.plan_stats[robot] = {"replans": int(replans),
-                                  "latencies_ms": [float(v) for v in latencies_ms]}
+                                  "latencies_ms": [float(v) for v in latencies_ms],
+                                  "adopted_steps": [int(k) for k in adopted_steps]}
         self._conclude()
         return True
 
@@ -466,12 +474,16 @@ class MonitorCore:
     def _plan_fields(self) -> dict:
         """``replans`` (plans applied: the fewest of any controller; they agree unless one
         lost a plan), ``plan_latency_ms`` ``{median, max}`` over every adoption, per robot
-        ``replans_per_robot`` and the robots whose statistics never came.
+        ``replans_per_robot``, ``plan_gap_max_ms`` and the robots whose statistics never came.
         """
         got = self.plan_stats
         lat = np.array([v for st in got.values() for v in st["latencies_ms"]])
+        gaps = [np.diff([k for k in st["adopted_steps"] if k > 0]) for st in got.values()]
+        gaps = np.concatenate(gaps) if gaps else np.zeros(0)
         return {"replans": min((st["replans"] for st in got.values()), default=None),
                 "replans_per_robot": {r: st["replans"] for r, st in got.items()},
                 "plan_latency_ms": {"median": float(np.median(lat)) if lat.size else None,
                                     "max": float(lat.max()) if lat.size else None},
+                "plan_gap_max_ms": (float(gaps.max() * self.scenario.dt * 1e3)
+                                    if gaps.size else None),
                 "plan_stats_missing": [r for r in self.scenario.robots if r not in got]}

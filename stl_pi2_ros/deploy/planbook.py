@@ -16,7 +16,8 @@ holds them and decides, per command, the feedforward row to use:
   stops because planning did.
 
 Each adoption is counted (``replans``) with its latency (``plan_latency_ms``): from the plan's
-stamp (the time its poses were taken, ns on the node's clock) to the command that first used it.
+stamp (the time of the step its delay counts from, ns on the node's clock) to the command that
+first used it, and with its step (``adopted_steps``: the replanning rate as the robot sees it).
 """
 
 from __future__ import annotations
@@ -44,6 +45,8 @@ class PlanBook:
         self.pending: list[Plan] = []
         #: latency in ms of every adopted plan (stamp to first use)
         self.latencies_ms: list[float] = []
+        #: the step of every adoption (the command that first used the plan)
+        self.adopted_steps: list[int] = []
         #: plans refused by ``offer`` (stale id or wrong shape)
         self.refused = 0
 
@@ -75,6 +78,7 @@ class PlanBook:
             self.pending = [p for p in self.pending if p.plan_id > plan.plan_id]
             self.current = plan
             self.latencies_ms.append((int(now_ns) - int(plan.stamp_ns)) / 1e6)
+            self.adopted_steps.append(int(k))
         p = self.current
         if k < p.first_step:
             raise ValueError(f"step {k} is before the first step {p.first_step} of plan "

@@ -157,11 +157,13 @@ class ReplanSettings:
         search reshaped is polished. The broad search keeps its bits (the refinement draws after
         it, from the same streams).
     replan_budget : float or None
-        Real time only: seconds of the clock a cycle may spend on its iterations (> 0). Once
-        they are spent, the cycle stops after the iteration under way and hands on the best
-        plan so far (at least one iteration always runs): a loaded machine gets fewer
-        iterations, never a late plan. None (the default): ``BUDGET_FACTOR * replan_delay``,
-        the rest of the delay for the last rollout and the delivery. Lockstep and
+        Real time only: seconds of the clock a cycle may spend on its iterations (> 0),
+        counted from the time of its scheduled step (a cycle that starts late has less). The
+        cycle starts no iteration that would end after them (judged by the mean of its
+        iterations so far) and hands on the best plan so far (at least one iteration always
+        runs): a loaded machine gets fewer iterations, not a late plan. None (the default):
+        ``BUDGET_FACTOR * replan_delay``, the rest of the delay for the last rollout and the
+        delivery. Lockstep and
         ``stl-pi2 evaluate --replan`` run in virtual time and always run every iteration (the
         same plans whatever the machine).
     """
@@ -520,10 +522,12 @@ class Replanner:
         """One cycle at step ``k = len(u_sent)``; the new plan from ``s = k + a``, or None.
 
         ``first_step`` overrides ``s`` (``>= k``): ``0`` for the cycle run before the start,
-        from the measured start, while the robots wait. None when ``s >= T`` (nothing left to
-        plan). ``deadline`` (a time of ``self.clock``): no new iteration starts after it (the
-        first always runs; ``replan_budget``); the plan's ``predicted["iterations"]`` says how
-        many ran, and ``cut`` counts the cycles it shortened. See the module docstring.
+        from the measured start, while the robots wait; in real time, the scheduled ``K + a``
+        of a cycle that started late (``ReplanLoop``). None when ``s >= T`` (nothing left to
+        plan). ``deadline`` (a time of ``self.clock``): no new iteration starts that would end
+        after it, judged by the mean of the cycle's iterations so far (the first always runs;
+        ``replan_budget``); the plan's ``predicted["iterations"]`` says how many ran, and
+        ``cut`` counts the cycles it shortened. See the module docstring.
         """
         s = self.scenario
         x_past = self.predict_to(x_obs, u_sent)
@@ -568,10 +572,11 @@ class Replanner:
             """
             pi2 = PI2(np.zeros((Tr, s.m)), config, rngs, groups=groups)
             iterations = config.iterations
-            it, cut = 0, False
+            it, cut, began = 0, False, None
             while True:
                 last = it == iterations or cut
                 t0 = clock()
+                began = t0 if began is None else began
                 if last:                                  # the final mean alone
                     samples, B = None, 1
                     base_plus_cumsum(pi2.theta[None], base, rows[:1, head:])
@@ -612,7 +617,10 @@ class Replanner:
                 t5 = clock()
                 spent["tell"] += t5 - t4
                 it += 1
-                cut = deadline is not None and it < iterations and t5 >= deadline
+                # the next iteration would end after the deadline, judged by the mean of
+                # this cycle's (they cost alike: the same samples over the same horizon)
+                cut = (deadline is not None and it < iterations
+                       and t5 + (t5 - began) / it >= deadline)
 
         best, it, cut, (J0, rho0) = search(self.kff[first:], config, None, deadline)
         if first == 0 and self.settings.replan_refine_iterations:

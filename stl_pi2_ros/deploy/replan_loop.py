@@ -25,15 +25,22 @@ nanoseconds) it
    * real time: the cycle of step ``K`` runs once the clock reaches ``K``; it plans from
      the clock's step ``k >= K`` with the inputs ``u_0..u_{k-1}`` (one not in yet is held:
      the robot's previous input, as the monitor and a plant's watchdog hold it; counted in
-     ``held_inputs``) and the samples ``x_0..x_j``, ``j = min(latest, max(k - d, 0))``; the
-     next cycle is the next multiple of ``P`` after ``k`` (a cycle longer than the period
-     delays the next one, cycles never pile up);
-4. **stamps** each plan with ``t_0 + k dt``, the time of the step it planned from (the plan
-   latency ``PlanBook`` measures counts from it), its first step being ``k + a``
-   (``a = replan_delay / dt`` rounded up, at least 1, ``Replanner.delay``); in real time a
-   cycle stops iterating once its budget is spent (``replan_budget``, by default
-   ``0.8 a dt``) and hands on the best plan so far, so that it is with the controllers by its
-   first step (lockstep runs every iteration: virtual time);
+     ``held_inputs``) and the samples ``x_0..x_j``, ``j = min(latest, max(k - d, 0))``.
+     **The schedule holds**: a cycle that starts late (the process got the CPU late: ``k >
+     K``, or late in step ``K``) still plans for the first step ``K + a``, with what is left
+     of its budget, so that a new plan takes effect every ``P`` steps whatever the machine's
+     load; the next cycle is ``K + P``. Only a cycle with nothing left of its budget (or
+     ``k >= K + a``) gives ``K`` up: it plans for ``k + a`` with a whole budget, is counted in
+     ``late_cycles``, and the next cycle is the next multiple of ``P`` after ``k`` (cycles
+     never pile up);
+4. **stamps** each plan with ``t_0 + (s - a) dt``, ``s`` its first step (``a = replan_delay
+   / dt`` rounded up, at least 1, ``Replanner.delay``): the time of the step its delay counts
+   from, ``k`` in lockstep, the scheduled ``K`` in real time (the plan latency ``PlanBook``
+   measures counts from it, so a late start shows there). In real time a cycle stops
+   iterating before its budget is spent (``replan_budget``, by default ``0.8 a dt``, counted
+   from ``t_0 + K dt``; ``Replanner.replan``'s ``deadline``) and hands on the best plan so
+   far, so that it is with the controllers by its first step (lockstep runs every iteration:
+   virtual time);
 5. in lockstep **acknowledges** step ``k`` (``take_acks``) once its sample and every input
    before it are in and, at a cycle's step, once that cycle's plan is out: the plant waits for
    it (``barrier.CommandBarrier``), so that the plan is with the controllers before the poses
@@ -101,6 +108,9 @@ class ReplanLoop:
         self.inputs = InputBook(s)
         #: real time: the most inputs a cycle found missing (held) before its step
         self.held_inputs = 0
+        #: real time: cycles that started too late for their scheduled first step (module
+        #: docstring, 3)
+        self.late_cycles = 0
         #: the step of the next cycle (after the pre-start one)
         self.next_cycle = self.replanner.period
         #: no cycle left (the last plan's first step would reach the horizon)
@@ -183,10 +193,10 @@ class ReplanLoop:
             self.x[self.filled] = x
             self.filled += 1
         while not self.finished:
-            k = self._due(now_ns)
-            if k is None:
+            due = self._due(now_ns)
+            if due is None:
                 break
-            plan = self._cycle(k)
+            plan = self._cycle(*due, now_ns)
             if plan is not None:
                 out.append(plan)
         if self.sync:
@@ -198,37 +208,48 @@ class ReplanLoop:
         self.plans += out
         return out
 
-    def _due(self, now_ns: int) -> int | None:
-        """Return the step ``k`` a cycle plans from now, or None (module docstring, 3)."""
+    def _due(self, now_ns: int) -> tuple[int, int] | None:
+        """Return ``(k, K)``: the step a cycle plans from now and its scheduled step, or None.
+
+        See the module docstring, 3; in real time ``_cycle`` sets the next cycle (it depends on
+        whether this one keeps its schedule).
+        """
         K = self.next_cycle
         if self.sync:
             if self.filled > K and self.inputs.complete_before(K):
                 self.next_cycle = K + self.replanner.period
-                return K
+                return K, K
             return None
         step = self.clock.step_at(now_ns)
         if step is None or step < K or self.filled == 0:
             return None
-        step = min(step, self.scenario.T)
-        self.next_cycle = (step // self.replanner.period + 1) * self.replanner.period
-        return step
+        return min(step, self.scenario.T), K
 
-    def _cycle(self, k: int) -> Plan | None:
-        d = self.replanner.latency
-        j = min(self.filled - 1, max(k - d, 0))
+    def _cycle(self, k: int, K: int, now_ns: int) -> Plan | None:
+        rp = self.replanner
+        j = min(self.filled - 1, max(k - rp.latency, 0))
+        first, deadline = None, None                    # lockstep: k + a, every iteration
         if self.sync:
             u = self.inputs.u[:k]
         else:
             u, missing = self.inputs.held(k)
             self.held_inputs = max(self.held_inputs, missing)
-        # real time: an anytime cycle, cut at its budget (``replan_budget``), so that a loaded
-        # machine gets a plan with fewer iterations on time rather than a late one
-        deadline = None if self.sync else self.replanner.clock() + self.budget
-        plan = self.replanner.replan(self.x[:j + 1], u, deadline=deadline)
+            # an anytime cycle, cut before its budget (``replan_budget``) counted from the
+            # scheduled step's time, so that a loaded machine gets a plan with fewer
+            # iterations on time rather than a late one
+            left = self.budget - (now_ns - self.clock.stamp_ns(K)) / 1e9
+            if left > 0.0 and k < K + rp.delay:
+                first, self.next_cycle = K + rp.delay, K + rp.period
+            else:                                       # too late for K's first step
+                self.late_cycles += 1
+                left = self.budget
+                self.next_cycle = (k // rp.period + 1) * rp.period
+            deadline = rp.clock() + left
+        plan = rp.replan(self.x[:j + 1], u, first_step=first, deadline=deadline)
         if plan is None:
             self.finished = True
             return None
-        plan.stamp_ns = self.clock.stamp_ns(k)
-        if plan.first_step + self.replanner.period >= self.scenario.T:
+        plan.stamp_ns = self.clock.stamp_ns(plan.first_step - rp.delay)
+        if plan.first_step + rp.period >= self.scenario.T:
             self.finished = True                        # the next one would start at T or later
         return plan

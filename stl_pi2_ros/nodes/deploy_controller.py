@@ -22,9 +22,10 @@ time, the clock), which a plant waits for.
 It follows a replanner's plans on ``/deploy/plan`` (``deploy_common.plan_of``; through its
 core's ``PlanBook``: at step boundaries, a late plan from the current step, its last plan to
 the horizon if the replanner stops) and, at the horizon, publishes the plans it applied on
-``/<robot>/plan_stats`` (JSON ``{robot, replans, latencies_ms}``, latched) for the monitor's
-verdict. ``wait_for_replanner: true``: ready only once ``/deploy/plan`` has a publisher, and
-in lockstep step 0 only once the pre-start plan is in (docs/replanning.md, "ROS").
+``/<robot>/plan_stats`` (JSON ``{robot, replans, latencies_ms, adopted_steps}``, latched)
+for the monitor's verdict. ``wait_for_replanner: true``: ready only once ``/deploy/plan``
+has a publisher, and in lockstep step 0 only once the pre-start plan is in
+(docs/replanning.md, "ROS").
 
 It is a managed (lifecycle) node, as Nav2's ``controller_server``:
 

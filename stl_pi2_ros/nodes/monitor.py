@@ -14,11 +14,12 @@ clock has left the step; see ``deploy.MonitorCore``) and publishes
   ``cost``, ``robustness``, ``subtask_robustness``, ``satisfied``, ``run_dir`` (and
   ``rho_min``, ``scenario``, ``cost_name``, ``steps``, ``held_samples``, ``held_inputs``,
   ``rejected_poses``, ``exact``, ``cost_from``; with ``plan_stats: true``, replanning:
-  ``replans``, ``plan_latency_ms``, ``replans_per_robot``, ``plan_stats_missing``, from the
-  controllers' ``/<robot>/plan_stats``). ``robustness`` is ``Task.robustness`` of the
-  sampled trace: what ``stl-pi2 evaluate`` gives for it. The cost is that of the inputs the
-  controllers sent on ``/<robot>/policy_input`` (``cost_from: commands``), or of the motion
-  (``cost_from: motion``, for controllers that do not send them). ``exact`` is true only in
+  ``replans``, ``plan_latency_ms``, ``plan_gap_max_ms``, ``replans_per_robot``,
+  ``plan_stats_missing``, from the controllers' ``/<robot>/plan_stats``). ``robustness`` is
+  ``Task.robustness`` of the sampled trace: what ``stl-pi2 evaluate`` gives for it. The cost
+  is that of the inputs the controllers sent on ``/<robot>/policy_input`` (``cost_from:
+  commands``), or of the motion (``cost_from: motion``, for controllers that do not send
+  them). ``exact`` is true only in
   lockstep with nothing held: in real time the verdict says how far it can be trusted
   (``held_samples``, ``held_inputs``).
 
@@ -188,10 +189,11 @@ class MonitorNode(Node):
         try:
             got = json.loads(msg.data)
             replans, lat = int(got["replans"]), list(got["latencies_ms"])
+            adopted = [int(k) for k in got.get("adopted_steps", [])]
         except (ValueError, KeyError, TypeError):
             self.get_logger().warn(f"malformed plan statistics of {robot}: {msg.data[:200]!r}")
             return
-        self.core.on_plan_stats(robot, replans, lat)
+        self.core.on_plan_stats(robot, replans, lat, adopted)
         self._publish([])
 
     def _check_plan_stats(self) -> None:

@@ -243,14 +243,16 @@ class ReplannerNode(Node):
         if self.loop.finished and not self._cut_reported:
             self._cut_reported = True
             rp = self.loop.replanner
-            if rp.cut:
+            late = self.loop.late_cycles
+            if rp.cut or late:
                 self.get_logger().warning(
-                    f"{rp.cut} of {rp.cycles} cycles stopped at their budget of "
-                    f"{self.loop.budget * 1e3:.0f} ms (replan_budget) with fewer iterations: "
-                    f"the machine is slower than the cycle")
+                    f"{rp.cut} of {rp.cycles} cycles stopped before their budget of "
+                    f"{self.loop.budget * 1e3:.0f} ms (replan_budget) with fewer iterations, "
+                    f"{late} started too late for their scheduled step: the machine is slower "
+                    f"than the cycle")
             else:
-                self.get_logger().info(f"{rp.cycles} cycles, every one within its budget of "
-                                       f"{self.loop.budget * 1e3:.0f} ms")
+                self.get_logger().info(f"{rp.cycles} cycles, every one on its schedule and "
+                                       f"within its budget of {self.loop.budget * 1e3:.0f} ms")
             if self.sync or plan.first_step == 0:
                 # the plan must be with every controller before the step the plant goes on to
                 self._plan_pub.wait_for_all_acked(Duration(seconds=ACK_TIMEOUT))
