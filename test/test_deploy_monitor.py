@@ -105,7 +105,11 @@ def test_a_robot_never_seen_is_not_satisfied(consensus):
         mon.on_pose("robot2", 3.0, 4.2, 0.0, k * 10 * MS, k * 10 * MS)
         mon.on_tick(k * 10 * MS)
     assert mon.verdict is None                      # robot3 holds the sample of step T back
-    mon.on_tick((consensus.T + 1) * 10 * MS)        # until the clock has left it
+    g = mon.sampler.grace_steps
+    assert g == 5                                   # SAMPLE_GRACE, 0.05 s, in steps of 0.01 s
+    mon.on_tick((consensus.T + 1 + g) * 10 * MS - 1)
+    assert mon.verdict is None                      # until the clock is the grace past it
+    mon.on_tick((consensus.T + 1 + g) * 10 * MS)
     v = mon.verdict
     assert v["robustness"] is None and v["satisfied"] is False
     assert v["subtask_robustness"][0] is not None and v["subtask_robustness"][6] is None
@@ -167,8 +171,32 @@ def test_real_time_monitor_holds_older_poses_and_falls_back_on_the_clock(navigat
     assert len(mon.on_pose("robot1", 3.1, 0.3, 0.0, 3 * step + 5, 3 * step + 9)) == 3
     np.testing.assert_array_equal(mon.trace.x[1:3, 0], [3.0, 3.0])
     assert mon.trace.x[3, 0] == 3.1 and mon.held == 2
-    # the poses stop: the clock moves the trace on, repeating the last pose
-    assert len(mon.on_tick(6 * step)) == 2 and mon.trace.step == 5 and mon.held == 4
+    # the poses stop: the clock moves the trace on once it is the grace (one step of 0.05 s)
+    # past a step's end, repeating the last pose
+    assert mon.sampler.grace_steps == 1
+    assert len(mon.on_tick(6 * step)) == 1 and mon.trace.step == 4 and mon.held == 3
+    assert len(mon.on_tick(7 * step)) == 1 and mon.trace.step == 5 and mon.held == 4
+
+
+def test_a_pose_late_by_less_than_the_grace_is_taken_not_held(consensus):
+    """Real time: a step's sample waits ``SAMPLE_GRACE`` past its end for a missing pose."""
+    def run(grace):
+        mon = MonitorCore(consensus, {r: f"/{r}/pose" for r in consensus.robots},
+                          sample_grace=grace)
+        mon.on_start(0)
+        for k, robots in ((0, consensus.robots), (1, ("robot1", "robot2"))):
+            for r in robots:
+                mon.on_pose(r, 1.0 + 0.01 * k, 2.0, 0.0, k * 10 * MS, k * 10 * MS + 1)
+        mon.on_tick(22 * MS)                            # 2 ms into step 2
+        # robot3's pose of step 1 comes 14 ms after that step's end
+        mon.on_pose("robot3", 1.01, 2.0, 0.0, 10 * MS, 24 * MS)
+        return mon
+    held = run(0.0)                                 # the clock had left step 1: held
+    assert held.trace.step == 1 and held.held == 1 and held.trace.x[1, 4] == 1.0
+    late = run(0.05)                                # 0.05 s of grace: its own pose
+    assert late.trace.step == 1 and late.held == 0 and late.trace.x[1, 4] == 1.01
+    with pytest.raises(ValueError, match="grace"):
+        MonitorCore(consensus, {r: f"/{r}/pose" for r in consensus.robots}, sample_grace=-1.0)
 
 
 def test_monitor_of_unicycles_uses_the_look_ahead_point(navigation):

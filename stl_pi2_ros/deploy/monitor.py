@@ -64,7 +64,7 @@ import numpy as np
 
 from ..scenario.loader import Scenario
 from .pose_filter import PoseFilter, Rejection
-from .sampler import PoseSampler
+from .sampler import SAMPLE_GRACE, PoseSampler
 from .timing import StepClock
 
 #: Where the verdict's cost takes its inputs from (see the module docstring).
@@ -296,11 +296,15 @@ class MonitorCore:
         The inputs of the cost (module docstring).
     pose_filter : PoseFilter or None
         None: the defaults.
+    sample_grace : float
+        Real time: seconds past a step's end that its sample waits for a pose still missing
+        before an older one stands in (``sampler.SAMPLE_GRACE``).
     """
 
     def __init__(self, scenario: Scenario, topics: dict[str, str], *, look_ahead: float = 0.0,
                  sync: bool = False, run_dir: str = "", cost_from: str = "commands",
-                 pose_filter: PoseFilter | None = None, plan_stats: bool = False):
+                 pose_filter: PoseFilter | None = None, plan_stats: bool = False,
+                 sample_grace: float = SAMPLE_GRACE):
         #: wait for every controller's plan statistics before the verdict (replanning)
         self.expect_plan_stats = bool(plan_stats)
         if not (look_ahead >= 0 and math.isfinite(look_ahead)):
@@ -326,7 +330,8 @@ class MonitorCore:
                       rho_psi=scenario.task.psi_robustness(still))
         #: the poses and the rule that samples them (``sampler.PoseSampler``)
         self.sampler = PoseSampler(scenario.robots, self.clock, sync=self.sync,
-                                   look_ahead=self.look_ahead, keep=4 * scenario.T + 16)
+                                   look_ahead=self.look_ahead, keep=4 * scenario.T + 16,
+                                   grace=sample_grace)
         #: per robot, ``[(stamp_ns, task point)]`` in stamp order (also from before the start)
         self.history = self.sampler.history
 

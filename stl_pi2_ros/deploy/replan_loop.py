@@ -56,7 +56,7 @@ import numpy as np
 from .monitor import EarlyInputs, InputBook
 from .pose_filter import PoseFilter, Rejection
 from .replan import Plan, Replanner
-from .sampler import PoseSampler
+from .sampler import SAMPLE_GRACE, PoseSampler
 from .timing import StepClock
 
 #: The stamp of the pre-start cycle's plan: "the start" (see the module docstring).
@@ -76,10 +76,13 @@ class ReplanLoop:
         ``l`` (m, >= 0): the task points are this far ahead of the poses (unicycles).
     pose_filter : PoseFilter or None
         The checks every pose passes (the node's); None: every pose is taken.
+    sample_grace : float
+        Real time: seconds past a step's end its sample waits for a late pose
+        (``sampler.SAMPLE_GRACE``, the monitor's).
     """
 
     def __init__(self, replanner: Replanner, *, sync: bool, look_ahead: float = 0.0,
-                 pose_filter: PoseFilter | None = None):
+                 pose_filter: PoseFilter | None = None, sample_grace: float = SAMPLE_GRACE):
         s = replanner.scenario
         self.replanner = replanner
         self.scenario = s
@@ -91,7 +94,7 @@ class ReplanLoop:
         self.clock = StepClock(s.dt, s.T)
         self._early = EarlyInputs(8 * s.R)
         self.sampler = PoseSampler(s.robots, self.clock, sync=self.sync, look_ahead=look_ahead,
-                                   keep=4 * s.T + 16)
+                                   keep=4 * s.T + 16, grace=sample_grace)
         #: the pre-start cycle's plan once it ran
         self.initial: Plan | None = None
         #: every plan handed out, in order

@@ -10,8 +10,9 @@ rule, here:
   before (else its oldest pose, else NaN), and is **ready** once every robot has a pose
   stamped in step ``k`` or later; so a plant that stamps its poses with the step times is
   sampled exactly, whatever order the robots' topics arrive in. Without ``sync`` a step is
-  also ready once the clock has left it (a robot whose poses stop does not stall the trace);
-  in lockstep (``sync``) only the poses count;
+  also ready once the clock is ``grace`` past its end (``SAMPLE_GRACE``: a robot whose poses
+  stop does not stall the trace, and a pose that comes late is still taken); in lockstep
+  (``sync``) only the poses count;
 * a sample is **exact** when every robot had a pose of that very step (else an older pose
   stands in: the monitor's ``held_samples``).
 
@@ -20,10 +21,19 @@ Positions are task points: the pose, or the point ``look_ahead`` ahead of it (un
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .timing import StepClock
 from .unicycle import look_ahead_point
+
+
+#: Real time: seconds past a step's end that its sample waits for a pose still missing before an
+#: older one stands in (rounded up to whole steps). Taking the step as soon as the clock had
+#: left it counted a pose that a loaded machine delivered a few ms after the step as missing:
+#: the monitor's ``held_samples`` (docs/replanning.md, "Real time").
+SAMPLE_GRACE = 0.05
 
 
 class PoseSampler:
@@ -41,10 +51,17 @@ class PoseSampler:
         ``l >= 0`` (m).
     keep : int
         Poses kept per robot before the start at most (older ones are dropped).
+    grace : float
+        Real time: seconds (>= 0) past a step's end before the clock makes it ready
+        (``SAMPLE_GRACE``); rounded up to whole steps.
     """
 
     def __init__(self, robots, clock: StepClock, *, sync: bool, look_ahead: float = 0.0,
-                 keep: int = 4096):
+                 keep: int = 4096, grace: float = SAMPLE_GRACE):
+        if not (grace >= 0 and math.isfinite(grace)):
+            raise ValueError(f"grace = {grace!r}: expected a finite number of seconds >= 0")
+        #: steps past a step's end before the clock makes it ready
+        self.grace_steps = max(0, math.ceil(grace * 1e9 / clock.step_ns - 1e-9))
         self.robots = tuple(robots)
         self.clock = clock
         self.sync = bool(sync)
@@ -86,7 +103,7 @@ class PoseSampler:
         if self.sync:
             return False
         step = self.clock.step_at(now_ns)
-        return step is not None and step > k
+        return step is not None and step > k + self.grace_steps
 
     def state_at(self, k: int) -> tuple[np.ndarray, bool]:
         """Return the sample of step ``k``, ``(n,)``, and whether every robot had a pose of it.

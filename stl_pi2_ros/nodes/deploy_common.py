@@ -50,6 +50,7 @@ from ..deploy.names import (  # noqa: F401 (re-exported: the names live in deplo
 from ..deploy.pose_filter import WORLD_FRAME, PoseFilter
 from ..deploy.replan import Plan
 from ..deploy.run import load_run
+from ..deploy.sampler import SAMPLE_GRACE
 from ..deploy.unicycle import yaw_of_quaternion
 from ..errors import ConfigError
 from ..graph.protocol import PlanHeader, encode
@@ -155,6 +156,14 @@ def declare_pose_inputs(params, robots) -> dict[str, tuple[type, str]]:
         msg_type, leaf = POSE_TYPES[kind]
         out[r] = (msg_type, f"/{r}/{leaf}")
     return out
+
+
+def declare_sample_grace(params) -> float:
+    """``sample_grace``: real time, the seconds a step's sample waits for a late pose."""
+    return params.declare(
+        "sample_grace", SAMPLE_GRACE, "Real time: seconds past a step's end that its sample "
+        "waits for a pose still missing before an older one stands in (held_samples); "
+        "rounded up to whole steps", bounds=NON_NEGATIVE)
 
 
 def declare_pose_qos(params):

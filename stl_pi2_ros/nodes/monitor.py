@@ -3,7 +3,7 @@
 Subscribes to every robot's pose (as the controllers: ``<robot>.pose_type``, remappable
 topics) and to ``/deploy/start``, samples the task points once per step ``dt`` from the poses'
 stamps (when every robot's pose of the step is in, or, without ``sync``, once the node's
-clock has left the step; see ``deploy.MonitorCore``) and publishes
+clock is ``sample_grace`` past the step's end; see ``deploy.MonitorCore``) and publishes
 
 * ``/monitor/robustness`` (``std_msgs/Float64MultiArray``) at every step: a ``4 x M`` array,
   row-major, ``layout.dim = [("rho_psi,gamma,rho_max,rho_phi_so_far", 4, 4M),
@@ -60,6 +60,7 @@ from .deploy_common import (
     declare_pose_inputs,
     declare_pose_qos,
     declare_run,
+    declare_sample_grace,
     NON_NEGATIVE,
     one_of,
     POSITIVE,
@@ -124,7 +125,8 @@ class MonitorNode(Node):
                                 run_dir=str(run.run_dir), cost_from=cost_from,
                                 pose_filter=declare_pose_filter(params, s.robots, topics,
                                                                 max_linear),
-                                plan_stats=plan_stats)
+                                plan_stats=plan_stats,
+                                sample_grace=declare_sample_grace(params))
         self.published = 0
         self._sent = None                           # the verdict published last
         M = len(s.subtasks)

@@ -25,7 +25,9 @@ Parameters: ``replan_period``, ``replan_iterations``, ``replan_samples``, ``repl
 ``replan_cov``, ``replan_lam`` and ``replan_initial_cov`` 0, ``replan_margin`` and
 ``replan_delay`` negative for their derived defaults:
 ``replan_delay`` 0.05 s in lockstep, 0.1 s in real time), ``replan_budget`` (real time only:
-a cycle stops iterating after it and hands on its best plan; 0: 0.8 ``replan_delay``),
+a cycle starts no iteration that would end after it, counted from its scheduled step, and
+hands on its best plan; 0: 0.8 ``replan_delay``), ``sample_grace`` (real time: as the
+monitor's),
 ``seed`` (the random streams: those of run 0 of ``stl-pi2 evaluate --seed``), ``latency`` (the
 controllers' latency, seconds: the replanner plans with it, from the poses the controllers
 have), ``sync``, ``look_ahead``, the pose inputs and the pose filter's.
@@ -66,6 +68,7 @@ from .deploy_common import (
     declare_pose_filter,
     declare_pose_inputs,
     declare_run,
+    declare_sample_grace,
     plan_message,
     subscribe_poses,
     time_ns,
@@ -166,7 +169,8 @@ class ReplannerNode(Node):
                               latency_steps=latency_steps(latency, s.dt), real_time=not sync)
         self.loop = ReplanLoop(replanner, sync=sync, look_ahead=look_ahead,
                                pose_filter=declare_pose_filter(params, s.robots, topics,
-                                                               max_linear))
+                                                               max_linear),
+                               sample_grace=declare_sample_grace(params))
         self.sync = sync
         self.fingerprint = scenario_fingerprint(s)
         self.published = 0
