@@ -15,8 +15,11 @@ listener in this process that records
   ``/<robot>/cmd_vel`` (``TwistStamped``) minus its stamp ``t_0 + k dt`` (the time its step
   began): how late the command of a step is, the controller's reaction included;
 * with ``replan:=true``, the plans on ``/deploy/plan`` (a KEEP_ALL reader: every one): their
-  count and the longest gap between the stamps of two consecutive cycles (the steps their
-  delays count from: longer than the period only where a cycle gave its scheduled step up).
+  count, when they arrive (``plan_arrival_ms``: receipt minus the plan's stamp, the time of
+  the step its delay ``a dt`` counts from; a plan that arrives after ``a dt`` plus the
+  controllers' reaction takes effect a step late) and the longest gap between the stamps of
+  two consecutive cycles (longer than the period only where a cycle gave its scheduled step
+  up).
 
 The listener is one more process on the machine (it takes every command); the figures
 include its load. Needs Jazzy sourced and the package built (``colcon build
@@ -54,7 +57,7 @@ def one_launch(run_dir, extra, robots, timeout):
     ctx = rclpy.context.Context()
     rclpy.init(args=[], context=ctx)
     node = rclpy.create_node("bench_listener", context=ctx)
-    verdicts, lat, plans = [], {r: [] for r in robots}, []
+    verdicts, lat, plans, arrivals = [], {r: [] for r in robots}, [], []
 
     def on_cmd(r, msg):
         now = time.time_ns()
@@ -68,9 +71,12 @@ def one_launch(run_dir, extra, robots, timeout):
                                  lambda m, r=r: on_cmd(r, m), CMD_QOS)
 
     def on_plan(msg):
+        now = time.time_ns()
         h, _ = decode(PlanHeader, msg)
         if h is not None and h.first_step > 0:          # the pre-start plan has no stamp
-            plans.append(h.stamp_sec + h.stamp_nanosec * 1e-9)
+            st = h.stamp_sec * 1_000_000_000 + h.stamp_nanosec
+            plans.append(st / 1e9)
+            arrivals.append((now - st) / 1e6)
 
     node.create_subscription(Float64MultiArray, TOPIC_PLAN, on_plan, every_plan)
     proc = subprocess.Popen(["ros2", "launch", "stl_pi2_ros", "deploy.launch.py",
@@ -104,6 +110,7 @@ def one_launch(run_dir, extra, robots, timeout):
             "replans": v.get("replans"), "plan_latency_ms": v.get("plan_latency_ms"),
             "plan_gap_max_ms": v.get("plan_gap_max_ms"),
             "cmd_latency_ms": latency_summary(lat),
+            "plan_arrival_ms": spread(arrivals),
             "plans": len(plans) + 1, "plan_gap_max_s": float(np.max(gaps))}
 
 
@@ -116,11 +123,16 @@ def latency_summary(lat: dict) -> dict | None:
     verdict is then reported without a latency rather than lost.
     """
     parts = [np.asarray(x[:-1]) for x in lat.values() if len(x) > 1]
-    if not parts:
+    return spread(np.concatenate(parts)) if parts else None
+
+
+def spread(values) -> dict | None:
+    """``{median, p95, max}`` of ``values``, or None if there are none."""
+    a = np.asarray(values, dtype=float)
+    if a.size == 0:
         return None
-    all_lat = np.concatenate(parts)
-    return {"median": float(np.median(all_lat)), "p95": float(np.percentile(all_lat, 95)),
-            "max": float(all_lat.max())}
+    return {"median": float(np.median(a)), "p95": float(np.percentile(a, 95)),
+            "max": float(a.max())}
 
 
 def main(argv=None) -> int:

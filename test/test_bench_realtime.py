@@ -22,3 +22,10 @@ def test_latency_summary_without_any_command_is_none():
     # must still be reported (it crashed with "need at least one array to concatenate")
     assert bench.latency_summary({"a": [], "b": [4.0]}) is None
     assert bench.latency_summary({}) is None
+
+
+def test_spread_keeps_every_value_and_is_none_for_none():
+    # the plans' arrivals: every plan counts (no stop to leave out)
+    assert bench.spread([101.0, 99.0, 130.0]) == {"median": 101.0, "p95": pytest.approx(127.1),
+                                                  "max": 130.0}
+    assert bench.spread([]) is None
