@@ -1,7 +1,7 @@
 """Real-time deployment as a user launches it: verdicts, held samples, command latency, plans.
 
     python benchmarks/bench_deploy_realtime.py RUN_DIR [--runs 10] [--timeout 120] \
-        [-- LAUNCH_ARG:=VALUE ...]
+        [--busy N] [-- LAUNCH_ARG:=VALUE ...]
 
 Runs ``ros2 launch stl_pi2_ros deploy.launch.py run_dir:=RUN_DIR plant:=true ...`` (real
 time, the plant's default noise unless given) ``--runs`` times, one after the other, with a
@@ -21,6 +21,10 @@ listener in this process that records
   two consecutive cycles (longer than the period only where a cycle gave its scheduled step
   up).
 
+``--busy N`` runs N busy loops (Python processes that only spin) beside the launches, for the
+whole series: a load that can be reproduced, to see how a deployment copes with a machine
+shared with other work.
+
 The listener is one more process on the machine (it takes every command); the figures
 include its load. Needs Jazzy sourced and the package built (``colcon build
 --symlink-install``), ``ROS_DOMAIN_ID`` set to a domain nobody else uses. The load average
@@ -30,6 +34,7 @@ is printed with the figures: real-time figures mean little on a loaded machine.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import signal
@@ -135,6 +140,18 @@ def spread(values) -> dict | None:
             "max": float(a.max())}
 
 
+@contextlib.contextmanager
+def busy_loops(n: int):
+    """``n`` processes that only spin, for as long as the block runs (``--busy``)."""
+    procs = [subprocess.Popen([sys.executable, "-c", "while True: pass"]) for _ in range(n)]
+    try:
+        yield procs
+    finally:
+        for proc in procs:
+            proc.kill()
+            proc.wait()
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     extra = []
@@ -145,18 +162,24 @@ def main(argv=None) -> int:
     p.add_argument("run_dir")
     p.add_argument("--runs", type=int, default=10)
     p.add_argument("--timeout", type=float, default=120.0)
+    p.add_argument("--busy", type=int, default=0, metavar="N",
+                   help="busy loops beside the launches (a reproducible load)")
     args = p.parse_args(argv)
+    if args.busy < 0:
+        p.error(f"--busy {args.busy}: expected a count >= 0")
     from stl_pi2_ros.deploy.run import load_run
     run_dir = os.path.abspath(args.run_dir)
     robots = load_run(run_dir).scenario.robots
-    print(f"load average before: {os.getloadavg()}; launch args: {extra}", flush=True)
+    print(f"load average before: {os.getloadavg()}; launch args: {extra}; busy loops: "
+          f"{args.busy}", flush=True)
     out = []
-    for i in range(args.runs):
-        t0 = time.monotonic()
-        r = one_launch(run_dir, extra, robots, args.timeout)
-        r["load"] = os.getloadavg()[0]
-        out.append(r)
-        print(f"run {i}: {json.dumps(r)} ({time.monotonic() - t0:.0f} s)", flush=True)
+    with busy_loops(args.busy):
+        for i in range(args.runs):
+            t0 = time.monotonic()
+            r = one_launch(run_dir, extra, robots, args.timeout)
+            r["load"] = os.getloadavg()[0]
+            out.append(r)
+            print(f"run {i}: {json.dumps(r)} ({time.monotonic() - t0:.0f} s)", flush=True)
     sat = sum(r["satisfied"] for r in out)
     held = [r["held_samples"] for r in out]
     timed = [r["cmd_latency_ms"] for r in out if r["cmd_latency_ms"] is not None]

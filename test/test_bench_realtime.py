@@ -1,4 +1,4 @@
-"""The summary bench_deploy_realtime prints of the commands its listener received."""
+"""bench_deploy_realtime without ROS: the summaries it prints, the busy loops of --busy."""
 
 import sys
 from pathlib import Path
@@ -29,3 +29,11 @@ def test_spread_keeps_every_value_and_is_none_for_none():
     assert bench.spread([101.0, 99.0, 130.0]) == {"median": 101.0, "p95": pytest.approx(127.1),
                                                   "max": 130.0}
     assert bench.spread([]) is None
+
+
+def test_busy_loops_spin_for_the_block_and_are_gone_after():
+    with bench.busy_loops(2) as procs:
+        assert len(procs) == 2 and all(p.poll() is None for p in procs)
+    assert all(p.poll() is not None for p in procs)
+    with bench.busy_loops(0) as procs:
+        assert procs == []
