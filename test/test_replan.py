@@ -8,6 +8,7 @@ prediction coming true, reproducibility, the per-robot blocks and the settings' 
 """
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -543,3 +544,53 @@ def test_cli_evaluate_replan(nav_run, run_copy, capsys):
     assert err == ["stl-pi2: error: replan_period = 0.0: expected a finite number of seconds > 0"]
     assert cli.main(["evaluate", str(run_dir), "--jobs", "2"]) == 2
     assert "--jobs 2: expected an integer >= 1, with --replan" in capsys.readouterr().err
+
+
+WARM_UP_PROBE = r"""
+import sys
+import numba.core.dispatcher as dispatcher
+import numpy as np
+from stl_pi2_ros.deploy.replan import ReplanSettings, Replanner
+from stl_pi2_ros.scenario.loader import load_scenario
+
+s = load_scenario(sys.argv[1])
+rp = Replanner(s, s.base_law, np.zeros((s.T, s.m)),
+               ReplanSettings(replan_iterations=2, replan_samples=8,
+                              replan_initial_iterations=2, replan_refine_iterations=0))
+rp.replan(s.x0[None], np.zeros((0, s.m)), first_step=0)
+if sys.argv[2] == "warm":
+    rp.warm_up()
+loads = []
+original = dispatcher._DispatcherBase._compile_for_args
+def counted(self, *args, **kwargs):
+    loads.append(self.py_func.__name__)
+    return original(self, *args, **kwargs)
+dispatcher._DispatcherBase._compile_for_args = counted
+k = 20
+x = np.tile(s.x0, (k + 1, 1))
+x[k // 2, 2:4] = x[k // 2, 0:2]            # robots 1 and 2 at one point: a past dip
+plan = rp.replan(x, np.zeros((k, s.m)), first_step=k + 10)
+assert plan.first_step == k + 10
+print(",".join(loads))
+"""
+
+
+def test_warm_up_loads_every_kernel_of_a_first_cycle_after_the_start(tmp_path):
+    """After ``warm_up``, a first cycle from ``k > 0`` loads no kernel; without it, it does.
+
+    In a fresh process, after the pre-start cycle, the cycle having a past dip (the forgiving
+    path). Without ``warm_up`` the same cycle loads kernels, so the check can fail.
+    """
+    import subprocess
+    import sys
+
+    config = str(Path(__file__).resolve().parents[1] / "config" / "consensus.yaml")
+
+    def loads(mode):
+        out = subprocess.run([sys.executable, "-c", WARM_UP_PROBE, config, mode],
+                             capture_output=True, text=True, timeout=300, check=True)
+        return [n for n in out.stdout.strip().split(",") if n]
+
+    assert loads("warm") == []
+    cold = loads("cold")
+    assert cold, "a first cycle without warm_up should have loaded kernels"

@@ -43,6 +43,10 @@ class FakeReplanner:
         self.clock = lambda: 100.0
         self.calls = []
         self.deadlines = []
+        self.warmed = 0
+
+    def warm_up(self):
+        self.warmed += 1
 
     def replan(self, x_obs, u_sent, first_step=None, deadline=None):
         s = self.scenario
@@ -80,7 +84,9 @@ def test_the_pre_start_cycle_runs_once_every_pose_is_in_and_is_stamped_the_start
     x_obs, u_sent, first = fake.calls[0]
     np.testing.assert_array_equal(x_obs, x0[None])            # the latest poses: the start
     assert u_sent.shape == (0, s.m) and first == 0
+    assert fake.warmed == 1                                   # the kernels, while robots wait
     assert loop.poll(300) == [] and len(fake.calls) == 1      # once; no start, no cycle
+    assert fake.warmed == 1
     assert loop.take_acks() == []
 
 

@@ -504,6 +504,27 @@ class Replanner:
         return out
 
     # ----- one cycle ---------------------------------------------------------------------------
+    def warm_up(self) -> None:
+        """Load the kernels a cycle from a step ``k > 0`` needs that the pre-start cycle did not.
+
+        Such a cycle writes its candidates after the plan's first rows (a non-contiguous
+        ``base_plus_cumsum`` target) and, once the past dips, re-scores the forgiven subtasks
+        from their per-time robustness (``Task.subtask_robustness``, one trace and a batch).
+        Each loaded its kernel from numba's cache inside the first cycle after the start: 22 ms
+        on a quiet machine, and on a loaded one that cycle's plan came 28-191 ms after its
+        first step in every run (docs/replanning.md, "Real time"). Nothing else happens: no
+        stream is drawn, no plan made, no count changes. ``ReplanLoop`` calls it after the
+        pre-start cycle, while the robots wait.
+        """
+        s = self.scenario
+        N, m = self.config.samples, s.m
+        rows = np.zeros((N + 1, 3, m))
+        base_plus_cumsum(np.zeros((N, 2, m)), np.zeros((2, m)), rows[:N, 1:])
+        base_plus_cumsum(np.zeros((1, 2, m)), np.zeros((2, m)), rows[:1, 1:])
+        rho_psi = np.zeros((2, s.T + 1, s.task.M))
+        s.task.subtask_robustness(rho_psi=rho_psi)
+        s.task.subtask_robustness(rho_psi=rho_psi[0])
+
     def _work(self, name: str, shape: tuple) -> np.ndarray:
         """A C-contiguous work array of ``shape`` on a flat buffer kept between cycles.
 

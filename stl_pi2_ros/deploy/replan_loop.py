@@ -184,6 +184,7 @@ class ReplanLoop:
             if x0 is None:
                 return out
             plan = self.replanner.replan(x0[None], np.zeros((0, self.scenario.m)), first_step=0)
+            self.replanner.warm_up()                    # while the robots wait (Replanner's doc)
             plan.stamp_ns = PRESTART_STAMP
             self.initial = plan
             out.append(plan)
