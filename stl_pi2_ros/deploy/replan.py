@@ -597,7 +597,8 @@ class Replanner:
             while True:
                 last = it == iterations or cut
                 t0 = clock()
-                began = t0 if began is None else began
+                if it == 0:
+                    began = t0                         # the cycle's first iteration
                 if last:                                  # the final mean alone
                     samples, B = None, 1
                     base_plus_cumsum(pi2.theta[None], base, rows[:1, head:])

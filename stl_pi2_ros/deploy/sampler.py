@@ -61,7 +61,7 @@ class PoseSampler:
         if not (grace >= 0 and math.isfinite(grace)):
             raise ValueError(f"grace = {grace!r}: expected a finite number of seconds >= 0")
         #: steps past a step's end before the clock makes it ready
-        self.grace_steps = max(0, math.ceil(grace * 1e9 / clock.step_ns - 1e-9))
+        self.grace_steps = math.ceil(grace * 1e9 / clock.step_ns - 1e-9)
         self.robots = tuple(robots)
         self.clock = clock
         self.sync = bool(sync)
